@@ -1,0 +1,58 @@
+"""Host build of generated C: compile to a shared library with the project's strict flags and
+load it through cffi (ABI mode).  The cffi declarations are the public headers run through the
+C preprocessor, so they cannot drift from the generated code."""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import cffi
+
+STRICT_FLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wdouble-promotion", "-Werror"]
+
+
+def cc() -> str:
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or "cc"
+
+
+def compile_shared(sources: list[Path], out: Path, extra_flags: list[str] | None = None,
+                   opt: str = "-O2") -> Path:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [cc(), *STRICT_FLAGS, opt, "-fPIC", "-shared", *(extra_flags or []),
+           *[str(s) for s in sources], "-o", str(out)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"compilation failed: {' '.join(cmd)}\n{res.stderr}")
+    return out
+
+
+def compile_object(source: Path, out: Path, extra_flags: list[str] | None = None) -> subprocess.CompletedProcess:
+    cmd = [cc(), *STRICT_FLAGS, "-O2", "-c", *(extra_flags or []), str(source), "-o", str(out)]
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+def cdef_of(header: Path) -> str:
+    """The header's declarations with macros expanded and preprocessor lines removed."""
+    res = subprocess.run([cc(), "-E", "-P", str(header)], capture_output=True, text=True, check=True)
+    return res.stdout
+
+
+class Loaded:
+    """A generated component compiled and loaded: .ffi and .lib."""
+
+    def __init__(self, gen_dir: Path, component: str, build_dir: Path | None = None):
+        gen_dir = Path(gen_dir)
+        header = gen_dir / f"{component}.h"
+        sources = [gen_dir / f"{component}.c"]
+        digest = hashlib.sha256(b"".join(s.read_bytes() for s in [header, *sources])).hexdigest()[:16]
+        build_dir = Path(build_dir) if build_dir else gen_dir / "_build"
+        lib_path = build_dir / f"lib{component}_{digest}.so"
+        if not lib_path.exists():
+            compile_shared(sources, lib_path)
+        self.ffi = cffi.FFI()
+        self.ffi.cdef(cdef_of(header))
+        self.lib = self.ffi.dlopen(str(lib_path))
+        self.path = lib_path

@@ -1,0 +1,64 @@
+"""Command line: python -m codegen {generate, simulate} ..."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import config as cfgmod
+
+
+def _add_config_args(p: argparse.ArgumentParser):
+    p.add_argument("--config", type=Path, default=None,
+                   help="payload configuration (TOML); default: the shipped codegen/configs/default.toml")
+    p.add_argument("--payload-mass", type=float, default=None, metavar="KG", help="override model.payload_mass [kg]")
+    p.add_argument("--cable-length", type=float, default=None, metavar="M", help="override model.cable_length [m]")
+
+
+def _load(args) -> cfgmod.Config:
+    return cfgmod.load(args.config, payload_mass=args.payload_mass, cable_length=args.cable_length)
+
+
+def cmd_generate(args) -> int:
+    from .generate import generate
+    cfg = _load(args)
+    precisions = ("double", "float") if args.precision == "both" else (args.precision,)
+    for prec in precisions:
+        out = args.out / prec if args.precision == "both" else args.out
+        paths = generate(cfg, out, prec)
+        print(f"generated {len(paths)} files ({prec}, config {cfg.name} {cfg.digest()[:12]}) in {out}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from .sim import estimation
+    cfg = _load(args)
+    return estimation.main(cfg, args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m codegen", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate", help="generate the C code and manifest.json for a payload configuration")
+    _add_config_args(g)
+    g.add_argument("--out", type=Path, required=True, help="output directory")
+    g.add_argument("--precision", choices=("double", "float", "both"), default="double",
+                   help="floating-point type of the generated code; 'both' writes OUT/double and OUT/float")
+    g.set_defaults(func=cmd_generate)
+
+    s = sub.add_parser("simulate", help="fly the reference simulation with the generated code")
+    _add_config_args(s)
+    from .sim import estimation
+    estimation.add_arguments(s)
+    s.set_defaults(func=cmd_simulate)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except cfgmod.ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,302 @@
+"""Payload configuration: TOML file -> validated, frozen dataclasses.
+
+Every key of the schema below is required and no other key is accepted.  Validation stops at the
+first problem with a :class:`ConfigError` whose message is one line naming the field
+(``section.key``) and what is wrong.  Nothing is written by the generator before validation passes.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+CONFIG_DIR = Path(__file__).parent / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "default.toml"
+
+NX, NU, NY = 13, 3, 5
+
+
+class ConfigError(ValueError):
+    """An invalid configuration; the message names the field."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Field checkers.  Each takes (field_name, value) and returns the normalized value or raises.
+
+def _num(name, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{name}: expected a number, got {type(v).__name__} {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(f"{name}: must be finite, got {v!r}")
+    return v
+
+
+def positive(name, v):
+    v = _num(name, v)
+    if v <= 0.0:
+        raise ConfigError(f"{name}: must be > 0, got {v!r}")
+    return v
+
+
+def nonnegative(name, v):
+    v = _num(name, v)
+    if v < 0.0:
+        raise ConfigError(f"{name}: must be >= 0, got {v!r}")
+    return v
+
+
+def horizon(name, v):
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(f"{name}: expected an integer, got {v!r}")
+    if v < 1:
+        raise ConfigError(f"{name}: horizon must be >= 1, got {v}")
+    if v > 5000:
+        raise ConfigError(f"{name}: horizon must be <= 5000 (static memory), got {v}")
+    return v
+
+
+def count(name, v):
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(f"{name}: expected an integer, got {v!r}")
+    if v < 1:
+        raise ConfigError(f"{name}: must be >= 1, got {v}")
+    return v
+
+
+def vector(n, elem):
+    def check(name, v):
+        if not isinstance(v, list) or len(v) != n:
+            raise ConfigError(f"{name}: expected a list of {n} numbers, got {v!r}")
+        return tuple(elem(f"{name}[{i}]", x) for i, x in enumerate(v))
+    return check
+
+
+def angle_bound(name, v):
+    v = positive(name, v)
+    if v >= math.pi / 2:
+        raise ConfigError(f"{name}: tilt bound must be < pi/2 rad, got {v!r}")
+    return v
+
+
+def thrust_ratio_bounds(name, v):
+    lo, hi = vector(2, positive)(name, v)
+    if not lo < 1.0 < hi:
+        raise ConfigError(f"{name}: need lo < 1 < hi (hover must be feasible), got [{lo}, {hi}]")
+    return (lo, hi)
+
+
+def covariance(n):
+    """A list of n positive numbers (diagonal) or an n x n symmetric positive definite matrix."""
+    def check(name, v):
+        if not isinstance(v, list) or len(v) != n:
+            raise ConfigError(f"{name}: expected {n} diagonal entries or a {n}x{n} matrix, got {v!r}")
+        if all(not isinstance(r, list) for r in v):
+            d = [_num(f"{name}[{i}]", x) for i, x in enumerate(v)]
+            for i, x in enumerate(d):
+                if x <= 0.0:
+                    raise ConfigError(f"{name}[{i}]: covariance diagonal must be > 0, got {x!r}")
+            m = np.diag(d)
+        else:
+            rows = []
+            for i, r in enumerate(v):
+                if not isinstance(r, list) or len(r) != n:
+                    raise ConfigError(f"{name}[{i}]: expected a row of {n} numbers, got {r!r}")
+                rows.append([_num(f"{name}[{i}][{j}]", x) for j, x in enumerate(r)])
+            m = np.array(rows)
+            asym = np.abs(m - m.T).max()
+            if asym > 1e-12 * max(1.0, np.abs(m).max()):
+                raise ConfigError(f"{name}: covariance must be symmetric (max |M - M^T| = {asym:.3g})")
+            lam = np.linalg.eigvalsh(m).min()
+            if lam <= 0.0:
+                raise ConfigError(f"{name}: covariance must be positive definite (smallest eigenvalue {lam:.3g})")
+        return tuple(tuple(float(x) for x in row) for row in m)
+    return check
+
+
+# ---------------------------------------------------------------------------------------------
+# Schema: section -> key -> checker.  Order here is the order in the manifest.
+
+SCHEMA = {
+    "model": {
+        "gravity": positive, "uav_mass": positive, "payload_mass": positive,
+        "cable_length": positive, "uav_drag": nonnegative, "payload_drag": nonnegative,
+    },
+    "fcu": {"gain": vector(3, positive), "tau": vector(3, positive)},
+    "estimator": {
+        "rate": positive, "q_nominal_dt": positive,
+        "Q": covariance(NX), "R": covariance(NY), "P0": covariance(NX), "dt_max": positive,
+    },
+    "mpc": {
+        "rate": positive, "horizon": horizon, "sampling_time": positive,
+        "output_weights": vector(6, nonnegative), "input_rate_weights": vector(3, positive),
+        "slack_weight": positive, "velocity_bound": positive, "tilt_bound": angle_bound,
+        "thrust_bounds": thrust_ratio_bounds, "max_iterations": count,
+    },
+    "planner": {
+        "rate": positive, "horizon": horizon, "sampling_time": positive,
+        "input_rate_weights": vector(3, positive), "tilt_bound": angle_bound,
+        "sigma": positive, "max_waypoints": count, "t_plan": nonnegative, "max_iterations": count,
+    },
+}
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    gravity: float
+    uav_mass: float
+    payload_mass: float
+    cable_length: float
+    uav_drag: float
+    payload_drag: float
+
+
+@dataclass(frozen=True)
+class FcuParams:
+    gain: tuple
+    tau: tuple
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    rate: float
+    q_nominal_dt: float
+    Q: tuple
+    R: tuple
+    P0: tuple
+    dt_max: float
+
+
+@dataclass(frozen=True)
+class MpcParams:
+    rate: float
+    horizon: int
+    sampling_time: float
+    output_weights: tuple
+    input_rate_weights: tuple
+    slack_weight: float
+    velocity_bound: float
+    tilt_bound: float
+    thrust_bounds: tuple
+    max_iterations: int
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    rate: float
+    horizon: int
+    sampling_time: float
+    input_rate_weights: tuple
+    tilt_bound: float
+    sigma: float
+    max_waypoints: int
+    t_plan: float
+    max_iterations: int
+
+
+@dataclass(frozen=True)
+class Config:
+    model: ModelParams
+    fcu: FcuParams
+    estimator: EstimatorParams
+    mpc: MpcParams
+    planner: PlannerParams
+    name: str = "default"
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("name")
+        return _lists(d)
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON of the values (not of the file's text)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":")).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+    def replace(self, **sections) -> "Config":
+        return dataclasses.replace(self, **sections)
+
+    @property
+    def hover_thrust(self) -> float:
+        m = self.model
+        return (m.uav_mass + m.payload_mass) * m.gravity
+
+
+def _lists(o):
+    if isinstance(o, dict):
+        return {k: _lists(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_lists(v) for v in o]
+    return o
+
+
+_CLASSES = {"model": ModelParams, "fcu": FcuParams, "estimator": EstimatorParams,
+            "mpc": MpcParams, "planner": PlannerParams}
+
+
+def from_dict(raw: dict, name: str = "config") -> Config:
+    if not isinstance(raw, dict):
+        raise ConfigError("configuration: expected a table")
+    for section in raw:
+        if section not in SCHEMA:
+            raise ConfigError(f"{section}: unknown section (expected one of {', '.join(SCHEMA)})")
+    sections = {}
+    for section, fields in SCHEMA.items():
+        if section not in raw:
+            raise ConfigError(f"{section}: missing section")
+        table = raw[section]
+        if not isinstance(table, dict):
+            raise ConfigError(f"{section}: expected a table, got {table!r}")
+        for key in table:
+            if key not in fields:
+                raise ConfigError(f"{section}.{key}: unknown key")
+        values = {}
+        for key, check in fields.items():
+            if key not in table:
+                raise ConfigError(f"{section}.{key}: missing key")
+            values[key] = check(f"{section}.{key}", table[key])
+        sections[section] = _CLASSES[section](**values)
+    cfg = Config(**sections, name=name)
+    _cross_checks(cfg)
+    return cfg
+
+
+def _cross_checks(cfg: Config):
+    e, m, p = cfg.estimator, cfg.mpc, cfg.planner
+    if e.dt_max < 1.0 / e.rate:
+        raise ConfigError(f"estimator.dt_max: must be >= the nominal interval 1/rate = {1.0 / e.rate:g} s, got {e.dt_max:g}")
+    if p.sampling_time != m.sampling_time:
+        raise ConfigError("planner.sampling_time: must equal mpc.sampling_time (the planner's plan is the MPC's reference)")
+    if p.t_plan >= 1.0 / p.rate:
+        raise ConfigError(f"planner.t_plan: must be below the replanning interval 1/rate = {1.0 / p.rate:g} s, got {p.t_plan:g}")
+
+
+def load(path: str | Path | None = None, *, payload_mass: float | None = None,
+         cable_length: float | None = None) -> Config:
+    """Read and validate a TOML configuration, then apply the command-line overrides."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    raw = copy.deepcopy(raw)
+    if payload_mass is not None:
+        raw.setdefault("model", {})["payload_mass"] = payload_mass
+    if cable_length is not None:
+        raw.setdefault("model", {})["cable_length"] = cable_length
+    return from_dict(raw, name=path.stem)
+
+
+def load_default(**overrides) -> Config:
+    return load(DEFAULT_CONFIG, **overrides)

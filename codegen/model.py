@@ -1,0 +1,174 @@
+"""Coupled UAV-payload model, derived symbolically in CasADi from the Lagrangian.
+
+Generalized coordinates q = (x, y, z, theta_l, phi_l) (UAV position in the world frame, z up;
+payload swing angles, R_LW = Rx(phi_l) Ry(theta_l)).  Taut massless cable of length l:
+
+    s_l = s_uav + l [-sin(theta_l), cos(theta_l) sin(phi_l), -cos(theta_l) cos(phi_l)]
+
+    T   = 1/2 (m_u |ds_uav|^2 + m_l |ds_l|^2),   V = g (m_u z + m_l z_l)
+    Ray = 1/2 d_uav |ds_uav|^2 + 1/2 d_l |ds_l|^2                 (linear air drag, Rayleigh)
+    d/dt dL/dq' - dL/dq + dRay/dq' = [R_BW [0,0,F]^T ; 0 ; 0],    R_BW = Ry(theta) Rx(phi)
+
+so M(q) q'' = Q_thrust - dRay/dq' + dL/dq - (d^2 L / dq' dq) q'.  The flight controller is a
+first-order lag per channel, a' = (K a_cmd - a) / tau.  Full state (13):
+x y z theta_l phi_l vx vy vz dtheta_l dphi_l theta phi F; input (3): theta_cmd phi_cmd F_cmd.
+Nothing here is typed in by hand beyond T, V, Ray and the thrust direction.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from .config import Config, ModelParams, FcuParams
+
+STATE_NAMES = ("x", "y", "z", "theta_l", "phi_l", "vx", "vy", "vz", "dtheta_l", "dphi_l",
+               "theta", "phi", "F")
+STATE_UNITS = ("m", "m", "m", "rad", "rad", "m/s", "m/s", "m/s", "rad/s", "rad/s", "rad", "rad", "N")
+INPUT_NAMES = ("theta_cmd", "phi_cmd", "F_cmd")
+INPUT_UNITS = ("rad", "rad", "N")
+MEASUREMENT_NAMES = ("x", "y", "z", "theta", "phi")
+MEASUREMENT_UNITS = ("m", "m", "m", "rad", "rad")
+# index of each measured quantity in the state vector
+MEASUREMENT_INDEX = tuple(STATE_NAMES.index(n) for n in MEASUREMENT_NAMES)
+NX, NU, NY = len(STATE_NAMES), len(INPUT_NAMES), len(MEASUREMENT_NAMES)
+
+# Half-width of the region around theta_l = +-pi/2 (where M(q) is singular) that the
+# reference simulation refuses to enter [rad].
+SINGULARITY_MARGIN = 0.05
+
+
+class SingularityError(RuntimeError):
+    """The payload reached the mass-matrix singularity theta_l = +-pi/2 (the model is invalid there)."""
+
+
+def _rx(a):
+    c, s = ca.cos(a), ca.sin(a)
+    return ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, c, -s), ca.horzcat(0, s, c))
+
+
+def _ry(a):
+    c, s = ca.cos(a), ca.sin(a)
+    return ca.vertcat(ca.horzcat(c, 0, s), ca.horzcat(0, 1, 0), ca.horzcat(-s, 0, c))
+
+
+@dataclass(frozen=True)
+class PayloadModel:
+    """The nonlinear model and the CasADi functions derived from it."""
+    params: ModelParams
+    fcu: FcuParams
+    f: ca.Function            # (x[13], u[3]) -> dx/dt[13]
+    mass_matrix: ca.Function  # (q[5]) -> M[5x5]
+    energy: ca.Function       # (x[13]) -> [T, V]
+    payload_position: ca.Function  # (x[13]) -> s_l[3]
+    x_hover: np.ndarray
+    u_hover: np.ndarray
+
+    @property
+    def hover_thrust(self) -> float:
+        return float(self.x_hover[12])
+
+
+def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
+    m_u, m_l, l, g = params.uav_mass, params.payload_mass, params.cable_length, params.gravity
+    d_u, d_l = params.uav_drag, params.payload_drag
+
+    q = ca.SX.sym("q", 5)
+    dq = ca.SX.sym("dq", 5)
+    att = ca.SX.sym("att", 3)      # theta, phi, F
+    u = ca.SX.sym("u", 3)
+    s_uav, th_l, ph_l = q[0:3], q[3], q[4]
+    s_l = s_uav + _rx(ph_l) @ _ry(th_l) @ ca.vertcat(0, 0, -l)
+    ds_uav = dq[0:3]
+    ds_l = ca.jtimes(s_l, q, dq)
+
+    T = 0.5 * (m_u * ca.dot(ds_uav, ds_uav) + m_l * ca.dot(ds_l, ds_l))
+    V = g * (m_u * s_uav[2] + m_l * s_l[2])
+    L = T - V
+    ray = 0.5 * d_u * ca.dot(ds_uav, ds_uav) + 0.5 * d_l * ca.dot(ds_l, ds_l)
+
+    theta, phi, F = att[0], att[1], att[2]
+    thrust = _ry(theta) @ _rx(phi) @ ca.vertcat(0, 0, F)          # R_BW [0,0,F]^T, psi = 0
+    Q = ca.vertcat(thrust, 0, 0)
+
+    dL_ddq = ca.gradient(L, dq)
+    M = ca.jacobian(dL_ddq, dq)
+    rhs = Q - ca.gradient(ray, dq) + ca.gradient(L, q) - ca.jacobian(dL_ddq, q) @ dq
+    ddq = ca.solve(M, rhs)
+
+    K = fcu.gain
+    tau = fcu.tau
+    datt = ca.vertcat(*[(K[i] * u[i] - att[i]) / tau[i] for i in range(3)])
+
+    x = ca.vertcat(q, dq, att)
+    xdot = ca.vertcat(dq, ddq, datt)
+    f = ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])
+    Mf = ca.Function("M", [q], [M], ["q"], ["M"])
+    Ef = ca.Function("E", [x], [T, V], ["x"], ["T", "V"])
+    slf = ca.Function("s_l", [x], [s_l], ["x"], ["s_l"])
+
+    F0 = (m_u + m_l) * g
+    x_h = np.zeros(NX)
+    x_h[12] = F0
+    u_h = np.array([0.0, 0.0, F0 / K[2]])
+    return PayloadModel(params, fcu, f, Mf, Ef, slf, x_h, u_h)
+
+
+def derive_from_config(cfg: Config) -> PayloadModel:
+    return derive(cfg.model, cfg.fcu)
+
+
+def linearize(model: PayloadModel) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians A = df/dx, B = df/du at hover: dx' = A (x - x_hover) + B (u - u_hover)."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    fx = model.f(x, u)
+    jac = ca.Function("lin", [x, u], [ca.jacobian(fx, x), ca.jacobian(fx, u)])
+    A, B = jac(model.x_hover, model.u_hover)
+    A, B = np.array(A, dtype=float), np.array(B, dtype=float)
+    # CasADi's symbolic solve of M(q) leaves round-off (~1e-17) where the exact Jacobian is 0;
+    # entries below 1e-13 of the largest entry are set to exact zeros.
+    for J in (A, B):
+        J[np.abs(J) < 1e-13 * np.abs(J).max()] = 0.0
+    return A, B
+
+
+def zoh(A: np.ndarray, B: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization: expm([[A, B], [0, 0]] ts) = [[Ad, Bd], [0, I]]."""
+    n, m = B.shape
+    blk = np.zeros((n + m, n + m))
+    blk[:n, :n] = A
+    blk[:n, n:] = B
+    e = scipy.linalg.expm(blk * ts)
+    return e[:n, :n].copy(), e[:n, n:].copy()
+
+
+def check_state(x: np.ndarray, t: float | None = None):
+    """Raise SingularityError near theta_l = +-pi/2 and ValueError on a non-finite state."""
+    where = f" at t = {t:.3f} s" if t is not None else ""
+    if not np.all(np.isfinite(x)):
+        bad = [STATE_NAMES[i] for i in np.flatnonzero(~np.isfinite(x))]
+        raise ValueError(f"non-finite plant state{where}: {', '.join(bad)}")
+    th = float(x[3])
+    if abs(abs(th) - np.pi / 2) < SINGULARITY_MARGIN or abs(th) > np.pi / 2:
+        raise SingularityError(
+            f"payload angle theta_l = {th:.4f} rad{where} is within {SINGULARITY_MARGIN} rad of the "
+            f"mass-matrix singularity at +-pi/2 (or beyond it); the taut-cable model is not valid there")
+
+
+def mechanical_energy(model: PayloadModel, x: np.ndarray, thrust_potential: bool = True) -> float:
+    """T + V, and with thrust_potential the work potential -F z of a constant vertical thrust F
+    (at theta = phi = 0 the thrust is a constant vertical force, i.e. conservative)."""
+    T, V = model.energy(x)
+    e = float(T) + float(V)
+    if thrust_potential:
+        e -= float(x[12]) * float(x[2])
+    return e
+
+
+def swing_frequency(params: ModelParams) -> float:
+    """Undamped small-swing natural frequency sqrt(g (m_u + m_l) / (m_u l)) [rad/s]."""
+    return float(np.sqrt(params.gravity * (params.uav_mass + params.payload_mass)
+                         / (params.uav_mass * params.cable_length)))
