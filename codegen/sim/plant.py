@@ -1,0 +1,52 @@
+"""The reference plant: the nonlinear model of codegen.model (the same CasADi derivation the
+generator linearizes), integrated with fixed-step RK4 at 1 kHz or finer.  The command is held
+constant over each call (zero-order hold), as a flight controller receives it."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .. import model as mdl
+
+
+class Plant:
+    """x' = f(x, u) integrated by RK4 with substeps of at most 1 / rate seconds."""
+
+    def __init__(self, model: mdl.PayloadModel, rate: float = 1000.0, x0=None):
+        if not rate >= 1000.0:
+            raise ValueError(f"plant rate: must be >= 1000 Hz, got {rate}")
+        self.model = model
+        self.rate = float(rate)
+        self.x = np.array(model.x_hover if x0 is None else x0, dtype=float)
+        self.t = 0.0
+        x = ca.MX.sym("x", mdl.NX)
+        p = ca.MX.sym("p", mdl.NU + 1)          # [u; h]
+        u, h = p[:mdl.NU], p[mdl.NU]
+        k1 = model.f(x, u)
+        k2 = model.f(x + h / 2 * k1, u)
+        k3 = model.f(x + h / 2 * k2, u)
+        k4 = model.f(x + h * k3, u)
+        self._rk4 = ca.Function("rk4", [x, p], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        self._folds: dict[int, ca.Function] = {}
+        mdl.check_state(self.x, 0.0)
+
+    def _fold(self, n: int) -> ca.Function:
+        if n not in self._folds:
+            self._folds[n] = self._rk4.fold(n)
+        return self._folds[n]
+
+    def step(self, u, duration: float) -> np.ndarray:
+        """Advance by duration [s] with the command u held; returns the new state."""
+        if not duration > 0.0 or not np.isfinite(duration):
+            raise ValueError(f"plant step duration must be > 0 and finite, got {duration}")
+        n = max(1, int(np.ceil(duration * self.rate - 1e-9)))
+        h = duration / n
+        p = np.tile(np.append(np.asarray(u, dtype=float), h)[:, None], (1, n))
+        x = np.array(self._fold(n)(self.x, p)).ravel()
+        self.t += duration
+        mdl.check_state(x, self.t)
+        self.x = x
+        return x
+
+    def payload_position(self, x=None) -> np.ndarray:
+        return np.array(self.model.payload_position(self.x if x is None else x)).ravel()
