@@ -7,9 +7,13 @@ import hashlib
 import os
 import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import cffi
+
+# compiled libraries are cached here by the hash of their sources
+BUILD_CACHE = Path(tempfile.gettempdir()) / "sp_codegen_build"
 
 STRICT_FLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wdouble-promotion", "-Werror"]
 
@@ -48,7 +52,7 @@ class Loaded:
         header = gen_dir / f"{component}.h"
         sources = [gen_dir / f"{component}.c"]
         digest = hashlib.sha256(b"".join(s.read_bytes() for s in [header, *sources])).hexdigest()[:16]
-        build_dir = Path(build_dir) if build_dir else gen_dir / "_build"
+        build_dir = Path(build_dir) if build_dir else BUILD_CACHE
         lib_path = build_dir / f"lib{component}_{digest}.so"
         if not lib_path.exists():
             compile_shared(sources, lib_path)

@@ -1,0 +1,43 @@
+"""Shared fixtures: the default configuration's generated code, rendered once per session into a
+temporary directory for each precision and compiled once (cbuild caches by content hash)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from codegen import config, generate  # noqa: E402
+from codegen.handles import KalmanFilter, generate_and_load  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def default_cfg():
+    return config.load_default()
+
+
+@pytest.fixture(scope="session")
+def problem(default_cfg):
+    return generate.derive(default_cfg)
+
+
+@pytest.fixture(scope="session")
+def gen_dirs(problem, tmp_path_factory):
+    return {prec: generate_and_load(problem, prec, tmp_path_factory.mktemp(f"gen_{prec}"))
+            for prec in ("double", "float")}
+
+
+@pytest.fixture(scope="session")
+def manifest(gen_dirs):
+    return json.loads((gen_dirs["double"] / "manifest.json").read_text())
+
+
+@pytest.fixture
+def kf_factory(gen_dirs):
+    def make(precision="double"):
+        return KalmanFilter(gen_dirs[precision])
+    return make
