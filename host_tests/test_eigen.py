@@ -1,0 +1,73 @@
+"""Second independent filter: a C++17/Eigen implementation (host_tests/eigen), built with CMake,
+runs beside the generated C filter over the same long random sequence."""
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kf_reference import random_sequence
+
+EIGEN_DIR = Path(__file__).resolve().parent / "eigen"
+
+# Tolerances (relative to max(1, |value|_inf)), as for the numpy comparison: double measured
+# ~1e-15, float ~1.7e-6 (float32 rounding, not accumulating; see test_kf.py).
+TOL = {"double": (1e-12, 1e-12), "float": (1e-5, 1e-5)}
+
+
+def write_vectors(path: Path, man: dict, steps: int, seed: int):
+    est = man["config"]["estimator"]
+    names = man["state_names"]
+    idx = [names.index(n) for n in man["measurement_names"]]
+    groups = [1 if n in ("x", "y", "z") else 2 for n in man["measurement_names"]]
+    dts, us, ys, masks = random_sequence(man, steps, seed)
+    g = lambda a: " ".join(f"{v:.17g}" for v in np.asarray(a, dtype=float).ravel())  # noqa: E731
+    lines = [f"13 3 5 {steps}", g(man["A"]), g(man["B"]), g(man["x_hover"]), g(man["u_hover"]),
+             g(est["Q"]), g(est["R"]), g(est["P0"]), f"{est['q_nominal_dt']:.17g}",
+             " ".join(map(str, idx)), " ".join(map(str, groups))]
+    for k in range(steps):
+        lines.append(f"{dts[k]:.17g} {g(us[k])} {g(ys[k])} {int(masks[k])}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture(scope="session")
+def eigen_checkers(gen_dirs, tmp_path_factory):
+    if not shutil.which("cmake"):
+        pytest.fail("cmake is required (apt-get install -y cmake libeigen3-dev)")
+    exes = {}
+    for prec, gen in gen_dirs.items():
+        build = tmp_path_factory.mktemp(f"eigen_{prec}")
+        for cmd in (["cmake", "-S", str(EIGEN_DIR), "-B", str(build), f"-DGEN_DIR={gen}"],
+                    ["cmake", "--build", str(build)]):
+            res = subprocess.run(cmd, capture_output=True, text=True)
+            assert res.returncode == 0, res.stdout + res.stderr
+        exes[prec] = build / "kf_eigen_check"
+    return exes
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_c_filter_matches_eigen_filter(eigen_checkers, manifest, tmp_path, precision):
+    vec = tmp_path / "vectors.txt"
+    write_vectors(vec, manifest, 20000, seed=11)
+    tx, tp = TOL[precision]
+    res = subprocess.run([str(eigen_checkers[precision]), str(vec), repr(tx), repr(tp)],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    fields = dict(kv.split("=") for kv in res.stdout.split())
+    assert fields["steps"] == "20000" and fields["precision"] == precision
+    assert float(fields["max_rel_x"]) <= tx and float(fields["max_rel_P"]) <= tp
+
+
+def test_eigen_checker_detects_a_wrong_table(eigen_checkers, manifest, tmp_path):
+    """The checker is not vacuous: a 0.1 % change of R[0][0] in its input shows as a failure."""
+    man = dict(manifest)
+    est = dict(man["config"]["estimator"])
+    R = [list(r) for r in est["R"]]
+    R[0][0] *= 1.001
+    est["R"] = R
+    man["config"] = dict(man["config"], estimator=est)
+    vec = tmp_path / "vectors.txt"
+    write_vectors(vec, man, 2000, seed=12)
+    res = subprocess.run([str(eigen_checkers["double"]), str(vec), "1e-12", "1e-12"], capture_output=True, text=True)
+    assert res.returncode == 1, res.stdout + res.stderr
