@@ -62,6 +62,11 @@ def make_env(precision: str) -> jinja2.Environment:
             rows = [flat[i:i + per_line] for i in range(0, flat.size, per_line)]
         return ",\n".join("    " + ", ".join(lit(v) for v in r) for r in rows)
 
+    def cints(values, per_line: int = 16) -> str:
+        v = [str(int(x)) for x in values]
+        return ",\n".join("    " + ", ".join(v[i:i + per_line]) for i in range(0, len(v), per_line))
+
+    env.filters["cints"] = cints
     env.filters["lit"] = lit
     env.filters["clist"] = clist
     env.filters["ctable"] = ctable

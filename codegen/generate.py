@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, augmented, emit, kf
+from . import __version__, augmented, emit, kf, mpc
 from . import model as mdl
 from .config import Config
 
@@ -23,13 +23,17 @@ class Problem:
     B: np.ndarray
     mpc: augmented.Augmented
     kf: kf.KfData
+    qp: mpc.Condensed
+    qp_tables: mpc.SolverTables
 
 
 def derive(cfg: Config) -> Problem:
     model = mdl.derive_from_config(cfg)
     A, B = mdl.linearize(model)
     aug = augmented.build(A, B, cfg.mpc.sampling_time, cfg.model.cable_length)
-    return Problem(cfg=cfg, model=model, A=A, B=B, mpc=aug, kf=kf.build(cfg, A, B, model))
+    qp = mpc.build(cfg, aug, model)
+    return Problem(cfg=cfg, model=model, A=A, B=B, mpc=aug, kf=kf.build(cfg, A, B, model),
+                   qp=qp, qp_tables=mpc.solver_tables(qp))
 
 
 def _rows(a) -> list:
@@ -66,8 +70,11 @@ def manifest(p: Problem, precision: str) -> dict:
         "Bd": _rows(p.mpc.Bd),
         "Cy": _rows(p.mpc.Cy),
         "cy": _rows(p.mpc.cy),
-        "memory": {"kf": kf.memory(precision)},
-        "files": [out for _, out in kf.TEMPLATES],
+        "mpc_constraints": {"hard": int(np.sum(~p.qp.soft)), "soft": int(np.sum(p.qp.soft)),
+                            "u_lo": _rows(p.qp.lo[:3]), "u_hi": _rows(p.qp.hi[:3]),
+                            "velocity_bound": float(p.qp.hi[-1]), "slack_weight": p.qp.rho},
+        "memory": {"kf": kf.memory(precision), "mpc": mpc.memory(p.qp, p.qp_tables, precision)},
+        "files": [out for _, out in kf.TEMPLATES + mpc.TEMPLATES],
     }
 
 
@@ -81,6 +88,9 @@ def render_all(p: Problem, precision: str) -> dict[str, str]:
     files = {}
     ctx = dict(base, **kf.context(p.kf, precision))
     for tpl, out in kf.TEMPLATES:
+        files[out] = emit.render(env, tpl, ctx)
+    ctx = dict(base, **mpc.context(p.qp, p.qp_tables, p.cfg.mpc.max_iterations, precision))
+    for tpl, out in mpc.TEMPLATES:
         files[out] = emit.render(env, tpl, ctx)
     files["manifest.json"] = json.dumps(manifest(p, precision), indent=1, sort_keys=False) + "\n"
     return files

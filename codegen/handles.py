@@ -63,3 +63,62 @@ class KalmanFilter:
     def snapshot(self) -> bytes:
         """The raw bytes of the filter state (to check that a rejected call changed nothing)."""
         return bytes(self.ffi.buffer(self.state))
+
+
+class Mpc:
+    """The generated sp_mpc controller.  step() returns (u_cmd, traj, status, iterations)."""
+
+    def __init__(self, gen_dir: Path):
+        self._c = cbuild.Loaded(gen_dir, "sp_mpc")
+        self.ffi, self.lib = self._c.ffi, self._c.lib
+        self.real = "double" if self.ffi.sizeof("sp_mpc_real") == 8 else "float"
+        self.dtype = np.float64 if self.real == "double" else np.float32
+        self.mem = self.ffi.new("sp_mpc_memory *")
+        self.work = self.ffi.new("sp_mpc_workspace *")
+        self.out = self.ffi.new("sp_mpc_output *")
+        self.N = len(self.out.traj) // 16 - 1   # horizon, from the output's size
+        self._x = self.ffi.new("sp_mpc_real[13]")
+        self._u = self.ffi.new("sp_mpc_real[3]")
+        self._r = self.ffi.new(f"sp_mpc_real[{self.N * 6}]")
+        self.status_names = {0: "OPTIMAL", 1: "ITER_LIMIT", 2: "CYCLING", 3: "WORKSET_FULL",
+                             4: "ERR_NULL", 5: "ERR_INPUT", 6: "ERR_NUMERIC"}
+        self.reset()
+
+    def reset(self):
+        self.lib.sp_mpc_init(self.mem)
+
+    def _load(self, x, u_last, ref):
+        self.ffi.memmove(self._x, np.ascontiguousarray(x, dtype=self.dtype).tobytes(), 13 * self.dtype().itemsize)
+        self.ffi.memmove(self._u, np.ascontiguousarray(u_last, dtype=self.dtype).tobytes(), 3 * self.dtype().itemsize)
+        r = np.ascontiguousarray(np.asarray(ref, dtype=self.dtype).reshape(-1))
+        if r.size != self.N * 6:
+            raise ValueError(f"ref: expected {self.N} x 6 values, got {r.size}")
+        self.ffi.memmove(self._r, r.tobytes(), r.nbytes)
+
+    def step(self, x, u_last, ref):
+        self._load(x, u_last, ref)
+        st = self.lib.sp_mpc_solve(self.mem, self.work, self._x, self._u, self._r, self.out)
+        return self.u_cmd, self.traj, st, self.out.iterations
+
+    @property
+    def u_cmd(self) -> np.ndarray:
+        return np.frombuffer(self.ffi.buffer(self.out.u_cmd), dtype=self.dtype).astype(np.float64)
+
+    @property
+    def traj(self) -> np.ndarray:
+        return np.frombuffer(self.ffi.buffer(self.out.traj), dtype=self.dtype).astype(np.float64).reshape(-1, 16)
+
+    @property
+    def z(self) -> np.ndarray:
+        return np.frombuffer(self.ffi.buffer(self.work.z), dtype=self.dtype).astype(np.float64)
+
+    @property
+    def lam(self) -> np.ndarray:
+        return np.frombuffer(self.ffi.buffer(self.work.lam), dtype=self.dtype).astype(np.float64)[: self.mem.nw]
+
+    def active_set(self) -> dict:
+        """{constraint index: +1 upper / -1 lower} of the working set."""
+        return {int(self.mem.widx[k]): (1 if self.mem.wup[k] else -1) for k in range(self.mem.nw)}
+
+    def memory_snapshot(self) -> bytes:
+        return bytes(self.ffi.buffer(self.mem))

@@ -1,0 +1,231 @@
+"""Condensed incremental MPC: the QP, condensed at generation time, and the solver's tables.
+
+Decision variable z = [du_0; ...; du_{N-1}] (3N).  With the augmented deviation state
+xi_0 = [x - x_hover; u_last - u_hover] and the model of codegen.augmented,
+
+    xi_n = Phi_n xi_0 + Gamma_n z,                        n = 1..N
+    e_n  = Cy (xi_n + xi_hover) + cy - r_n                (tracked-output error, r_n the reference)
+    J    = sum_n 1/2 e_n' W e_n + sum_n 1/2 du_n' R du_n + sum_soft 1/2 rho s^2
+         = 1/2 z' H z + f' z + const,     f = F_xi xi_0 + F_r r + f_0
+
+Constraints (values v = a' z + c, in physical units):
+  hard, n = 1..N, k in (theta_cmd, phi_cmd, F_cmd):  lo_k <= u_n,k = u_last,k + sum_{m<n} du_m,k <= hi_k
+  soft, n = 1..N, k in (vx, vy, vz):  -v_max - s <= v_n,k <= v_max + s,  s >= 0, penalty 1/2 rho s^2.
+The hard set constrains only the absolute command, which du_0 alone can always bring inside its
+bounds, and every state constraint is soft: the QP is feasible for every state estimate and
+every last command.
+
+The dual active-set solver works on the least-distance form: with H = L L' and
+z = z_unc - H^-1 A_W' lambda, the constraint values are v = v_unc - G[:, W] lambda with the dual
+Hessian G = A H^-1 A' (+ 1/rho on the diagonal of soft constraints).  G, L and the maps from
+(xi_0, r) to z_unc = -H^-1 f are constant and emitted as tables.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from . import augmented
+from . import model as mdl
+from .config import Config
+
+PREFIX = "sp_mpc"
+TEMPLATES = (("sp_mpc.h.j2", "sp_mpc.h"), ("sp_mpc.c.j2", "sp_mpc.c"))
+
+NXA, NU, NYT = augmented.NXA, mdl.NU, augmented.NYT
+VEL_IDX = (5, 6, 7)  # vx vy vz in the state
+
+
+@dataclass(frozen=True)
+class Condensed:
+    """The condensed QP of one controller (horizon N) in deviation variables."""
+    N: int
+    Phi: np.ndarray       # (16N x 16)   stacked xi_1..xi_N from xi_0
+    Gamma: np.ndarray     # (16N x 3N)   stacked xi_1..xi_N from z
+    H: np.ndarray         # (3N x 3N)
+    F_xi: np.ndarray      # (3N x 16)    f = F_xi xi_0 + F_r r + f_0
+    F_r: np.ndarray       # (3N x 6N)
+    f_0: np.ndarray       # (3N)
+    A: np.ndarray         # (nc x 3N)    hard rows first, then soft velocity rows
+    A_xi: np.ndarray      # (nc x 16)    constraint value v = A z + A_xi xi_0 + a_0
+    a_0: np.ndarray       # (nc)
+    lo: np.ndarray        # (nc)         physical bounds
+    hi: np.ndarray        # (nc)
+    soft: np.ndarray      # (nc) bool
+    rho: float            # slack weight
+    xi_hover: np.ndarray  # (16)
+    aug: augmented.Augmented
+
+    @property
+    def nz(self) -> int:
+        return self.H.shape[0]
+
+    @property
+    def nc(self) -> int:
+        return self.A.shape[0]
+
+    def xi0(self, x, u_last) -> np.ndarray:
+        return np.concatenate([np.asarray(x, float), np.asarray(u_last, float)]) - self.xi_hover
+
+    def linear_term(self, x, u_last, ref) -> np.ndarray:
+        """f for state x (13), last command (3) and reference ref (N x 6)."""
+        return self.F_xi @ self.xi0(x, u_last) + self.F_r @ np.asarray(ref, float).ravel() + self.f_0
+
+    def constraint_offset(self, x, u_last) -> np.ndarray:
+        """c with v = A z + c."""
+        return self.A_xi @ self.xi0(x, u_last) + self.a_0
+
+    def qp(self, x, u_last, ref):
+        """(H, f, A, lower, upper) with lower <= A z <= upper (the soft rows as hard ones; see
+        slack_qp for the exact soft problem)."""
+        c = self.constraint_offset(x, u_last)
+        return self.H, self.linear_term(x, u_last, ref), self.A, self.lo - c, self.hi - c
+
+    def slack_qp(self, x, u_last, ref):
+        """The exact soft-constrained QP with one explicit slack s_i >= 0 per soft row:
+        variables [z; s], lower <= A z - s <= ... written as two one-sided rows per soft row."""
+        H, f, A, lo, hi = self.qp(x, u_last, ref)
+        soft = np.flatnonzero(self.soft)
+        ns, nz = soft.size, self.nz
+        Hs = scipy.linalg.block_diag(H, self.rho * np.eye(ns))
+        fs = np.concatenate([f, np.zeros(ns)])
+        hard = np.flatnonzero(~self.soft)
+        rows = [np.hstack([A[hard], np.zeros((hard.size, ns))]),
+                np.hstack([A[soft], -np.eye(ns)]),          # a'z - s <= hi
+                np.hstack([A[soft], np.eye(ns)]),           # a'z + s >= lo
+                np.hstack([np.zeros((ns, nz)), np.eye(ns)])]  # s >= 0
+        big = 1e20
+        As = np.vstack(rows)
+        ls = np.concatenate([lo[hard], np.full(ns, -big), lo[soft], np.zeros(ns)])
+        us = np.concatenate([hi[hard], hi[soft], np.full(ns, big), np.full(ns, big)])
+        return Hs, fs, As, ls, us
+
+    def predict(self, x, u_last, z) -> np.ndarray:
+        """Absolute augmented trajectory xi_0..xi_N ((N+1) x 16)."""
+        xi0 = self.xi0(x, u_last)
+        traj = np.vstack([xi0, (self.Phi @ xi0 + self.Gamma @ z).reshape(self.N, NXA)])
+        return traj + self.xi_hover
+
+
+def condense(aug: augmented.Augmented, N: int, W, R, rho: float, v_max: float,
+             u_lo, u_hi, xi_hover) -> Condensed:
+    Aa, Ba, Cy, cy = aug.Aa, aug.Ba, aug.Cy, aug.cy
+    nz = NU * N
+    Phi = np.zeros((NXA * N, NXA))
+    Gamma = np.zeros((NXA * N, nz))
+    P = np.eye(NXA)
+    powers = [np.eye(NXA)]
+    for n in range(1, N + 1):
+        P = Aa @ P
+        powers.append(P)
+        Phi[NXA * (n - 1):NXA * n] = P
+    for n in range(1, N + 1):           # xi_n = sum_{m<n} Aa^{n-1-m} Ba du_m
+        for m in range(n):
+            Gamma[NXA * (n - 1):NXA * n, NU * m:NU * (m + 1)] = powers[n - 1 - m] @ Ba
+    Cbar = np.kron(np.eye(N), Cy)
+    Wbar = np.kron(np.eye(N), np.diag(W))
+    Rbar = np.kron(np.eye(N), np.diag(R))
+    off = np.tile(Cy @ xi_hover + cy, N)           # output of the hover point
+    CG = Cbar @ Gamma
+    H = CG.T @ Wbar @ CG + Rbar
+    H = 0.5 * (H + H.T)
+    F_xi = CG.T @ Wbar @ Cbar @ Phi
+    F_r = -CG.T @ Wbar
+    f_0 = CG.T @ Wbar @ off
+
+    # constraints: hard on u_n (n = 1..N), soft on velocities of xi_n (n = 1..N)
+    S = np.kron(np.tril(np.ones((N, N))), np.eye(NU))        # u_n - u_last = sum_{m<n} du_m
+    A_h_xi = np.tile(np.hstack([np.zeros((NU, mdl.NX)), np.eye(NU)]), (N, 1))
+    a_h_0 = np.tile(xi_hover[mdl.NX:], N)
+    sel = np.zeros((len(VEL_IDX), NXA))
+    sel[np.arange(len(VEL_IDX)), list(VEL_IDX)] = 1.0
+    Sel = np.kron(np.eye(N), sel)
+    A_v = Sel @ Gamma
+    A_v_xi = Sel @ Phi
+    a_v_0 = np.tile(xi_hover[list(VEL_IDX)], N)
+    A = np.vstack([S, A_v])
+    A_xi = np.vstack([A_h_xi, A_v_xi])
+    a_0 = np.concatenate([a_h_0, a_v_0])
+    lo = np.concatenate([np.tile(u_lo, N), np.full(3 * N, -v_max)])
+    hi = np.concatenate([np.tile(u_hi, N), np.full(3 * N, v_max)])
+    soft = np.concatenate([np.zeros(NU * N, bool), np.ones(3 * N, bool)])
+    return Condensed(N, Phi, Gamma, H, F_xi, F_r, f_0, A, A_xi, a_0, lo, hi, soft, float(rho),
+                     np.asarray(xi_hover, float), aug)
+
+
+def build(cfg: Config, aug: augmented.Augmented, model: mdl.PayloadModel) -> Condensed:
+    m = cfg.mpc
+    F0 = cfg.hover_thrust
+    u_lo = np.array([-m.tilt_bound, -m.tilt_bound, m.thrust_bounds[0] * F0])
+    u_hi = np.array([m.tilt_bound, m.tilt_bound, m.thrust_bounds[1] * F0])
+    xi_h = np.concatenate([model.x_hover, model.u_hover])
+    return condense(aug, m.horizon, m.output_weights, m.input_rate_weights, m.slack_weight,
+                    m.velocity_bound, u_lo, u_hi, xi_h)
+
+
+@dataclass(frozen=True)
+class SolverTables:
+    """What the C solver needs, derived from the condensed QP."""
+    L: np.ndarray         # lower Cholesky factor of H (nz x nz)
+    Z_xi: np.ndarray      # z_unc = Z_xi xi_0 + Z_r r_w + z_0   (-H^-1 F_xi)
+    Z_r: np.ndarray       # (nz x n_rw): only the reference components with nonzero weight
+    z_0: np.ndarray
+    r_cols: np.ndarray    # indices into the flattened (N x 6) reference used by Z_r
+    G: np.ndarray         # dual Hessian A H^-1 A' + diag(1/rho on soft rows)  (nc x nc)
+
+
+def solver_tables(c: Condensed) -> SolverTables:
+    L = np.linalg.cholesky(c.H)
+    Hinv = scipy.linalg.cho_solve((L, True), np.eye(c.nz))
+    used = np.flatnonzero(np.any(c.F_r != 0.0, axis=0))
+    Z_xi = -Hinv @ c.F_xi
+    Z_r = -Hinv @ c.F_r[:, used]
+    z_0 = -Hinv @ c.f_0
+    G = c.A @ Hinv @ c.A.T
+    G = 0.5 * (G + G.T)
+    G[np.diag_indices_from(G)] += np.where(c.soft, 1.0 / c.rho, 0.0)
+    return SolverTables(L, Z_xi, Z_r, z_0, used, G)
+
+
+PRIMAL_TOL = {"double": 1e-9, "float": 1e-5}   # relative to max(1, |bound|)
+PIVOT_TOL = {"double": 1e-12, "float": 1e-6}   # relative to the diagonal of G
+MAX_ADDS = 8                                   # cycling guard: additions of one constraint per solve
+
+
+def context(c: Condensed, t: SolverTables, max_iter: int, precision: str) -> dict:
+    from .emit import literal
+    lit = lambda v: literal(v, precision)  # noqa: E731
+    nz = c.nz
+    LH = np.concatenate([t.L[i, :i + 1] for i in range(nz)])
+    inv_norm = 1.0 / np.sqrt(np.einsum("ij,ji->i", c.A, scipy.linalg.cho_solve((t.L, True), c.A.T)))
+    return {
+        "prefix": PREFIX, "PREFIX": PREFIX.upper(),
+        "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts),
+        "nz": nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nw_max": nz, "nrw": t.r_cols.size,
+        "max_iter": max_iter, "max_adds": MAX_ADDS,
+        "LH": LH, "Z_xi": t.Z_xi, "Z_r": t.Z_r, "z_0": t.z_0, "r_cols": [int(v) for v in t.r_cols],
+        "G": t.G, "inv_norm": inv_norm, "Aa": c.aug.Aa, "Ba": c.aug.Ba, "xi_hover": c.xi_hover,
+        "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
+        "v_max": lit(c.hi[-1]),
+        "primal_tol": lit(PRIMAL_TOL[precision]), "pivot_tol": lit(PIVOT_TOL[precision]),
+    }
+
+
+def memory(c: Condensed, t: SolverTables, precision: str) -> dict:
+    """Static memory in bytes, computed like the C compiler lays out the structs (no padding
+    inside: every member array is a multiple of the alignment here; checked against sizeof)."""
+    r = 8 if precision == "double" else 4
+    nz, nc, N = c.nz, c.nc, c.N
+    nw = nz
+    nrw = t.r_cols.size
+    const = (r * (nz * (nz + 1) // 2 + nz * NXA + nz * nrw + nz + nc * nc + nc + NXA * NXA + NXA * NU + NXA
+                  + 2 * NU + 5) + 2 * nrw + 3)
+    def align(n, a):
+        return (n + a - 1) // a * a
+    mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + nw)
+    work = align(r * (NXA + 3 * nz + 2 * nc + 3 * nw + NXA) + 2 * nc, r)
+    out = align(r * (NU + (N + 1) * NXA) + 3 * 4, r)
+    return {"const_bytes": const, "memory_bytes": mem, "workspace_bytes": work, "output_bytes": out,
+            "total_bytes": const + mem + work + out}
