@@ -198,14 +198,15 @@ def context(c: Condensed, t: SolverTables, max_iter: int, precision: str) -> dic
     from .emit import literal
     lit = lambda v: literal(v, precision)  # noqa: E731
     nz = c.nz
-    LH = np.concatenate([t.L[i, :i + 1] for i in range(nz)])
+    Hinv = scipy.linalg.cho_solve((t.L, True), np.eye(nz))
+    Hinv = 0.5 * (Hinv + Hinv.T)
     inv_norm = 1.0 / np.sqrt(np.einsum("ij,ji->i", c.A, scipy.linalg.cho_solve((t.L, True), c.A.T)))
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(),
         "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts),
         "nz": nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nw_max": nz, "nrw": t.r_cols.size,
         "max_iter": max_iter, "max_adds": MAX_ADDS,
-        "LH": LH, "Z_xi": t.Z_xi, "Z_r": t.Z_r, "z_0": t.z_0, "r_cols": [int(v) for v in t.r_cols],
+        "Hinv": Hinv, "Z_xi": t.Z_xi, "Z_r": t.Z_r, "z_0": t.z_0, "r_cols": [int(v) for v in t.r_cols],
         "G": t.G, "inv_norm": inv_norm, "Aa": c.aug.Aa, "Ba": c.aug.Ba, "xi_hover": c.xi_hover,
         "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
         "v_max": lit(c.hi[-1]),
@@ -220,7 +221,7 @@ def memory(c: Condensed, t: SolverTables, precision: str) -> dict:
     nz, nc, N = c.nz, c.nc, c.N
     nw = nz
     nrw = t.r_cols.size
-    const = (r * (nz * (nz + 1) // 2 + nz * NXA + nz * nrw + nz + nc * nc + nc + NXA * NXA + NXA * NU + NXA
+    const = (r * (nz * nz + nz * NXA + nz * nrw + nz + nc * nc + nc + NXA * NXA + NXA * NU + NXA
                   + 2 * NU + 5) + 2 * nrw + 3)
     def align(n, a):
         return (n + a - 1) // a * a
