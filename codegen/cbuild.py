@@ -47,15 +47,15 @@ def cdef_of(header: Path) -> str:
 class Loaded:
     """A generated component compiled and loaded: .ffi and .lib."""
 
-    def __init__(self, gen_dir: Path, component: str, build_dir: Path | None = None):
+    def __init__(self, gen_dir: Path, component: str, build_dir: Path | None = None, opt: str = "-O2"):
         gen_dir = Path(gen_dir)
         header = gen_dir / f"{component}.h"
         sources = [gen_dir / f"{component}.c"]
-        digest = hashlib.sha256(b"".join(s.read_bytes() for s in [header, *sources])).hexdigest()[:16]
+        digest = hashlib.sha256(b"".join(s.read_bytes() for s in [header, *sources]) + opt.encode()).hexdigest()[:16]
         build_dir = Path(build_dir) if build_dir else BUILD_CACHE
         lib_path = build_dir / f"lib{component}_{digest}.so"
         if not lib_path.exists():
-            compile_shared(sources, lib_path)
+            compile_shared(sources, lib_path, opt=opt.split()[0], extra_flags=opt.split()[1:])
         self.ffi = cffi.FFI()
         self.ffi.cdef(cdef_of(header))
         self.lib = self.ffi.dlopen(str(lib_path))

@@ -138,7 +138,7 @@ SCHEMA = {
         "rate": positive, "horizon": horizon, "sampling_time": positive,
         "output_weights": vector(6, nonnegative), "input_rate_weights": vector(3, positive),
         "slack_weight": positive, "velocity_bound": positive, "tilt_bound": angle_bound,
-        "thrust_bounds": thrust_ratio_bounds, "max_iterations": count,
+        "thrust_bounds": thrust_ratio_bounds, "max_iterations": count, "working_set_capacity": count,
     },
     "planner": {
         "rate": positive, "horizon": horizon, "sampling_time": positive,
@@ -186,6 +186,7 @@ class MpcParams:
     tilt_bound: float
     thrust_bounds: tuple
     max_iterations: int
+    working_set_capacity: int
 
 
 @dataclass(frozen=True)
@@ -272,6 +273,11 @@ def _cross_checks(cfg: Config):
     e, m, p = cfg.estimator, cfg.mpc, cfg.planner
     if e.dt_max < 1.0 / e.rate:
         raise ConfigError(f"estimator.dt_max: must be >= the nominal interval 1/rate = {1.0 / e.rate:g} s, got {e.dt_max:g}")
+    if m.working_set_capacity > 6 * m.horizon:
+        raise ConfigError(f"mpc.working_set_capacity: must be <= 6 x mpc.horizon = {6 * m.horizon} (the number of "
+                          f"constraint rows), got {m.working_set_capacity}")
+    if m.working_set_capacity > 65535:
+        raise ConfigError("mpc.working_set_capacity: must be <= 65535")
     if p.sampling_time != m.sampling_time:
         raise ConfigError("planner.sampling_time: must equal mpc.sampling_time (the planner's plan is the MPC's reference)")
     if p.t_plan >= 1.0 / p.rate:

@@ -73,7 +73,7 @@ def manifest(p: Problem, precision: str) -> dict:
         "mpc_constraints": {"hard": int(np.sum(~p.qp.soft)), "soft": int(np.sum(p.qp.soft)),
                             "u_lo": _rows(p.qp.lo[:3]), "u_hi": _rows(p.qp.hi[:3]),
                             "velocity_bound": float(p.qp.hi[-1]), "slack_weight": p.qp.rho},
-        "memory": {"kf": kf.memory(precision), "mpc": mpc.memory(p.qp, p.qp_tables, precision)},
+        "memory": {"kf": kf.memory(precision), "mpc": mpc.memory(p.qp, p.qp_tables, cfg.mpc.working_set_capacity, precision)},
         "files": [out for _, out in kf.TEMPLATES + mpc.TEMPLATES],
     }
 
@@ -89,7 +89,8 @@ def render_all(p: Problem, precision: str) -> dict[str, str]:
     ctx = dict(base, **kf.context(p.kf, precision))
     for tpl, out in kf.TEMPLATES:
         files[out] = emit.render(env, tpl, ctx)
-    ctx = dict(base, **mpc.context(p.qp, p.qp_tables, p.cfg.mpc.max_iterations, precision))
+    ctx = dict(base, **mpc.context(p.qp, p.qp_tables, p.cfg.mpc.max_iterations,
+                                        p.cfg.mpc.working_set_capacity, precision))
     for tpl, out in mpc.TEMPLATES:
         files[out] = emit.render(env, tpl, ctx)
     files["manifest.json"] = json.dumps(manifest(p, precision), indent=1, sort_keys=False) + "\n"

@@ -68,8 +68,8 @@ class KalmanFilter:
 class Mpc:
     """The generated sp_mpc controller.  step() returns (u_cmd, traj, status, iterations)."""
 
-    def __init__(self, gen_dir: Path):
-        self._c = cbuild.Loaded(gen_dir, "sp_mpc")
+    def __init__(self, gen_dir: Path, build_dir: Path | None = None, opt: str = "-O2"):
+        self._c = cbuild.Loaded(gen_dir, "sp_mpc", build_dir, opt)
         self.ffi, self.lib = self._c.ffi, self._c.lib
         self.real = "double" if self.ffi.sizeof("sp_mpc_real") == 8 else "float"
         self.dtype = np.float64 if self.real == "double" else np.float32
@@ -77,6 +77,7 @@ class Mpc:
         self.work = self.ffi.new("sp_mpc_workspace *")
         self.out = self.ffi.new("sp_mpc_output *")
         self.N = len(self.out.traj) // 16 - 1   # horizon, from the output's size
+        self.nc_hard = 3 * self.N                 # constraints 0..3N-1 are the hard command bounds
         self._x = self.ffi.new("sp_mpc_real[13]")
         self._u = self.ffi.new("sp_mpc_real[3]")
         self._r = self.ffi.new(f"sp_mpc_real[{self.N * 6}]")

@@ -194,7 +194,17 @@ PIVOT_TOL = {"double": 1e-12, "float": 1e-6}   # relative to the diagonal of G
 MAX_ADDS = 8                                   # cycling guard: additions of one constraint per solve
 
 
-def context(c: Condensed, t: SolverTables, max_iter: int, precision: str) -> dict:
+def sparse_products(M: np.ndarray, x: str, lit) -> list[str]:
+    """Right-hand sides of y = M x, one per row, over the structural nonzeros of M only
+    (rows with no nonzero give '0')."""
+    rows = []
+    for i in range(M.shape[0]):
+        terms = [f"{lit(M[i, k])} * {x}[{k}]" for k in np.flatnonzero(M[i])]
+        rows.append(" + ".join(terms) if terms else lit(0.0))
+    return rows
+
+
+def context(c: Condensed, t: SolverTables, max_iter: int, nw_max: int, precision: str) -> dict:
     from .emit import literal
     lit = lambda v: literal(v, precision)  # noqa: E731
     nz = c.nz
@@ -204,24 +214,26 @@ def context(c: Condensed, t: SolverTables, max_iter: int, precision: str) -> dic
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(),
         "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts),
-        "nz": nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nw_max": nz, "nrw": t.r_cols.size,
+        "nz": nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nw_max": nw_max, "nrw": t.r_cols.size,
         "max_iter": max_iter, "max_adds": MAX_ADDS,
         "Hinv": Hinv, "Z_xi": t.Z_xi, "Z_r": t.Z_r, "z_0": t.z_0, "r_cols": [int(v) for v in t.r_cols],
-        "G": t.G, "inv_norm": inv_norm, "Aa": c.aug.Aa, "Ba": c.aug.Ba, "xi_hover": c.xi_hover,
+        "G": t.G, "inv_norm": inv_norm, "xi_hover": c.xi_hover,
+        "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
+        "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
         "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
         "v_max": lit(c.hi[-1]),
         "primal_tol": lit(PRIMAL_TOL[precision]), "pivot_tol": lit(PIVOT_TOL[precision]),
     }
 
 
-def memory(c: Condensed, t: SolverTables, precision: str) -> dict:
+def memory(c: Condensed, t: SolverTables, nw_max: int, precision: str) -> dict:
     """Static memory in bytes, computed like the C compiler lays out the structs (no padding
     inside: every member array is a multiple of the alignment here; checked against sizeof)."""
     r = 8 if precision == "double" else 4
     nz, nc, N = c.nz, c.nc, c.N
-    nw = nz
+    nw = nw_max
     nrw = t.r_cols.size
-    const = (r * (nz * nz + nz * NXA + nz * nrw + nz + nc * nc + nc + NXA * NXA + NXA * NU + NXA
+    const = (r * (nz * nz + nz * NXA + nz * nrw + nz + nc * nc + nc + NXA
                   + 2 * NU + 5) + 2 * nrw + 3)
     def align(n, a):
         return (n + a - 1) // a * a

@@ -1,0 +1,185 @@
+"""Benchmarks: the generated solvers against the anchors, in one process, on the same inputs.
+
+`python -m codegen bench mpc` times the generated MPC (C, in-process through cffi; the call
+overhead of ~0.3 us is included) and DAQP (its own reported solve time; through daqp.Model, so the
+Hessian's setup is done once) on the same QP instances, each repeated and the fastest repetition
+kept, warm starts reproduced exactly for every repetition.  qpOASES and OSQP through CasADi solve a
+subset for correctness and scale (their wall time includes CasADi's copying of the dense data).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import config as cfgmod
+from .generate import derive
+from .handles import Mpc, generate_and_load
+from .sim import closedloop as cl
+
+
+def _instances(cfg, problem, gen_dir, seed: int):
+    """(closed-loop sequence, cold-start jump instances) as lists of (x, u_last, ref)."""
+    wp = cl.square_waypoints(2.0, steps=8)
+    rec = cl.run(cfg, cl.step_reference(wp), float(wp[-1, 0]) + 2.0, problem=problem, gen_dir=gen_dir,
+                 record_qp=True, seed=seed)
+    seq = rec.qp_instances
+    rng = np.random.default_rng(seed)
+    jumps = []
+    for k in rng.choice(len(seq), size=200, replace=False):
+        x, u, _ = seq[k]
+        ref = np.zeros((cfg.mpc.horizon, 6))
+        d = np.zeros(3)
+        d[rng.integers(0, 2)] = rng.choice([-5.0, 5.0])
+        ref[:, 0:3] = rec.payload[k] + d
+        ref[:, 5] = problem.model.u_hover[2]
+        jumps.append((x, u, ref))
+    return seq, jumps
+
+
+def _time_ours(mpc: Mpc, instances, warm: bool, reps: int):
+    """Per-instance fastest time [us], iterations, solutions, statuses, soft-active flags."""
+    lib, ffi = mpc.lib, mpc.ffi
+    times, iters, sols, stats, soft = [], [], [], [], []
+    mpc.reset()
+    nbytes = ffi.sizeof("sp_mpc_memory")
+    for x, u, r in instances:
+        mpc._load(x, u, r)
+        saved = bytes(ffi.buffer(mpc.mem, nbytes)) if warm else None
+        best = np.inf
+        for _ in range(reps):
+            if warm:
+                ffi.memmove(mpc.mem, saved, nbytes)
+            else:
+                lib.sp_mpc_init(mpc.mem)
+            t0 = time.perf_counter_ns()
+            lib.sp_mpc_solve(mpc.mem, mpc.work, mpc._x, mpc._u, mpc._r, mpc.out)
+            t1 = time.perf_counter_ns()
+            best = min(best, (t1 - t0) * 1e-3)
+        times.append(best)
+        iters.append(mpc.out.iterations)
+        stats.append(mpc.out.status)
+        sols.append(mpc.z.copy())
+        soft.append(any(k >= mpc.nc_hard for k in mpc.active_set()))
+    return np.array(times), np.array(iters), sols, np.array(stats), np.array(soft)
+
+
+def _time_daqp(qp, instances, warm: bool, reps: int):
+    import daqp
+    H, f, A, lo, hi = qp.qp(*instances[0])
+    model = daqp.Model()
+    model.setup(H, f, A, hi, lo)
+    model.settings = {"primal_tol": 1e-9}
+    times, iters, sols = [], [], []
+    sense = np.zeros(A.shape[0], dtype=np.int32)
+    for inst in instances:
+        _, f, _, lo, hi = qp.qp(*inst)
+        best, res = np.inf, None
+        for _ in range(reps):
+            model.update(f=f, bupper=hi, blower=lo, sense=sense if warm else np.zeros_like(sense))
+            res = model.solve()
+            best = min(best, res[3]["solve_time"] * 1e6)
+        z, _, flag, info = res
+        if flag < 0:
+            raise RuntimeError(f"daqp failed with exit flag {flag}")
+        times.append(best)
+        iters.append(info["iterations"])
+        sols.append(np.array(z))
+        sense = (np.abs(np.asarray(info["lam"])) > 0).astype(np.int32)
+    return np.array(times), np.array(iters), sols
+
+
+def _time_casadi(qp, instances, solver: str):
+    import casadi as ca
+    H, f, A, lo, hi = qp.qp(*instances[0])
+    opts = {"printLevel": "none"} if solver == "qpoases" else {
+        "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000, "polish": True, "verbose": False}}
+    if solver == "qpoases":
+        opts["error_on_fail"] = False
+    S = ca.conic("s", solver, {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()}, opts)
+    times, iters, sols = [], [], []
+    for inst in instances:
+        _, f, _, lo, hi = qp.qp(*inst)
+        t0 = time.perf_counter()
+        r = S(h=H, g=f, a=A, lba=lo, uba=hi)
+        times.append((time.perf_counter() - t0) * 1e6)
+        st = S.stats()
+        iters.append(int(st.get("iter_count", st.get("n_iter", -1)) or -1))
+        sols.append(np.array(r["x"]).ravel())
+    return np.array(times), np.array(iters), sols
+
+
+def _summary(t, it):
+    return {"median_us": float(np.median(t)), "max_us": float(np.max(t)),
+            "iterations_median": float(np.median(it)), "iterations_max": int(np.max(it))}
+
+
+def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: str = "-O2",
+              progress: bool = True) -> dict:
+    from tqdm import tqdm
+    problem = derive(cfg)
+    gen = generate_and_load(problem, "double")
+    seq, jumps = _instances(cfg, problem, gen, seed)
+    from . import cbuild
+    mpc = Mpc(gen, build_dir=cbuild.BUILD_CACHE / opt.strip("-").replace(" ", "_"), opt=opt)
+    out = {"config": cfg.name, "opt_flags": opt, "reps": reps, "scenarios": {}}
+    steps = [("closed_loop", seq, True), ("cold_jump", jumps, False)]
+    bar = tqdm(total=len(steps) * 3, desc="bench mpc", disable=not progress)
+    for name, inst, warm in steps:
+        t_o, i_o, z_o, st_o, soft_o = _time_ours(mpc, inst, warm, reps)
+        bar.update()
+        t_d, i_d, z_d = _time_daqp(problem.qp, inst, warm, reps)
+        bar.update()
+        sub = inst[:: max(1, len(inst) // casadi_subset)][:casadi_subset]
+        idx = list(range(0, len(inst), max(1, len(inst) // casadi_subset)))[:casadi_subset]
+        cas = {}
+        for solver in ("qpoases", "osqp"):
+            t_c, i_c, z_c = _time_casadi(problem.qp, sub, solver)
+            same = [k for k, j in enumerate(idx) if not soft_o[j]]
+            cas[solver] = dict(_summary(t_c, i_c), instances=len(sub),
+                               max_abs_du_diff=float(max(np.abs(z_c[k] - z_o[idx[k]]).max() for k in same)) if same else None)
+        bar.update()
+        hard_only = ~soft_o
+        diff = max(np.abs(z_o[k] - z_d[k]).max() for k in np.flatnonzero(hard_only))
+        s_o, s_d = _summary(t_o, i_o), _summary(t_d, i_d)
+        out["scenarios"][name] = {
+            "instances": len(inst), "warm_start": warm,
+            "instances_with_soft_active": int(soft_o.sum()),
+            "statuses": {str(int(k)): int(v) for k, v in zip(*np.unique(st_o, return_counts=True))},
+            "solvers": {"generated": s_o, "daqp": dict(s_d, max_abs_du_diff=float(diff)), **cas},
+            "ratio_median_vs_daqp": s_o["median_us"] / s_d["median_us"],
+            "ratio_max_vs_daqp": s_o["max_us"] / s_d["max_us"],
+        }
+    bar.close()
+    return out
+
+
+def print_mpc(res: dict):
+    print(f"MPC benchmark (config {res['config']}, generated C built with {res['opt_flags']}, "
+          f"fastest of {res['reps']} repetitions per instance)")
+    for name, sc in res["scenarios"].items():
+        print(f"\n{name}: {sc['instances']} instances, warm start {sc['warm_start']}, "
+              f"{sc['instances_with_soft_active']} with soft rows active (excluded from the DAQP comparison), "
+              f"statuses {sc['statuses']}")
+        print(f"  {'solver':<10} {'median [us]':>12} {'max [us]':>10} {'it med':>7} {'it max':>7} {'max |du diff|':>14}")
+        for s, v in sc["solvers"].items():
+            d = v.get("max_abs_du_diff")
+            print(f"  {s:<10} {v['median_us']:12.1f} {v['max_us']:10.1f} {v['iterations_median']:7.1f} "
+                  f"{v['iterations_max']:7d} {('' if d is None else f'{d:.2e}'):>14}")
+        print(f"  ratio generated/DAQP: median {sc['ratio_median_vs_daqp']:.3f}, max {sc['ratio_max_vs_daqp']:.3f}")
+
+
+def main(args) -> int:
+    cfg = cfgmod.load(args.config)
+    if args.component == "mpc":
+        res = bench_mpc(cfg, reps=args.reps, opt=args.opt)
+        print_mpc(res)
+    else:
+        raise SystemExit(f"bench: unknown component {args.component!r}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(res, indent=1) + "\n")
+        print(f"\nwrote {args.json}")
+    return 0

@@ -1,0 +1,374 @@
+"""The generated MPC and its dual active-set solver, against independent solvers and by
+construction.  The reference problem is the exact soft-constrained QP with one explicit slack
+per velocity row (Condensed.slack_qp), which the C solves without forming the slacks."""
+import json
+import tomllib
+
+import casadi as ca
+import daqp
+import numpy as np
+import pytest
+import scipy.linalg
+
+from codegen import cbuild, config, generate
+from codegen.handles import Mpc, generate_and_load
+from codegen.sim import closedloop as cl
+
+NH = 150  # hard rows (3 commands x N = 50) come first, then 150 soft velocity rows
+
+
+@pytest.fixture(scope="session")
+def loop_instances(default_cfg, problem, gen_dirs):
+    """QP instances (x_est, u_last, ref) of a closed loop on the square with 5 m steps."""
+    wp = cl.square_waypoints(2.0, steps=4)
+    rec = cl.run(default_cfg, cl.step_reference(wp), 10.0, problem=problem, gen_dir=gen_dirs["double"],
+                 record_qp=True, seed=3)
+    assert np.all(rec.mpc_status == 0)
+    return rec.qp_instances
+
+
+def random_instances(problem, n, seed):
+    rng = np.random.default_rng(seed)
+    xh, uh = problem.model.x_hover, problem.model.u_hover
+    out = []
+    for _ in range(n):
+        x = xh.copy()
+        x[0:3] = rng.normal(0, 1, 3)
+        x[3:5] = rng.normal(0, 0.2, 2)
+        x[5:8] = rng.normal(0, 2, 3)
+        x[8:10] = rng.normal(0, 0.5, 2)
+        x[10:12] = rng.normal(0, 0.2, 2)
+        x[12] += rng.normal(0, 5)
+        u = uh + rng.normal(0, 1, 3) * [0.2, 0.2, 5]
+        ref = np.zeros((50, 6))
+        ref[:, 0:2] = rng.normal(0, 5, 2)
+        ref[:, 2] = -2 + rng.normal(0, 1)
+        ref[:, 5] = uh[2]
+        ref[25:, 0:3] += rng.normal(0, 2, 3)       # a step inside the horizon
+        out.append((x, u, ref))
+    return out
+
+
+def reference_solution(qp, inst):
+    """DAQP on the explicit-slack QP at tight tolerances: (du, active set {i: +-1}, multipliers)."""
+    Hs, fs, As, ls, us = qp.slack_qp(*inst)
+    z, _, flag, info = daqp.solve(Hs, fs, As, us, ls, primal_tol=1e-12, dual_tol=1e-14)
+    assert flag == 1
+    lam = np.asarray(info["lam"])
+    act, mult = {}, {}
+    for i in range(NH):
+        if abs(lam[i]) > 1e-9:
+            act[i], mult[i] = int(np.sign(lam[i])), lam[i]
+    for j in range(NH):
+        if lam[NH + j] > 1e-9:
+            act[NH + j], mult[NH + j] = 1, lam[NH + j]
+        if lam[2 * NH + j] < -1e-9:
+            act[NH + j], mult[NH + j] = -1, lam[2 * NH + j]
+    return z[:NH], act, mult
+
+
+def test_against_daqp_on_1000_instances(problem, gen_dirs, loop_instances):
+    mpc = Mpc(gen_dirs["double"])
+    insts = random_instances(problem, 500, seed=1) + loop_instances[::2]
+    assert len(insts) >= 1000
+    worst, worst_lam, n_soft, n_weak = 0.0, 0.0, 0, 0
+    for inst in insts:
+        mpc.reset()
+        _, _, st, _ = mpc.step(*inst)
+        assert st == 0
+        z_ref, act_ref, mult_ref = reference_solution(problem.qp, inst)
+        worst = max(worst, np.abs(mpc.z - z_ref).max())
+        act = mpc.active_set()
+        lam = dict(zip(act, mpc.lam))
+        # The same active set, up to weakly active rows: a row whose multiplier is below 1e-6 of
+        # the largest in one solution may be absent from the other (the reference then pins the
+        # row exactly, the C accepts it within its primal tolerance of 1e-9 relative).
+        scale = max([1.0] + [abs(v) for v in mult_ref.values()])
+        for i in set(act) ^ set(act_ref):
+            weak = abs(lam.get(i, 0.0)) <= 1e-6 * scale and abs(mult_ref.get(i, 0.0)) <= 1e-6 * scale
+            assert weak, (i, lam.get(i), mult_ref.get(i))
+            n_weak += 1
+        for i in set(act) & set(act_ref):
+            assert act[i] == act_ref[i]
+            worst_lam = max(worst_lam, abs(lam[i] - mult_ref[i]) / scale)
+        n_soft += any(i >= NH for i in act)
+    # double: the reference is solved to 1e-12; both solvers' round-off on a QP with cond(H) ~ 7.5e4
+    # is ~1e-11 in du.  The issue's bound 1e-6 is the acceptance figure; measured ~1e-9.
+    assert worst <= 1e-6, worst
+    assert worst_lam <= 1e-6, worst_lam
+    assert n_soft > 0, "some instances must activate the soft velocity rows"
+    assert n_weak <= 0.01 * len(insts)   # measured: 2 weakly active rows in 1050 instances
+
+
+@pytest.mark.parametrize("solver", ["qpoases", "osqp"])
+def test_against_casadi_solvers(problem, gen_dirs, loop_instances, solver):
+    mpc = Mpc(gen_dirs["double"])
+    opts = {"printLevel": "none", "error_on_fail": True} if solver == "qpoases" else {
+        "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 400000, "polish": True, "verbose": False},
+        "error_on_fail": True}
+    insts = random_instances(problem, 10, seed=2) + loop_instances[::100]
+    Hs, *_ = problem.qp.slack_qp(*insts[0])
+    _, _, As, _, _ = problem.qp.slack_qp(*insts[0])
+    S = ca.conic("s", solver, {"h": ca.DM(Hs).sparsity(), "a": ca.DM(As).sparsity()}, opts)
+    for inst in insts:
+        mpc.reset()
+        mpc.step(*inst)
+        Hs, fs, As, ls, us = problem.qp.slack_qp(*inst)
+        z = np.array(S(h=Hs, g=fs, a=As, lba=ls, uba=us)["x"]).ravel()[:NH]
+        # qpOASES is an exact active-set method (1e-8 covers its round-off); OSQP's polished
+        # ADMM solution at eps 1e-10 agrees to ~1e-6 on this conditioning
+        tol = 1e-8 if solver == "qpoases" else 1e-5
+        assert np.abs(mpc.z - z).max() <= tol
+
+
+def test_float_build_against_double(problem, gen_dirs, loop_instances):
+    md, mf = Mpc(gen_dirs["double"]), Mpc(gen_dirs["float"])
+    worst_u, worst_z = 0.0, 0.0
+    insts = loop_instances[::4]
+    for inst in insts:
+        md.reset()
+        mf.reset()
+        ud, *_ = md.step(*inst)
+        uf, _, st, _ = mf.step(*inst)
+        assert st == 0
+        worst_u = max(worst_u, np.abs(ud - uf).max())
+        worst_z = max(worst_z, np.abs(md.z - mf.z).max())
+        a, b = md.active_set(), mf.active_set()
+        lam = dict(zip(a, md.lam))
+        scale = max([1.0] + [abs(v) for v in md.lam])
+        # float32 eps 6e-8 times cond(G) ~ 1.3e5 is ~1e-2 relative in the multipliers: rows whose
+        # multiplier is below 1e-2 of the largest may be in one set and not the other (measured:
+        # 64 of 250 instances differ, all in rows below 1e-3 of the largest multiplier)
+        for i in set(a) ^ set(b):
+            assert abs(lam.get(i, 0.0)) <= 1e-2 * scale
+    # measured: 3.8e-7 rad on the tilt commands, 1.6e-5 N on thrust, 1.6e-5 on du; the bound
+    # 1e-4 (in rad and N) is 6x the worst seen and far below what the flight controller resolves
+    assert worst_z <= 1e-4, worst_z
+    assert worst_u <= 1e-4, worst_u
+
+
+def kkt_residuals(problem, inst, mpc):
+    """Stationarity, primal and dual feasibility, complementarity of the C solution of the soft QP."""
+    qp = problem.qp
+    H, f, A, lo, hi = qp.qp(*inst)
+    z = mpc.z
+    lam = np.zeros(qp.nc)
+    for (i, side), l in zip(mpc.active_set().items(), mpc.lam):
+        lam[i] = l
+    stat = H @ z + f + A.T @ lam
+    v = A @ z
+    s = np.where(qp.soft, np.abs(lam) / qp.rho, 0.0)     # slack of each soft row
+    prim = np.maximum(v - hi - s, lo - s - v).clip(min=0)
+    active = np.array([i in mpc.active_set() for i in range(qp.nc)])
+    up = np.array([mpc.active_set().get(i, 0) == 1 for i in range(qp.nc)])
+    dual = np.where(up, -lam, lam)[active].clip(min=0) if active.any() else np.zeros(1)
+    gap = np.where(up, v - hi - s, lo - s - v)[active] if active.any() else np.zeros(1)
+    return np.abs(stat).max(), prim.max(), dual.max(), np.abs(gap).max()
+
+
+def test_kkt_residuals(problem, gen_dirs, loop_instances):
+    mpc = Mpc(gen_dirs["double"])
+    for inst in random_instances(problem, 50, seed=4) + loop_instances[::50]:
+        mpc.reset()
+        mpc.step(*inst)
+        stat, prim, dual, gap = kkt_residuals(problem, inst, mpc)
+        # |f| ~ 1e5 here (weights 1e4 on z_l); 1e-6 relative of that for stationarity
+        assert stat <= 1e-6 * max(1.0, np.abs(problem.qp.qp(*inst)[1]).max())
+        assert prim <= 1e-7 and dual == 0.0 and gap <= 1e-7
+
+
+def test_unconstrained_case_is_closed_form(problem, gen_dirs):
+    mpc = Mpc(gen_dirs["double"])
+    x, u = problem.model.x_hover.copy(), problem.model.u_hover.copy()
+    x[0] = 0.05
+    ref = np.tile(np.r_[0.0, 0.0, -2.0, 0.0, 0.0, u[2]], (50, 1))
+    mpc.step(x, u, ref)
+    assert mpc.out.n_active == 0
+    H, f, *_ = problem.qp.qp(x, u, ref)
+    np.testing.assert_allclose(mpc.z, np.linalg.solve(H, -f), rtol=0, atol=1e-10)
+    # and the predicted trajectory is the model's
+    np.testing.assert_allclose(mpc.traj, problem.qp.predict(x, u, np.linalg.solve(H, -f)), atol=1e-9)
+
+
+def test_known_optimum_by_construction(problem, gen_dirs):
+    """Choose z*, an active set (a hard row on each side and a soft row) and multipliers, build
+    f (through the reference) so that (z*, lambda*) is the KKT point, check the C finds exactly it.
+
+    Design: pitch command a triangle reaching -0.75 rad (its lower bound) at stage n_p, roll a
+    triangle reaching +0.75 rad at stage n_r, hover thrust; the initial vx is chosen so that the
+    stage-1 velocity row sits at v_max + lambda/rho (soft, active); every other row keeps a margin."""
+    qp, mpc = problem.qp, Mpc(gen_dirs["double"])
+    rng = np.random.default_rng(7)
+    xh, uh = problem.model.x_hover, problem.model.u_hover
+    N = 50
+    for trial in range(10):
+        n_p, n_r = int(rng.integers(10, 40)), int(rng.integers(10, 40))
+        tri = lambda peak, n: 1.0 - np.abs(np.arange(1, N + 1) - n) / max(n, N - n + 1)  # noqa: E731
+        u_seq = np.zeros((N, 3))
+        u_seq[:, 0] = -0.75 * tri(-0.75, n_p)
+        u_seq[:, 1] = 0.75 * tri(0.75, n_r)
+        u_seq[:, 2] = uh[2]
+        du = np.diff(np.vstack([uh, u_seq]), axis=0).ravel()
+        hard_p, hard_r, soft = 3 * (n_p - 1), 3 * (n_r - 1) + 1, NH
+        lam = {hard_p: -rng.uniform(1, 50), hard_r: rng.uniform(1, 50), soft: rng.uniform(0.05, 0.3)}  # slack lam/rho below the stage-to-stage vx drop
+        sides = {hard_p: -1, hard_r: 1, soft: 1}
+        x = xh.copy()
+        x[5] = 0.0
+        v1 = (qp.A @ du + qp.constraint_offset(x, uh))[soft]
+        gain = (qp.constraint_offset(x + np.eye(13)[5], uh) - qp.constraint_offset(x, uh))[soft]
+        x[5] = (qp.hi[soft] + lam[soft] / qp.rho - v1) / gain   # stage-1 vx on its soft bound
+        c = qp.constraint_offset(x, uh)
+        W = [hard_p, hard_r, soft]
+        bnd = {hard_p: qp.lo[hard_p], hard_r: qp.hi[hard_r], soft: qp.hi[soft] + lam[soft] / qp.rho}
+        Aw = qp.A[W]
+        target = np.array([bnd[i] - c[i] for i in W])
+        z = du + Aw.T @ np.linalg.solve(Aw @ Aw.T, target - Aw @ du)
+        # f = -H z - A_W' lam must lie in the range of F_r (the reference's reach; the last
+        # stage's tilt increments are outside it since their output weight is 0): correct z in
+        # the left null space of F_r, keeping A_W z fixed
+        U = scipy.linalg.null_space(qp.F_r.T)
+        lam_w = np.array([lam[i] for i in W])
+        res = U.T @ (qp.H @ z + Aw.T @ lam_w + qp.F_xi @ qp.xi0(x, uh) + qp.f_0)
+        dz, *_ = np.linalg.lstsq(np.vstack([U.T @ qp.H, Aw]), np.concatenate([-res, np.zeros(len(W))]), rcond=None)
+        z = z + dz
+        v = qp.A @ z + c
+        rest = [i for i in range(qp.nc) if i not in sides]
+        if np.minimum(qp.hi[rest] - v[rest], v[rest] - qp.lo[rest]).min() < 1e-4:
+            continue
+        f = -qp.H @ z - Aw.T @ np.array([lam[i] for i in W])
+        rhs = f - qp.F_xi @ qp.xi0(x, uh) - qp.f_0          # realize f through the reference
+        r, *_ = np.linalg.lstsq(qp.F_r, rhs, rcond=None)
+        assert np.abs(qp.F_r @ r - rhs).max() < 1e-8 * max(1.0, np.abs(rhs).max())
+        # the realized f differs from the designed one by the least-squares residual (F_r is
+        # ill-conditioned in the last stage's directions): the exact optimum for the realized f
+        # is the equality-constrained KKT point on W, within ~1e-4 of the design (measured 5e-5)
+        f_real = qp.linear_term(x, uh, r.reshape(N, 6))
+        D = np.diag([1.0 / qp.rho if qp.soft[i] else 0.0 for i in W])
+        K = np.block([[qp.H, Aw.T], [Aw, -D]])
+        sol = np.linalg.solve(K, np.concatenate([-f_real, [qp.hi[i] - c[i] if sides[i] > 0 else qp.lo[i] - c[i]
+                                                            for i in W]]))
+        z_kkt, lam_kkt = sol[:qp.nz], sol[qp.nz:]
+        assert np.abs(z_kkt - z).max() < 1e-3 and np.allclose(lam_kkt, lam_w, rtol=1e-2)
+        mpc.reset()
+        _, _, st, _ = mpc.step(x, uh, r.reshape(N, 6))
+        assert st == 0
+        assert mpc.active_set() == sides
+        np.testing.assert_allclose(mpc.z, z_kkt, rtol=0, atol=1e-9)
+        got = dict(zip(mpc.active_set(), mpc.lam))
+        scale = np.abs(lam_kkt).max()   # round-off of lambda scales with the largest multiplier
+        for i, l in zip(W, lam_kkt):
+            assert abs(got[i] - l) <= 1e-9 * scale
+        return
+    pytest.fail("no construction with margin found")
+
+
+def test_warm_start_reaches_the_cold_optimum(problem, gen_dirs, loop_instances):
+    warm, cold = Mpc(gen_dirs["double"]), Mpc(gen_dirs["double"])
+    it_w, it_c = [], []
+    for inst in loop_instances:
+        warm.step(*inst)
+        cold.reset()
+        cold.step(*inst)
+        assert warm.out.status == 0 and cold.out.status == 0
+        # both are KKT points within the primal tolerance (1e-9 relative on the bounds): they
+        # may differ by weakly active rows, which moves du by ~1e-9 (measured 1.5e-9)
+        np.testing.assert_allclose(warm.z, cold.z, atol=1e-8)
+        lam = dict(zip(warm.active_set(), warm.lam)) | dict(zip(cold.active_set(), cold.lam))
+        scale = max([1.0] + [abs(v) for v in lam.values()])
+        for i in set(warm.active_set()) ^ set(cold.active_set()):
+            assert abs(lam[i]) <= 1e-6 * scale
+        it_w.append(warm.out.iterations)
+        it_c.append(cold.out.iterations)
+    assert np.sum(it_w) < 0.5 * np.sum(it_c), "warm start should save most iterations"
+
+
+def small_config(**mpc):
+    raw = tomllib.loads(config.DEFAULT_CONFIG.read_text())
+    raw["mpc"].update(mpc)
+    return config.from_dict(raw)
+
+
+def test_iteration_cap_returns_usable_command(tmp_path):
+    cfg = small_config(max_iterations=3)
+    p = generate.derive(cfg)
+    mpc = Mpc(generate_and_load(p, "double", tmp_path))
+    x, u = p.model.x_hover.copy(), p.model.u_hover.copy()
+    ref = np.tile(np.r_[5.0, -5.0, -2.0, 0.0, 0.0, u[2]], (50, 1))
+    u_cmd, traj, st, it = mpc.step(x, u, ref)
+    assert st == 1 and it == 3          # SP_MPC_ITER_LIMIT after exactly the cap
+    assert np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(traj))
+    lo, hi = p.qp.lo[:3], p.qp.hi[:3]
+    assert np.all(traj[1:, 13:] >= lo - 1e-12) and np.all(traj[1:, 13:] <= hi + 1e-12)
+    np.testing.assert_array_equal(u_cmd, traj[1, 13:])
+    # and the next, uncapped solve from that warm start still works
+    mpc2 = Mpc(generate_and_load(generate.derive(config.load_default()), "double", tmp_path / "full"))
+    mpc2.step(x, u, ref)
+    assert mpc2.out.status == 0
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+@pytest.mark.parametrize("where", ["x", "u_last", "ref"])
+def test_bad_input_keeps_warm_start_and_returns_last_command(problem, gen_dirs, loop_instances, precision, where):
+    mpc = Mpc(gen_dirs[precision])
+    k = 0
+    while mpc.mem.nw == 0:          # run the loop's sequence until the warm start is non-trivial
+        mpc.step(*loop_instances[k])
+        k += 1
+    before = mpc.memory_snapshot()
+    x, u, r = (np.array(a, dtype=float) for a in loop_instances[k])
+    {"x": x, "u_last": u, "ref": r}[where].flat[5 if where != "u_last" else 1] = np.nan
+    u_cmd, traj, st, _ = mpc.step(x, u, r)
+    assert st == mpc.lib.SP_MPC_ERR_INPUT
+    assert mpc.memory_snapshot() == before
+    expect = problem.model.u_hover if where == "u_last" else u
+    np.testing.assert_allclose(u_cmd, expect, rtol=1e-6)
+    assert np.all(np.isfinite(traj))
+
+
+def test_infinite_input_and_null_pointers(problem, gen_dirs, loop_instances):
+    mpc = Mpc(gen_dirs["double"])
+    x, u, r = (np.array(a, dtype=float) for a in loop_instances[0])
+    r[10, 2] = np.inf
+    assert mpc.step(x, u, r)[2] == mpc.lib.SP_MPC_ERR_INPUT
+    ffi, lib = mpc.ffi, mpc.lib
+    assert lib.sp_mpc_solve(ffi.NULL, mpc.work, mpc._x, mpc._u, mpc._r, mpc.out) == lib.SP_MPC_ERR_NULL
+    assert lib.sp_mpc_init(ffi.NULL) == lib.SP_MPC_ERR_NULL
+
+
+def extreme_instance(problem):
+    x = problem.model.x_hover.copy()
+    x[5:8] = [25.0, -25.0, 15.0]
+    x[3] = 0.6
+    u = np.array([1.5, -1.5, 3.0 * problem.model.u_hover[2]])
+    return x, u, np.tile(np.r_[50.0, 50.0, 10.0, 0.0, 0.0, u[2]], (50, 1))
+
+
+def test_never_infeasible_for_extreme_inputs(problem, gen_dirs, tmp_path):
+    """Commands far outside the bounds and velocities of 25 m/s against a 10 m/s bound: the QP is
+    feasible (du_0 restores the command bounds, the velocity rows are soft).  With the full
+    working-set capacity (6N) the C reaches the exact optimum; with the default capacity (150) and
+    cap (200) it stops at WORKSET_FULL or ITER_LIMIT with a finite command inside the hard bounds."""
+    lo, hi = problem.qp.lo[:3], problem.qp.hi[:3]
+    inst = extreme_instance(problem)
+    mpc = Mpc(gen_dirs["double"])
+    u_cmd, traj, st, _ = mpc.step(*inst)
+    assert st in (mpc.lib.SP_MPC_WORKSET_FULL, mpc.lib.SP_MPC_ITER_LIMIT)   # whichever bound comes first
+    assert np.all(np.isfinite(traj)) and np.all(u_cmd >= lo) and np.all(u_cmd <= hi)
+    full = generate.derive(small_config(working_set_capacity=300, max_iterations=1000))
+    mpc = Mpc(generate_and_load(full, "double", tmp_path))
+    u_cmd, _, st, it = mpc.step(*inst)
+    assert st == 0, (st, it)
+    z_ref, act_ref, _ = reference_solution(full.qp, inst)
+    assert np.abs(mpc.z - z_ref).max() <= 1e-6
+    assert mpc.mem.nw > 150 and np.all(u_cmd >= lo - 1e-9) and np.all(u_cmd <= hi + 1e-9)
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_memory_in_manifest_matches_c(gen_dirs, precision):
+    man = json.loads((gen_dirs[precision] / "manifest.json").read_text())
+    mem = man["memory"]["mpc"]
+    L = cbuild.Loaded(gen_dirs[precision], "sp_mpc")
+    assert mem["memory_bytes"] == L.ffi.sizeof("sp_mpc_memory")
+    assert mem["workspace_bytes"] == L.ffi.sizeof("sp_mpc_workspace")
+    assert mem["output_bytes"] == L.ffi.sizeof("sp_mpc_output")
+    assert mem["const_bytes"] == L.lib.sp_mpc_const_bytes()
