@@ -206,6 +206,12 @@ def sparse_products(M: np.ndarray, x: str, lit) -> list[str]:
 
 def context(c: Condensed, t: SolverTables, max_iter: int, nw_max: int, precision: str) -> dict:
     from .emit import literal
+    # the zu product runs four columns per pass: pad the weighted reference columns with zero
+    # columns (reading ref[0]) to a multiple of 4
+    pad = (-t.r_cols.size) % 4
+    Z_r = np.hstack([t.Z_r, np.zeros((t.Z_r.shape[0], pad))])
+    r_cols = [int(v) for v in t.r_cols] + [0] * pad
+    assert NXA % 4 == 0
     lit = lambda v: literal(v, precision)  # noqa: E731
     nz = c.nz
     Hinv = scipy.linalg.cho_solve((t.L, True), np.eye(nz))
@@ -214,15 +220,17 @@ def context(c: Condensed, t: SolverTables, max_iter: int, nw_max: int, precision
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(),
         "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts),
-        "nz": nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nw_max": nw_max, "nrw": t.r_cols.size,
+        "nz": nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nw_max": nw_max, "nrw": len(r_cols),
         "max_iter": max_iter, "max_adds": MAX_ADDS,
-        "Hinv": Hinv, "Z_xi": t.Z_xi, "Z_r": t.Z_r, "z_0": t.z_0, "r_cols": [int(v) for v in t.r_cols],
+        "Hinv": Hinv, "Z_xi": t.Z_xi, "Z_r": Z_r, "z_0": t.z_0, "r_cols": r_cols,
         "G": t.G, "inv_norm": inv_norm, "xi_hover": c.xi_hover,
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
         "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
         "v_max": lit(c.hi[-1]),
-        "primal_tol": lit(PRIMAL_TOL[precision]), "pivot_tol": lit(PIVOT_TOL[precision]),
+        "hi_tol": c.hi + PRIMAL_TOL[precision] * (1.0 + np.abs(c.hi)),
+        "lo_tol": c.lo - PRIMAL_TOL[precision] * (1.0 + np.abs(c.lo)),
+        "pivot_tol": lit(PIVOT_TOL[precision]),
     }
 
 
@@ -232,9 +240,9 @@ def memory(c: Condensed, t: SolverTables, nw_max: int, precision: str) -> dict:
     r = 8 if precision == "double" else 4
     nz, nc, N = c.nz, c.nc, c.N
     nw = nw_max
-    nrw = t.r_cols.size
+    nrw = t.r_cols.size + (-t.r_cols.size) % 4
     const = (r * (nz * nz + nz * NXA + nz * nrw + nz + nc * nc + nc + NXA
-                  + 2 * NU + 5) + 2 * nrw + 3)
+                  + 2 * NU + 2 * nc + 4) + 2 * nrw + 3)
     def align(n, a):
         return (n + a - 1) // a * a
     mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + nw)

@@ -18189,6 +18189,87 @@ static const real G[NC * NC] = {
     3.4848764e-4f, 0.0f, 0.0f, 5.748611e-4f, 0.0f, 0.0f, 8.38475e-4f, 0.0f,
     0.0f, 1.1333649e-3f, 0.0f, 0.0f, 1.4510123e-3f, 0.0f, 0.0f, 1.0178164e-1f
 };
+/* Bounds widened by the primal tolerance PRIMAL_TOL (1 + |bound|): a value beyond them is a violation. */
+static const real HI_TOL[NC] = {
+    7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f,
+    9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f,
+    7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f,
+    7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f,
+    9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f,
+    7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f,
+    7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f,
+    9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f,
+    7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f,
+    7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f,
+    9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f,
+    7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f,
+    7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f,
+    9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f,
+    7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f,
+    7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f,
+    9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f,
+    7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f,
+    7.500175e-1f, 7.500175e-1f, 9.810099e1f, 7.500175e-1f, 7.500175e-1f, 9.810099e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f,
+    1.000011e1f, 1.000011e1f, 1.000011e1f, 1.000011e1f
+};
+static const real LO_TOL[NC] = {
+    -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f,
+    1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f,
+    -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f,
+    -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f,
+    1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f,
+    -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f,
+    -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f,
+    1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f,
+    -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f,
+    -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f,
+    1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f,
+    -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f,
+    -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f,
+    1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f,
+    -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f,
+    -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f,
+    1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f,
+    -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f,
+    -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -7.500175e-1f, -7.500175e-1f, 1.2262367e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f,
+    -1.000011e1f, -1.000011e1f, -1.000011e1f, -1.000011e1f
+};
 /* 1 / ||row i of A L^-T||: scales violations to distances in the least-distance space. */
 static const real INV_NORM[NC] = {
     1.2479949e1f, 1.2479949e1f, 2.9731097f, 1.0882879e1f, 1.0882879e1f, 2.7230895f, 1.0666402e1f, 1.0666402e1f,
@@ -18236,7 +18317,6 @@ static const unsigned char VEL_IDX[3] = { 5, 6, 7 };
 static const real U_LO[NU] = { -7.5e-1f, -7.5e-1f, 1.22625e1f };
 static const real U_HI[NU] = { 7.5e-1f, 7.5e-1f, 9.81e1f };
 static const real V_MAX = 1e1f;
-static const real PRIMAL_TOL = 1e-5f; /* relative to max(1, |bound|) */
 static const real PIVOT_TOL = 1e-6f;
 static const real ZERO = 0.0f;
 static const real ONE = 1.0f;
@@ -18308,11 +18388,6 @@ static real bound_of(int i, int up)
         return up ? U_HI[i % NU] : U_LO[i % NU];
     }
     return up ? V_MAX : -V_MAX;
-}
-
-static real absr(real a)
-{
-    return a < ZERO ? -a : a;
 }
 
 /* Strictly lower part of the working-set factor: element (r, c), c < r. */
@@ -18516,18 +18591,19 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
     for (i = 0; i < NZ; ++i) {
         w->zu[i] = Z_0[i];
     }
-    for (k = 0; k < NXA; ++k) {
-        const real *col = &ZT_XI[k * NZ];
-        const real a = w->xi0[k];
+    /* zu += ZT_XI' xi0 + ZT_R' r_w, four columns per pass (one load and store of zu per pass) */
+    for (k = 0; k < NXA; k += 4) {
+        const real *c0 = &ZT_XI[k * NZ], *c1 = c0 + NZ, *c2 = c1 + NZ, *c3 = c2 + NZ;
+        const real a0 = w->xi0[k], a1 = w->xi0[k + 1], a2 = w->xi0[k + 2], a3 = w->xi0[k + 3];
         for (i = 0; i < NZ; ++i) {
-            w->zu[i] += col[i] * a;
+            w->zu[i] += c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
         }
     }
-    for (k = 0; k < NRW; ++k) {
-        const real *col = &ZT_R[k * NZ];
-        const real a = ref[R_COLS[k]];
+    for (k = 0; k < NRW; k += 4) {
+        const real *c0 = &ZT_R[k * NZ], *c1 = c0 + NZ, *c2 = c1 + NZ, *c3 = c2 + NZ;
+        const real a0 = ref[R_COLS[k]], a1 = ref[R_COLS[k + 1]], a2 = ref[R_COLS[k + 2]], a3 = ref[R_COLS[k + 3]];
         for (i = 0; i < NZ; ++i) {
-            w->zu[i] += col[i] * a;
+            w->zu[i] += c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
         }
     }
     simulate(w->xi0, w->zu, 0, out->traj);
@@ -18582,7 +18658,15 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
         for (i = 0; i < NC; ++i) {
             w->v[i] = w->vu[i];
         }
-        for (k = 0; k < m; ++k) {
+        for (k = 0; k + 3 < m; k += 4) {
+            const real *g0 = &G[mem->widx[k] * NC], *g1 = &G[mem->widx[k + 1] * NC];
+            const real *g2 = &G[mem->widx[k + 2] * NC], *g3 = &G[mem->widx[k + 3] * NC];
+            const real l0 = w->lam[k], l1 = w->lam[k + 1], l2 = w->lam[k + 2], l3 = w->lam[k + 3];
+            for (i = 0; i < NC; ++i) {
+                w->v[i] -= g0[i] * l0 + g1[i] * l1 + g2[i] * l2 + g3[i] * l3;
+            }
+        }
+        for (; k < m; ++k) {
             const real *gk = &G[mem->widx[k] * NC];
             const real lk = w->lam[k];
             for (i = 0; i < NC; ++i) {
@@ -18593,29 +18677,16 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
             int j = -1, up = 0;
             real worst = ZERO;
             for (i = 0; i < NC; ++i) {
-                real viol, hi, lo;
-                if (w->in_w[i]) {
-                    continue;
-                }
-                hi = bound_of(i, 1);
-                lo = bound_of(i, 0);
-                viol = w->v[i] - hi;
-                if (viol > PRIMAL_TOL * (ONE + absr(hi))) {
-                    viol *= INV_NORM[i];
-                    if (viol > worst) {
-                        worst = viol;
+                /* violation beyond the tolerance, scaled to a distance; members of W are skipped */
+                const real vh = w->v[i] - HI_TOL[i];
+                const real vl = LO_TOL[i] - w->v[i];
+                if ((vh > ZERO || vl > ZERO) && !w->in_w[i]) {
+                    const int is_up = vh > ZERO;
+                    const real d = (is_up ? w->v[i] - bound_of(i, 1) : bound_of(i, 0) - w->v[i]) * INV_NORM[i];
+                    if (d > worst) {
+                        worst = d;
                         j = i;
-                        up = 1;
-                    }
-                    continue;
-                }
-                viol = lo - w->v[i];
-                if (viol > PRIMAL_TOL * (ONE + absr(lo))) {
-                    viol *= INV_NORM[i];
-                    if (viol > worst) {
-                        worst = viol;
-                        j = i;
-                        up = 0;
+                        up = is_up;
                     }
                 }
             }
@@ -18690,14 +18761,23 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
     for (i = 0; i < NZ; ++i) {
         w->z[i] = w->zu[i];
     }
-    for (k = 0; k < g_end; ++k) {
+    for (k = 0; k + 3 < g_end; k += 4) {
+        const real *c0 = &HINV[k * NZ], *c1 = c0 + NZ, *c2 = c1 + NZ, *c3 = c2 + NZ;
+        const real a0 = w->g[k], a1 = w->g[k + 1], a2 = w->g[k + 2], a3 = w->g[k + 3];
+        for (i = 0; i < NZ; ++i) {
+            w->z[i] -= c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
+        }
+    }
+    for (; k < g_end; ++k) {
         const real *col = &HINV[k * NZ];
         const real gk = w->g[k];
         for (i = 0; i < NZ; ++i) {
             w->z[i] -= col[i] * gk;
         }
     }
-    simulate(w->xi0, w->z, status != SP_MPC_OPTIMAL, out->traj);
+    if (mem->nw > 0 || status != SP_MPC_OPTIMAL) {
+        simulate(w->xi0, w->z, status != SP_MPC_OPTIMAL, out->traj);
+    } /* else z = zu and out->traj already holds its trajectory */
     for (k = 0; k < NU; ++k) {
         out->u_cmd[k] = out->traj[NXA + NX + k];
     }
@@ -18711,6 +18791,6 @@ unsigned long sp_mpc_const_bytes(void)
 {
     return (unsigned long)(sizeof(HINV) + sizeof(ZT_XI) + sizeof(ZT_R) + sizeof(Z_0) + sizeof(R_COLS) + sizeof(G)
                            + sizeof(INV_NORM) + sizeof(XI_HOVER) + sizeof(VEL_IDX)
-                           + sizeof(U_LO) + sizeof(U_HI) + sizeof(V_MAX) + sizeof(PRIMAL_TOL) + sizeof(PIVOT_TOL)
+                           + sizeof(U_LO) + sizeof(U_HI) + sizeof(V_MAX) + sizeof(HI_TOL) + sizeof(LO_TOL) + sizeof(PIVOT_TOL)
                            + sizeof(ZERO) + sizeof(ONE));
 }
