@@ -24,7 +24,7 @@ class Problem:
     mpc: augmented.Augmented
     kf: kf.KfData
     qp: mpc.Condensed
-    qp_tables: mpc.SolverTables
+    qp_blocks: list
 
 
 def derive(cfg: Config) -> Problem:
@@ -33,7 +33,7 @@ def derive(cfg: Config) -> Problem:
     aug = augmented.build(A, B, cfg.mpc.sampling_time, cfg.model.cable_length)
     qp = mpc.build(cfg, aug, model)
     return Problem(cfg=cfg, model=model, A=A, B=B, mpc=aug, kf=kf.build(cfg, A, B, model),
-                   qp=qp, qp_tables=mpc.solver_tables(qp))
+                   qp=qp, qp_blocks=mpc.split_blocks(qp))
 
 
 def _rows(a) -> list:
@@ -72,8 +72,10 @@ def manifest(p: Problem, precision: str) -> dict:
         "cy": _rows(p.mpc.cy),
         "mpc_constraints": {"hard": int(np.sum(~p.qp.soft)), "soft": int(np.sum(p.qp.soft)),
                             "u_lo": _rows(p.qp.lo[:3]), "u_hi": _rows(p.qp.hi[:3]),
-                            "velocity_bound": float(p.qp.hi[-1]), "slack_weight": p.qp.rho},
-        "memory": {"kf": kf.memory(precision), "mpc": mpc.memory(p.qp, p.qp_tables, cfg.mpc.working_set_capacity, precision)},
+                            "velocity_bound": float(p.qp.hi[-1]), "slack_weight": p.qp.rho,
+                            "blocks": [{"channels": [mdl.INPUT_NAMES[k] for k in b.channels],
+                                        "variables": b.nz, "rows": b.nc} for b in p.qp_blocks]},
+        "memory": {"kf": kf.memory(precision), "mpc": mpc.memory(p.qp, p.qp_blocks, cfg.mpc.working_set_capacity, precision)},
         "files": [out for _, out in kf.TEMPLATES + mpc.TEMPLATES],
     }
 
@@ -89,7 +91,7 @@ def render_all(p: Problem, precision: str) -> dict[str, str]:
     ctx = dict(base, **kf.context(p.kf, precision))
     for tpl, out in kf.TEMPLATES:
         files[out] = emit.render(env, tpl, ctx)
-    ctx = dict(base, **mpc.context(p.qp, p.qp_tables, p.cfg.mpc.max_iterations,
+    ctx = dict(base, **mpc.context(p.qp, p.qp_blocks, p.cfg.mpc.max_iterations,
                                         p.cfg.mpc.working_set_capacity, precision))
     for tpl, out in mpc.TEMPLATES:
         files[out] = emit.render(env, tpl, ctx)

@@ -113,13 +113,27 @@ class Mpc:
     def z(self) -> np.ndarray:
         return np.frombuffer(self.ffi.buffer(self.work.z), dtype=self.dtype).astype(np.float64)
 
+    def _active(self):
+        cap = 6 * self.N
+        idx = self.ffi.new(f"unsigned short[{cap}]")
+        side = self.ffi.new(f"signed char[{cap}]")
+        lam = self.ffi.new(f"sp_mpc_real[{cap}]")
+        n = self.lib.sp_mpc_active_set(self.mem, self.work, idx, side, lam, cap)
+        return [(int(idx[k]), int(side[k]), float(lam[k])) for k in range(n)]
+
+    @property
+    def nw(self) -> int:
+        """Rows in the working set (all blocks)."""
+        return len(self._active())
+
     @property
     def lam(self) -> np.ndarray:
-        return np.frombuffer(self.ffi.buffer(self.work.lam), dtype=self.dtype).astype(np.float64)[: self.mem.nw]
+        """Multipliers of the last solve, in the order of active_set()."""
+        return np.array([l for _, _, l in self._active()])
 
     def active_set(self) -> dict:
-        """{constraint index: +1 upper / -1 lower} of the working set."""
-        return {int(self.mem.widx[k]): (1 if self.mem.wup[k] else -1) for k in range(self.mem.nw)}
+        """{global row index: +1 upper / -1 lower} of the working set."""
+        return {i: s for i, s, _ in self._active()}
 
     def memory_snapshot(self) -> bytes:
         return bytes(self.ffi.buffer(self.mem))

@@ -15,10 +15,11 @@ The hard set constrains only the absolute command, which du_0 alone can always b
 bounds, and every state constraint is soft: the QP is feasible for every state estimate and
 every last command.
 
-The dual active-set solver works on the least-distance form: with H = L L' and
-z = z_unc - H^-1 A_W' lambda, the constraint values are v = v_unc - G[:, W] lambda with the dual
-Hessian G = A H^-1 A' (+ 1/rho on the diagonal of soft constraints).  G, L and the maps from
-(xi_0, r) to z_unc = -H^-1 f are constant and emitted as tables.
+The dual active-set solver works on the least-distance form: with z = z_unc - H^-1 A_W' lambda,
+the constraint values are v = v_unc - G[:, W] lambda with the dual Hessian G = A H^-1 A'
+(+ 1/rho on the diagonal of soft constraints).  G, H^-1 and the maps from (xi_0, r) to
+z_unc = -H^-1 f are constant and emitted as tables, one set per independent block of the QP
+(split_blocks: at hover the three command channels and their rows decouple exactly).
 """
 from __future__ import annotations
 
@@ -165,30 +166,6 @@ def build(cfg: Config, aug: augmented.Augmented, model: mdl.PayloadModel) -> Con
                     m.velocity_bound, u_lo, u_hi, xi_h)
 
 
-@dataclass(frozen=True)
-class SolverTables:
-    """What the C solver needs, derived from the condensed QP."""
-    L: np.ndarray         # lower Cholesky factor of H (nz x nz)
-    Z_xi: np.ndarray      # z_unc = Z_xi xi_0 + Z_r r_w + z_0   (-H^-1 F_xi)
-    Z_r: np.ndarray       # (nz x n_rw): only the reference components with nonzero weight
-    z_0: np.ndarray
-    r_cols: np.ndarray    # indices into the flattened (N x 6) reference used by Z_r
-    G: np.ndarray         # dual Hessian A H^-1 A' + diag(1/rho on soft rows)  (nc x nc)
-
-
-def solver_tables(c: Condensed) -> SolverTables:
-    L = np.linalg.cholesky(c.H)
-    Hinv = scipy.linalg.cho_solve((L, True), np.eye(c.nz))
-    used = np.flatnonzero(np.any(c.F_r != 0.0, axis=0))
-    Z_xi = -Hinv @ c.F_xi
-    Z_r = -Hinv @ c.F_r[:, used]
-    z_0 = -Hinv @ c.f_0
-    G = c.A @ Hinv @ c.A.T
-    G = 0.5 * (G + G.T)
-    G[np.diag_indices_from(G)] += np.where(c.soft, 1.0 / c.rho, 0.0)
-    return SolverTables(L, Z_xi, Z_r, z_0, used, G)
-
-
 PRIMAL_TOL = {"double": 1e-9, "float": 1e-5}   # relative to max(1, |bound|)
 PIVOT_TOL = {"double": 1e-12, "float": 1e-6}   # relative to the diagonal of G
 MAX_ADDS = 8                                   # cycling guard: additions of one constraint per solve
@@ -204,49 +181,123 @@ def sparse_products(M: np.ndarray, x: str, lit) -> list[str]:
     return rows
 
 
-def context(c: Condensed, t: SolverTables, max_iter: int, nw_max: int, precision: str) -> dict:
+@dataclass(frozen=True)
+class Block:
+    """One independent sub-QP: its variables and rows (global indices, ascending) and tables."""
+    channels: tuple
+    vars: np.ndarray
+    cons: np.ndarray
+    Hinv: np.ndarray
+    Z_xi: np.ndarray
+    Z_r: np.ndarray
+    z_0: np.ndarray
+    r_cols: np.ndarray
+    G: np.ndarray
+    inv_norm: np.ndarray
+
+    @property
+    def nz(self) -> int:
+        return self.vars.size
+
+    @property
+    def nc(self) -> int:
+        return self.cons.size
+
+
+def split_blocks(c: Condensed) -> list[Block]:
+    """Group the command channels that H or a constraint row couples (exact zeros elsewhere:
+    at hover the x, y and z axes decouple), and build each group's tables."""
+    chan = np.arange(c.nz) % NU
+    parent = list(range(NU))
+
+    def find(a):
+        while parent[a] != a:
+            a = parent[a]
+        return a
+
+    for a in range(NU):
+        for b in range(a + 1, NU):
+            if np.any(c.H[np.ix_(chan == a, chan == b)] != 0.0):
+                parent[find(b)] = find(a)
+    for i in range(c.nc):
+        ks = sorted(set(chan[np.flatnonzero(c.A[i])]))
+        for k in ks[1:]:
+            parent[find(k)] = find(ks[0])
+    groups = {}
+    for k in range(NU):
+        groups.setdefault(find(k), []).append(k)
+    blocks = []
+    for chans in sorted(groups.values()):
+        vars_ = np.flatnonzero(np.isin(chan, chans))
+        rows = [i for i in range(c.nc) if np.isin(chan[np.flatnonzero(c.A[i])], chans).all()]
+        cons = np.array(rows, dtype=int)
+        Hb = c.H[np.ix_(vars_, vars_)]
+        L = np.linalg.cholesky(Hb)
+        Hinv = scipy.linalg.cho_solve((L, True), np.eye(vars_.size))
+        Hinv = 0.5 * (Hinv + Hinv.T)
+        Fr = c.F_r[vars_]
+        used = np.flatnonzero(np.any(Fr != 0.0, axis=0))
+        pad = (-used.size) % 4          # the zu product runs four columns per pass
+        Z_r = np.hstack([-Hinv @ Fr[:, used], np.zeros((vars_.size, pad))])
+        r_cols = np.concatenate([used, np.zeros(pad, dtype=int)])
+        Ab = c.A[np.ix_(cons, vars_)]
+        G = Ab @ Hinv @ Ab.T
+        G = 0.5 * (G + G.T)
+        inv_norm = 1.0 / np.sqrt(np.diag(G).copy())
+        G[np.diag_indices_from(G)] += np.where(c.soft[cons], 1.0 / c.rho, 0.0)
+        blocks.append(Block(tuple(chans), vars_, cons, Hinv, -Hinv @ c.F_xi[vars_], Z_r,
+                            -Hinv @ c.f_0[vars_], r_cols, G, inv_norm))
+    # every row and variable belongs to exactly one block, and nothing couples two blocks
+    assert sorted(np.concatenate([b.cons for b in blocks])) == list(range(c.nc))
+    return blocks
+
+
+def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, precision: str) -> dict:
     from .emit import literal
-    # the zu product runs four columns per pass: pad the weighted reference columns with zero
-    # columns (reading ref[0]) to a multiple of 4
-    pad = (-t.r_cols.size) % 4
-    Z_r = np.hstack([t.Z_r, np.zeros((t.Z_r.shape[0], pad))])
-    r_cols = [int(v) for v in t.r_cols] + [0] * pad
-    assert NXA % 4 == 0
     lit = lambda v: literal(v, precision)  # noqa: E731
-    nz = c.nz
-    Hinv = scipy.linalg.cho_solve((t.L, True), np.eye(nz))
-    Hinv = 0.5 * (Hinv + Hinv.T)
-    inv_norm = 1.0 / np.sqrt(np.einsum("ij,ji->i", c.A, scipy.linalg.cho_solve((t.L, True), c.A.T)))
+    tol = PRIMAL_TOL[precision]
+    bctx = []
+    for b in blocks:
+        hi, lo = c.hi[b.cons], c.lo[b.cons]
+        bctx.append({"channels": ", ".join(("theta", "phi", "F")[k] for k in b.channels),
+                     "nz": b.nz, "nc": b.nc, "nrw": b.r_cols.size, "Hinv": b.Hinv, "Z_xi": b.Z_xi,
+                     "Z_r": b.Z_r, "z_0": b.z_0, "r_cols": b.r_cols, "G": b.G, "inv_norm": b.inv_norm,
+                     "hi": hi, "lo": lo, "hi_tol": hi + tol * (1.0 + np.abs(hi)),
+                     "lo_tol": lo - tol * (1.0 + np.abs(lo)), "vars": b.vars, "cons": b.cons})
+    ncb_max = max(b.nc for b in blocks)
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(),
         "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts),
-        "nz": nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nw_max": nw_max, "nrw": len(r_cols),
-        "max_iter": max_iter, "max_adds": MAX_ADDS,
-        "Hinv": Hinv, "Z_xi": t.Z_xi, "Z_r": Z_r, "z_0": t.z_0, "r_cols": r_cols,
-        "G": t.G, "inv_norm": inv_norm, "xi_hover": c.xi_hover,
+        "nz": c.nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nb": len(blocks),
+        "nzb_max": max(b.nz for b in blocks), "ncb_max": ncb_max, "nwb": min(nw_cap, ncb_max),
+        "max_iter": max_iter, "max_adds": MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
         "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
-        "v_max": lit(c.hi[-1]),
-        "hi_tol": c.hi + PRIMAL_TOL[precision] * (1.0 + np.abs(c.hi)),
-        "lo_tol": c.lo - PRIMAL_TOL[precision] * (1.0 + np.abs(c.lo)),
-        "pivot_tol": lit(PIVOT_TOL[precision]),
+        "primal_tol": repr(tol), "pivot_tol": lit(PIVOT_TOL[precision]),
     }
 
 
-def memory(c: Condensed, t: SolverTables, nw_max: int, precision: str) -> dict:
-    """Static memory in bytes, computed like the C compiler lays out the structs (no padding
-    inside: every member array is a multiple of the alignment here; checked against sizeof)."""
+def memory(c: Condensed, blocks: list[Block], nw_cap: int, precision: str) -> dict:
+    """Static memory in bytes, laid out as the C compiler does (checked against sizeof):
+    const_bytes counts the tables (not the NB-entry descriptor of pointers to them)."""
     r = 8 if precision == "double" else 4
-    nz, nc, N = c.nz, c.nc, c.N
-    nw = nw_max
-    nrw = t.r_cols.size + (-t.r_cols.size) % 4
-    const = (r * (nz * nz + nz * NXA + nz * nrw + nz + nc * nc + nc + NXA
-                  + 2 * NU + 2 * nc + 4) + 2 * nrw + 3)
+    NB = len(blocks)
+    nzb = max(b.nz for b in blocks)
+    ncb = max(b.nc for b in blocks)
+    nw = min(nw_cap, ncb)
+
     def align(n, a):
         return (n + a - 1) // a * a
-    mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + nw)
-    work = align(r * (NXA + 3 * nz + 2 * nc + 3 * nw + NXA) + 2 * nc, r)
-    out = align(r * (NU + (N + 1) * NXA) + 3 * 4, r)
+
+    const = 0
+    for b in blocks:
+        const += r * (b.nz * b.nz + NXA * b.nz + b.r_cols.size * b.nz + b.nz + b.nc * b.nc + 5 * b.nc)
+        const += 2 * (b.r_cols.size + b.nz + b.nc)
+    const += r * (NXA + 2 * NU + 3) + 3
+    block_mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + 1 + nw)
+    mem = NB * block_mem
+    work = align(r * (NXA + 3 * c.nz + c.nc + nzb + 2 * ncb + NB * nw + 2 * nw + NXA) + 2 * ncb, r)
+    out = align(r * (NU + (c.N + 1) * NXA) + 3 * 4, r)
     return {"const_bytes": const, "memory_bytes": mem, "workspace_bytes": work, "output_bytes": out,
             "total_bytes": const + mem + work + out}

@@ -311,7 +311,7 @@ def test_iteration_cap_returns_usable_command(tmp_path):
 def test_bad_input_keeps_warm_start_and_returns_last_command(problem, gen_dirs, loop_instances, precision, where):
     mpc = Mpc(gen_dirs[precision])
     k = 0
-    while mpc.mem.nw == 0:          # run the loop's sequence until the warm start is non-trivial
+    while mpc.nw == 0:          # run the loop's sequence until the warm start is non-trivial
         mpc.step(*loop_instances[k])
         k += 1
     before = mpc.memory_snapshot()
@@ -345,22 +345,30 @@ def extreme_instance(problem):
 
 def test_never_infeasible_for_extreme_inputs(problem, gen_dirs, tmp_path):
     """Commands far outside the bounds and velocities of 25 m/s against a 10 m/s bound: the QP is
-    feasible (du_0 restores the command bounds, the velocity rows are soft).  With the full
-    working-set capacity (6N) the C reaches the exact optimum; with the default capacity (150) and
-    cap (200) it stops at WORKSET_FULL or ITER_LIMIT with a finite command inside the hard bounds."""
+    feasible (du_0 restores the command bounds, the velocity rows are soft).  With enough
+    iterations the C reaches the exact optimum (more than 150 rows active); the default build
+    returns OPTIMAL or, at its cap of 200, ITER_LIMIT with a finite command inside the hard
+    bounds; a build with a small working-set capacity stops at WORKSET_FULL the same way."""
     lo, hi = problem.qp.lo[:3], problem.qp.hi[:3]
     inst = extreme_instance(problem)
+
+    def usable(u_cmd, traj):
+        return np.all(np.isfinite(traj)) and np.all(u_cmd >= lo - 1e-9) and np.all(u_cmd <= hi + 1e-9)
+
     mpc = Mpc(gen_dirs["double"])
     u_cmd, traj, st, _ = mpc.step(*inst)
-    assert st in (mpc.lib.SP_MPC_WORKSET_FULL, mpc.lib.SP_MPC_ITER_LIMIT)   # whichever bound comes first
-    assert np.all(np.isfinite(traj)) and np.all(u_cmd >= lo) and np.all(u_cmd <= hi)
-    full = generate.derive(small_config(working_set_capacity=300, max_iterations=1000))
-    mpc = Mpc(generate_and_load(full, "double", tmp_path))
-    u_cmd, _, st, it = mpc.step(*inst)
+    assert st in (mpc.lib.SP_MPC_OPTIMAL, mpc.lib.SP_MPC_ITER_LIMIT) and usable(u_cmd, traj)
+    full = generate.derive(small_config(max_iterations=1000))
+    mpc = Mpc(generate_and_load(full, "double", tmp_path / "full"))
+    u_cmd, traj, st, it = mpc.step(*inst)
     assert st == 0, (st, it)
     z_ref, act_ref, _ = reference_solution(full.qp, inst)
     assert np.abs(mpc.z - z_ref).max() <= 1e-6
-    assert mpc.mem.nw > 150 and np.all(u_cmd >= lo - 1e-9) and np.all(u_cmd <= hi + 1e-9)
+    assert mpc.nw > 150 and usable(u_cmd, traj)
+    small = generate.derive(small_config(max_iterations=1000, working_set_capacity=20))
+    mpc = Mpc(generate_and_load(small, "double", tmp_path / "small"))
+    u_cmd, traj, st, it = mpc.step(*inst)
+    assert st == mpc.lib.SP_MPC_WORKSET_FULL and usable(u_cmd, traj)
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
