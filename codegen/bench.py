@@ -1,7 +1,7 @@
 """Benchmarks: the generated solvers against the anchors, in one process, on the same inputs.
 
-`python -m codegen bench mpc` times the generated MPC (C, in-process through cffi; the call
-overhead of ~0.3 us is included) and DAQP (its own reported solve time; through daqp.Model, so the
+`python -m codegen bench mpc` times the generated MPC (C, in-process, timed in C by
+codegen/csrc/mpc_bench.c around each call) and DAQP (its own reported solve time; through daqp.Model, so the
 Hessian's setup is done once) on the same QP instances, each repeated and the fastest repetition
 kept, warm starts reproduced exactly for every repetition.  qpOASES and OSQP through CasADi solve a
 subset for correctness and scale (their wall time includes CasADi's copying of the dense data).
@@ -39,26 +39,37 @@ def _instances(cfg, problem, gen_dir, seed: int):
     return seq, jumps
 
 
+CSRC = Path(__file__).resolve().parent / "csrc"
+
+
+class _MpcBench(Mpc):
+    """The generated MPC linked with the C timing helper (codegen/csrc/mpc_bench.c)."""
+
+    def __init__(self, gen_dir: Path, opt: str):
+        import cffi
+        from . import cbuild
+        super().__init__(gen_dir, build_dir=cbuild.BUILD_CACHE / ("bench" + opt.replace(" ", "_")), opt=opt)
+        lib_path = self._c.path.with_name(self._c.path.stem + "_timer.so")
+        if not lib_path.exists():
+            cbuild.compile_shared([Path(gen_dir) / "sp_mpc.c", CSRC / "mpc_bench.c"], lib_path,
+                                  opt=opt.split()[0], extra_flags=[*opt.split()[1:], f"-I{gen_dir}"])
+        self.ffi.cdef("double sp_bench_mpc(sp_mpc_memory *, const sp_mpc_memory *, sp_mpc_workspace *, "
+                      "const sp_mpc_real *, const sp_mpc_real *, const sp_mpc_real *, sp_mpc_output *, int, int);")
+        self.lib = self.ffi.dlopen(str(lib_path))
+        self.reset()
+
+
 def _time_ours(mpc: Mpc, instances, warm: bool, reps: int):
     """Per-instance fastest time [us], iterations, solutions, statuses, soft-active flags."""
     lib, ffi = mpc.lib, mpc.ffi
     times, iters, sols, stats, soft = [], [], [], [], []
     mpc.reset()
-    nbytes = ffi.sizeof("sp_mpc_memory")
+    start = ffi.new("sp_mpc_memory *")
     for x, u, r in instances:
         mpc._load(x, u, r)
-        saved = bytes(ffi.buffer(mpc.mem, nbytes)) if warm else None
-        best = np.inf
-        for _ in range(reps):
-            if warm:
-                ffi.memmove(mpc.mem, saved, nbytes)
-            else:
-                lib.sp_mpc_init(mpc.mem)
-            t0 = time.perf_counter_ns()
-            lib.sp_mpc_solve(mpc.mem, mpc.work, mpc._x, mpc._u, mpc._r, mpc.out)
-            t1 = time.perf_counter_ns()
-            best = min(best, (t1 - t0) * 1e-3)
-        times.append(best)
+        ffi.memmove(start, mpc.mem, ffi.sizeof("sp_mpc_memory"))
+        ns = lib.sp_bench_mpc(mpc.mem, start, mpc.work, mpc._x, mpc._u, mpc._r, mpc.out, reps, 0 if warm else 1)
+        times.append(ns * 1e-3)
         iters.append(mpc.out.iterations)
         stats.append(mpc.out.status)
         sols.append(mpc.z.copy())
@@ -122,8 +133,7 @@ def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: 
     problem = derive(cfg)
     gen = generate_and_load(problem, "double")
     seq, jumps = _instances(cfg, problem, gen, seed)
-    from . import cbuild
-    mpc = Mpc(gen, build_dir=cbuild.BUILD_CACHE / opt.strip("-").replace(" ", "_"), opt=opt)
+    mpc = _MpcBench(gen, opt)
     out = {"config": cfg.name, "opt_flags": opt, "reps": reps, "scenarios": {}}
     steps = [("closed_loop", seq, True), ("cold_jump", jumps, False)]
     bar = tqdm(total=len(steps) * 3, desc="bench mpc", disable=not progress)

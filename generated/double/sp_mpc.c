@@ -6761,13 +6761,16 @@ static void adjoint_step(const real mu[NXA], real nxt[NXA], real g[NU])
 static void simulate(const real *xi0, real *z, int clip, real *traj)
 {
     int n, i, k;
-    real xi[NXA], nxt[NXA];
+    real buf[2][NXA];
+    real *xi = buf[0], *nxt = buf[1];
     for (i = 0; i < NXA; ++i) {
         xi[i] = xi0[i];
         traj[i] = xi0[i] + XI_HOVER[i];
     }
     for (n = 0; n < N; ++n) {
         real *du = &z[n * NU];
+        real *row = &traj[(n + 1) * NXA];
+        real *t;
         if (clip) {
             for (k = 0; k < NU; ++k) {
                 real u = xi[NX + k] + XI_HOVER[NX + k] + du[k];
@@ -6780,10 +6783,26 @@ static void simulate(const real *xi0, real *z, int clip, real *traj)
             }
         }
         model_step(xi, du, nxt);
-        for (i = 0; i < NXA; ++i) {
-            xi[i] = nxt[i];
-            traj[(n + 1) * NXA + i] = nxt[i] + XI_HOVER[i];
-        }
+        /* absolute state: the deviation plus the hover point's nonzero entries */
+        row[0] = nxt[0];
+        row[1] = nxt[1];
+        row[2] = nxt[2];
+        row[3] = nxt[3];
+        row[4] = nxt[4];
+        row[5] = nxt[5];
+        row[6] = nxt[6];
+        row[7] = nxt[7];
+        row[8] = nxt[8];
+        row[9] = nxt[9];
+        row[10] = nxt[10];
+        row[11] = nxt[11];
+        row[12] = nxt[12] + 49.050000000000004;
+        row[13] = nxt[13];
+        row[14] = nxt[14];
+        row[15] = nxt[15] + 49.050000000000004;
+        t = xi;
+        xi = nxt;
+        nxt = t;
     }
 }
 
@@ -7108,83 +7127,89 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
         n_active += bm->nw;
     }
 
-    /* ---- primal recovery: z = zu - H^-1 A_W' lambda ---- */
-    for (i = 0; i < NZ; ++i) {
-        w->g[i] = ZERO;
-    }
-    {
-        int any_soft = 0, n;
-        for (b = 0; b < NB; ++b) {
-            const sp_mpc_block_memory *bm = &mem->blk[b];
-            for (k = 0; k < bm->nw; ++k) {
-                const int c = BLOCKS[b].cons[bm->widx[k]];
-                if (c < NH) {
-                    w->g[c] += w->lam[b][k]; /* row c: ones at du_m for m <= c / NU, suffix-summed below */
-                    if (c + 1 > g_end) {
-                        g_end = c + 1;
-                    }
-                } else {
-                    const int stage_end = ((c - NH) / 3 + 1) * NU;
-                    any_soft = 1;
-                    if (stage_end > g_end) {
-                        g_end = stage_end;
-                    }
-                }
-            }
+    /* ---- primal recovery: z = zu - H^-1 A_W' lambda (z = zu when no row is active) ---- */
+    if (n_active == 0) {
+        for (i = 0; i < NZ; ++i) {
+            w->z[i] = w->zu[i];
         }
-        for (i = NZ - 1 - NU; i >= 0; --i) {
-            w->g[i] += w->g[i + NU];
+    } else {
+        for (i = 0; i < NZ; ++i) {
+            w->g[i] = ZERO;
         }
-        if (any_soft) {
-            /* adjoint of v_n = E xi_n: g_{n-1} += Ba' mu_n, mu_{n-1} = Aa' mu_n + E' lambda_{n-1} */
-            real tmpx[NXA];
-            for (i = 0; i < NXA; ++i) {
-                w->mu[i] = ZERO;
-            }
-            for (n = N; n >= 1; --n) {
-                for (b = 0; b < NB; ++b) {
-                    const sp_mpc_block_memory *bm = &mem->blk[b];
-                    for (k = 0; k < bm->nw; ++k) {
-                        const int c = BLOCKS[b].cons[bm->widx[k]] - NH;
-                        if (c >= 0 && c / 3 == n - 1) {
-                            w->mu[VEL_IDX[c % 3]] += w->lam[b][k];
+        {
+            int any_soft = 0, n;
+            for (b = 0; b < NB; ++b) {
+                const sp_mpc_block_memory *bm = &mem->blk[b];
+                for (k = 0; k < bm->nw; ++k) {
+                    const int c = BLOCKS[b].cons[bm->widx[k]];
+                    if (c < NH) {
+                        w->g[c] += w->lam[b][k]; /* row c: ones at du_m for m <= c / NU, suffix-summed below */
+                        if (c + 1 > g_end) {
+                            g_end = c + 1;
+                        }
+                    } else {
+                        const int stage_end = ((c - NH) / 3 + 1) * NU;
+                        any_soft = 1;
+                        if (stage_end > g_end) {
+                            g_end = stage_end;
                         }
                     }
                 }
-                adjoint_step(w->mu, tmpx, &w->g[(n - 1) * NU]);
+            }
+            for (i = NZ - 1 - NU; i >= 0; --i) {
+                w->g[i] += w->g[i + NU];
+            }
+            if (any_soft) {
+                /* adjoint of v_n = E xi_n: g_{n-1} += Ba' mu_n, mu_{n-1} = Aa' mu_n + E' lambda_{n-1} */
+                real tmpx[NXA];
                 for (i = 0; i < NXA; ++i) {
-                    w->mu[i] = tmpx[i];
+                    w->mu[i] = ZERO;
+                }
+                for (n = N; n >= 1; --n) {
+                    for (b = 0; b < NB; ++b) {
+                        const sp_mpc_block_memory *bm = &mem->blk[b];
+                        for (k = 0; k < bm->nw; ++k) {
+                            const int c = BLOCKS[b].cons[bm->widx[k]] - NH;
+                            if (c >= 0 && c / 3 == n - 1) {
+                                w->mu[VEL_IDX[c % 3]] += w->lam[b][k];
+                            }
+                        }
+                    }
+                    adjoint_step(w->mu, tmpx, &w->g[(n - 1) * NU]);
+                    for (i = 0; i < NXA; ++i) {
+                        w->mu[i] = tmpx[i];
+                    }
                 }
             }
         }
-    }
-    for (b = 0; b < NB; ++b) {
-        const block_t *B = &BLOCKS[b];
-        const int nz = B->nz;
-        int kend = 0;
-        while (kend < nz && B->vars[kend] < g_end) { /* g[vars[k]] = 0 for k >= kend (vars ascending) */
-            ++kend;
-        }
-        for (i = 0; i < nz; ++i) {
-            w->zb[i] = w->zu[B->vars[i]];
-        }
-        for (k = 0; k + 3 < kend; k += 4) {
-            const real *c0 = &B->hinv[k * nz], *c1 = c0 + nz, *c2 = c1 + nz, *c3 = c2 + nz;
-            const real a0 = w->g[B->vars[k]], a1 = w->g[B->vars[k + 1]];
-            const real a2 = w->g[B->vars[k + 2]], a3 = w->g[B->vars[k + 3]];
-            for (i = 0; i < nz; ++i) {
-                w->zb[i] -= c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
+        for (b = 0; b < NB; ++b) {
+            const block_t *B = &BLOCKS[b];
+            const int nz = B->nz;
+            int kend = 0;
+            while (kend < nz && B->vars[kend] < g_end) { /* g[vars[k]] = 0 for k >= kend (vars ascending) */
+                ++kend;
             }
-        }
-        for (; k < kend; ++k) {
-            const real *col = &B->hinv[k * nz];
-            const real a = w->g[B->vars[k]];
             for (i = 0; i < nz; ++i) {
-                w->zb[i] -= col[i] * a;
+                w->zb[i] = w->zu[B->vars[i]];
             }
-        }
-        for (i = 0; i < nz; ++i) {
-            w->z[B->vars[i]] = w->zb[i];
+            for (k = 0; k + 3 < kend; k += 4) {
+                const real *c0 = &B->hinv[k * nz], *c1 = c0 + nz, *c2 = c1 + nz, *c3 = c2 + nz;
+                const real a0 = w->g[B->vars[k]], a1 = w->g[B->vars[k + 1]];
+                const real a2 = w->g[B->vars[k + 2]], a3 = w->g[B->vars[k + 3]];
+                for (i = 0; i < nz; ++i) {
+                    w->zb[i] -= c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
+                }
+            }
+            for (; k < kend; ++k) {
+                const real *col = &B->hinv[k * nz];
+                const real a = w->g[B->vars[k]];
+                for (i = 0; i < nz; ++i) {
+                    w->zb[i] -= col[i] * a;
+                }
+            }
+            for (i = 0; i < nz; ++i) {
+                w->z[B->vars[i]] = w->zb[i];
+            }
         }
     }
     if (n_active > 0 || status != SP_MPC_OPTIMAL) {
