@@ -176,8 +176,9 @@ def print_mpc(res: dict):
         print(f"  {'solver':<10} {'median [us]':>12} {'max [us]':>10} {'it med':>7} {'it max':>7} {'max |du diff|':>14}")
         for s, v in sc["solvers"].items():
             d = v.get("max_abs_du_diff")
-            print(f"  {s:<10} {v['median_us']:12.1f} {v['max_us']:10.1f} {v['iterations_median']:7.1f} "
-                  f"{v['iterations_max']:7d} {('' if d is None else f'{d:.2e}'):>14}")
+            its = (f"{v['iterations_median']:7.1f} {v['iterations_max']:7d}" if v["iterations_max"] >= 0
+                   else f"{'n/a':>7} {'n/a':>7}")   # OSQP through CasADi reports no iteration count
+            print(f"  {s:<10} {v['median_us']:12.1f} {v['max_us']:10.1f} {its} {('' if d is None else f'{d:.2e}'):>14}")
         print(f"  ratio generated/DAQP: median {sc['ratio_median_vs_daqp']:.3f}, max {sc['ratio_max_vs_daqp']:.3f}")
 
 
