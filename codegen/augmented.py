@@ -55,3 +55,5 @@ def build(A: np.ndarray, B: np.ndarray, ts: float, cable_length: float) -> Augme
     Ba = np.vstack([Bd, np.eye(nu)])
     Cy, cy = output_map(cable_length)
     return Augmented(Ad, Bd, Aa, Ba, Cy, cy, ts)
+
+STATE_NAMES = tuple(mdl.STATE_NAMES) + tuple(f"{n}_last" for n in mdl.INPUT_NAMES)

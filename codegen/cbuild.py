@@ -26,7 +26,7 @@ def compile_shared(sources: list[Path], out: Path, extra_flags: list[str] | None
                    opt: str = "-O2") -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = [cc(), *STRICT_FLAGS, opt, "-fPIC", "-shared", *(extra_flags or []),
-           *[str(s) for s in sources], "-o", str(out)]
+           *[str(s) for s in sources], "-o", str(out), "-lm"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"compilation failed: {' '.join(cmd)}\n{res.stderr}")

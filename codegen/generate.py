@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, augmented, emit, kf, mpc
+from . import __version__, augmented, emit, kf, mpc, planner
 from . import model as mdl
 from .config import Config
 
@@ -25,6 +25,7 @@ class Problem:
     kf: kf.KfData
     qp: mpc.Condensed
     qp_blocks: list
+    plan: planner.PlannerProblem
 
 
 def derive(cfg: Config) -> Problem:
@@ -33,7 +34,7 @@ def derive(cfg: Config) -> Problem:
     aug = augmented.build(A, B, cfg.mpc.sampling_time, cfg.model.cable_length)
     qp = mpc.build(cfg, aug, model)
     return Problem(cfg=cfg, model=model, A=A, B=B, mpc=aug, kf=kf.build(cfg, A, B, model),
-                   qp=qp, qp_blocks=mpc.split_blocks(qp))
+                   qp=qp, qp_blocks=mpc.split_blocks(qp), plan=planner.build(cfg, aug, model))
 
 
 def _rows(a) -> list:
@@ -75,8 +76,11 @@ def manifest(p: Problem, precision: str) -> dict:
                             "velocity_bound": float(p.qp.hi[-1]), "slack_weight": p.qp.rho,
                             "blocks": [{"channels": [mdl.INPUT_NAMES[k] for k in b.channels],
                                         "variables": b.nz, "rows": b.nc} for b in p.qp_blocks]},
-        "memory": {"kf": kf.memory(precision), "mpc": mpc.memory(p.qp, p.qp_blocks, cfg.mpc.working_set_capacity, precision)},
-        "files": [out for _, out in kf.TEMPLATES + mpc.TEMPLATES],
+        "memory": {"kf": kf.memory(precision), "mpc": mpc.memory(p.qp, p.qp_blocks, cfg.mpc.working_set_capacity, precision),
+                   "planner": planner.memory(p.plan, precision)},
+        "planner_blocks": [{"states": [augmented.STATE_NAMES[s] for s in b.states],
+                            "inputs": [mdl.INPUT_NAMES[k] for k in b.inputs]} for b in p.plan.blocks],
+        "files": [out for _, out in kf.TEMPLATES + mpc.TEMPLATES + planner.TEMPLATES],
     }
 
 
@@ -94,6 +98,9 @@ def render_all(p: Problem, precision: str) -> dict[str, str]:
     ctx = dict(base, **mpc.context(p.qp, p.qp_blocks, p.cfg.mpc.max_iterations,
                                         p.cfg.mpc.working_set_capacity, precision))
     for tpl, out in mpc.TEMPLATES:
+        files[out] = emit.render(env, tpl, ctx)
+    ctx = dict(base, **planner.context(p.plan, precision))
+    for tpl, out in planner.TEMPLATES:
         files[out] = emit.render(env, tpl, ctx)
     files["manifest.json"] = json.dumps(manifest(p, precision), indent=1, sort_keys=False) + "\n"
     return files

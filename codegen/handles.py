@@ -137,3 +137,56 @@ class Mpc:
 
     def memory_snapshot(self) -> bytes:
         return bytes(self.ffi.buffer(self.mem))
+
+
+class Planner:
+    """The generated sp_plan planner.  solve() returns (status, iterations); the plan is in
+    .traj ((N+1) x 16, absolute), .du (N x 3), .payload / .ref ((N+1) x 3), .weight (N+1)."""
+
+    def __init__(self, gen_dir: Path, build_dir: Path | None = None, opt: str = "-O2"):
+        self._c = cbuild.Loaded(gen_dir, "sp_plan", build_dir, opt)
+        self.ffi, self.lib = self._c.ffi, self._c.lib
+        self.real = "double" if self.ffi.sizeof("sp_plan_real") == 8 else "float"
+        self.dtype = np.float64 if self.real == "double" else np.float32
+        self.work = self.ffi.new("sp_plan_workspace *")
+        self.out = self.ffi.new("sp_plan_output *")
+        self.N = len(self.out.weight) - 1
+        self._xi = self.ffi.new("sp_plan_real[16]")
+        self.status_names = {0: "OPTIMAL", 1: "ITER_LIMIT", 2: "ERR_NULL", 3: "ERR_INPUT", 4: "ERR_WAYPOINTS",
+                             5: "ERR_NUMERIC"}
+
+    def solve(self, xi0, waypoints):
+        """xi0: absolute augmented state (16); waypoints: M x 4 rows (t [s], x, y, z [m])."""
+        self.ffi.memmove(self._xi, np.ascontiguousarray(xi0, dtype=self.dtype).tobytes(), 16 * self.dtype().itemsize)
+        wp = np.ascontiguousarray(np.asarray(waypoints, dtype=self.dtype).reshape(-1, 4) if np.size(waypoints) else
+                                  np.zeros((0, 4), dtype=self.dtype))
+        buf = self.ffi.new(f"sp_plan_real[{max(1, wp.size)}]")
+        self.ffi.memmove(buf, wp.tobytes(), wp.nbytes)
+        st = self.lib.sp_plan_solve(self.work, self._xi, buf, int(wp.shape[0]), self.out)
+        return st, self.out.iterations
+
+    def _arr(self, name, shape):
+        return np.frombuffer(self.ffi.buffer(getattr(self.out, name)), dtype=self.dtype).astype(np.float64).reshape(shape)
+
+    @property
+    def traj(self):
+        return self._arr("traj", (self.N + 1, 16))
+
+    @property
+    def du(self):
+        return self._arr("du", (self.N, 3))
+
+    @property
+    def payload(self):
+        return self._arr("payload", (self.N + 1, 3))
+
+    @property
+    def ref(self):
+        return self._arr("ref", (self.N + 1, 3))
+
+    @property
+    def weight(self):
+        return self._arr("weight", (self.N + 1,))
+
+    def output_snapshot(self) -> bytes:
+        return bytes(self.ffi.buffer(self.out))

@@ -1,0 +1,178 @@
+"""MPCC planner: the stage-wise QP over the augmented incremental model, split into independent
+blocks, and the tables of its interior-point solver.
+
+Stage i = 0..N at t_i = i ts.  With the waypoints (t_k, p_k) (payload position, time relative to
+the planning start), stage i's output weight is w_i W with
+
+    w_i = max_k exp(-(t_k - t_i)^2 / (2 sigma^2))
+
+and its reference the waypoint attaining the max (the nearest in time; the first on ties), with
+u reference (0, 0, hover thrust).  Cost: sum_{i=1..N} w_i/2 |y~_i - r_i|_W^2 + sum_{i<N} 1/2
+du_i' R du_i + sum 1/2 rho s^2; hard bounds on the commands (tilt, thrust), soft per-axis velocity
+bounds.  All constraints are bounds on single components of the augmented state, so the QP is a
+linear-quadratic problem with box constraints, solved per block by a primal-dual interior-point
+method with one Riccati factorization per iteration (Mehrotra predictor-corrector).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import augmented
+from . import model as mdl
+from .config import Config
+
+PREFIX = "sp_plan"
+TEMPLATES = (("sp_plan.h.j2", "sp_plan.h"), ("sp_plan.c.j2", "sp_plan.c"))
+NXA, NU = augmented.NXA, mdl.NU
+VEL_IDX = (5, 6, 7)
+CMD_IDX = (13, 14, 15)
+
+TOL = {"double": 1e-10, "float": 2e-5}      # relative termination tolerance of the IPM
+
+
+@dataclass(frozen=True)
+class PlanBlock:
+    states: np.ndarray     # augmented-state indices of the block (ascending)
+    inputs: np.ndarray     # input (du) indices
+    A: np.ndarray          # (nx x nx)
+    B: np.ndarray          # (nx x nu)
+    Q: np.ndarray          # (nx x nx)  Cy' W Cy restricted
+    q_const: np.ndarray    # (nx)       q_i = w_i (q_const + Q_pos p_k)
+    Q_pos: np.ndarray      # (nx x 3)   -(Cy' W)[:, 0:3]
+    R: np.ndarray          # (nu)       diagonal
+    bnd_idx: np.ndarray    # local state index of each bounded component
+    bnd_lo: np.ndarray     # deviation bounds
+    bnd_hi: np.ndarray
+    bnd_soft: np.ndarray   # bool
+
+    @property
+    def nx(self) -> int:
+        return self.states.size
+
+    @property
+    def nu(self) -> int:
+        return self.inputs.size
+
+
+@dataclass(frozen=True)
+class PlannerProblem:
+    N: int
+    ts: float
+    sigma: float
+    rho: float
+    max_waypoints: int
+    max_iterations: int
+    xi_hover: np.ndarray
+    Cy: np.ndarray
+    cy: np.ndarray
+    blocks: list
+
+
+def build(cfg: Config, aug: augmented.Augmented, model: mdl.PayloadModel, horizon: int | None = None,
+          max_waypoints: int | None = None) -> PlannerProblem:
+    p, m = cfg.planner, cfg.mpc
+    xi_h = np.concatenate([model.x_hover, model.u_hover])
+    W = np.diag(m.output_weights)
+    CW = aug.Cy.T @ W
+    Qfull = CW @ aug.Cy
+    F0 = model.u_hover[2]
+    r_u = np.array([0.0, 0.0, F0])
+    q_const_full = CW @ (aug.Cy @ xi_h + aug.cy - np.concatenate([np.zeros(3), r_u]))
+    Qpos_full = -CW[:, 0:3]
+    lo = np.full(NXA, -np.inf)
+    hi = np.full(NXA, np.inf)
+    soft = np.zeros(NXA, bool)
+    lo[CMD_IDX[0]], hi[CMD_IDX[0]] = -p.tilt_bound, p.tilt_bound
+    lo[CMD_IDX[1]], hi[CMD_IDX[1]] = -p.tilt_bound, p.tilt_bound
+    lo[CMD_IDX[2]], hi[CMD_IDX[2]] = m.thrust_bounds[0] * cfg.hover_thrust, m.thrust_bounds[1] * cfg.hover_thrust
+    for k in VEL_IDX:
+        lo[k], hi[k], soft[k] = -m.velocity_bound, m.velocity_bound, True
+    blocks = split(aug.Aa, aug.Ba, Qfull, CW)
+    out = []
+    for states, inputs in blocks:
+        bidx = [j for j, s in enumerate(states) if np.isfinite(hi[s])]
+        out.append(PlanBlock(
+            states=states, inputs=inputs, A=aug.Aa[np.ix_(states, states)], B=aug.Ba[np.ix_(states, inputs)],
+            Q=Qfull[np.ix_(states, states)], q_const=q_const_full[states], Q_pos=Qpos_full[states],
+            R=np.array(p.input_rate_weights)[inputs], bnd_idx=np.array(bidx, dtype=int),
+            bnd_lo=lo[states[bidx]] - xi_h[states[bidx]], bnd_hi=hi[states[bidx]] - xi_h[states[bidx]],
+            bnd_soft=soft[states[bidx]]))
+    return PlannerProblem(N=horizon or p.horizon, ts=p.sampling_time, sigma=p.sigma, rho=m.slack_weight,
+                          max_waypoints=max_waypoints or p.max_waypoints, max_iterations=p.max_iterations,
+                          xi_hover=xi_h, Cy=aug.Cy, cy=aug.cy, blocks=out)
+
+
+def split(Aa, Ba, Q, CW) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Connected components of the coupling graph of states and inputs: states coupled by Aa or
+    Q or a shared tracked output, inputs by Ba.  Exact zeros decide (at hover the axes decouple)."""
+    n, m = Ba.shape
+    parent = list(range(n + m))
+
+    def find(a):
+        while parent[a] != a:
+            a = parent[a]
+        return a
+
+    def join(a, b):
+        parent[find(a)] = find(b)
+
+    for i, j in zip(*np.nonzero(Aa)):
+        join(i, j)
+    for i, j in zip(*np.nonzero(Q)):
+        join(i, j)
+    for col in CW.T:
+        nz = np.flatnonzero(col)
+        for i in nz[1:]:
+            join(i, nz[0])
+    for i, k in zip(*np.nonzero(Ba)):
+        join(i, n + k)
+    groups = {}
+    for v in range(n + m):
+        groups.setdefault(find(v), []).append(v)
+    res = []
+    for g in sorted(groups.values()):
+        states = np.array([v for v in g if v < n], dtype=int)
+        inputs = np.array([v - n for v in g if v >= n], dtype=int)
+        if states.size:
+            res.append((states, inputs))
+    return res
+
+
+def memory(pp: PlannerProblem, precision: str) -> dict:
+    """Static memory in bytes of the caller's workspace and output (checked against sizeof)."""
+    r = 8 if precision == "double" else 4
+    N = pp.N
+    nb = len(pp.blocks)
+    nx = max(b.nx for b in pp.blocks)
+    nu = max(b.nu for b in pp.blocks)
+    nc = max(b.bnd_idx.size for b in pp.blocks) * 2
+    # per block and stage: x, dx (nx), u, du, k (nu), K (nu nx), L (nu nu), constraints 10 each
+    blk = r * ((N + 1) * 2 * nx + N * (3 * nu + nu * nx + nu * nu) + N * nc * 10)
+    work = r * (nb * 0 + 2 * nx * nx + 3 * nx + 2 * nx * nu + nu * nu + 2 * nu + (N + 1) * 3 + (N + 1)) + nb * blk
+    out = r * ((N + 1) * NXA + N * NU + (N + 1) * 3 * 2 + (N + 1)) + 4 * 4
+    return {"workspace_bytes": work, "output_bytes": out, "total_bytes": work + out}
+
+
+def context(pp: PlannerProblem, precision: str) -> dict:
+    from .emit import literal
+    lit = lambda v: literal(v, precision)  # noqa: E731
+    blocks = []
+    for b in pp.blocks:
+        blocks.append({"nx": b.nx, "nu": b.nu, "nbnd": b.bnd_idx.size, "A": b.A, "B": b.B, "Q": b.Q,
+                       "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "inputs": b.inputs,
+                       "bnd_idx": b.bnd_idx, "bnd_lo": b.bnd_lo, "bnd_hi": b.bnd_hi,
+                       "bnd_soft": b.bnd_soft.astype(int),
+                       "names": ", ".join(augmented.STATE_NAMES[s] for s in b.states)})
+    return {
+        "prefix": PREFIX, "PREFIX": PREFIX.upper(), "N": pp.N, "ts": lit(pp.ts), "ts_repr": repr(pp.ts),
+        "nxa": NXA, "nu": NU, "nb": len(blocks), "blocks": blocks,
+        "nxb": max(b.nx for b in pp.blocks), "nub": max(b.nu for b in pp.blocks),
+        "ncb": 2 * max(b.bnd_idx.size for b in pp.blocks),
+        "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,
+        "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "rho": lit(pp.rho), "sigma_repr": repr(pp.sigma),
+        "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[0:3], "cy_pos": pp.cy[0:3],
+        "tol": lit(TOL[precision]), "exp": "exp" if precision == "double" else "expf",
+        "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
+    }
