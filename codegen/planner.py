@@ -29,7 +29,8 @@ NXA, NU = augmented.NXA, mdl.NU
 VEL_IDX = (5, 6, 7)
 CMD_IDX = (13, 14, 15)
 
-TOL = {"double": 1e-10, "float": 2e-5}      # relative termination tolerance of the IPM
+TOL = {"double": 1e-10, "float": 2e-5}      # relative termination tolerance of the IPM (residuals)
+MU_TOL = {"double": 1e-13, "float": 1e-6}   # absolute tolerance on the average complementarity
 
 
 @dataclass(frozen=True)
@@ -148,11 +149,16 @@ def memory(pp: PlannerProblem, precision: str) -> dict:
     nx = max(b.nx for b in pp.blocks)
     nu = max(b.nu for b in pp.blocks)
     nc = max(b.bnd_idx.size for b in pp.blocks) * 2
-    # per block and stage: x, dx (nx), u, du, k (nu), K (nu nx), L (nu nu), constraints 10 each
-    blk = r * ((N + 1) * 2 * nx + N * (3 * nu + nu * nx + nu * nu) + N * nc * 10)
+    # per block and stage: x, dx (nx), u, du, k (nu), K (nu nx), L (nu nu), 7 arrays per row
+    blk = r * ((N + 1) * 2 * nx + N * (3 * nu + nu * nx + nu * nu) + N * nc * 7)
     work = r * (nb * 0 + 2 * nx * nx + 3 * nx + 2 * nx * nu + nu * nu + 2 * nu + (N + 1) * 3 + (N + 1)) + nb * blk
     out = r * ((N + 1) * NXA + N * NU + (N + 1) * 3 * 2 + (N + 1)) + 4 * 4
-    return {"workspace_bytes": work, "output_bytes": out, "total_bytes": work + out}
+    const = 0
+    for b in pp.blocks:
+        nbd = b.bnd_idx.size
+        const += r * (2 * b.nx * b.nx + b.nx * b.nu + b.nx + 3 * b.nx + b.nu + 2 * nbd) + b.nx + b.nu + 2 * nbd
+    const += r * (NXA + 3 * NXA + 3 + 9)
+    return {"const_bytes": const, "workspace_bytes": work, "output_bytes": out, "total_bytes": const + work + out}
 
 
 def context(pp: PlannerProblem, precision: str) -> dict:
@@ -173,6 +179,6 @@ def context(pp: PlannerProblem, precision: str) -> dict:
         "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,
         "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "rho": lit(pp.rho), "sigma_repr": repr(pp.sigma),
         "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[0:3], "cy_pos": pp.cy[0:3],
-        "tol": lit(TOL[precision]), "exp": "exp" if precision == "double" else "expf",
+        "tol": lit(TOL[precision]), "mu_tol": lit(MU_TOL[precision]), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
     }

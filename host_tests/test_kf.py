@@ -130,10 +130,11 @@ def test_memory_in_manifest_matches_c(gen_dirs, precision):
     assert mem["total_bytes"] == mem["state_bytes"] + mem["workspace_bytes"] + mem["const_bytes"]
 
 
+@pytest.mark.parametrize("component", ["sp_kf", "sp_mpc", "sp_plan"])
 @pytest.mark.parametrize("precision", ["double", "float"])
-def test_strict_build_no_heap_prefixed_symbols(gen_dirs, precision, tmp_path):
-    src = gen_dirs[precision] / "sp_kf.c"
-    obj = tmp_path / "sp_kf.o"
+def test_strict_build_no_heap_prefixed_symbols(gen_dirs, precision, component, tmp_path):
+    src = gen_dirs[precision] / f"{component}.c"
+    obj = tmp_path / f"{component}.o"
     for opt in ("-O0", "-O2", "-Os"):
         res = cbuild.compile_object(src, obj, [opt])
         assert res.returncode == 0, res.stderr
@@ -145,16 +146,18 @@ def test_strict_build_no_heap_prefixed_symbols(gen_dirs, precision, tmp_path):
     nm = shutil.which("nm")
     undefined = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()
     assert not {"malloc", "calloc", "realloc", "free"} & set(undefined), undefined
+    # the only library calls: the planner's exp, and memset/memmove the compiler may emit
+    assert set(undefined) <= {"exp", "expf", "memset", "memmove", "memcpy"}, undefined
     defined = subprocess.run([nm, "-g", "--defined-only", str(obj)], capture_output=True, text=True,
                              check=True).stdout.split("\n")
     names = [ln.split()[-1] for ln in defined if ln.strip()]
     assert names, "no exported symbols found"
-    assert all(n.startswith("sp_kf_") for n in names), names
+    assert all(n.startswith(component + "_") for n in names), names
     # and the public header only defines prefixed macros and types
-    header = (gen_dirs[precision] / "sp_kf.h").read_text()
+    header = (gen_dirs[precision] / f"{component}.h").read_text()
     for line in header.splitlines():
         if line.startswith("#define "):
-            assert line.split()[1].startswith("SP_KF_"), line
+            assert line.split()[1].startswith(component.upper() + "_"), line
 
 
 def test_generation_is_deterministic_and_generated_dir_is_current(problem):
