@@ -144,7 +144,8 @@ def test_strict_build_no_heap_prefixed_symbols(gen_dirs, precision, component, t
     res = cbuild.compile_object(src, tmp_path / "p.o", ["-include", str(poison)])
     assert res.returncode == 0, res.stderr
     nm = shutil.which("nm")
-    undefined = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()
+    undefined = [ln.split()[-1] for ln in subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True,
+                                                         check=True).stdout.splitlines() if ln.strip()]
     assert not {"malloc", "calloc", "realloc", "free"} & set(undefined), undefined
     # the only library calls: the planner's exp, and memset/memmove the compiler may emit
     assert set(undefined) <= {"exp", "expf", "memset", "memmove", "memcpy"}, undefined
