@@ -187,6 +187,9 @@ def main(args) -> int:
     if args.component == "mpc":
         res = bench_mpc(cfg, reps=args.reps, opt=args.opt)
         print_mpc(res)
+    elif args.component == "planner":
+        res = bench_planner(cfg, reps=min(args.reps, 7), opt=args.opt)
+        print_planner(res)
     else:
         raise SystemExit(f"bench: unknown component {args.component!r}")
     if args.json:
@@ -194,3 +197,90 @@ def main(args) -> int:
         args.json.write_text(json.dumps(res, indent=1) + "\n")
         print(f"\nwrote {args.json}")
     return 0
+
+
+def _time_planner(pl, xi0, wp, reps):
+    best = np.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        st, it = pl.solve(xi0, wp)
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3, st, it
+
+
+def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True) -> dict:
+    """The generated planner against HPIPM (CasADi, its t_wall_solver) and OSQP (CasADi, wall
+    time) on the same problems: the first 15 s of the square at dt 1.5, 2.0, 2.5 s and of the
+    complex trajectory, planned from hover."""
+    import dataclasses
+    from tqdm import tqdm
+    from . import reference_planner as ref
+    from . import waypoints as wpmod
+    from .handles import Planner
+    problem = derive(cfg)
+    man_dir = {}
+    out = {"config": cfg.name, "opt_flags": opt, "problems": {}}
+    gen = generate_and_load(problem, "double")
+    man_dir["double"] = gen
+    pl = Planner(gen, opt=opt)
+    xi0 = np.concatenate([problem.model.x_hover, problem.model.u_hover])
+    manifest = json.loads((gen / "manifest.json").read_text())
+    cases = [(f"square_dt{dt:g}", wpmod.builtin("square", dt)) for dt in (1.5, 2.0, 2.5)]
+    cases.append(("complex_dt2", wpmod.builtin("complex", 2.0)))
+    N, horizon_s = problem.plan.N, problem.plan.N * problem.plan.ts
+    bar = tqdm(total=len(cases) + 1, desc="bench planner", disable=not progress)
+    ratios = []
+    for name, wp in cases:
+        wp = wp[wp[:, 0] <= horizon_s]
+        t_ms, st, it = _time_planner(pl, xi0, wp, reps)
+        qp = ref.build(manifest, xi0, wp, N)
+        hp = [ref.solve_hpipm(qp) for _ in range(3)]
+        xi_h, _, info_h = hp[-1]
+        t_h = float(np.median([h[2]["t_wall_solver"] for h in hp])) * 1e3
+        xi_o, _, info_o = ref.solve_osqp(qp)
+        res = {
+            "waypoints": int(len(wp)),
+            "generated": {"median_ms": t_ms, "iterations": int(it), "status": int(st)},
+            "casadi_hpipm": {"median_ms": t_h, "iterations": info_h.get("iterations"),
+                             "max_abs_traj_diff": float(np.abs(pl.traj - xi_h).max())},
+            "casadi_osqp": {"median_ms": float(info_o["t_wall_solver"]) * 1e3, "iterations": info_o.get("iterations"),
+                            "max_abs_traj_diff": float(np.abs(pl.traj - xi_o).max())},
+        }
+        res["ratio_vs_casadi_hpipm"] = t_ms / t_h
+        ratios.append(res["ratio_vs_casadi_hpipm"])
+        out["problems"][name] = res
+        bar.update()
+    # linear cost in N: the same generator at N = 600 on a trajectory twice as long
+    p600 = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, horizon=2 * cfg.planner.horizon,
+                                                                max_waypoints=2 * cfg.planner.max_waypoints))
+    pr600 = derive(p600)
+    pl600 = Planner(generate_and_load(pr600, "double"), opt=opt)
+    wp2 = wpmod.builtin("square", 2.0)
+    long = np.vstack([wp2, wp2[1:] + np.array([wp2[-1, 0], 0.0, 0.0, 0.0])])
+    t300, _, it300 = _time_planner(pl, xi0, long[long[:, 0] <= horizon_s], reps)
+    t600, _, it600 = _time_planner(pl600, xi0, long[long[:, 0] <= 2 * horizon_s], reps)
+    bar.update()
+    bar.close()
+    out["scaling_600_over_300"] = t600 / t300
+    out["scaling_iterations"] = {"N300": int(it300), "N600": int(it600)}
+    out["ratio_vs_casadi_hpipm"] = float(np.median(ratios))
+    for prec in ("double", "float"):
+        files = json.loads(__import__("codegen.generate", fromlist=["render_all"]).render_all(problem, prec)["manifest.json"])
+        out[f"memory_bytes_{prec}"] = files["memory"]["planner"]["total_bytes"]
+    return out
+
+
+def print_planner(res: dict):
+    print(f"Planner benchmark (config {res['config']}, generated C built with {res['opt_flags']}; HPIPM: CasADi's "
+          f"t_wall_solver; OSQP: wall time of the CasADi call)")
+    print(f"  {'problem':<14} {'wp':>3} {'generated [ms]':>15} {'it':>3} {'HPIPM [ms]':>11} {'it':>4} {'OSQP [ms]':>10} "
+          f"{'ratio':>6} {'|diff| HPIPM':>13}")
+    for name, r in res["problems"].items():
+        g, h, o = r["generated"], r["casadi_hpipm"], r["casadi_osqp"]
+        print(f"  {name:<14} {r['waypoints']:3d} {g['median_ms']:15.2f} {g['iterations']:3d} {h['median_ms']:11.2f} "
+              f"{str(h['iterations']):>4} {o['median_ms']:10.1f} {r['ratio_vs_casadi_hpipm']:6.3f} "
+              f"{h['max_abs_traj_diff']:13.2e}")
+    print(f"  ratio generated / CasADi-HPIPM (median over problems): {res['ratio_vs_casadi_hpipm']:.3f}")
+    print(f"  scaling: solve time at N = 600 over N = 300: {res['scaling_600_over_300']:.2f} "
+          f"(iterations {res['scaling_iterations']['N300']} -> {res['scaling_iterations']['N600']})")
+    print(f"  static memory: {res['memory_bytes_double']} B double, {res['memory_bytes_float']} B float")

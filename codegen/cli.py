@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     estimation.add_arguments(s)
     s.set_defaults(func=cmd_simulate)
     b = sub.add_parser("bench", help="benchmark a generated component against the anchor solvers")
-    b.add_argument("component", choices=("mpc",))
+    b.add_argument("component", choices=("mpc", "planner"))
     b.add_argument("--config", type=Path, default=None)
     b.add_argument("--reps", type=int, default=15, help="repetitions per instance (fastest kept)")
     b.add_argument("--opt", default="-O2", help="optimization flags for the generated C, e.g. '-O3 -march=native'")

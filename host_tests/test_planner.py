@@ -6,7 +6,7 @@ import tomllib
 import numpy as np
 import pytest
 
-import planner_reference as ref
+from codegen import reference_planner as ref
 from codegen import cbuild, config, generate
 from codegen.handles import Planner, generate_and_load
 
