@@ -173,8 +173,8 @@ def test_memory_in_manifest_matches_c(gen_dirs, precision):
 
 def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
     """The OL plan of the whole square (dt 2 s, 9 waypoints, 21 s) from one long-horizon planner:
-    the payload reaches every waypoint within 0.6 m at its time (the weights peak there; 5 m steps
-    in 2 s within the 0.5 rad tilt bound leave a lag of a few decimetres)."""
+    the payload passes every waypoint within 0.3 m at its time (the weights peak there; measured
+    0.07-0.17 m: 5 m steps in 2 s within the 0.5 rad tilt bound leave that much lag)."""
     from codegen import waypoints as wpmod
     from codegen.sim.openloop import plan_open_loop
     wp = wpmod.builtin("square", 2.0)
@@ -182,5 +182,5 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
     assert pl.N == int(np.ceil((wp[-1, 0] + 3.0) / 0.05))
     idx = np.rint(wp[:, 0] / 0.05).astype(int)
     err = np.linalg.norm(pl.payload[idx] - wp[:, 1:4], axis=1)
-    assert err.max() <= 0.6, err
+    assert err.max() <= 0.3, err
     assert np.abs(pl.traj[:, 13:15]).max() <= 0.5 + 1e-9
