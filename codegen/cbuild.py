@@ -55,7 +55,10 @@ class Loaded:
         build_dir = Path(build_dir) if build_dir else BUILD_CACHE
         lib_path = build_dir / f"lib{component}_{digest}.so"
         if not lib_path.exists():
-            compile_shared(sources, lib_path, opt=opt.split()[0], extra_flags=opt.split()[1:])
+            # build under a private name, then rename: concurrent processes never see a partial file
+            tmp = lib_path.with_name(f"{lib_path.stem}.{os.getpid()}.tmp.so")
+            compile_shared(sources, tmp, opt=opt.split()[0], extra_flags=opt.split()[1:])
+            os.replace(tmp, lib_path)
         self.ffi = cffi.FFI()
         self.ffi.cdef(cdef_of(header))
         self.lib = self.ffi.dlopen(str(lib_path))

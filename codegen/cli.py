@@ -31,9 +31,22 @@ def cmd_generate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from .sim import estimation
     cfg = _load(args)
-    return estimation.main(cfg, args)
+    if args.trajectory is None and args.waypoints is None:
+        from .sim import estimation
+        return estimation.main(cfg, args)
+    from . import evaluation
+    from .waypoints import WaypointError
+    try:
+        return evaluation.simulate_main(cfg, args)
+    except WaypointError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def cmd_evaluate(args) -> int:
+    from . import evaluation
+    return evaluation.evaluate_main(_load(args), args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,11 +60,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="floating-point type of the generated code; 'both' writes OUT/double and OUT/float")
     g.set_defaults(func=cmd_generate)
 
-    s = sub.add_parser("simulate", help="fly the reference simulation with the generated code")
+    s = sub.add_parser("simulate", help="fly the reference simulation with the generated code: a mission "
+                       "(--trajectory / --waypoints: planner, MPC, filter in closed loop) or the open-loop "
+                       "estimation excitation")
     _add_config_args(s)
     from .sim import estimation
     estimation.add_arguments(s)
+    s.add_argument("--trajectory", choices=("square", "complex"), default=None, help="a committed trajectory")
+    s.add_argument("--dt", type=float, default=2.0, help="waypoint spacing of the committed trajectory [s]")
+    s.add_argument("--waypoints", type=Path, default=None, help="a waypoint file (CSV with columns t,x,y,z)")
+    s.add_argument("--feedback", choices=("estimated", "ground-truth"), default="estimated")
     s.set_defaults(func=cmd_simulate)
+
+    e = sub.add_parser("evaluate", help="reproduce the paper's Tables I-IV on the reference plant")
+    _add_config_args(e)
+    e.add_argument("--out", type=Path, required=True, help="output directory (report.md, results.json, figures)")
+    e.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    e.set_defaults(func=cmd_evaluate)
     b = sub.add_parser("bench", help="benchmark a generated component against the anchor solvers")
     b.add_argument("component", choices=("mpc", "planner"))
     b.add_argument("--config", type=Path, default=None)

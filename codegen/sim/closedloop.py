@@ -1,12 +1,17 @@
-"""Closed loop on the reference plant with the generated filter and MPC (through cffi).
+"""Closed loop on the reference plant with the generated filter, MPC and planner (through cffi).
 
-Per 10 ms loop step: the plant (RK4, 1 kHz) advances under the command applied; the sensors are
-sampled; the filter predicts with the measured interval and updates; the MPC is fed the estimate
-(or, for ground-truth runs, the true state), the command sent last and the reference for its
-stages 1..N, and its command is applied for the next interval.
+Per loop step (10 ms nominal; optionally jittered): the plant (RK4 at 1 kHz or finer) advances
+under the commands applied (optionally delayed by a command latency); the sensors are sampled;
+the filter predicts with the measured interval and the command sent, then updates; the MPC is fed
+the estimate (or, for ground-truth runs, the true state), the command sent last and the reference
+for its stages 1..N.  With a planner (mission mode) the reference comes from the current plan:
+every planning period (1 s) the planner starts from the MPC's predicted state at t + t_plan and
+its plan replaces the current one at t + t_plan (the simulated computation time).  Without a
+planner the reference is a given function of time (used by tests and the MPC benchmark).
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -15,33 +20,58 @@ import numpy as np
 
 from ..config import Config
 from ..generate import Problem, derive
-from ..handles import KalmanFilter, Mpc, generate_and_load
+from ..handles import KalmanFilter, Mpc, Planner, generate_and_load
 from .plant import Plant
 from .sensors import SensorModel
 
 
 def step_reference(waypoints: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """Zero-order hold of timed payload waypoints (rows t, x, y, z): the waypoint whose time was
-    reached last (the first one before it)."""
+    """Zero-order hold of timed payload waypoints (rows t, x, y, z)."""
+    from .metrics import zoh_reference
     wp = np.asarray(waypoints, dtype=float)
     if wp.ndim != 2 or wp.shape[1] != 4:
         raise ValueError("waypoints: expected rows of t, x, y, z")
-
-    def ref(times: np.ndarray) -> np.ndarray:
-        k = np.searchsorted(wp[:, 0], np.asarray(times, dtype=float), side="right") - 1
-        return wp[np.clip(k, 0, len(wp) - 1), 1:4]
-    return ref
+    return lambda times: zoh_reference(wp, np.atleast_1d(times))
 
 
 def square_waypoints(spacing: float, steps: int = 8, side: float = 5.0, z: float = -2.0) -> np.ndarray:
-    """The square trajectory: 5 m steps alternating along x and y (x, y, -x, -y, ...), one
-    waypoint every `spacing` seconds, payload altitude z (the payload hangs l below the UAV)."""
+    """The square trajectory (as committed in codegen/trajectories/square_dt*.csv)."""
     moves = [(side, 0.0), (0.0, side), (-side, 0.0), (0.0, -side)]
     pts = [(0.0, 0.0)]
     for k in range(steps):
         dx, dy = moves[k % 4]
         pts.append((pts[-1][0] + dx, pts[-1][1] + dy))
     return np.array([[spacing * (i + 1), x, y, z] for i, (x, y) in enumerate(pts)])
+
+
+def with_hold(waypoints: np.ndarray, until: float, period: float = 1.0) -> np.ndarray:
+    """The waypoints followed by the last position repeated every `period` seconds until `until`
+    (the planner's weights fade after the last waypoint; the hold keeps the payload there)."""
+    wp = np.asarray(waypoints, dtype=float)
+    t = wp[-1, 0] + period
+    extra = []
+    while t <= until:
+        extra.append([t, *wp[-1, 1:4]])
+        t += period
+    return np.vstack([wp, extra]) if extra else wp
+
+
+@dataclass
+class Plan:
+    """A plan handed to the MPC: payload position and command per planner stage from t_start."""
+    t_start: float
+    ts: float
+    payload: np.ndarray   # (N+1) x 3
+    u: np.ndarray         # (N+1) x 3
+
+    def reference(self, times: np.ndarray) -> np.ndarray:
+        """(len(times) x 6) [payload position; u], linear in time between stages, held at the ends."""
+        s = np.clip((np.asarray(times) - self.t_start) / self.ts, 0.0, self.payload.shape[0] - 1.0)
+        i0 = np.floor(s).astype(int)
+        i1 = np.minimum(i0 + 1, self.payload.shape[0] - 1)
+        a = (s - i0)[:, None]
+        both = np.hstack([self.payload, self.u])
+        return (1 - a) * both[i0] + a * both[i1]
 
 
 @dataclass
@@ -55,47 +85,129 @@ class LoopRecord:
     mpc_status: np.ndarray
     mpc_iterations: np.ndarray
     kf_status: np.ndarray
+    mpc_time_us: np.ndarray
+    kf_time_us: np.ndarray
+    planner: dict = field(default_factory=dict)        # statuses, iterations, solve times [ms]
     qp_instances: list = field(default_factory=list)   # (x_fb, u_last, ref) per step, if recorded
 
 
-def run(cfg: Config, reference: Callable[[np.ndarray], np.ndarray], duration: float, *,
-        feedback: str = "estimated", precision: str = "double", seed: int = 0,
-        problem: Problem | None = None, gen_dir: Path | None = None, record_qp: bool = False,
-        sensors: SensorModel | None = None) -> LoopRecord:
+def _select_waypoints(wp: np.ndarray, t0: float, horizon: float, cap: int) -> np.ndarray:
+    """The waypoints relative to a planning start t0 that matter for [t0, t0 + horizon]: from the
+    last one at or before t0 - 1 s to the first beyond the horizon, at most `cap`."""
+    rel = wp.copy()
+    rel[:, 0] -= t0
+    lo = max(0, int(np.searchsorted(rel[:, 0], -1.0, side="right")) - 1)
+    hi = int(np.searchsorted(rel[:, 0], horizon + 1.0, side="right")) + 1
+    return rel[lo:min(hi, len(rel), lo + cap)]
+
+
+def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.ndarray] | None = None,
+        waypoints: np.ndarray | None = None, feedback: str = "estimated", precision: str = "double",
+        seed: int = 0, problem: Problem | None = None, gen_dir: Path | None = None, record_qp: bool = False,
+        sensors: SensorModel | None = None, plant_cfg: Config | None = None,
+        jitter: tuple[float, float] | None = None, latency: float = 0.0) -> LoopRecord:
+    """Fly `duration` seconds: with `waypoints` through the planner (mission), else tracking the
+    reference function `reference(times) -> (len x 3)` payload positions directly."""
     if feedback not in ("estimated", "ground-truth"):
         raise ValueError(f"feedback: expected 'estimated' or 'ground-truth', got {feedback!r}")
+    if (reference is None) == (waypoints is None):
+        raise ValueError("give exactly one of reference and waypoints")
     problem = problem or derive(cfg)
     gen = generate_and_load(problem, precision, gen_dir)
-    kf = KalmanFilter(gen)
-    mpc = Mpc(gen)
-    plant = Plant(problem.model)
+    kf, mpc = KalmanFilter(gen), Mpc(gen)
+    planner = Planner(gen) if waypoints is not None else None
+    plant = Plant(problem.model if plant_cfg is None else derive(plant_cfg).model)
     sensors = sensors or SensorModel(seed=seed)
-    dt = 1.0 / cfg.mpc.rate
+    rng = np.random.default_rng(seed + 7)
+    dt_nom = 1.0 / cfg.mpc.rate
     N, ts = cfg.mpc.horizon, cfg.mpc.sampling_time
     F0 = problem.model.u_hover[2]
-    u_last = problem.model.u_hover.copy()
+    u_sent = problem.model.u_hover.copy()
+    pending_u: list[tuple[float, np.ndarray]] = []       # (time it takes effect, command)
+    u_applied = u_sent.copy()
     stage_offsets = ts * np.arange(1, N + 1)
 
-    rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks")}
+    # mission: plans from the planner; the first one from the initial state, available at once
+    plan, pending_plan, next_plan_t = None, None, 0.0
+    pstat = {"status": [], "iterations": [], "solve_ms": []}
+    t_plan = cfg.planner.t_plan
+    period = 1.0 / cfg.planner.rate
+    if waypoints is not None:
+        wp_all = with_hold(waypoints, duration + cfg.planner.horizon * ts + 2.0)
+
+    def make_plan(xi0, t_start):
+        sel = _select_waypoints(wp_all, t_start, cfg.planner.horizon * ts, cfg.planner.max_waypoints)
+        c0 = time.perf_counter()
+        st, it = planner.solve(xi0, sel)
+        pstat["solve_ms"].append((time.perf_counter() - c0) * 1e3)
+        pstat["status"].append(st)
+        pstat["iterations"].append(it)
+        if st not in (0, 1):
+            return None
+        return Plan(t_start, ts, planner.payload.copy(), planner.traj[:, 13:16].copy())
+
+    rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks", "mt", "kt")}
     qps = []
     t = 0.0
-    for _ in range(int(round(duration / dt))):
-        plant.step(u_last, dt)
+    if planner is not None:
+        plan = make_plan(np.concatenate([plant.x, u_sent]), 0.0)
+        next_plan_t = period
+    while t < duration - 1e-9:
+        dt = dt_nom if jitter is None else float(rng.uniform(*jitter))
+        # plant over [t, t + dt]: commands take effect `latency` after they were sent
+        seg_t = t
+        while pending_u and pending_u[0][0] < t + dt - 1e-12:
+            t_eff, u_new = pending_u.pop(0)
+            if t_eff > seg_t + 1e-12:
+                plant.step(u_applied, t_eff - seg_t)
+                seg_t = t_eff
+            u_applied = u_new
+        if t + dt - seg_t > 1e-12:
+            plant.step(u_applied, t + dt - seg_t)
         t += dt
         y, mask = sensors.measure(plant.x)
-        ks = kf.step(dt, u_last, y, mask)
+        c0 = time.perf_counter()
+        ks = kf.step(dt, u_sent, y, mask)
+        c1 = time.perf_counter()
         x_fb = kf.x if feedback == "estimated" else plant.x.copy()
-        ref = np.zeros((N, 6))
-        ref[:, 0:3] = reference(t + stage_offsets)
-        ref[:, 5] = F0
+        times = t + stage_offsets
+        if planner is not None:
+            if pending_plan is not None and t >= pending_plan.t_start - 1e-9:
+                plan, pending_plan = pending_plan, None
+            ref = plan.reference(times) if plan is not None else np.tile(np.r_[plant.payload_position(), 0, 0, F0], (N, 1))
+        else:
+            ref = np.zeros((N, 6))
+            ref[:, 0:3] = reference(times)
+            ref[:, 5] = F0
         if record_qp:
-            qps.append((x_fb.copy(), u_last.copy(), ref.copy()))
-        u_cmd, _, st, it = mpc.step(x_fb, u_last, ref)
-        u_last = u_cmd.copy()
-        for k, v in (("t", t), ("x_true", plant.x.copy()), ("x_est", kf.x), ("u", u_last),
-                     ("payload", plant.payload_position()), ("ref", reference(np.array([t]))[0]),
-                     ("ms", st), ("mi", it), ("ks", ks)):
+            qps.append((x_fb.copy(), u_sent.copy(), ref.copy()))
+        c2 = time.perf_counter()
+        u_cmd, traj, st, it = mpc.step(x_fb, u_sent, ref)
+        c3 = time.perf_counter()
+        if planner is not None and t >= next_plan_t - 1e-9:
+            # start from the MPC's prediction at t + t_plan (linear between its stages)
+            s = t_plan / ts
+            i0 = min(int(np.floor(s)), N - 1)
+            xi0 = traj[i0] + (s - i0) * (traj[i0 + 1] - traj[i0])
+            new = make_plan(xi0, t + t_plan)
+            if new is not None:
+                pending_plan = new
+            next_plan_t += period
+        u_sent = u_cmd.copy()
+        if latency > 0.0:
+            pending_u.append((t + latency, u_sent.copy()))
+        else:
+            u_applied = u_sent.copy()
+        for k, v in (("t", t), ("x_true", plant.x.copy()), ("x_est", kf.x), ("u", u_sent),
+                     ("payload", plant.payload_position()), ("ref", ref[0, 0:3]),
+                     ("ms", st), ("mi", it), ("ks", ks), ("mt", (c3 - c2) * 1e6), ("kt", (c1 - c0) * 1e6)):
             rec[k].append(v)
-    return LoopRecord(np.array(rec["t"]), np.array(rec["x_true"]), np.array(rec["x_est"]),
-                      np.array(rec["u"]), np.array(rec["payload"]), np.array(rec["ref"]),
-                      np.array(rec["ms"]), np.array(rec["mi"]), np.array(rec["ks"]), qps)
+    return LoopRecord(np.array(rec["t"]), np.array(rec["x_true"]), np.array(rec["x_est"]), np.array(rec["u"]),
+                      np.array(rec["payload"]), np.array(rec["ref"]), np.array(rec["ms"]), np.array(rec["mi"]),
+                      np.array(rec["ks"]), np.array(rec["mt"]), np.array(rec["kt"]),
+                      {k: np.array(v) for k, v in pstat.items()}, qps)
+
+
+def run(cfg: Config, reference: Callable[[np.ndarray], np.ndarray], duration: float, **kw) -> LoopRecord:
+    """The loop without a planner: the MPC tracks `reference` directly."""
+    return fly(cfg, duration, reference=reference, **kw)

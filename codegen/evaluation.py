@@ -1,0 +1,361 @@
+"""The paper's evaluation on the reference plant: single missions (`simulate`) and the full
+report (`evaluate`: Tables I-IV, figures, JSON)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from . import config as cfgmod
+from . import waypoints as wpmod
+from .sim import closedloop as cl
+from .sim import metrics
+from .sim.openloop import plan_open_loop
+
+TAIL = 2.0          # [s] flown (and scored) after the last waypoint
+SWING = {"theta_l": 3, "phi_l": 4, "dtheta_l": 8, "dphi_l": 9}
+PAPER = {  # the paper's figures (anchors, not targets to hard-code)
+    "square": {1.5: (0.873, 32.45, 38.03), 2.0: (0.864, 16.12, 18.79), 2.5: (0.874, 1.33, 4.61)},
+    "square_est": {1.5: (0.085, 0.097, 0.167, 0.202), 2.0: (0.049, 0.052, 0.115, 0.126), 2.5: (0.075, 0.095, 0.149, 0.203)},
+    "sweep_est": {(0.5, 1): 0.201, (0.5, 2): 0.145, (0.5, 3): 0.186, (1.0, 1): 0.190, (1.0, 2): 0.146, (1.0, 3): 0.168,
+                  (1.5, 1): 0.179, (1.5, 2): 0.141, (1.5, 3): 0.163},
+    "sweep_delta": {(0.5, 1): 4.50, (0.5, 2): 5.76, (0.5, 3): 5.66, (1.0, 1): 2.29, (1.0, 2): 4.97, (1.0, 3): 3.37,
+                    (1.5, 1): 1.53, (1.5, 2): 4.26, (1.5, 3): 1.62},
+}
+
+
+def _stats(a) -> dict:
+    a = np.asarray(a, dtype=float)
+    return {"median": float(np.median(a)), "max": float(np.max(a))} if a.size else {"median": None, "max": None}
+
+
+def _counts(a) -> dict:
+    return {str(int(k)): int(v) for k, v in zip(*np.unique(np.asarray(a, dtype=int), return_counts=True))}
+
+
+def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated", seed: int = 0,
+             gen_dir: Path | None = None, ol_dir: Path | None = None, plant_cfg=None, jitter=None,
+             latency: float = 0.0, keep: bool = False) -> dict:
+    """One mission and its metrics (JSON-ready); with keep, also the records for plots."""
+    duration = float(wp[-1, 0]) + TAIL
+    rec = cl.fly(cfg, duration, waypoints=wp, feedback=feedback, seed=seed, gen_dir=gen_dir,
+                 plant_cfg=plant_cfg, jitter=jitter, latency=latency)
+    # the OL plan sees the same waypoints as the closed loop's planner, hold waypoints included
+    ol = plan_open_loop(cfg, cl.with_hold(wp, duration + 1.0), gen_dir=ol_dir)
+    g = metrics.grid(cfg.planner.sampling_time, duration)
+    out = metrics.tracking(wp, g, ol.payload[:len(g)], rec.t, rec.payload)
+    out["est_rmse"] = {k: metrics.state_rmse(rec.x_true[:, i], rec.x_est[:, i]) for k, i in SWING.items()}
+    out["finite"] = bool(np.all(np.isfinite(rec.x_true)) and np.all(np.isfinite(rec.u)))
+    out["solvers"] = {
+        "kf": {"status_counts": _counts(rec.kf_status), "time_us": _stats(rec.kf_time_us)},
+        "mpc": {"status_counts": _counts(rec.mpc_status), "iterations": _stats(rec.mpc_iterations),
+                "time_us": _stats(rec.mpc_time_us)},
+        "planner": {"status_counts": _counts(rec.planner["status"]), "iterations": _stats(rec.planner["iterations"]),
+                    "time_ms": _stats(rec.planner["solve_ms"])},
+    }
+    out["feedback"] = feedback
+    out["duration_s"] = duration
+    out["rmse_sampling"] = (f"grid of {cfg.planner.sampling_time:g} s from 0 to the last waypoint + {TAIL:g} s, "
+                            "zero-order-hold waypoints, payload position of the nonlinear plant")
+    if keep:
+        out["_rec"], out["_ol"], out["_grid"] = rec, (ol.payload.copy(), ol.weight.copy()), g
+    return out
+
+
+def load_trajectory(args) -> tuple[str, np.ndarray]:
+    if args.waypoints is not None:
+        return args.waypoints.stem, wpmod.load_csv(args.waypoints)
+    return f"{args.trajectory}_dt{args.dt:g}", wpmod.builtin(args.trajectory, args.dt)
+
+
+def plot_case(res: dict, wp: np.ndarray, path: Path, title: str):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rec, (ol, _), g = res["_rec"], res["_ol"], res["_grid"]
+    fig = plt.figure(figsize=(12, 8))
+    ax = fig.add_subplot(2, 2, 1)
+    ax.plot(wp[:, 1], wp[:, 2], "ks", label="waypoints")
+    ax.plot(ol[:len(g), 0], ol[:len(g), 1], "C1--", label="OL plan")
+    ax.plot(rec.payload[:, 0], rec.payload[:, 1], "C0", label="payload (flown)")
+    ax.plot(rec.x_true[:, 0], rec.x_true[:, 1], "C2", lw=0.7, alpha=0.6, label="UAV")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.axis("equal")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    ref = metrics.zoh_reference(wp, rec.t)
+    for j, name in enumerate(("x", "y", "z")):
+        ax = fig.add_subplot(4, 2, 2 + 2 * j)
+        ax.plot(rec.t, ref[:, j], "k", lw=0.8, label="ZOH reference")
+        ax.plot(g, ol[:len(g), j], "C1--", lw=1, label="OL plan")
+        ax.plot(rec.t, rec.payload[:, j], "C0", lw=1, label="payload")
+        ax.set_ylabel(f"{name}_l [m]")
+        if j == 0:
+            ax.legend(fontsize=7, loc="upper right")
+    ax = fig.add_subplot(4, 2, 8)
+    ax.plot(rec.t, rec.x_true[:, 3], "C3", lw=1, label="theta_l true")
+    ax.plot(rec.t, rec.x_est[:, 3], "C3:", lw=1, label="theta_l est.")
+    ax.plot(rec.t, rec.x_true[:, 4], "C4", lw=1, label="phi_l true")
+    ax.plot(rec.t, rec.x_est[:, 4], "C4:", lw=1, label="phi_l est.")
+    ax.set_ylabel("swing [rad]")
+    ax.set_xlabel("t [s]")
+    ax.legend(fontsize=7, ncol=2)
+    ax = fig.add_subplot(2, 2, 3)
+    ax.axis("off")
+    e = res["est_rmse"]
+    ax.text(0, 0.95, "\n".join([
+        f"RMSE OL plan   {res['rmse_ol']:.3f} m", f"RMSE executed  {res['rmse_exec']:.3f} m",
+        f"Delta_RMSE     {res['delta_rmse_pct']:+.2f} %  ({res['feedback']} feedback)",
+        f"est. RMSE theta_l {e['theta_l']:.3f} rad, phi_l {e['phi_l']:.3f} rad",
+        f"          dtheta_l {e['dtheta_l']:.3f} rad/s, dphi_l {e['dphi_l']:.3f} rad/s",
+        f"MPC  {res['solvers']['mpc']['time_us']['median']:.0f} us median (Python loop, cffi), statuses "
+        f"{res['solvers']['mpc']['status_counts']}",
+        f"planner {res['solvers']['planner']['time_ms']['median']:.1f} ms median, statuses "
+        f"{res['solvers']['planner']['status_counts']}"]), family="monospace", va="top", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def public(res: dict) -> dict:
+    return {k: v for k, v in res.items() if not k.startswith("_")}
+
+
+def simulate_main(cfg, args) -> int:
+    name, wp = load_trajectory(args)
+    t0 = time.time()
+    res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir, keep=args.plot is not None,
+                   jitter=tuple(args.jitter) if args.jitter else None)
+    print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.feedback} feedback, config {cfg.name} "
+          f"(m_l {cfg.model.payload_mass:g} kg, l {cfg.model.cable_length:g} m), {time.time() - t0:.1f} s wall")
+    print(f"  RMSE OL plan {res['rmse_ol']:.3f} m, executed {res['rmse_exec']:.3f} m, Delta_RMSE {res['delta_rmse_pct']:+.2f} %")
+    e = res["est_rmse"]
+    print(f"  estimation RMSE: theta_l {e['theta_l']:.4f} rad, phi_l {e['phi_l']:.4f} rad, "
+          f"dtheta_l {e['dtheta_l']:.4f} rad/s, dphi_l {e['dphi_l']:.4f} rad/s")
+    s = res["solvers"]
+    print(f"  statuses: kf {s['kf']['status_counts']}, mpc {s['mpc']['status_counts']} (iterations max "
+          f"{s['mpc']['iterations']['max']:.0f}), planner {s['planner']['status_counts']} (iterations max "
+          f"{s['planner']['iterations']['max']:.0f}, {s['planner']['time_ms']['max']:.1f} ms max)")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(dict(public(res), trajectory=name), indent=1) + "\n")
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot_case(res, wp, args.plot, f"{name}, {args.feedback} feedback")
+        print(f"wrote {args.plot}")
+    ok = res["finite"] and set(s["mpc"]["status_counts"]) <= {"0", "1", "2", "3"}
+    return 0 if ok else 1
+
+
+# ---------------------------------------------------------------------------------------------
+# evaluate: the paper's Tables I-IV
+
+def _job(spec: dict) -> tuple[str, dict]:
+    cfg = cfgmod.from_dict(spec["cfg"], name=spec["cfg_name"])
+    wp = np.array(spec["wp"])
+    res = run_case(cfg, wp, feedback=spec["feedback"], seed=spec["seed"], keep=spec.get("keep", False),
+                   gen_dir=Path(spec["gen_dir"]) if spec.get("gen_dir") else None)
+    if spec.get("keep"):
+        rec = res.pop("_rec")
+        ol, weight = res.pop("_ol")
+        g = res.pop("_grid")
+        res["_series"] = {"t": rec.t.tolist(), "payload": rec.payload.tolist(), "x_true": rec.x_true[:, [0, 1, 3, 4]].tolist(),
+                          "x_est": rec.x_est[:, [3, 4]].tolist(), "ol": ol[:len(g)].tolist(), "grid": g.tolist(),
+                          "weight": weight[:len(g)].tolist()}
+    return spec["key"], res
+
+
+def jobs_list(cfg: cfgmod.Config, seed: int = 0) -> list[dict]:
+    base = cfg.to_dict()
+    specs = []
+    for dt in (1.5, 2.0, 2.5):
+        wp = wpmod.builtin("square", dt).tolist()
+        for fb in ("estimated", "ground-truth"):
+            specs.append({"key": f"square/{dt:g}/{fb}", "cfg": base, "cfg_name": cfg.name, "wp": wp, "feedback": fb,
+                          "seed": seed, "keep": True})
+    wp2 = wpmod.builtin("complex", 2.0).tolist()
+    for m in (0.5, 1.0, 1.5):
+        for length in (1.0, 2.0, 3.0):
+            c = json.loads(json.dumps(base))
+            c["model"]["payload_mass"], c["model"]["cable_length"] = m, length
+            for fb in ("estimated", "ground-truth"):
+                specs.append({"key": f"sweep/{m:g}/{length:g}/{fb}", "cfg": c, "cfg_name": cfg.name, "wp": wp2,
+                              "feedback": fb, "seed": seed})
+    wp3 = wpmod.builtin("complex", 3.0).tolist()
+    for fb in ("estimated", "ground-truth"):
+        specs.append({"key": f"complex3/{fb}", "cfg": base, "cfg_name": cfg.name, "wp": wp3, "feedback": fb,
+                      "seed": seed, "keep": fb == "estimated"})
+    return specs
+
+
+def evaluate(cfg: cfgmod.Config, out: Path, jobs: int | None = None, seed: int = 0, progress: bool = True) -> dict:
+    from tqdm import tqdm
+    specs = jobs_list(cfg, seed)
+    jobs = jobs or max(1, os.cpu_count() or 1)
+    results = {}
+    t0 = time.time()
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futs = [pool.submit(_job, s) for s in specs]
+        for f in tqdm(as_completed(futs), total=len(futs), desc="evaluate", disable=not progress):
+            k, r = f.result()
+            results[k] = r
+    wall = time.time() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    series = {k: r.pop("_series") for k, r in results.items() if "_series" in r}
+    summary = {"config": cfg.name, "config_hash": cfg.digest(), "wall_time_s": wall, "jobs": jobs, "runs": results}
+    (out / "results.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    figures(series, cfg, out)
+    (out / "report.md").write_text(report(results, cfg, wall, jobs))
+    return summary
+
+
+def figures(series: dict, cfg, out: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    # Fig. 5-like: the OL plans of the square at three speeds
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    for ax, dt in zip(axes, (1.5, 2.0, 2.5)):
+        s = series[f"square/{dt:g}/estimated"]
+        ol = np.array(s["ol"])
+        wp = wpmod.builtin("square", dt)
+        ax.plot(wp[:, 1], wp[:, 2], "ks", label="waypoints")
+        ax.plot(ol[:, 0], ol[:, 1], "C1", label="OL plan")
+        ax.set_title(f"square, dt = {dt:g} s")
+        ax.set_xlabel("x [m]")
+        ax.axis("equal")
+    axes[0].set_ylabel("y [m]")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "ol_plans_square.png", dpi=100)
+    plt.close(fig)
+    # Fig. 6-like: closed-loop tracking on the square at dt = 2 s
+    s = series["square/2/estimated"]
+    t, pay, g, ol = np.array(s["t"]), np.array(s["payload"]), np.array(s["grid"]), np.array(s["ol"])
+    wp = wpmod.builtin("square", 2.0)
+    ref = metrics.zoh_reference(wp, t)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), gridspec_kw={"width_ratios": [1, 1.6]})
+    axes[0].plot(wp[:, 1], wp[:, 2], "ks", label="waypoints")
+    axes[0].plot(ol[:, 0], ol[:, 1], "C1--", label="OL plan")
+    axes[0].plot(pay[:, 0], pay[:, 1], "C0", label="payload (closed loop)")
+    axes[0].axis("equal")
+    axes[0].set_xlabel("x [m]")
+    axes[0].set_ylabel("y [m]")
+    axes[0].legend(fontsize=8)
+    for j, c in ((0, "C0"), (1, "C2")):
+        axes[1].plot(t, ref[:, j], "k", lw=0.8)
+        axes[1].plot(g, ol[:, j], c + "--", lw=1)
+        axes[1].plot(t, pay[:, j], c, lw=1.2, label=f"{'xy'[j]}_l flown (dashed: OL plan, black: ZOH reference)")
+    axes[1].set_xlabel("t [s]")
+    axes[1].set_ylabel("payload position [m]")
+    axes[1].legend(fontsize=8)
+    fig.suptitle("Closed-loop tracking, square dt = 2 s, estimated-state feedback")
+    fig.tight_layout()
+    fig.savefig(out / "tracking_square_dt2.png", dpi=100)
+    plt.close(fig)
+    # estimated vs true swing angles (complex, dt = 3 s)
+    s = series["complex3/estimated"]
+    t, xt, xe = np.array(s["t"]), np.array(s["x_true"]), np.array(s["x_est"])
+    fig, axes = plt.subplots(2, 1, figsize=(11, 5), sharex=True)
+    for ax, j, name in ((axes[0], 2, "theta_l"), (axes[1], 3, "phi_l")):
+        ax.plot(t, xt[:, j], "k", lw=1, label="true")
+        ax.plot(t, xe[:, j - 2], "C3", lw=0.9, label="estimated")
+        ax.set_ylabel(f"{name} [rad]")
+        ax.legend(fontsize=8)
+    axes[1].set_xlabel("t [s]")
+    fig.suptitle("Payload angles, estimated vs true (complex trajectory, dt = 3 s)")
+    fig.tight_layout()
+    fig.savefig(out / "swing_estimation_complex_dt3.png", dpi=100)
+    plt.close(fig)
+    # Fig. 4-like: the Gaussian weighting over a planning horizon
+    wp = wpmod.builtin("square", 2.0)
+    tt = cfg.planner.sampling_time * np.arange(cfg.planner.horizon + 1)
+    from .reference_planner import stage_weights
+    w, _ = stage_weights(tt, wp[wp[:, 0] <= tt[-1]], cfg.planner.sigma)
+    fig, ax = plt.subplots(figsize=(10, 3))
+    ax.plot(tt, w, "C0")
+    for tk in wp[wp[:, 0] <= tt[-1], 0]:
+        ax.axvline(tk, color="k", lw=0.5, ls=":")
+    ax.set_xlabel("t_i [s]")
+    ax.set_ylabel("w_i")
+    ax.set_title(f"Gaussian time weighting, sigma = {cfg.planner.sigma:g} s (square, dt = 2 s; dotted: waypoint times)")
+    fig.tight_layout()
+    fig.savefig(out / "weighting.png", dpi=100)
+    plt.close(fig)
+
+
+def report(results: dict, cfg, wall: float, jobs: int) -> str:
+    L = [f"# Evaluation on the reference plant (config `{cfg.name}`)", "",
+         f"{len(results)} closed-loop runs in {wall:.0f} s on {jobs} processes. Plant: the nonlinear model of the "
+         "generator (RK4, 1 kHz; no mismatch), sensors at 100 Hz (RTK 7 mm / 14 mm, attitude 3 mrad). "
+         f"RMSE: {next(iter(results.values()))['rmse_sampling']}. The paper's figures (Gazebo, 10-link cable) "
+         "are the anchors in parentheses.", "",
+         "## Table I: square trajectory (l = 2 m, m_l = 1.5 kg)", "",
+         "| dt [s] | RMSE(x_OL) [m] | RMSE(x_exec) gt / est [m] | Delta_gt [%] | Delta [%] | est - gt [pp] |",
+         "|---|---|---|---|---|---|"]
+    for dt in (1.5, 2.0, 2.5):
+        e, g = results[f"square/{dt:g}/estimated"], results[f"square/{dt:g}/ground-truth"]
+        p = PAPER["square"][dt]
+        L.append(f"| {dt:g} | {e['rmse_ol']:.3f} ({p[0]}) | {g['rmse_exec']:.3f} / {e['rmse_exec']:.3f} | "
+                 f"{g['delta_rmse_pct']:+.2f} ({p[1]}) | {e['delta_rmse_pct']:+.2f} ({p[2]}) | "
+                 f"{e['delta_rmse_pct'] - g['delta_rmse_pct']:+.2f} |")
+    L += ["", "## Table II: estimation RMSE, square trajectory", "",
+          "| dt [s] | theta_l [rad] | phi_l [rad] | dtheta_l [rad/s] | dphi_l [rad/s] |", "|---|---|---|---|---|"]
+    for dt in (1.5, 2.0, 2.5):
+        e = results[f"square/{dt:g}/estimated"]["est_rmse"]
+        p = PAPER["square_est"][dt]
+        L.append(f"| {dt:g} | {e['theta_l']:.3f} ({p[0]}) | {e['phi_l']:.3f} ({p[1]}) | {e['dtheta_l']:.3f} ({p[2]}) | "
+                 f"{e['dphi_l']:.3f} ({p[3]}) |")
+    L += ["", "## Table III: estimation RMSE of the payload angles [rad], complex trajectory dt = 2 s", "",
+          "RMS over theta_l and phi_l.", "", "| | l = 1 m | l = 2 m | l = 3 m |", "|---|---|---|---|"]
+    for m in (0.5, 1.0, 1.5):
+        row = []
+        for length in (1.0, 2.0, 3.0):
+            e = results[f"sweep/{m:g}/{length:g}/estimated"]["est_rmse"]
+            row.append(f"{np.sqrt((e['theta_l'] ** 2 + e['phi_l'] ** 2) / 2):.3f} ({PAPER['sweep_est'][(m, int(length))]})")
+        L.append(f"| m_l = {m:g} kg | " + " | ".join(row) + " |")
+    L += ["", "## Table IV: Delta_RMSE [%] (estimated / ground-truth feedback), complex trajectory dt = 2 s", "",
+          "| | l = 1 m | l = 2 m | l = 3 m |", "|---|---|---|---|"]
+    for m in (0.5, 1.0, 1.5):
+        row = []
+        for length in (1.0, 2.0, 3.0):
+            e, g = results[f"sweep/{m:g}/{length:g}/estimated"], results[f"sweep/{m:g}/{length:g}/ground-truth"]
+            row.append(f"{e['delta_rmse_pct']:+.2f} / {g['delta_rmse_pct']:+.2f} ({PAPER['sweep_delta'][(m, int(length))]})")
+        L.append(f"| m_l = {m:g} kg | " + " | ".join(row) + " |")
+    e, g = results["complex3/estimated"], results["complex3/ground-truth"]
+    est = np.sqrt((e["est_rmse"]["theta_l"] ** 2 + e["est_rmse"]["phi_l"] ** 2) / 2)
+    L += ["", "## Complex trajectory, dt = 3 s (the paper's field-trial trajectory idea)", "",
+          "| | Delta_RMSE [%] | tracking RMSE [m] | estimation RMSE [rad] |", "|---|---|---|---|",
+          f"| this plant, estimated | {e['delta_rmse_pct']:+.2f} | {e['rmse_exec']:.3f} | {est:.3f} |",
+          f"| this plant, ground truth | {g['delta_rmse_pct']:+.2f} | {g['rmse_exec']:.3f} | |",
+          "| paper, simulation | 1.36 | 1.563 | 0.134 |", "",
+          "## Solver statistics (all runs)", ""]
+    mpc_it = max(r["solvers"]["mpc"]["iterations"]["max"] for r in results.values())
+    pl_it = max(r["solvers"]["planner"]["iterations"]["max"] for r in results.values())
+    pl_ms = max(r["solvers"]["planner"]["time_ms"]["max"] for r in results.values())
+    st = {}
+    for r in results.values():
+        for comp in ("kf", "mpc", "planner"):
+            for k, v in r["solvers"][comp]["status_counts"].items():
+                st.setdefault(comp, {}).setdefault(k, 0)
+                st[comp][k] += v
+    L += [f"- statuses (code: count): filter {st['kf']}, MPC {st['mpc']}, planner {st['planner']}",
+          f"- MPC iterations at most {mpc_it:.0f}; planner iterations at most {pl_it:.0f}, solve at most {pl_ms:.1f} ms",
+          f"- every run finite: {all(r['finite'] for r in results.values())}", "",
+          "Figures: `ol_plans_square.png`, `tracking_square_dt2.png`, `swing_estimation_complex_dt3.png`, "
+          "`weighting.png`; all numbers in `results.json`.", ""]
+    return "\n".join(L)
+
+
+def evaluate_main(cfg, args) -> int:
+    summary = evaluate(cfg, args.out, jobs=args.jobs)
+    print((args.out / "report.md").read_text())
+    print(f"wrote {args.out}/report.md, results.json and figures ({summary['wall_time_s']:.0f} s)")
+    return 0
