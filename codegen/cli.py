@@ -70,6 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dt", type=float, default=2.0, help="waypoint spacing of the committed trajectory [s]")
     s.add_argument("--waypoints", type=Path, default=None, help="a waypoint file (CSV with columns t,x,y,z)")
     s.add_argument("--feedback", choices=("estimated", "ground-truth"), default="estimated")
+    s.add_argument("--latency", type=float, default=0.0, metavar="S", help="command latency [s] (mission)")
+    s.add_argument("--plant-payload-mass", type=float, default=None, metavar="KG",
+                   help="payload mass of the plant when it differs from the generated code's (mismatch)")
+    s.add_argument("--plant-cable-length", type=float, default=None, metavar="M",
+                   help="cable length of the plant when it differs from the generated code's (mismatch)")
     s.set_defaults(func=cmd_simulate)
 
     e = sub.add_parser("evaluate", help="reproduce the paper's Tables I-IV on the reference plant")

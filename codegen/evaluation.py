@@ -131,10 +131,16 @@ def public(res: dict) -> dict:
 def simulate_main(cfg, args) -> int:
     name, wp = load_trajectory(args)
     t0 = time.time()
+    plant_cfg = None
+    if args.plant_payload_mass is not None or args.plant_cable_length is not None:
+        plant_cfg = cfgmod.load(args.config, payload_mass=args.plant_payload_mass or cfg.model.payload_mass,
+                                cable_length=args.plant_cable_length or cfg.model.cable_length)
     res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir, keep=args.plot is not None,
-                   jitter=tuple(args.jitter) if args.jitter else None)
+                   jitter=tuple(args.jitter) if args.jitter else None, latency=args.latency, plant_cfg=plant_cfg)
     print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.feedback} feedback, config {cfg.name} "
           f"(m_l {cfg.model.payload_mass:g} kg, l {cfg.model.cable_length:g} m), {time.time() - t0:.1f} s wall")
+    if plant_cfg is not None:
+        print(f"  plant: m_l {plant_cfg.model.payload_mass:g} kg, l {plant_cfg.model.cable_length:g} m (mismatch)")
     print(f"  RMSE OL plan {res['rmse_ol']:.3f} m, executed {res['rmse_exec']:.3f} m, Delta_RMSE {res['delta_rmse_pct']:+.2f} %")
     e = res["est_rmse"]
     print(f"  estimation RMSE: theta_l {e['theta_l']:.4f} rad, phi_l {e['phi_l']:.4f} rad, "
