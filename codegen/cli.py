@@ -71,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--waypoints", type=Path, default=None, help="a waypoint file (CSV with columns t,x,y,z)")
     s.add_argument("--feedback", choices=("estimated", "ground-truth"), default="estimated")
     s.add_argument("--latency", type=float, default=0.0, metavar="S", help="command latency [s] (mission)")
+    s.add_argument("--plant", choices=("rigid", "mujoco"), default="rigid",
+                   help="rigid: the controller's own nonlinear model; mujoco: 10-link cable, real attitude loop")
     s.add_argument("--plant-payload-mass", type=float, default=None, metavar="KG",
                    help="payload mass of the plant when it differs from the generated code's (mismatch)")
     s.add_argument("--plant-cable-length", type=float, default=None, metavar="M",
@@ -81,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(e)
     e.add_argument("--out", type=Path, required=True, help="output directory (report.md, results.json, figures)")
     e.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    e.add_argument("--plant", choices=("rigid", "mujoco", "both"), default="rigid",
+                   help="plant(s) to evaluate on; 'both' adds a side-by-side table")
     e.set_defaults(func=cmd_evaluate)
     b = sub.add_parser("bench", help="benchmark a generated component against the anchor solvers")
     b.add_argument("component", choices=("mpc", "planner"))

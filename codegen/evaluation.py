@@ -40,11 +40,12 @@ def _counts(a) -> dict:
 
 def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated", seed: int = 0,
              gen_dir: Path | None = None, ol_dir: Path | None = None, plant_cfg=None, jitter=None,
-             latency: float = 0.0, keep: bool = False) -> dict:
+             latency: float = 0.0, keep: bool = False, plant: str = "rigid") -> dict:
     """One mission and its metrics (JSON-ready); with keep, also the records for plots."""
     duration = float(wp[-1, 0]) + TAIL
     rec = cl.fly(cfg, duration, waypoints=wp, feedback=feedback, seed=seed, gen_dir=gen_dir,
-                 plant_cfg=plant_cfg, jitter=jitter, latency=latency)
+                 plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant)
+    out_plant = plant
     # the OL plan sees the same waypoints as the closed loop's planner, hold waypoints included
     ol = plan_open_loop(cfg, cl.with_hold(wp, duration + 1.0), gen_dir=ol_dir)
     g = metrics.grid(cfg.planner.sampling_time, duration)
@@ -59,6 +60,7 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
                     "time_ms": _stats(rec.planner["solve_ms"])},
     }
     out["feedback"] = feedback
+    out["plant"] = out_plant
     out["duration_s"] = duration
     out["rmse_sampling"] = (f"grid of {cfg.planner.sampling_time:g} s from 0 to the last waypoint + {TAIL:g} s, "
                             "zero-order-hold waypoints, payload position of the nonlinear plant")
@@ -136,8 +138,9 @@ def simulate_main(cfg, args) -> int:
         plant_cfg = cfgmod.load(args.config, payload_mass=args.plant_payload_mass or cfg.model.payload_mass,
                                 cable_length=args.plant_cable_length or cfg.model.cable_length)
     res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir, keep=args.plot is not None,
-                   jitter=tuple(args.jitter) if args.jitter else None, latency=args.latency, plant_cfg=plant_cfg)
-    print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.feedback} feedback, config {cfg.name} "
+                   jitter=tuple(args.jitter) if args.jitter else None, latency=args.latency, plant_cfg=plant_cfg,
+                   plant=args.plant)
+    print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.feedback} feedback, {args.plant} plant, config {cfg.name} "
           f"(m_l {cfg.model.payload_mass:g} kg, l {cfg.model.cable_length:g} m), {time.time() - t0:.1f} s wall")
     if plant_cfg is not None:
         print(f"  plant: m_l {plant_cfg.model.payload_mass:g} kg, l {plant_cfg.model.cable_length:g} m (mismatch)")
@@ -167,7 +170,7 @@ def _job(spec: dict) -> tuple[str, dict]:
     cfg = cfgmod.from_dict(spec["cfg"], name=spec["cfg_name"])
     wp = np.array(spec["wp"])
     res = run_case(cfg, wp, feedback=spec["feedback"], seed=spec["seed"], keep=spec.get("keep", False),
-                   gen_dir=Path(spec["gen_dir"]) if spec.get("gen_dir") else None)
+                   gen_dir=Path(spec["gen_dir"]) if spec.get("gen_dir") else None, plant=spec.get("plant", "rigid"))
     if spec.get("keep"):
         rec = res.pop("_rec")
         ol, weight = res.pop("_ol")
@@ -178,7 +181,16 @@ def _job(spec: dict) -> tuple[str, dict]:
     return spec["key"], res
 
 
-def jobs_list(cfg: cfgmod.Config, seed: int = 0) -> list[dict]:
+def jobs_list(cfg: cfgmod.Config, seed: int = 0, plant: str = "rigid") -> list[dict]:
+    specs = _jobs(cfg, seed)
+    for sp in specs:
+        sp["plant"] = plant
+        if plant != "rigid":
+            sp["key"] = f"{plant}:{sp['key']}"
+    return specs
+
+
+def _jobs(cfg: cfgmod.Config, seed: int) -> list[dict]:
     base = cfg.to_dict()
     specs = []
     for dt in (1.5, 2.0, 2.5):
@@ -201,9 +213,10 @@ def jobs_list(cfg: cfgmod.Config, seed: int = 0) -> list[dict]:
     return specs
 
 
-def evaluate(cfg: cfgmod.Config, out: Path, jobs: int | None = None, seed: int = 0, progress: bool = True) -> dict:
+def evaluate(cfg: cfgmod.Config, out: Path, jobs: int | None = None, seed: int = 0, progress: bool = True,
+             plants: tuple = ("rigid",)) -> dict:
     from tqdm import tqdm
-    specs = jobs_list(cfg, seed)
+    specs = [sp for pl in plants for sp in jobs_list(cfg, seed, pl)]
     jobs = jobs or max(1, os.cpu_count() or 1)
     results = {}
     t0 = time.time()
@@ -217,9 +230,38 @@ def evaluate(cfg: cfgmod.Config, out: Path, jobs: int | None = None, seed: int =
     series = {k: r.pop("_series") for k, r in results.items() if "_series" in r}
     summary = {"config": cfg.name, "config_hash": cfg.digest(), "wall_time_s": wall, "jobs": jobs, "runs": results}
     (out / "results.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
-    figures(series, cfg, out)
-    (out / "report.md").write_text(report(results, cfg, wall, jobs))
+    text = []
+    for pl in plants:
+        pre = "" if pl == "rigid" else f"{pl}:"
+        sub = {k[len(pre):]: v for k, v in results.items() if (k.startswith(pre) if pre else ":" not in k)}
+        ser = {k[len(pre):]: v for k, v in series.items() if (k.startswith(pre) if pre else ":" not in k)}
+        d = out if pl == plants[0] else out / pl
+        d.mkdir(parents=True, exist_ok=True)
+        figures(ser, cfg, d)
+        text.append(report(sub, cfg, wall, jobs, pl, "" if pl == plants[0] else f"{pl}/"))
+    if len(plants) > 1:
+        text.append(side_by_side(results, plants))
+    (out / "report.md").write_text("\n".join(text))
     return summary
+
+
+def side_by_side(results: dict, plants: tuple) -> str:
+    def key(pl, k):
+        return k if pl == "rigid" else f"{pl}:{k}"
+    L = ["# Both plants side by side", "",
+         "| run | " + " | ".join(f"{pl}: Delta est / gt [%]" for pl in plants) + " | "
+         + " | ".join(f"{pl}: est. RMSE theta_l, phi_l [rad]" for pl in plants) + " |",
+         "|---" * (1 + 2 * len(plants)) + "|"]
+    runs = [f"square/{dt:g}" for dt in (1.5, 2.0, 2.5)] + [f"sweep/{m:g}/{l:g}" for m in (0.5, 1.0, 1.5)
+                                                           for l in (1.0, 2.0, 3.0)] + ["complex3"]
+    for r in runs:
+        cells, ests = [], []
+        for pl in plants:
+            e, g = results[key(pl, r + "/estimated")], results[key(pl, r + "/ground-truth")]
+            cells.append(f"{e['delta_rmse_pct']:+.2f} / {g['delta_rmse_pct']:+.2f}")
+            ests.append(f"{e['est_rmse']['theta_l']:.3f}, {e['est_rmse']['phi_l']:.3f}")
+        L.append(f"| {r} | " + " | ".join(cells) + " | " + " | ".join(ests) + " |")
+    return "\n".join(L) + "\n"
 
 
 def figures(series: dict, cfg, out: Path):
@@ -297,10 +339,17 @@ def figures(series: dict, cfg, out: Path):
     plt.close(fig)
 
 
-def report(results: dict, cfg, wall: float, jobs: int) -> str:
-    L = [f"# Evaluation on the reference plant (config `{cfg.name}`)", "",
-         f"{len(results)} closed-loop runs in {wall:.0f} s on {jobs} processes. Plant: the nonlinear model of the "
-         "generator (RK4, 1 kHz; no mismatch), sensors at 100 Hz (RTK 7 mm / 14 mm, attitude 3 mrad). "
+PLANT_TEXT = {
+    "rigid": "the nonlinear model of the generator (RK4, 1 kHz; no mismatch)",
+    "mujoco": ("MuJoCo: free-flying UAV, 10-link ball-jointed cable (0.05 kg), payload sphere, PX4-like attitude/rate "
+               "cascade with motor lag and limits (codegen/sim/mujoco_plant.py)"),
+}
+
+
+def report(results: dict, cfg, wall: float, jobs: int, plant: str = "rigid", fig_prefix: str = "") -> str:
+    L = [f"# Evaluation on the {plant} plant (config `{cfg.name}`)", "",
+         f"{len(results)} closed-loop runs ({wall:.0f} s for the whole evaluation on {jobs} processes). Plant: "
+         f"{PLANT_TEXT[plant]}; sensors at 100 Hz (RTK 7 mm / 14 mm, attitude 3 mrad). "
          f"RMSE: {next(iter(results.values()))['rmse_sampling']}. The paper's figures (Gazebo, 10-link cable) "
          "are the anchors in parentheses.", "",
          "## Table I: square trajectory (l = 2 m, m_l = 1.5 kg)", "",
@@ -355,13 +404,14 @@ def report(results: dict, cfg, wall: float, jobs: int) -> str:
     L += [f"- statuses (code: count): filter {st['kf']}, MPC {st['mpc']}, planner {st['planner']}",
           f"- MPC iterations at most {mpc_it:.0f}; planner iterations at most {pl_it:.0f}, solve at most {pl_ms:.1f} ms",
           f"- every run finite: {all(r['finite'] for r in results.values())}", "",
-          "Figures: `ol_plans_square.png`, `tracking_square_dt2.png`, `swing_estimation_complex_dt3.png`, "
-          "`weighting.png`; all numbers in `results.json`.", ""]
+          f"Figures: `{fig_prefix}ol_plans_square.png`, `{fig_prefix}tracking_square_dt2.png`, "
+          f"`{fig_prefix}swing_estimation_complex_dt3.png`, `{fig_prefix}weighting.png`; all numbers in `results.json`.", ""]
     return "\n".join(L)
 
 
 def evaluate_main(cfg, args) -> int:
-    summary = evaluate(cfg, args.out, jobs=args.jobs)
+    plants = ("rigid", "mujoco") if args.plant == "both" else (args.plant,)
+    summary = evaluate(cfg, args.out, jobs=args.jobs, plants=plants)
     print((args.out / "report.md").read_text())
     print(f"wrote {args.out}/report.md, results.json and figures ({summary['wall_time_s']:.0f} s)")
     return 0

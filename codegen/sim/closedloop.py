@@ -105,9 +105,11 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
         waypoints: np.ndarray | None = None, feedback: str = "estimated", precision: str = "double",
         seed: int = 0, problem: Problem | None = None, gen_dir: Path | None = None, record_qp: bool = False,
         sensors: SensorModel | None = None, plant_cfg: Config | None = None,
-        jitter: tuple[float, float] | None = None, latency: float = 0.0) -> LoopRecord:
+        jitter: tuple[float, float] | None = None, latency: float = 0.0, plant: str = "rigid",
+        mujoco_params=None) -> LoopRecord:
     """Fly `duration` seconds: with `waypoints` through the planner (mission), else tracking the
-    reference function `reference(times) -> (len x 3)` payload positions directly."""
+    reference function `reference(times) -> (len x 3)` payload positions directly.  plant: "rigid"
+    (the controller's own nonlinear model, RK4) or "mujoco" (multi-link cable, real attitude loop)."""
     if feedback not in ("estimated", "ground-truth"):
         raise ValueError(f"feedback: expected 'estimated' or 'ground-truth', got {feedback!r}")
     if (reference is None) == (waypoints is None):
@@ -116,7 +118,14 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
     gen = generate_and_load(problem, precision, gen_dir)
     kf, mpc = KalmanFilter(gen), Mpc(gen)
     planner = Planner(gen) if waypoints is not None else None
-    plant = Plant(problem.model if plant_cfg is None else derive(plant_cfg).model)
+    plant_model = problem.model if plant_cfg is None else derive(plant_cfg).model
+    if plant == "rigid":
+        plant = Plant(plant_model)
+    elif plant == "mujoco":
+        from .mujoco_plant import MujocoPlant
+        plant = MujocoPlant(plant_model, mujoco_params)
+    else:
+        raise ValueError(f"plant: expected 'rigid' or 'mujoco', got {plant!r}")
     sensors = sensors or SensorModel(seed=seed)
     rng = np.random.default_rng(seed + 7)
     dt_nom = 1.0 / cfg.mpc.rate
