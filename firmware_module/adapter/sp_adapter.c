@@ -1,0 +1,278 @@
+/* sp_adapter.c -- see sp_adapter.h. */
+#include "sp_adapter.h"
+
+#include <math.h>
+
+static void frame_T(float psi_h, float T[9])
+{
+    const float c = cosf(psi_h), s = sinf(psi_h);
+    T[0] = c;
+    T[1] = s;
+    T[2] = 0.0f;
+    T[3] = s;
+    T[4] = -c;
+    T[5] = 0.0f;
+    T[6] = 0.0f;
+    T[7] = 0.0f;
+    T[8] = -1.0f;
+}
+
+static void mat_vec(const float M[9], const float v[3], float out[3])
+{
+    int i;
+    for (i = 0; i < 3; ++i) {
+        out[i] = M[3 * i] * v[0] + M[3 * i + 1] * v[1] + M[3 * i + 2] * v[2];
+    }
+}
+
+void sp_ad_ned_to_model(float psi_h, const float ned[3], float model[3])
+{
+    float T[9];
+    frame_T(psi_h, T);
+    mat_vec(T, ned, model);
+}
+
+void sp_ad_model_to_ned(float psi_h, const float model[3], float ned[3])
+{
+    float T[9];
+    frame_T(psi_h, T); /* T^-1 = T */
+    mat_vec(T, model, ned);
+}
+
+static void quat_to_mat(const float q[4], float R[9])
+{
+    const float w = q[0], x = q[1], y = q[2], z = q[3];
+    R[0] = 1.0f - 2.0f * (y * y + z * z);
+    R[1] = 2.0f * (x * y - w * z);
+    R[2] = 2.0f * (x * z + w * y);
+    R[3] = 2.0f * (x * y + w * z);
+    R[4] = 1.0f - 2.0f * (x * x + z * z);
+    R[5] = 2.0f * (y * z - w * x);
+    R[6] = 2.0f * (x * z - w * y);
+    R[7] = 2.0f * (y * z + w * x);
+    R[8] = 1.0f - 2.0f * (x * x + y * y);
+}
+
+static void mat_to_quat(const float R[9], float q[4])
+{
+    const float tr = R[0] + R[4] + R[8];
+    float s;
+    if (tr > 0.0f) {
+        s = sqrtf(tr + 1.0f) * 2.0f;
+        q[0] = 0.25f * s;
+        q[1] = (R[7] - R[5]) / s;
+        q[2] = (R[2] - R[6]) / s;
+        q[3] = (R[3] - R[1]) / s;
+    } else if (R[0] > R[4] && R[0] > R[8]) {
+        s = sqrtf(1.0f + R[0] - R[4] - R[8]) * 2.0f;
+        q[0] = (R[7] - R[5]) / s;
+        q[1] = 0.25f * s;
+        q[2] = (R[1] + R[3]) / s;
+        q[3] = (R[2] + R[6]) / s;
+    } else if (R[4] > R[8]) {
+        s = sqrtf(1.0f + R[4] - R[0] - R[8]) * 2.0f;
+        q[0] = (R[2] - R[6]) / s;
+        q[1] = (R[1] + R[3]) / s;
+        q[2] = 0.25f * s;
+        q[3] = (R[5] + R[7]) / s;
+    } else {
+        s = sqrtf(1.0f + R[8] - R[0] - R[4]) * 2.0f;
+        q[0] = (R[3] - R[1]) / s;
+        q[1] = (R[2] + R[6]) / s;
+        q[2] = (R[5] + R[7]) / s;
+        q[3] = 0.25f * s;
+    }
+    if (q[0] < 0.0f) { /* the hemisphere with w >= 0 */
+        q[0] = -q[0];
+        q[1] = -q[1];
+        q[2] = -q[2];
+        q[3] = -q[3];
+    }
+}
+
+/* C = A B for 3 x 3 row-major matrices. */
+static void mat_mul(const float A[9], const float B[9], float C[9])
+{
+    int i, j;
+    for (i = 0; i < 3; ++i) {
+        for (j = 0; j < 3; ++j) {
+            C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
+        }
+    }
+}
+
+int sp_ad_quat_to_tilt(float psi_h, const float q[4], float *theta, float *phi, float *yaw_err)
+{
+    float qn[4], R[9], T[9], TR[9], RM[9];
+    const float D[9] = {1.0f, 0.0f, 0.0f, 0.0f, -1.0f, 0.0f, 0.0f, 0.0f, -1.0f};
+    float n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    float n, s;
+    int i;
+    if (!isfinite(n2) || !(n2 > 1e-12f) || theta == 0 || phi == 0) {
+        return 0;
+    }
+    n = sqrtf(n2);
+    for (i = 0; i < 4; ++i) {
+        qn[i] = q[i] / n;
+    }
+    quat_to_mat(qn, R);
+    frame_T(psi_h, T);
+    mat_mul(T, R, TR);
+    mat_mul(TR, D, RM);
+    s = -RM[6];
+    s = s > 1.0f ? 1.0f : (s < -1.0f ? -1.0f : s);
+    *theta = asinf(s);
+    *phi = atan2f(RM[7], RM[8]);
+    if (yaw_err != 0) {
+        *yaw_err = atan2f(RM[3], RM[0]);
+    }
+    return 1;
+}
+
+void sp_ad_tilt_to_quat(float psi_h, float theta, float phi, float q[4])
+{
+    const float ct = cosf(theta), st = sinf(theta), cp = cosf(phi), sp = sinf(phi);
+    /* R_M = Ry(theta) Rx(phi) */
+    const float RM[9] = {ct, st * sp, st * cp, 0.0f, cp, -sp, -st, ct * sp, ct * cp};
+    const float D[9] = {1.0f, 0.0f, 0.0f, 0.0f, -1.0f, 0.0f, 0.0f, 0.0f, -1.0f};
+    float T[9], TR[9], R[9];
+    frame_T(psi_h, T);
+    mat_mul(T, RM, TR);
+    mat_mul(TR, D, R);
+    mat_to_quat(R, q);
+}
+
+float sp_ad_newton_to_throttle(const sp_ad_thrust_map *m, float f_n)
+{
+    float thr;
+    if (!isfinite(f_n)) {
+        return m->hover_throttle;
+    }
+    thr = f_n / m->hover_thrust_n * m->hover_throttle;
+    if (thr < m->throttle_min) {
+        thr = m->throttle_min;
+    }
+    if (thr > m->throttle_max) {
+        thr = m->throttle_max;
+    }
+    return thr;
+}
+
+float sp_ad_throttle_to_newton(const sp_ad_thrust_map *m, float throttle)
+{
+    return throttle / m->hover_throttle * m->hover_thrust_n;
+}
+
+void sp_ad_plan_buffer_init(sp_ad_plan_buffer *b)
+{
+    b->seq = 0U;
+    b->has_plan = 0;
+    b->slot[0].n = 0;
+    b->slot[1].n = 0;
+}
+
+sp_ad_plan *sp_ad_plan_write_slot(sp_ad_plan_buffer *b)
+{
+    return &b->slot[((b->seq / 2U) + 1U) & 1U];
+}
+
+void sp_ad_plan_commit(sp_ad_plan_buffer *b)
+{
+    b->seq = b->seq + 1U; /* odd: switching */
+    b->seq = b->seq + 1U; /* even: the written slot is now the readable one */
+    b->has_plan = 1;
+}
+
+int sp_ad_plan_reference(const sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref)
+{
+    int k, j, tries;
+    for (tries = 0; tries < 3; ++tries) {
+        const unsigned int s0 = b->seq;
+        const sp_ad_plan *p;
+        if (!b->has_plan || (s0 & 1U) != 0U) {
+            continue;
+        }
+        p = &b->slot[(s0 / 2U) & 1U];
+        if (p->n < 1 || p->n > SP_AD_PLAN_MAX) {
+            return 0;
+        }
+        for (k = 0; k < n_stages; ++k) {
+            /* stage position and interpolation weight in double (float32 would lose 1e-5 at s ~ 300) */
+            double s = (t - p->t_start + (double)ts_mpc * (double)(k + 1)) / (double)p->ts;
+            int i0, i1;
+            float a;
+            if (!(s > 0.0)) {
+                s = 0.0;
+            }
+            if (s > (double)(p->n - 1)) {
+                s = (double)(p->n - 1);
+            }
+            i0 = (int)s;
+            i1 = i0 + 1 < p->n ? i0 + 1 : i0;
+            a = (float)(s - (double)i0);
+            for (j = 0; j < 3; ++j) {
+                ref[6 * k + j] = (1.0f - a) * p->payload[3 * i0 + j] + a * p->payload[3 * i1 + j];
+                ref[6 * k + 3 + j] = (1.0f - a) * p->u[3 * i0 + j] + a * p->u[3 * i1 + j];
+            }
+        }
+        if (b->seq == s0) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+void sp_ad_watchdog_init(sp_ad_watchdog *w, unsigned int reset_counter)
+{
+    w->mode = SP_AD_NORMAL;
+    w->flags = 0;
+    w->solver_failures = 0;
+    w->reset_counter = reset_counter;
+    w->fault_since = 0.0f;
+    w->ok_since = 0.0f;
+}
+
+int sp_ad_watchdog_update(sp_ad_watchdog *w, const sp_ad_watchdog_cfg *c, float now, float pos_age, float att_age,
+                          int solver_ok, unsigned int reset_counter)
+{
+    int flags = 0;
+    if (!(pos_age <= c->pos_timeout)) { /* NaN counts as stale */
+        flags |= SP_AD_FLAG_POS_STALE;
+    }
+    if (!(att_age <= c->att_timeout)) {
+        flags |= SP_AD_FLAG_ATT_STALE;
+    }
+    w->solver_failures = solver_ok ? 0 : w->solver_failures + 1;
+    if (w->solver_failures >= c->max_solver_failures) {
+        flags |= SP_AD_FLAG_SOLVER;
+    }
+    if (reset_counter != w->reset_counter) {
+        flags |= SP_AD_FLAG_EST_RESET;
+        w->reset_counter = reset_counter;
+    }
+    w->flags = flags;
+    if (flags != 0) {
+        if (w->mode == SP_AD_NORMAL) {
+            w->mode = SP_AD_HOLD_PLAN;
+            w->fault_since = now;
+        } else if (w->mode == SP_AD_HOLD_PLAN && now - w->fault_since > c->hold_time) {
+            w->mode = SP_AD_HOVER;
+        }
+        w->ok_since = now;
+    } else if (w->mode != SP_AD_NORMAL && now - w->ok_since >= c->recover_time) {
+        w->mode = SP_AD_NORMAL;
+    }
+    return w->mode;
+}
+
+int sp_ad_setpoint(float psi_h, const sp_ad_thrust_map *m, const float u_cmd[3], float q_d[4], float thrust_body[3])
+{
+    const int ok = isfinite(u_cmd[0]) && isfinite(u_cmd[1]) && isfinite(u_cmd[2]);
+    const float theta = ok ? u_cmd[0] : 0.0f, phi = ok ? u_cmd[1] : 0.0f;
+    const float f = ok ? u_cmd[2] : m->hover_thrust_n;
+    sp_ad_tilt_to_quat(psi_h, theta, phi, q_d);
+    thrust_body[0] = 0.0f;
+    thrust_body[1] = 0.0f;
+    thrust_body[2] = -sp_ad_newton_to_throttle(m, f);
+    return ok;
+}

@@ -1,0 +1,129 @@
+/*
+ * sp_adapter.h -- everything between PX4 (or a companion computer) and the generated code that is
+ * not PX4 wiring: frames, attitude, thrust mapping, plan hand-over, watchdog and fallback.
+ * Plain C99, no heap, float32 (the precision of PX4's topics), prefix sp_ad_.
+ *
+ * Frames.  PX4: world NED, body FRD, quaternions Hamilton (w x y z) rotating FRD into NED.
+ * Model:    world M with x forward at the held heading psi_h (NED yaw of the vehicle, [rad]), y left,
+ *           z up; body FLU.  p_M = T p_NED with T = [[c, s, 0], [s, -c, 0], [0, 0, -1]],
+ *           c = cos(psi_h), s = sin(psi_h) (T is its own inverse), and R_M = T R_NED D,
+ *           D = diag(1, -1, -1) (FLU <-> FRD).  The model's attitude is R_M = Ry(theta) Rx(phi):
+ *           theta > 0 tilts the thrust forward (nose down), phi > 0 tilts it to the right (-y_M).
+ */
+#ifndef SP_ADAPTER_H
+#define SP_ADAPTER_H
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#ifndef SP_AD_PLAN_MAX
+#define SP_AD_PLAN_MAX 301 /* stages of a plan the buffer holds (the planner's N + 1) */
+#endif
+
+/* ---- frames and attitude ---- */
+
+/** p_M = T p_NED for positions or velocities (3). */
+void sp_ad_ned_to_model(float psi_h, const float ned[3], float model[3]);
+/** p_NED = T p_M. */
+void sp_ad_model_to_ned(float psi_h, const float model[3], float ned[3]);
+/**
+ * Pitch theta and roll phi [rad] of the model from a PX4 attitude quaternion; yaw_err [rad] is the
+ * heading error against psi_h (may be NULL).  Returns 0 if q is not finite or not normalizable.
+ */
+int sp_ad_quat_to_tilt(float psi_h, const float q[4], float *theta, float *phi, float *yaw_err);
+/** The PX4 attitude set point q_d (w x y z) for the model's theta, phi at the held heading psi_h. */
+void sp_ad_tilt_to_quat(float psi_h, float theta, float phi, float q[4]);
+
+/* ---- thrust: newtons <-> normalized throttle, linear through the hover point ---- */
+
+typedef struct sp_ad_thrust_map {
+    float hover_thrust_n;  /* [N] the model's hover thrust (m_u + m_l) g */
+    float hover_throttle;  /* [-] PX4's hover throttle (MPC_THR_HOVER or the hover thrust estimate) */
+    float throttle_min;    /* [-] */
+    float throttle_max;    /* [-] */
+} sp_ad_thrust_map;
+
+/** throttle = F / F_hover * hover_throttle, clamped; NaN/Inf gives the hover throttle. */
+float sp_ad_newton_to_throttle(const sp_ad_thrust_map *m, float f_n);
+/** F = throttle / hover_throttle * F_hover. */
+float sp_ad_throttle_to_newton(const sp_ad_thrust_map *m, float throttle);
+
+/* ---- plan hand-over: a double buffer with a sequence counter (one writer, one reader) ---- */
+
+typedef struct sp_ad_plan {
+    double t_start;                      /* [s] time of stage 0 on the controller's clock (double: hours of flight at us resolution) */
+    float ts;                            /* [s] stage length */
+    int n;                               /* stages (<= SP_AD_PLAN_MAX) */
+    float payload[SP_AD_PLAN_MAX * 3];   /* [m] payload position per stage, model frame */
+    float u[SP_AD_PLAN_MAX * 3];         /* [rad, rad, N] command per stage */
+} sp_ad_plan;
+
+typedef struct sp_ad_plan_buffer {
+    sp_ad_plan slot[2];
+    volatile unsigned int seq;  /* even: slot[(seq / 2) & 1] is readable; odd: a commit is under way */
+    volatile int has_plan;
+} sp_ad_plan_buffer;
+
+void sp_ad_plan_buffer_init(sp_ad_plan_buffer *b);
+/** The slot the writer may fill (never the one the reader reads). */
+sp_ad_plan *sp_ad_plan_write_slot(sp_ad_plan_buffer *b);
+/** Publish the filled slot. */
+void sp_ad_plan_commit(sp_ad_plan_buffer *b);
+/**
+ * Reference of the MPC for its stages 1..n_stages at times t + k ts_mpc (k = 1..n_stages) from the
+ * current plan, linear between plan stages and held at its ends: ref (n_stages x 6) = payload
+ * position, command.  Returns 0 (and writes nothing) when no plan was committed yet.
+ */
+int sp_ad_plan_reference(const sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref);
+
+/* ---- watchdog and fallback ---- */
+
+enum sp_ad_mode {
+    SP_AD_NORMAL = 0,     /* track the current plan */
+    SP_AD_HOLD_PLAN = 1,  /* inputs stale or solver failing: keep tracking the last good plan (in time) */
+    SP_AD_HOVER = 2       /* the fault lasted longer than hold_time: hover over the payload's last position */
+};
+enum sp_ad_flag {
+    SP_AD_FLAG_POS_STALE = 1, SP_AD_FLAG_ATT_STALE = 2, SP_AD_FLAG_SOLVER = 4, SP_AD_FLAG_EST_RESET = 8,
+    SP_AD_FLAG_BAD_SETPOINT = 16
+};
+
+typedef struct sp_ad_watchdog_cfg {
+    float pos_timeout;        /* [s] largest age of the local position */
+    float att_timeout;        /* [s] largest age of the attitude */
+    int max_solver_failures;  /* consecutive failed MPC solves before the fault */
+    float hold_time;          /* [s] time in HOLD_PLAN before HOVER */
+    float recover_time;       /* [s] fault-free time before NORMAL again */
+} sp_ad_watchdog_cfg;
+
+typedef struct sp_ad_watchdog {
+    int mode;                 /* enum sp_ad_mode */
+    int flags;                /* enum sp_ad_flag bits of the last update */
+    int solver_failures;
+    unsigned int reset_counter;
+    float fault_since;        /* [s] */
+    float ok_since;           /* [s] */
+} sp_ad_watchdog;
+
+void sp_ad_watchdog_init(sp_ad_watchdog *w, unsigned int reset_counter);
+/**
+ * One update at time now [s]: ages of the inputs [s], whether the MPC solve succeeded, and the
+ * estimator's position reset counter (a change is a reset: the caller must re-initialize the filter).
+ * Returns the mode.
+ */
+int sp_ad_watchdog_update(sp_ad_watchdog *w, const sp_ad_watchdog_cfg *c, float now, float pos_age, float att_age,
+                          int solver_ok, unsigned int reset_counter);
+
+/**
+ * The attitude and thrust set point for PX4 from a command (theta, phi [rad], F [N]): q_d and
+ * thrust_body[3] (thrust_body[2] = -throttle).  A non-finite command is replaced by the level
+ * hover command and reported by the return value 0.
+ */
+int sp_ad_setpoint(float psi_h, const sp_ad_thrust_map *m, const float u_cmd[3], float q_d[4], float thrust_body[3]);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* SP_ADAPTER_H */
