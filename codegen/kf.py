@@ -28,13 +28,16 @@ class KfData:
     P0: np.ndarray
     q_nominal_dt: float
     dt_max: float
+    payload_mass: float
+    cable_length: float
 
 
 def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) -> KfData:
     e = cfg.estimator
     return KfData(A=A, B=B, x_hover=model.x_hover, u_hover=model.u_hover,
                   Q=np.array(e.Q), R=np.array(e.R), P0=np.array(e.P0),
-                  q_nominal_dt=e.q_nominal_dt, dt_max=e.dt_max)
+                  q_nominal_dt=e.q_nominal_dt, dt_max=e.dt_max, payload_mass=cfg.model.payload_mass,
+                  cable_length=cfg.model.cable_length)
 
 
 def context(d: KfData, precision: str) -> dict:
@@ -48,6 +51,7 @@ def context(d: KfData, precision: str) -> dict:
         "dt_max_literal": literal(d.dt_max, precision),
         "meas_index": list(mdl.MEASUREMENT_INDEX),
         "meas_group": list(MEAS_GROUP),
+        "payload_mass": literal(d.payload_mass, precision), "cable_length": literal(d.cable_length, precision),
     }
 
 

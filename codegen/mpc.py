@@ -267,7 +267,7 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
     ncb_max = max(b.nc for b in blocks)
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(),
-        "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts),
+        "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts), "ts_literal": lit(c.aug.ts),
         "nz": c.nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nb": len(blocks),
         "nzb_max": max(b.nz for b in blocks), "ncb_max": ncb_max, "nwb": min(nw_cap, ncb_max),
         "max_iter": max_iter, "max_adds": MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,

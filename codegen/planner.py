@@ -65,6 +65,8 @@ class PlannerProblem:
     rho: float
     max_waypoints: int
     max_iterations: int
+    t_plan: float
+    period: float
     xi_hover: np.ndarray
     Cy: np.ndarray
     cy: np.ndarray
@@ -102,6 +104,7 @@ def build(cfg: Config, aug: augmented.Augmented, model: mdl.PayloadModel, horizo
             bnd_soft=soft[states[bidx]]))
     return PlannerProblem(N=horizon or p.horizon, ts=p.sampling_time, sigma=p.sigma, rho=m.slack_weight,
                           max_waypoints=max_waypoints or p.max_waypoints, max_iterations=p.max_iterations,
+                          t_plan=p.t_plan, period=1.0 / p.rate,
                           xi_hover=xi_h, Cy=aug.Cy, cy=aug.cy, blocks=out)
 
 
@@ -177,6 +180,7 @@ def context(pp: PlannerProblem, precision: str) -> dict:
         "nxb": max(b.nx for b in pp.blocks), "nub": max(b.nu for b in pp.blocks),
         "ncb": 2 * max(b.bnd_idx.size for b in pp.blocks),
         "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,
+        "t_plan": lit(pp.t_plan), "period": lit(pp.period),
         "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "rho": lit(pp.rho), "sigma_repr": repr(pp.sigma),
         "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[0:3], "cy_pos": pp.cy[0:3],
         "tol": lit(TOL[precision]), "mu_tol": lit(MU_TOL[precision]), "exp": "exp" if precision == "double" else "expf",

@@ -30,6 +30,8 @@ extern "C" {
 #define SP_KF_NU 3
 #define SP_KF_NY 5
 #define SP_KF_DT_MAX 0.1 /* [s] largest accepted loop interval */
+#define SP_KF_PAYLOAD_MASS 1.5 /* [kg] payload mass of the generated configuration */
+#define SP_KF_CABLE_LENGTH 2.0 /* [m] cable length of the generated configuration */
 
 typedef double sp_kf_real;
 

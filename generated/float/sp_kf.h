@@ -30,6 +30,8 @@ extern "C" {
 #define SP_KF_NU 3
 #define SP_KF_NY 5
 #define SP_KF_DT_MAX 1e-1f /* [s] largest accepted loop interval */
+#define SP_KF_PAYLOAD_MASS 1.5f /* [kg] payload mass of the generated configuration */
+#define SP_KF_CABLE_LENGTH 2.0f /* [m] cable length of the generated configuration */
 
 typedef float sp_kf_real;
 

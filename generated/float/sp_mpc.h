@@ -37,6 +37,7 @@ extern "C" {
 #define SP_MPC_NXA 16        /* augmented state [x; u] */
 #define SP_MPC_NYT 6        /* tracked output per stage */
 #define SP_MPC_N 50            /* horizon [steps of 0.05 s] */
+#define SP_MPC_TS 5e-2f         /* [s] sampling time of the prediction */
 #define SP_MPC_NZ 150          /* QP variables (du over the horizon) */
 #define SP_MPC_NC 300          /* two-sided constraints: 150 hard, then 150 soft */
 #define SP_MPC_NB 3           /* independent blocks of the QP */

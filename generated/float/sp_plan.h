@@ -32,6 +32,9 @@ extern "C" {
 #define SP_PLAN_NCB 4             /* inequality rows per stage of the largest block */
 #define SP_PLAN_MAX_WP 64         /* waypoint capacity */
 #define SP_PLAN_MAX_ITER 50       /* interior-point iteration cap per block */
+#define SP_PLAN_TS 5e-2f            /* [s] stage length */
+#define SP_PLAN_T_PLAN 1e-1f        /* [s] expected computation time: plans start at t + T_PLAN */
+#define SP_PLAN_PERIOD 1.0f        /* [s] replanning period */
 
 typedef float sp_plan_real;
 

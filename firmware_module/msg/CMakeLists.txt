@@ -1,0 +1,5 @@
+# Custom uORB messages of the external module location.
+set(config_msg_list_external
+    PayloadWaypoints.msg
+    PARENT_SCOPE
+)
