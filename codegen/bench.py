@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import config as cfgmod
-from .generate import derive
+from .generate import derive, render_all
 from .handles import Mpc, generate_and_load
 from .sim import closedloop as cl
 
@@ -218,10 +218,8 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True) -
     from . import waypoints as wpmod
     from .handles import Planner
     problem = derive(cfg)
-    man_dir = {}
     out = {"config": cfg.name, "opt_flags": opt, "problems": {}}
     gen = generate_and_load(problem, "double")
-    man_dir["double"] = gen
     pl = Planner(gen, opt=opt)
     xi0 = np.concatenate([problem.model.x_hover, problem.model.u_hover])
     manifest = json.loads((gen / "manifest.json").read_text())
@@ -265,8 +263,8 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True) -
     out["scaling_iterations"] = {"N300": int(it300), "N600": int(it600)}
     out["ratio_vs_casadi_hpipm"] = float(np.median(ratios))
     for prec in ("double", "float"):
-        files = json.loads(__import__("codegen.generate", fromlist=["render_all"]).render_all(problem, prec)["manifest.json"])
-        out[f"memory_bytes_{prec}"] = files["memory"]["planner"]["total_bytes"]
+        man = json.loads(render_all(problem, prec)["manifest.json"])
+        out[f"memory_bytes_{prec}"] = man["memory"]["planner"]["total_bytes"]
     return out
 
 
