@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plant(s) to evaluate on; 'both' adds a side-by-side table")
     e.set_defaults(func=cmd_evaluate)
     b = sub.add_parser("bench", help="benchmark a generated component against the anchor solvers")
-    b.add_argument("component", choices=("mpc", "planner"))
+    b.add_argument("component", choices=("mpc", "planner", "target"))
     b.add_argument("--config", type=Path, default=None)
     b.add_argument("--reps", type=int, default=15, help="repetitions per instance (fastest kept)")
     b.add_argument("--opt", default="-O2", help="optimization flags for the generated C, e.g. '-O3 -march=native'")
@@ -97,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_bench(args) -> int:
+    if args.component == "target":
+        from . import target
+        return target.main(args)
     from . import bench
     return bench.main(args)
 

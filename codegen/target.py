@@ -7,18 +7,27 @@ Emulator loads the ELF into unicorn (Cortex-M7 or M4 model), calls the harness e
 harness's static buffers and counts the instructions executed; bench_target() replays a recorded
 closed loop through the emulator and the host build and compares them.
 
-Instruction counts are exact counts of the Thumb instructions executed (UC_HOOK_CODE: a
-conditional instruction inside an IT block whose condition fails is not counted).  The CPU share assumes one instruction per cycle at 216 MHz:
-a rough figure, not a cycle count (the M7 dual-issues; flash wait states, FP divide and
-square-root latencies and soft-float calls on the M4 cost more).
+Instruction counts are exact counts of the Thumb instructions executed (UC_HOOK_CODE, with a
+callback in C; a conditional instruction inside an IT block whose condition fails is not counted).
+The CPU share assumes one instruction per cycle at 216 MHz: a rough figure, not a cycle count (the
+M7 dual-issues; flash wait states, multi-cycle FP operations such as VDIV and the double-precision
+VMLA, and the M4's soft-float double arithmetic inside expf cost more).
+
+unicorn 2.1.x ignores the CPU model under UC_MODE_MCLASS (always a Cortex-M33, single-precision
+FPU), so the emulator selects the Cortex-M7/M4 model in plain Thumb mode (see Emulator).
 """
 from __future__ import annotations
 
+import ctypes
+import hashlib
 import json
+import os
 import re
 import shutil
 import subprocess
+import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -337,6 +346,58 @@ class CallResult:
     seconds: float
 
 
+# UC_HOOK_CODE callback in C: unicorn calls it once per instruction executed.  A Python callback
+# does the same at about 1.5 M instructions/s; this one at about 100 M/s (a planner solve is
+# ~10^8 instructions).  Built with the host C compiler, like the cffi handles.
+_NATIVE_COUNTER_SRC = r"""
+#include <stdint.h>
+void sp_emu_count(void *uc, uint64_t address, uint32_t size, void *user);
+void sp_emu_count(void *uc, uint64_t address, uint32_t size, void *user)
+{
+    (void)uc; (void)address; (void)size;
+    ++*(uint64_t *)user;
+}
+"""
+_native_lib = None
+
+
+def _native_counter():
+    """The compiled counting callback (ctypes library), or None when it cannot be built."""
+    global _native_lib
+    if _native_lib is None:
+        from .cbuild import BUILD_CACHE, cc
+        digest = hashlib.sha256(_NATIVE_COUNTER_SRC.encode()).hexdigest()[:12]
+        lib = BUILD_CACHE / f"libsp_emu_count_{digest}.so"
+        try:
+            if not lib.exists():
+                BUILD_CACHE.mkdir(parents=True, exist_ok=True)
+                src = BUILD_CACHE / f"sp_emu_count_{digest}.{os.getpid()}.c"
+                tmp = BUILD_CACHE / f"libsp_emu_count_{digest}.{os.getpid()}.tmp.so"
+                src.write_text(_NATIVE_COUNTER_SRC)
+                res = _run([cc(), "-O2", "-shared", "-fPIC", src, "-o", tmp])
+                src.unlink()
+                if res.returncode != 0:
+                    raise OSError(res.stderr)
+                os.replace(tmp, lib)
+            _native_lib = ctypes.CDLL(str(lib))
+        except OSError:
+            _native_lib = False
+    return _native_lib or None
+
+
+def _uclib():
+    """The ctypes handle on libunicorn that the Python binding uses (None if not found)."""
+    try:
+        from unicorn.unicorn_py3 import unicorn as m     # unicorn >= 2.1
+        return m.uclib
+    except (ImportError, AttributeError):
+        try:
+            from unicorn import unicorn as m
+            return getattr(m, "_uc", None)
+        except ImportError:
+            return None
+
+
 def _thumb_count(code: bytes) -> int:
     """Number of Thumb instructions in a straight run of code (32-bit encodings start with a
     halfword whose top five bits are 11101, 11110 or 11111)."""
@@ -352,17 +413,19 @@ class Emulator:
     """The target ELF in unicorn: a Cortex-M7 (or M4) with the FPU enabled, flash and RAM as
     linked, the harness's symbols for input and output.
 
-    count="code" (the default) counts with a UC_HOOK_CODE callback per instruction: unicorn calls
-    it for every instruction executed, but not for a conditional instruction inside an IT block
-    whose condition fails (the core still spends an issue slot on it).  count="block" uses one
-    UC_HOOK_BLOCK callback per translated block and adds the block's instruction count, decoded
-    once from its bytes: about 2-3x faster, and it includes those skipped IT slots, so it is
-    slightly larger (12 of 175,000 instructions in an MPC solve; the tests bound the gap)."""
+    count="code" (the default) counts with a UC_HOOK_CODE callback, in C when the host compiler
+    can build it (else in Python, 60x slower): unicorn calls it for every instruction executed,
+    but not for a conditional instruction inside an IT block whose condition fails (the core
+    still spends an issue slot on it).  count="block" uses one Python UC_HOOK_BLOCK callback per
+    translated block and adds the block's instruction count, decoded once from its bytes: it
+    includes those skipped IT slots, so it is slightly larger (12 of 175,000 instructions in an
+    MPC solve, 0.2 % in a planner solve).  count="code-python" forces the Python callback."""
 
     PAINT = 0xA5
 
     def __init__(self, elf: Path, cpu: str | None = None, count: str = "code"):
         from elftools.elf.elffile import ELFFile
+        import unicorn
         from unicorn import UC_ARCH_ARM, UC_MODE_MCLASS, UC_MODE_THUMB, UC_HOOK_BLOCK, UC_HOOK_CODE, Uc
         from unicorn import arm_const as ac
 
@@ -374,11 +437,24 @@ class Emulator:
         cpu = cpu or (self.info.cpu if self.info else "m7")
         self.cpu = cpu
         self.ac = ac
-        self.uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
         model = {"m7": "UC_CPU_ARM_CORTEX_M7", "m4": "UC_CPU_ARM_CORTEX_M4"}[cpu]
-        self.cpu_model = model if hasattr(ac, model) else None
-        if self.cpu_model:
-            self.uc.ctl_set_cpu_model(getattr(ac, self.cpu_model))
+        if not hasattr(ac, model):
+            raise TargetError(f"this unicorn has no {model}")
+        # UC_MODE_MCLASS with the model set first; unicorn 2.1.x ignores the model under
+        # UC_MODE_MCLASS and always builds a Cortex-M33 (single-precision FPU: no vcvt.f64, no
+        # double arithmetic).  Then the model is set in plain Thumb mode: qemu's cortex-m7/m4
+        # models are M-profile by their own features (xPSR, CONTROL, MSP, Thumb only).
+        self.uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
+        self.uc.ctl_set_cpu_model(getattr(ac, model))
+        self.uc_mode = "UC_MODE_THUMB | UC_MODE_MCLASS"
+        if self.uc.ctl_get_cpu_model() != getattr(ac, model):
+            self.uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB)
+            self.uc.ctl_set_cpu_model(getattr(ac, model))
+            self.uc_mode = (f"UC_MODE_THUMB (UC_MODE_MCLASS would force the Cortex-M33 in unicorn "
+                            f"{unicorn.__version__})")
+            if self.uc.ctl_get_cpu_model() != getattr(ac, model):
+                raise TargetError(f"unicorn did not take the CPU model {model}")
+        self.cpu_model = model
 
         with open(self.elf, "rb") as fh:
             ef = ELFFile(fh)
@@ -408,13 +484,40 @@ class Emulator:
         self.count_mode = count
         self._n = 0
         self._blocks: dict[tuple[int, int], int] = {}
+        self._counter = ctypes.c_uint64(0)
+        self._native = False
         if count == "code":
+            self._native = self._hook_native(UC_HOOK_CODE)
+            if not self._native:
+                self.uc.hook_add(UC_HOOK_CODE, self._on_code)
+        elif count == "code-python":
             self.uc.hook_add(UC_HOOK_CODE, self._on_code)
         elif count == "block":
             self.uc.hook_add(UC_HOOK_BLOCK, self._on_block)
         else:
-            raise ValueError(f"count: expected 'code' or 'block', got {count!r}")
+            raise ValueError(f"count: expected 'code', 'code-python' or 'block', got {count!r}")
+        self.counter = {"code": "UC_HOOK_CODE", "code-python": "UC_HOOK_CODE",
+                        "block": "UC_HOOK_BLOCK"}[count] + (" (C callback)" if self._native else " (Python callback)")
         self.startup = self.call("emu_startup")        # the reset handler's .data copy, .bss zeroing, CPACR
+
+    def _hook_native(self, hook_type: int) -> bool:
+        lib, uclib = _native_counter(), _uclib()
+        if lib is None or uclib is None:
+            return False
+        self._hook_handle = ctypes.c_size_t(0)
+        st = uclib.uc_hook_add(self.uc._uch, ctypes.byref(self._hook_handle), hook_type,
+                               ctypes.cast(lib.sp_emu_count, ctypes.c_void_p),
+                               ctypes.cast(ctypes.byref(self._counter), ctypes.c_void_p),
+                               ctypes.c_uint64(1), ctypes.c_uint64(0))
+        return st == 0
+
+    @property
+    def native_counter(self) -> bool:
+        """True when instructions are counted by the C callback (fast), False for Python's."""
+        return self._native
+
+    def _count(self) -> int:
+        return int(self._counter.value) if self._native else self._n
 
     def _on_code(self, uc, address, size, user):
         self._n += 1
@@ -447,6 +550,7 @@ class Emulator:
     def call(self, name: str, timeout_s: float = 600.0) -> CallResult:
         """Call the function `name` (no arguments) with SP at the top of RAM and LR at the halt
         address; returns the instructions executed and the stack used."""
+        from unicorn import UcError
         ac = self.ac
         fn = self.symbols[name][0] & ~1
         # paint the free RAM below the stack top, to find the high-water mark afterwards
@@ -455,8 +559,13 @@ class Emulator:
         self.uc.reg_write(ac.UC_ARM_REG_SP, self.ram_top)
         self.uc.reg_write(ac.UC_ARM_REG_LR, HALT | 1)
         self._n = 0
+        self._counter.value = 0
         t0 = time.perf_counter()
-        self.uc.emu_start(fn | 1, HALT, timeout=int(timeout_s * 1e6))
+        try:
+            self.uc.emu_start(fn | 1, HALT, timeout=int(timeout_s * 1e6))
+        except UcError as exc:
+            pc = self.uc.reg_read(ac.UC_ARM_REG_PC)
+            raise TargetError(f"{name}: {exc} at pc {pc:#x}") from None
         dt = time.perf_counter() - t0
         pc = self.uc.reg_read(ac.UC_ARM_REG_PC)
         if pc & ~1 != HALT:
@@ -464,10 +573,10 @@ class Emulator:
         if self.uc.reg_read(ac.UC_ARM_REG_SP) != self.ram_top:
             raise TargetError(f"{name}: SP not restored on return")
         below = bytes(self.uc.mem_read(self.ram_top - paint_len, paint_len))
-        used = paint_len - next((i for i, b in enumerate(below) if b != self.PAINT), paint_len)
+        used = len(below.lstrip(bytes([self.PAINT])))     # from the lowest byte the call wrote
         if used >= paint_len:
             raise TargetError(f"{name}: stack use reached the painted limit ({paint_len} B)")
-        return CallResult(self._n, used, dt)
+        return CallResult(self._count(), used, dt)
 
 
 class TargetComponents:
@@ -562,7 +671,9 @@ def _as_array(ffi, cdata, dtype) -> np.ndarray:
 
 
 class Diff:
-    """Largest differences between target and host results, and whether they are bit-identical."""
+    """Largest differences between target and host results over a sequence of calls: absolute,
+    normwise relative (per output array: max |target - host| / max |host|), how many values
+    differ at all, and mismatches of statuses and iteration counts."""
 
     def __init__(self):
         self.max_abs = 0.0
@@ -571,14 +682,15 @@ class Diff:
         self.differing = 0
         self.int_mismatches = 0
 
-    def add(self, target: np.ndarray, host: np.ndarray, floor: float = 1e-6):
+    def add(self, target: np.ndarray, host: np.ndarray):
         t, h = np.asarray(target, dtype=np.float64).ravel(), np.asarray(host, dtype=np.float64).ravel()
-        d = np.abs(t - h)
         self.values += t.size
         self.differing += int(np.count_nonzero(t != h))
         if t.size:
-            self.max_abs = max(self.max_abs, float(d.max()))
-            self.max_rel = max(self.max_rel, float((d / np.maximum(np.abs(h), floor)).max()))
+            d = float(np.abs(t - h).max())
+            self.max_abs = max(self.max_abs, d)
+            scale = float(np.abs(h).max())
+            self.max_rel = max(self.max_rel, d / scale if scale > 0 else (0.0 if d == 0 else np.inf))
 
     def add_int(self, target: int, host: int):
         self.int_mismatches += int(target != host)
@@ -589,75 +701,110 @@ class Diff:
                 "bit_identical": self.differing == 0 and self.int_mismatches == 0}
 
 
-def record_loop(cfg, problem, gen_dir: Path, steps: int, trajectory: str = "square", spacing: float = 2.0,
-                seed: int = 0) -> dict:
-    """A closed loop in float (filter, MPC and planner on the host) on a committed trajectory, and
-    the inputs each component saw: per step the filter's (dt, u, y, mask) and the MPC's (x_est,
-    u_last, ref); the planner's first solve (from the initial state)."""
+def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance in units in the last place between two float32 (or float64) arrays of one sign."""
+    it = np.int32 if a.dtype == np.float32 else np.int64
+    return np.abs(a.view(it).astype(np.int64) - b.view(it).astype(np.int64))
+
+
+@contextmanager
+def _recording(cl):
+    """Within this context, closedloop.fly's filter and planner record the arguments of every
+    call (fly builds them from the module's names KalmanFilter and Planner)."""
+    calls: dict[str, list] = {"kf": [], "plan": []}
+    kf_cls, pl_cls = cl.KalmanFilter, cl.Planner
+
+    class RecordingKf(kf_cls):
+        def step(self, dt, u, y=None, mask=None):
+            calls["kf"].append((float(dt), np.array(u, dtype=float),
+                                None if y is None else np.array(y, dtype=float), mask))
+            return super().step(dt, u, y, mask)
+
+    class RecordingPlanner(pl_cls):
+        def solve(self, xi0, waypoints):
+            calls["plan"].append((np.array(xi0, dtype=float), np.array(waypoints, dtype=float).reshape(-1, 4)))
+            return super().solve(xi0, waypoints)
+
+    cl.KalmanFilter, cl.Planner = RecordingKf, RecordingPlanner
+    try:
+        yield calls
+    finally:
+        cl.KalmanFilter, cl.Planner = kf_cls, pl_cls
+
+
+def record_loop(cfg, problem, gen_dir: Path, duration: float = 6.0, trajectory: str = "square",
+                spacing: float = 2.0, seed: int = 0) -> dict:
+    """A mission in float on the host (filter, MPC and planner in closed loop, codegen.sim.closedloop.fly)
+    and the inputs each component was given: per 10 ms step the filter's (dt, u, y, mask) and the
+    MPC's (x_est, u_last, ref), and every planner solve's (xi0, waypoints), once per second."""
     from . import waypoints
     from .sim import closedloop as cl
-    from .sim.plant import Plant
-    from .sim.sensors import SensorModel
 
     wp = waypoints.builtin(trajectory, spacing)
-    dt = 1.0 / cfg.mpc.rate
-    rec = cl.fly(cfg, steps * dt, waypoints=wp, precision="float", record_qp=True, problem=problem,
+    with _recording(cl) as calls:
+        rec = cl.fly(cfg, duration, waypoints=wp, precision="float", record_qp=True, problem=problem,
+                     gen_dir=gen_dir, seed=seed)
+    return {"kf": calls["kf"], "mpc": rec.qp_instances, "plan": calls["plan"], "record": rec,
+            "name": f"mission: {trajectory} at {spacing:g} s waypoint spacing, {duration:g} s, planner in the loop"}
+
+
+def record_stress(cfg, problem, gen_dir: Path, duration: float = 6.0, trajectory: str = "square",
+                  spacing: float = 2.0, seed: int = 0) -> dict:
+    """The MPC's inputs when it tracks the waypoints directly (zero-order hold, 5 m steps, no
+    planner: the loop of `python -m codegen bench mpc`): its tilt bounds become active and the
+    active-set solver iterates, unlike in the mission, where the plan keeps the MPC unconstrained."""
+    from . import waypoints
+    from .sim import closedloop as cl
+
+    wp = waypoints.builtin(trajectory, spacing)
+    rec = cl.run(cfg, cl.step_reference(wp), duration, precision="float", record_qp=True, problem=problem,
                  gen_dir=gen_dir, seed=seed)
-    # the filter's inputs, as fly() produced them: the same sensor model and seed on the true states
-    sensors = SensorModel(seed=seed)
-    u_hover = problem.model.u_hover
-    kf_in = []
-    for k in range(len(rec.t)):
-        y, mask = sensors.measure(rec.x_true[k])
-        kf_in.append((dt, (u_hover if k == 0 else rec.u[k - 1]).copy(), y, mask))
-    # the planner's first problem in fly(): from the initial state and u_hover
-    x0 = Plant(problem.model).x.copy()
-    wp_all = cl.with_hold(wp, steps * dt + cfg.planner.horizon * cfg.mpc.sampling_time + 2.0)
-    sel = cl._select_waypoints(wp_all, 0.0, cfg.planner.horizon * cfg.mpc.sampling_time,
-                               cfg.planner.max_waypoints)
-    plan_in = [(np.concatenate([x0, u_hover]), sel)]
-    return {"kf": kf_in, "mpc": rec.qp_instances, "plan": plan_in, "record": rec, "waypoints": wp,
-            "x_est": rec.x_est}
+    return {"mpc": rec.qp_instances, "record": rec,
+            "name": f"stress: MPC tracking the {trajectory} waypoints directly ({spacing:g} s spacing), {duration:g} s"}
 
 
-def replay(elf: Path, inputs: dict, kf_steps: int | None = None, mpc_steps: int | None = None,
-           plan_solves: int | None = None, count: str = "code", progress=None) -> dict:
-    """Run the recorded inputs through the emulated target and through the host build of the
-    same generated code (both from a cold start, in the same order) and compare the results."""
+def _stats(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"n": int(v.size), "median": float(np.median(v)), "max": float(v.max()), "min": float(v.min()),
+            "mean": float(v.mean())}
+
+
+def replay(elf: Path, inputs: dict, count: str = "code", progress=None) -> dict:
+    """Run recorded inputs ({"kf": [(dt, u, y, mask)], "mpc": [(x, u_last, ref)], "plan": [(xi0, wp)]},
+    any subset) through the emulated target and through the host build of the same generated
+    code, both from a cold start and in order (the filter state and the MPC's warm start carry
+    over between steps on both), and compare every output."""
     from .handles import KalmanFilter, Mpc, Planner
 
     tc = TargetComponents(elf, count=count)
     gen = build_info(elf).gen_dir
-    out: dict = {"cpu": tc.emu.cpu, "cpu_model": tc.emu.cpu_model, "precision": tc.real, "count_mode": count}
+    out: dict = {"cpu": tc.emu.cpu, "cpu_model": tc.emu.cpu_model, "uc_mode": tc.emu.uc_mode,
+                 "counter": tc.emu.counter, "precision": tc.real}
+    tick = progress or (lambda _: None)
 
-    kf_in = inputs["kf"][:kf_steps] if kf_steps is not None else inputs["kf"]
-    if kf_in:
+    if inputs.get("kf"):
         host = KalmanFilter(gen)
-        st0 = tc.kf_init()
         diff, ins, stk, secs = Diff(), [], 0, 0.0
-        diff.add_int(st0, 0)
-        for dt, u, y, mask in kf_in:
-            st, r = tc.kf_step(dt, u, y, mask)
-            hs = host.step(dt, u, y, mask)
-            diff.add_int(st, hs)
-            tstate = tc.ffi.new("sp_kf_state *")
-            tc.ffi.memmove(tstate, tc.kf_state_bytes(), tc.ffi.sizeof("sp_kf_state"))
-            diff.add(_as_array(tc.ffi, tstate.x, tc.dtype), host.x)
-            diff.add(_as_array(tc.ffi, tstate.P, tc.dtype), host.P)
+        diff.add_int(tc.kf_init(), 0)
+        for dt, u, y, mask in inputs["kf"]:
+            m = (3 if y is not None else 0) if mask is None else int(mask)
+            st, r = tc.kf_step(dt, u, np.zeros(5) if y is None else y, m)
+            diff.add_int(st, host.step(dt, u, y, m))
+            ts = tc.ffi.new("sp_kf_state *")
+            tc.ffi.memmove(ts, tc.kf_state_bytes(), tc.ffi.sizeof("sp_kf_state"))
+            diff.add(_as_array(tc.ffi, ts.x, tc.dtype), host.x)
+            diff.add(_as_array(tc.ffi, ts.P, tc.dtype), host.P)
             ins.append(r.instructions)
-            stk = max(stk, r.stack_bytes)
-            secs += r.seconds
-            if progress:
-                progress("kf")
-        out["kf"] = {"steps": len(kf_in), "instructions": ins, "stack_bytes": stk, "emulation_s": secs,
+            stk, secs = max(stk, r.stack_bytes), secs + r.seconds
+            tick("kf")
+        out["kf"] = {"instructions": ins, "stats": _stats(ins), "stack_bytes": stk, "emulation_s": secs,
                      "diff": diff.to_dict()}
 
-    mpc_in = inputs["mpc"][:mpc_steps] if mpc_steps is not None else inputs["mpc"]
-    if mpc_in:
+    if inputs.get("mpc"):
         host = Mpc(gen)
-        tc.mpc_init()
         diff, ins, its, stk, secs, stats = Diff(), [], [], 0, 0.0, []
-        for x, u_last, ref in mpc_in:
+        diff.add_int(tc.mpc_init(), 0)
+        for x, u_last, ref in inputs["mpc"]:
             st, r = tc.mpc_step(x, u_last, ref)
             _, _, hs, hit = host.step(x, u_last, ref)
             o = tc.mpc_out()
@@ -669,18 +816,17 @@ def replay(elf: Path, inputs: dict, kf_steps: int | None = None, mpc_steps: int 
             ins.append(r.instructions)
             its.append(int(o.iterations))
             stats.append(int(st))
-            stk = max(stk, r.stack_bytes)
-            secs += r.seconds
-            if progress:
-                progress("mpc")
-        out["mpc"] = {"steps": len(mpc_in), "instructions": ins, "iterations": its, "statuses": stats,
-                      "stack_bytes": stk, "emulation_s": secs, "diff": diff.to_dict()}
+            stk, secs = max(stk, r.stack_bytes), secs + r.seconds
+            tick("mpc")
+        out["mpc"] = {"instructions": ins, "stats": _stats(ins), "iterations": its,
+                      "iterations_max": max(its), "statuses": sorted(set(stats)), "stack_bytes": stk,
+                      "emulation_s": secs, "diff": diff.to_dict()}
 
-    plan_in = inputs["plan"][:plan_solves] if plan_solves is not None else inputs["plan"]
-    if plan_in:
+    if inputs.get("plan"):
         host = Planner(gen)
         diff, ins, its, stk, secs, stats = Diff(), [], [], 0, 0.0, []
-        for xi0, wp in plan_in:
+        weight_ulp_max, weights_differing = 0, 0
+        for xi0, wp in inputs["plan"]:
             st, r = tc.plan_solve(xi0, wp)
             hs, hit = host.solve(xi0, wp)
             o = tc.plan_out()
@@ -689,15 +835,20 @@ def replay(elf: Path, inputs: dict, kf_steps: int | None = None, mpc_steps: int 
             for name, ref in (("traj", host.traj), ("du", host.du), ("payload", host.payload),
                               ("ref", host.ref), ("weight", host.weight)):
                 diff.add(_as_array(tc.ffi, getattr(o, name), tc.dtype), ref)
+            # the time weights are exp() values: how far the target's libm is from the host's
+            w_ulp = _ulps(np.frombuffer(tc.ffi.buffer(o.weight), dtype=tc.dtype),
+                          np.frombuffer(host.ffi.buffer(host.out.weight), dtype=host.dtype))
+            weight_ulp_max = max(weight_ulp_max, int(w_ulp.max()))
+            weights_differing += int(np.count_nonzero(w_ulp))
             ins.append(r.instructions)
             its.append(int(o.iterations))
             stats.append(int(st))
-            stk = max(stk, r.stack_bytes)
-            secs += r.seconds
-            if progress:
-                progress("plan")
-        out["plan"] = {"solves": len(plan_in), "instructions": ins, "iterations": its, "statuses": stats,
-                       "stack_bytes": stk, "emulation_s": secs, "diff": diff.to_dict()}
+            stk, secs = max(stk, r.stack_bytes), secs + r.seconds
+            tick("plan")
+        out["plan"] = {"instructions": ins, "stats": _stats(ins), "iterations": its, "statuses": sorted(set(stats)),
+                       "stack_bytes": stk, "emulation_s": secs,
+                       "diff": {**diff.to_dict(), "weight_ulp_max": weight_ulp_max,
+                                "weights_differing": weights_differing}}
     return out
 
 
@@ -707,14 +858,42 @@ def replay(elf: Path, inputs: dict, kf_steps: int | None = None, mpc_steps: int 
 
 def cpu_share(instructions: float, rate_hz: float, f_cpu: float = F_CPU_HZ) -> float:
     """Fraction of the CPU at f_cpu for `instructions` per call at rate_hz, one instruction per cycle."""
-    return instructions * rate_hz / f_cpu
+    return float(instructions) * rate_hz / f_cpu
 
 
-def bench_target(cfg, out_dir: Path | None = None, steps: int = 200, trajectory: str = "square",
-                 spacing: float = 2.0, progress: bool = True) -> dict:
-    """Build the three images (M7 float, M7 double, M4 float), report sizes, heap symbols and
-    stack; replay `steps` closed-loop steps (filter + MPC) and the first planner solve of the
-    square at 2 s spacing in float on the emulated Cortex-M7, against the host float build."""
+def _figures(mission: dict, stress: dict, t_plan: float) -> dict:
+    kf, mpc, pl, mps = mission["kf"]["stats"], mission["mpc"]["stats"], mission["plan"]["stats"], stress["mpc"]["stats"]
+    return {
+        "kf_instructions": int(kf["median"]), "kf_instructions_max": int(kf["max"]),
+        "mpc_instructions_median": int(mpc["median"]), "mpc_instructions_max": int(mpc["max"]),
+        "mpc_iterations_max": mission["mpc"]["iterations_max"],
+        "mpc_stress_instructions_median": int(mps["median"]), "mpc_stress_instructions_max": int(mps["max"]),
+        "mpc_stress_iterations_max": stress["mpc"]["iterations_max"],
+        "planner_instructions": int(pl["max"]), "planner_instructions_median": int(pl["median"]),
+        "planner_iterations": mission["plan"]["iterations"],
+        "cpu_share_loop_median": cpu_share(kf["median"] + mpc["median"], LOOP_HZ),
+        "cpu_share_loop_max": cpu_share(kf["max"] + mpc["max"], LOOP_HZ),
+        "cpu_share_loop_stress_max": cpu_share(kf["max"] + mps["max"], LOOP_HZ),
+        "cpu_share_planner": cpu_share(pl["max"], PLANNER_HZ),
+        "cpu_share_planner_median": cpu_share(pl["median"], PLANNER_HZ),
+        "planner_ms_at_f_cpu": pl["max"] / F_CPU_HZ * 1e3,
+        "planner_ms_at_f_cpu_median": pl["median"] / F_CPU_HZ * 1e3,
+        "planner_within_t_plan": bool(pl["max"] / F_CPU_HZ <= t_plan),
+        "stack_measured_bytes": max(mission[k]["stack_bytes"] for k in ("kf", "mpc", "plan")),
+        "emulation_vs_host": {"kf": mission["kf"]["diff"], "mpc": mission["mpc"]["diff"],
+                              "mpc_stress": stress["mpc"]["diff"], "plan": mission["plan"]["diff"]},
+        "emulation_seconds": {k: round(mission[k]["emulation_s"], 2) for k in ("kf", "mpc", "plan")},
+    }
+
+
+def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajectory: str = "square",
+                 spacing: float = 2.0, builds: tuple = ("m7_float", "m7_double", "m4_float"),
+                 progress: bool = True) -> dict:
+    """Build the images (default: Cortex-M7 float and double, Cortex-M4 float), report sizes,
+    heap symbols and stack, and replay two recorded closed loops through each emulated image
+    and the host build of the same precision: a mission (square at 2 s spacing, filter + MPC
+    every 10 ms, the planner every second) and a stress run (the MPC tracking the 5 m steps
+    directly).  The headline keys are the Cortex-M7 float figures."""
     import tempfile
 
     from . import generate
@@ -724,92 +903,105 @@ def bench_target(cfg, out_dir: Path | None = None, steps: int = 200, trajectory:
     out_dir = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="sp_target_"))
     problem = generate.derive(cfg)
     gens = {p: generate_and_load(problem, p, out_dir / f"gen_{p}") for p in ("float", "double")}
-    builds = {}
-    for prec, cpu in (("float", "m7"), ("double", "m7"), ("float", "m4")):
-        elf = build(prec, cpu, out_dir / f"{cpu}_{prec}", gen_dir=gens[prec])
+    mission = record_loop(cfg, problem, gens["float"], duration, trajectory, spacing)
+    stress = record_stress(cfg, problem, gens["float"], duration, trajectory, spacing)
+    n_calls = 2 * len(mission["kf"]) + len(mission["plan"]) + len(stress["mpc"])
+    per_build = {}
+    for key in builds:
+        cpu, prec = key.split("_")
+        elf = build(prec, cpu, out_dir / key, gen_dir=gens[prec])
         info = build_info(elf)
-        builds[f"{cpu}_{prec}"] = {"build": info.to_dict(), "sizes": size_report(elf),
-                                   "heap_symbols": heap_symbols(elf), "stack": stack_report(elf),
-                                   "library_calls": undefined_references(elf)}
-    inputs = record_loop(cfg, problem, gens["float"], steps, trajectory, spacing)
-    bar = None
-    if progress:
-        try:
+        st = stack_report(elf)
+        bar = None
+        if progress:
             from tqdm import tqdm
-            bar = tqdm(total=2 * len(inputs["kf"]) + len(inputs["plan"]), desc="emulating (M7 float)",
-                       unit="call", leave=False)
-        except ImportError:
-            bar = None
-    m7 = Path(builds["m7_float"]["build"]["elf"])
-    res = replay(m7, inputs, progress=(lambda _: bar.update(1)) if bar else None)
-    if bar:
-        bar.close()
-    kf_i, mpc_i, pl_i = (np.array(res[k]["instructions"]) for k in ("kf", "mpc", "plan"))
-    st7 = builds["m7_float"]["stack"]
-    static_max = max(v["chain_bytes"] + (v["harness_frame"] or 0) for v in st7.values())
-    measured = max(res[k]["stack_bytes"] for k in ("kf", "mpc", "plan"))
+            bar = tqdm(total=n_calls, desc=f"emulating {key}", unit="call", leave=False,
+                       disable=not sys.stderr.isatty(), mininterval=0.5)
+        tick = (lambda _: bar.update(1)) if bar else None
+        rm = replay(elf, mission, progress=tick)
+        rs = replay(elf, {"mpc": stress["mpc"]}, progress=tick)
+        if bar:
+            bar.close()
+        fig = _figures(rm, rs, cfg.planner.t_plan)
+        fig["stack_static_bytes"] = max(v["chain_bytes"] + (v["harness_frame"] or 0) for v in st.values())
+        fig["max_stack_bytes"] = max(fig["stack_static_bytes"], fig["stack_measured_bytes"])
+        per_build[key] = {"build": info.to_dict(), "sizes": size_report(elf), "heap_symbols": heap_symbols(elf),
+                          "stack": st, "library_calls": undefined_references(elf), "figures": fig,
+                          "cpu_model": rm["cpu_model"], "uc_mode": rm["uc_mode"], "counter": rm["counter"]}
+    head_key = "m7_float" if "m7_float" in per_build else next(iter(per_build))
+    head = per_build[head_key]
     out = {
-        "config": cfg.name, "trajectory": f"{trajectory} (waypoint spacing {spacing:g} s)",
-        "steps": len(kf_i), "cpu_model": res["cpu_model"], "f_cpu_hz": F_CPU_HZ,
-        "kf_instructions": int(np.median(kf_i)), "kf_instructions_max": int(kf_i.max()),
-        "mpc_instructions_median": int(np.median(mpc_i)), "mpc_instructions_max": int(mpc_i.max()),
-        "mpc_iterations_max": int(max(res["mpc"]["iterations"])),
-        "planner_instructions": int(pl_i.max()), "planner_iterations": res["plan"]["iterations"],
-        "max_stack_bytes": max(static_max, measured),
-        "stack_static_bytes": static_max, "stack_measured_bytes": measured,
-        "cpu_share_loop_median": cpu_share(np.median(kf_i) + np.median(mpc_i), LOOP_HZ),
-        "cpu_share_loop_max": cpu_share(kf_i.max() + mpc_i.max(), LOOP_HZ),
-        "cpu_share_planner": cpu_share(pl_i.max(), PLANNER_HZ),
-        "planner_ms_at_f_cpu": pl_i.max() / F_CPU_HZ * 1e3,
-        "cpu_share_assumption": "one instruction per cycle at 216 MHz; loop (filter + MPC) at 100 Hz, planner at 1 Hz",
-        "emulation_vs_host": {k: res[k]["diff"] for k in ("kf", "mpc", "plan")},
-        "emulation_seconds": {k: round(res[k]["emulation_s"], 2) for k in ("kf", "mpc", "plan")},
-        "sizes": {k: v["sizes"] for k, v in builds.items()},
-        "stack": {k: v["stack"] for k, v in builds.items()},
-        "heap_symbols": {k: v["heap_symbols"] for k, v in builds.items()},
-        "library_calls": builds["m7_float"]["library_calls"],
-        "build": {k: v["build"] for k, v in builds.items()},
+        "config": cfg.name, "headline_build": head_key, "cpu_model": head["cpu_model"], "uc_mode": head["uc_mode"],
+        "counter": head["counter"], "f_cpu_hz": F_CPU_HZ, "t_plan_s": cfg.planner.t_plan,
+        "mission": mission["name"], "stress": stress["name"],
+        "mission_steps": len(mission["kf"]), "planner_solves": len(mission["plan"]), "stress_steps": len(stress["mpc"]),
+        **head["figures"],
+        "cpu_share_assumption": ("one instruction per cycle at 216 MHz (instructions counted, not cycles); "
+                                 "filter + MPC at 100 Hz, planner at 1 Hz"),
+        "sizes": {k: v["sizes"] for k, v in per_build.items()},
+        "stack": {k: v["stack"] for k, v in per_build.items()},
+        "heap_symbols": {k: v["heap_symbols"] for k, v in per_build.items()},
+        "library_calls": head["library_calls"],
+        "build": {k: v["build"] for k, v in per_build.items()},
+        "per_build": {k: v["figures"] for k, v in per_build.items()},
         "seconds": round(time.perf_counter() - t_start, 1),
     }
     return out
 
 
 def print_report(res: dict):
-    print(f"Target report (config {res['config']}; {res['cpu_model']} emulated by unicorn; {res['trajectory']}, "
-          f"{res['steps']} closed-loop steps in float)")
+    print(f"Target report (config {res['config']}; unicorn {res['cpu_model']} in {res['uc_mode']}; "
+          f"instructions counted by {res['counter']})")
+    print(f"  {res['mission']}: {res['mission_steps']} steps, {res['planner_solves']} planner solves")
+    print(f"  {res['stress']}: {res['stress_steps']} steps")
     print("\nbuilds:")
     for k, b in res["build"].items():
         ram = (f"RAM {b['ram_bytes'] // 1024} KB" +
                ("" if b["fits_device_ram"] else
                 f" (emulation only: the image exceeds the STM32F765's 512 KB by {b['ram_overflow_bytes']} B)"))
-        print(f"  {k:<10} {ram}, heap symbols: {', '.join(res['heap_symbols'][k]) or 'none'}")
-    print("\nsizes [B] (object files: text = code + const tables; image: linked, --gc-sections):")
+        print(f"  {k:<10} {ram}; heap symbols: {', '.join(res['heap_symbols'][k]) or 'none'}")
+    print("\nsizes [B] (object files: text = code + const tables, as arm-none-eabi-size counts it; "
+          "image: linked with --gc-sections):")
     print(f"  {'build':<10} {'component':<9} {'text':>8} {'rodata':>8} {'data':>6} {'bss':>8}")
     for k, s in res["sizes"].items():
         for comp in ("kf", "mpc", "plan", "harness", "image"):
             v = s[comp]
             print(f"  {k:<10} {comp:<9} {v['text']:8d} {v['rodata']:8d} {v['data']:6d} {v['bss']:8d}")
-    print("\nstack [B] (static: .su frames summed along the deepest call chain; library callees not included):")
+        print(f"  {k:<10} {'libs':<9} {sum(s['libraries'].values()):8d}  "
+              f"({', '.join(f'{n} {b}' for n, b in list(s['libraries'].items())[:4])}, ...)")
+    print("\nstack [B] (static: .su frames summed along the deepest static call chain, "
+          "library callees excluded; measured: emulated high-water mark, libraries included):")
     for k, st in res["stack"].items():
+        meas = res["per_build"][k]["stack_measured_bytes"]
         for comp, v in st.items():
-            print(f"  {k:<10} {v['entry']:<14} chain {v['chain_bytes']:4d}  ({' > '.join(v['chain'])}); "
-                  f"largest frame {v['largest_frame'][0]} {v['largest_frame'][1]}; external: "
-                  f"{', '.join(v['external_callees']) or '-'}")
-    print(f"  max stack: {res['max_stack_bytes']} B (static chain + harness {res['stack_static_bytes']}, "
-          f"emulated high-water mark incl. libm/libc {res['stack_measured_bytes']})")
-    print(f"\ninstructions ({res['cpu_share_assumption']}):")
-    print(f"  filter step     {res['kf_instructions']:>10,d} (max {res['kf_instructions_max']:,d})")
-    print(f"  MPC step        {res['mpc_instructions_median']:>10,d} median, {res['mpc_instructions_max']:,d} max "
-          f"(active-set iterations up to {res['mpc_iterations_max']})")
-    print(f"  planner solve   {res['planner_instructions']:>10,d} ({res['planner_ms_at_f_cpu']:.1f} ms; "
-          f"iterations {res['planner_iterations']})")
-    print(f"  CPU share: loop {100 * res['cpu_share_loop_median']:.2f} % median, "
-          f"{100 * res['cpu_share_loop_max']:.2f} % worst; planner {100 * res['cpu_share_planner']:.2f} %")
-    print("\nemulated target vs host (same generated float code):")
-    for k, d in res["emulation_vs_host"].items():
-        print(f"  {k:<5} {d['values']:>8d} values, {d['differing_values']} differ, max abs {d['max_abs']:.3g}, "
-              f"max rel {d['max_rel']:.3g}, status/count mismatches {d['status_or_count_mismatches']}"
-              f"{'  (bit-identical)' if d['bit_identical'] else ''}")
+            print(f"  {k:<10} {v['entry']:<14} {v['chain_bytes']:4d}  {' > '.join(v['chain'])}; largest frame "
+                  f"{v['largest_frame'][0]} {v['largest_frame'][1]}; external: {', '.join(v['external_callees']) or '-'}")
+        print(f"  {k:<10} max with the harness frame: static {res['per_build'][k]['stack_static_bytes']}, measured {meas}")
+    print(f"\ninstructions per call ({res['cpu_share_assumption']}):")
+    print(f"  {'build':<10} {'filter':>8} {'MPC med':>8} {'MPC max':>8} {'stress med':>10} {'stress max':>10} "
+          f"{'planner med':>12} {'planner max':>12} {'loop %':>7} {'stress %':>8} {'planner %':>9}")
+    for k, f in res["per_build"].items():
+        print(f"  {k:<10} {f['kf_instructions']:8d} {f['mpc_instructions_median']:8d} {f['mpc_instructions_max']:8d} "
+              f"{f['mpc_stress_instructions_median']:10d} {f['mpc_stress_instructions_max']:10d} "
+              f"{f['planner_instructions_median']:12d} {f['planner_instructions']:12d} "
+              f"{100 * f['cpu_share_loop_median']:7.2f} {100 * f['cpu_share_loop_stress_max']:8.2f} "
+              f"{100 * f['cpu_share_planner']:9.1f}")
+    print(f"  MPC active-set iterations: mission up to {res['mpc_iterations_max']}, stress up to "
+          f"{res['mpc_stress_iterations_max']}; planner iterations {res['planner_iterations']}")
+    print(f"  planner worst solve at 216 MHz: {res['planner_ms_at_f_cpu']:.0f} ms (median "
+          f"{res['planner_ms_at_f_cpu_median']:.0f} ms) against planner.t_plan = {1e3 * res['t_plan_s']:.0f} ms"
+          f"{'' if res['planner_within_t_plan'] else ': does NOT fit'}")
+    print("\nemulated target vs host build of the same code (max abs / max rel difference over all outputs):")
+    for k, f in res["per_build"].items():
+        parts = []
+        for comp, d in f["emulation_vs_host"].items():
+            parts.append(f"{comp} " + ("bit-identical" if d["bit_identical"] else
+                                      f"{d['differing_values']}/{d['values']} differ, {d['max_abs']:.2g} / {d['max_rel']:.2g}"
+                                      f", {d['status_or_count_mismatches']} status/count mismatches"))
+        w = f["emulation_vs_host"]["plan"]
+        print(f"  {k:<10} " + "; ".join(parts) +
+              (f" (time weights: {w['weights_differing']} differ, by at most {w['weight_ulp_max']} ulp)"
+               if w["weights_differing"] else ""))
     print(f"\n({res['seconds']:.0f} s)")
 
 
@@ -819,7 +1011,7 @@ def main(args) -> int:
     cfg = cfgmod.load(getattr(args, "config", None))
     why = toolchain_missing()
     if why:
-        print(f"error: {why}")
+        print(f"error: {why}", file=sys.stderr)
         return 2
     res = bench_target(cfg)
     print_report(res)
