@@ -71,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--waypoints", type=Path, default=None, help="a waypoint file (CSV with columns t,x,y,z)")
     s.add_argument("--feedback", choices=("estimated", "ground-truth"), default="estimated")
     s.add_argument("--latency", type=float, default=0.0, metavar="S", help="command latency [s] (mission)")
+    from .sim.faults import NAMES as FAULTS
+    s.add_argument("--fault", choices=FAULTS, default=None, help="a fault scenario (see codegen/sim/faults.py)")
     s.add_argument("--plant", choices=("rigid", "mujoco"), default="rigid",
                    help="rigid: the controller's own nonlinear model; mujoco: 10-link cable, real attitude loop")
     s.add_argument("--plant-payload-mass", type=float, default=None, metavar="KG",

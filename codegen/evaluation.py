@@ -15,6 +15,8 @@ from . import config as cfgmod
 from . import waypoints as wpmod
 from .sim import closedloop as cl
 from .sim import metrics
+from .sim.faults import NAMES as FAULT_NAMES
+from .sim.faults import fly_kwargs
 from .sim.openloop import plan_open_loop
 
 TAIL = 2.0          # [s] flown (and scored) after the last waypoint
@@ -40,11 +42,12 @@ def _counts(a) -> dict:
 
 def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated", seed: int = 0,
              gen_dir: Path | None = None, ol_dir: Path | None = None, plant_cfg=None, jitter=None,
-             latency: float = 0.0, keep: bool = False, plant: str = "rigid") -> dict:
-    """One mission and its metrics (JSON-ready); with keep, also the records for plots."""
+             latency: float = 0.0, keep: bool = False, plant: str = "rigid", **fly_extra) -> dict:
+    """One mission and its metrics (JSON-ready); with keep, also the records for plots.
+    fly_extra goes to closedloop.fly (sensors, force: the fault scenarios of sim/faults.py)."""
     duration = float(wp[-1, 0]) + TAIL
     rec = cl.fly(cfg, duration, waypoints=wp, feedback=feedback, seed=seed, gen_dir=gen_dir,
-                 plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant)
+                 plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant, **fly_extra)
     out_plant = plant
     # the OL plan sees the same waypoints as the closed loop's planner, hold waypoints included
     ol = plan_open_loop(cfg, cl.with_hold(wp, duration + 1.0), gen_dir=ol_dir)
@@ -137,9 +140,17 @@ def simulate_main(cfg, args) -> int:
     if args.plant_payload_mass is not None or args.plant_cable_length is not None:
         plant_cfg = cfgmod.load(args.config, payload_mass=args.plant_payload_mass or cfg.model.payload_mass,
                                 cable_length=args.plant_cable_length or cfg.model.cable_length)
+    extra = {}
+    if args.fault is not None:
+        from .sim.faults import fly_kwargs
+        extra = fly_kwargs(args.fault, cfg, args.seed)
+        if "plant_cfg" in extra and plant_cfg is not None:
+            raise SystemExit("error: --fault with a mass/length change cannot be combined with --plant-payload-mass/--plant-cable-length")
+        plant_cfg = extra.pop("plant_cfg", plant_cfg)
     res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir, keep=args.plot is not None,
-                   jitter=tuple(args.jitter) if args.jitter else None, latency=args.latency, plant_cfg=plant_cfg,
-                   plant=args.plant)
+                   jitter=tuple(args.jitter) if args.jitter else extra.pop("jitter", None),
+                   latency=args.latency or extra.pop("latency", 0.0), plant_cfg=plant_cfg, plant=args.plant, **extra)
+    res["fault"] = args.fault
     print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.feedback} feedback, {args.plant} plant, config {cfg.name} "
           f"(m_l {cfg.model.payload_mass:g} kg, l {cfg.model.cable_length:g} m), {time.time() - t0:.1f} s wall")
     if plant_cfg is not None:
@@ -169,8 +180,10 @@ def simulate_main(cfg, args) -> int:
 def _job(spec: dict) -> tuple[str, dict]:
     cfg = cfgmod.from_dict(spec["cfg"], name=spec["cfg_name"])
     wp = np.array(spec["wp"])
+    extra = fly_kwargs(spec["fault"], cfg, spec["seed"]) if spec.get("fault") else {}
     res = run_case(cfg, wp, feedback=spec["feedback"], seed=spec["seed"], keep=spec.get("keep", False),
-                   gen_dir=Path(spec["gen_dir"]) if spec.get("gen_dir") else None, plant=spec.get("plant", "rigid"))
+                   gen_dir=Path(spec["gen_dir"]) if spec.get("gen_dir") else None, plant=spec.get("plant", "rigid"),
+                   **extra)
     if spec.get("keep"):
         rec = res.pop("_rec")
         ol, weight = res.pop("_ol")
@@ -206,6 +219,9 @@ def _jobs(cfg: cfgmod.Config, seed: int) -> list[dict]:
             for fb in ("estimated", "ground-truth"):
                 specs.append({"key": f"sweep/{m:g}/{length:g}/{fb}", "cfg": c, "cfg_name": cfg.name, "wp": wp2,
                               "feedback": fb, "seed": seed})
+    for fault in FAULT_NAMES:
+        specs.append({"key": f"fault/{fault}", "cfg": base, "cfg_name": cfg.name, "wp": wpmod.builtin("square", 2.0).tolist(),
+                      "feedback": "estimated", "seed": seed, "fault": fault})
     wp3 = wpmod.builtin("complex", 3.0).tolist()
     for fb in ("estimated", "ground-truth"):
         specs.append({"key": f"complex3/{fb}", "cfg": base, "cfg_name": cfg.name, "wp": wp3, "feedback": fb,
@@ -391,7 +407,20 @@ def report(results: dict, cfg, wall: float, jobs: int, plant: str = "rigid", fig
           f"| this plant, estimated | {e['delta_rmse_pct']:+.2f} | {e['rmse_exec']:.3f} | {est:.3f} |",
           f"| this plant, ground truth | {g['delta_rmse_pct']:+.2f} | {g['rmse_exec']:.3f} | |",
           "| paper, simulation | 1.36 | 1.563 | 0.134 |", "",
-          "## Solver statistics (all runs)", ""]
+          ""]
+    if any(k.startswith("fault/") for k in results):
+        base = results["square/2/estimated"]
+        L += ["## Faults (square, dt = 2 s, estimated-state feedback; see codegen/sim/faults.py)", "",
+              "| fault | tracking RMSE [m] | Delta_RMSE [%] | est. RMSE theta_l / phi_l [rad] | finite | MPC statuses |",
+              "|---|---|---|---|---|---|",
+              f"| none | {base['rmse_exec']:.3f} | {base['delta_rmse_pct']:+.2f} | {base['est_rmse']['theta_l']:.3f} / "
+              f"{base['est_rmse']['phi_l']:.3f} | {base['finite']} | {base['solvers']['mpc']['status_counts']} |"]
+        for f in FAULT_NAMES:
+            r = results[f"fault/{f}"]
+            L.append(f"| {f} | {r['rmse_exec']:.3f} | {r['delta_rmse_pct']:+.2f} | {r['est_rmse']['theta_l']:.3f} / "
+                     f"{r['est_rmse']['phi_l']:.3f} | {r['finite']} | {r['solvers']['mpc']['status_counts']} |")
+        L.append("")
+    L += ["## Solver statistics (all runs)", ""]
     mpc_it = max(r["solvers"]["mpc"]["iterations"]["max"] for r in results.values())
     pl_it = max(r["solvers"]["planner"]["iterations"]["max"] for r in results.values())
     pl_ms = max(r["solvers"]["planner"]["time_ms"]["max"] for r in results.values())

@@ -60,6 +60,7 @@ class PayloadModel:
     params: ModelParams
     fcu: FcuParams
     f: ca.Function            # (x[13], u[3]) -> dx/dt[13]
+    f_dist: ca.Function       # (x[13], u[3], w[6]) -> dx/dt[13] with external forces w = [on UAV; on payload] [N]
     mass_matrix: ca.Function  # (q[5]) -> M[5x5]
     energy: ca.Function       # (x[13]) -> [T, V]
     payload_position: ca.Function  # (x[13]) -> s_l[3]
@@ -92,11 +93,14 @@ def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
     theta, phi, F = att[0], att[1], att[2]
     thrust = _ry(theta) @ _rx(phi) @ ca.vertcat(0, 0, F)          # R_BW [0,0,F]^T, psi = 0
     Q = ca.vertcat(thrust, 0, 0)
+    w = ca.SX.sym("w", 6)            # external forces on the UAV and on the payload (world frame) [N]
+    Q_w = ca.jacobian(s_uav, q).T @ w[0:3] + ca.jacobian(s_l, q).T @ w[3:6]
 
     dL_ddq = ca.gradient(L, dq)
     M = ca.jacobian(dL_ddq, dq)
     rhs = Q - ca.gradient(ray, dq) + ca.gradient(L, q) - ca.jacobian(dL_ddq, q) @ dq
     ddq = ca.solve(M, rhs)
+    ddq_w = ca.solve(M, rhs + Q_w)
 
     K = fcu.gain
     tau = fcu.tau
@@ -105,6 +109,7 @@ def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
     x = ca.vertcat(q, dq, att)
     xdot = ca.vertcat(dq, ddq, datt)
     f = ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])
+    f_dist = ca.Function("f_dist", [x, u, w], [ca.vertcat(dq, ddq_w, datt)], ["x", "u", "w"], ["xdot"])
     Mf = ca.Function("M", [q], [M], ["q"], ["M"])
     Ef = ca.Function("E", [x], [T, V], ["x"], ["T", "V"])
     slf = ca.Function("s_l", [x], [s_l], ["x"], ["s_l"])
@@ -113,7 +118,7 @@ def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
     x_h = np.zeros(NX)
     x_h[12] = F0
     u_h = np.array([0.0, 0.0, F0 / K[2]])
-    return PayloadModel(params, fcu, f, Mf, Ef, slf, x_h, u_h)
+    return PayloadModel(params, fcu, f, f_dist, Mf, Ef, slf, x_h, u_h)
 
 
 def derive_from_config(cfg: Config) -> PayloadModel:

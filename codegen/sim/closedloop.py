@@ -106,7 +106,7 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
         seed: int = 0, problem: Problem | None = None, gen_dir: Path | None = None, record_qp: bool = False,
         sensors: SensorModel | None = None, plant_cfg: Config | None = None,
         jitter: tuple[float, float] | None = None, latency: float = 0.0, plant: str = "rigid",
-        mujoco_params=None) -> LoopRecord:
+        mujoco_params=None, force: Callable[[float], np.ndarray] | None = None) -> LoopRecord:
     """Fly `duration` seconds: with `waypoints` through the planner (mission), else tracking the
     reference function `reference(times) -> (len x 3)` payload positions directly.  plant: "rigid"
     (the controller's own nonlinear model, RK4) or "mujoco" (multi-link cable, real attitude loop)."""
@@ -168,13 +168,13 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
         while pending_u and pending_u[0][0] < t + dt - 1e-12:
             t_eff, u_new = pending_u.pop(0)
             if t_eff > seg_t + 1e-12:
-                plant.step(u_applied, t_eff - seg_t)
+                plant.step(u_applied, t_eff - seg_t, None if force is None else force(seg_t))
                 seg_t = t_eff
             u_applied = u_new
         if t + dt - seg_t > 1e-12:
-            plant.step(u_applied, t + dt - seg_t)
+            plant.step(u_applied, t + dt - seg_t, None if force is None else force(seg_t))
         t += dt
-        y, mask = sensors.measure(plant.x)
+        y, mask = sensors.measure(plant.x, t)
         c0 = time.perf_counter()
         ks = kf.step(dt, u_sent, y, mask)
         c1 = time.perf_counter()

@@ -106,7 +106,7 @@ class MujocoPlant:
         self.x = self._state()
 
     # ---- the flight controller and the applied forces, once per physics step ----
-    def _forces(self, u):
+    def _forces(self, u, extra=None):
         d, q = self.d, self.q
         R = d.xmat[self.uav].reshape(3, 3)
         w_body = d.qvel[3:6].copy()                  # free joint: angular velocity in the body frame
@@ -125,6 +125,9 @@ class MujocoPlant:
         f[self.uav, 0:3] = R[:, 2] * self.thrust - pm.uav_drag * (v_uav - wind)
         f[self.uav, 3:6] = R @ tau
         f[self.pay, 0:3] = -pm.payload_drag * (v_pay - wind)
+        if extra is not None:
+            f[self.uav, 0:3] += extra[0:3]
+            f[self.pay, 0:3] += extra[3:6]
         d.xfrc_applied[:] = f
 
     def _body_velocity(self, body):
@@ -132,10 +135,12 @@ class MujocoPlant:
         self._mj.mj_objectVelocity(self.m, self.d, self._mj.mjtObj.mjOBJ_BODY, body, res, 0)
         return res[3:6]
 
-    def step(self, u, duration: float) -> np.ndarray:
+    def step(self, u, duration: float, force=None) -> np.ndarray:
+        """Advance by duration [s] with the command u (and external forces [on UAV; on payload] [N])."""
         n = max(1, int(round(duration / self.q.timestep)))
+        extra = None if force is None else np.asarray(force, dtype=float)
         for _ in range(n):
-            self._forces(u)
+            self._forces(u, extra)
             self._mj.mj_step(self.m, self.d)
         self.t += n * self.q.timestep
         x = self._state()

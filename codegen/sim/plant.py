@@ -20,12 +20,12 @@ class Plant:
         self.x = np.array(model.x_hover if x0 is None else x0, dtype=float)
         self.t = 0.0
         x = ca.MX.sym("x", mdl.NX)
-        p = ca.MX.sym("p", mdl.NU + 1)          # [u; h]
-        u, h = p[:mdl.NU], p[mdl.NU]
-        k1 = model.f(x, u)
-        k2 = model.f(x + h / 2 * k1, u)
-        k3 = model.f(x + h / 2 * k2, u)
-        k4 = model.f(x + h * k3, u)
+        p = ca.MX.sym("p", mdl.NU + 1 + 6)      # [u; h; w] (w: external forces on UAV, payload [N])
+        u, h, w = p[:mdl.NU], p[mdl.NU], p[mdl.NU + 1:]
+        k1 = model.f_dist(x, u, w)
+        k2 = model.f_dist(x + h / 2 * k1, u, w)
+        k3 = model.f_dist(x + h / 2 * k2, u, w)
+        k4 = model.f_dist(x + h * k3, u, w)
         self._rk4 = ca.Function("rk4", [x, p], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
         self._folds: dict[int, ca.Function] = {}
         mdl.check_state(self.x, 0.0)
@@ -35,13 +35,15 @@ class Plant:
             self._folds[n] = self._rk4.fold(n)
         return self._folds[n]
 
-    def step(self, u, duration: float) -> np.ndarray:
-        """Advance by duration [s] with the command u held; returns the new state."""
+    def step(self, u, duration: float, force=None) -> np.ndarray:
+        """Advance by duration [s] with the command u held (and external forces `force` = [on the
+        UAV (3); on the payload (3)] [N], world frame, held too); returns the new state."""
         if not duration > 0.0 or not np.isfinite(duration):
             raise ValueError(f"plant step duration must be > 0 and finite, got {duration}")
         n = max(1, int(np.ceil(duration * self.rate - 1e-9)))
         h = duration / n
-        p = np.tile(np.append(np.asarray(u, dtype=float), h)[:, None], (1, n))
+        w = np.zeros(6) if force is None else np.asarray(force, dtype=float)
+        p = np.tile(np.concatenate([np.asarray(u, dtype=float), [h], w])[:, None], (1, n))
         x = np.array(self._fold(n)(self.x, p)).ravel()
         self.t += duration
         mdl.check_state(x, self.t)

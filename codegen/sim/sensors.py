@@ -32,8 +32,8 @@ class SensorModel:
     def std(self) -> np.ndarray:
         return np.array([self.pos_std_xy, self.pos_std_xy, self.pos_std_z, self.att_std, self.att_std])
 
-    def measure(self, x: np.ndarray) -> tuple[np.ndarray, int]:
-        """(y[5], group mask) for the true state x."""
+    def measure(self, x: np.ndarray, t: float | None = None) -> tuple[np.ndarray, int]:
+        """(y[5], group mask) for the true state x (t [s]: the time, for time-dependent faults)."""
         y = np.asarray(x, dtype=float)[list(mdl.MEASUREMENT_INDEX)].copy()
         y += np.concatenate([self.pos_bias, self.att_bias])
         y += self.std * self.rng.standard_normal(5)
