@@ -133,6 +133,7 @@ SCHEMA = {
     "estimator": {
         "rate": positive, "q_nominal_dt": positive,
         "Q": covariance(NX), "R": covariance(NY), "P0": covariance(NX), "dt_max": positive,
+        "gate_position": positive, "gate_attitude": positive,
     },
     "mpc": {
         "rate": positive, "horizon": horizon, "sampling_time": positive,
@@ -172,6 +173,8 @@ class EstimatorParams:
     R: tuple
     P0: tuple
     dt_max: float
+    gate_position: float
+    gate_attitude: float
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ class KfData:
     dt_max: float
     payload_mass: float
     cable_length: float
+    gate: tuple          # chi-square thresholds (position group, attitude group)
 
 
 def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) -> KfData:
@@ -37,7 +38,7 @@ def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) ->
     return KfData(A=A, B=B, x_hover=model.x_hover, u_hover=model.u_hover,
                   Q=np.array(e.Q), R=np.array(e.R), P0=np.array(e.P0),
                   q_nominal_dt=e.q_nominal_dt, dt_max=e.dt_max, payload_mass=cfg.model.payload_mass,
-                  cable_length=cfg.model.cable_length)
+                  cable_length=cfg.model.cable_length, gate=(e.gate_position, e.gate_attitude))
 
 
 def context(d: KfData, precision: str) -> dict:
@@ -52,6 +53,7 @@ def context(d: KfData, precision: str) -> dict:
         "meas_index": list(mdl.MEASUREMENT_INDEX),
         "meas_group": list(MEAS_GROUP),
         "payload_mass": literal(d.payload_mass, precision), "cable_length": literal(d.cable_length, precision),
+        "gate": list(d.gate),
     }
 
 
@@ -59,8 +61,8 @@ def memory(precision: str) -> dict:
     """Static memory in bytes: const tables, the caller's state and workspace structs."""
     r = 8 if precision == "double" else 4
     nx, nu, ny = mdl.NX, mdl.NU, mdl.NY
-    const = r * (nx * nx + nx * nu + nx + nu + nx * nx + ny * ny + nx * nx + 5) + 2 * ny
-    state = r * (nx + nx * nx)
+    const = r * (nx * nx + nx * nu + nx + nu + nx * nx + ny * ny + nx * nx + 5 + 2) + 2 * ny
+    state = r * (nx + nx * nx) + 4 * 4   # + the gating counters (4 x unsigned int)
     work = r * (nx + 3 * nx * nx + nx * ny + ny * ny + ny)
     return {"const_bytes": const, "state_bytes": state, "workspace_bytes": work,
             "total_bytes": const + state + work}
