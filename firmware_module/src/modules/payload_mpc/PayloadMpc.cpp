@@ -172,7 +172,7 @@ void PayloadMpc::Run()
 	}
 
 	/* hand the prediction at t + t_plan to the planner (stage T_PLAN / TS of the MPC's trajectory) */
-	const int stage = static_cast<int>(static_cast<float>(SP_PLAN_T_PLAN) / static_cast<float>(SP_MPC_TS) + 0.5f);
+	const int stage = static_cast<int>(lroundf(static_cast<float>(SP_PLAN_T_PLAN) / static_cast<float>(SP_MPC_TS)));
 	_planner_in.seq = _planner_in.seq + 1U;
 	_planner_in.t_start = t_now + static_cast<double>(SP_PLAN_T_PLAN);
 
