@@ -190,6 +190,10 @@ def main(args) -> int:
     elif args.component == "planner":
         res = bench_planner(cfg, reps=min(args.reps, 7), opt=args.opt)
         print_planner(res)
+    elif args.component == "soak":
+        res = bench_soak(cfg, duration=args.duration)
+        for k, v in res.items():
+            print(f"  {k}: {v}")
     else:
         raise SystemExit(f"bench: unknown component {args.component!r}")
     if args.json:
@@ -282,3 +286,37 @@ def print_planner(res: dict):
     print(f"  scaling: solve time at N = 600 over N = 300: {res['scaling_600_over_300']:.2f} "
           f"(iterations {res['scaling_iterations']['N300']} -> {res['scaling_iterations']['N600']})")
     print(f"  static memory: {res['memory_bytes_double']} B double, {res['memory_bytes_float']} B float")
+
+
+def bench_soak(cfg, duration: float = 3600.0, progress: bool = True) -> dict:
+    """One hour of simulated flight (360,000 control steps at 100 Hz): the square at dt = 2 s
+    flown over and over with estimated-state feedback; no NaN, statuses counted, the filter
+    covariance bounded, the warm start and every struct of constant size (static by design)."""
+    from . import waypoints as wpmod
+    from .handles import KalmanFilter, Mpc, Planner
+    problem = derive(cfg)
+    sq = wpmod.builtin("square", 2.0)
+    period = float(sq[-1, 0])
+    reps = int(np.ceil(duration / period)) + 1
+    wp = np.vstack([sq + np.array([k * period, 0.0, 0.0, 0.0]) for k in range(reps)])
+    gen = generate_and_load(problem, "double")
+    sizes = {n: (KalmanFilter(gen).ffi.sizeof("sp_kf_state"), Mpc(gen).ffi.sizeof("sp_mpc_memory"),
+                 Planner(gen).ffi.sizeof("sp_plan_workspace")) for n in ("before",)}
+    t0 = time.time()
+    rec = cl.fly(cfg, duration, waypoints=wp, problem=problem, gen_dir=gen)
+    wall = time.time() - t0
+    tr = rec.kf_P_trace
+    n = len(rec.t)
+    return {
+        "duration_s": duration, "steps": int(n), "wall_s": wall,
+        "finite": bool(np.all(np.isfinite(rec.x_true)) and np.all(np.isfinite(rec.u)) and np.all(np.isfinite(rec.x_est))),
+        "kf_status_counts": {str(int(k)): int(v) for k, v in zip(*np.unique(rec.kf_status, return_counts=True))},
+        "mpc_status_counts": {str(int(k)): int(v) for k, v in zip(*np.unique(rec.mpc_status, return_counts=True))},
+        "planner_status_counts": {str(int(k)): int(v) for k, v in zip(*np.unique(rec.planner["status"], return_counts=True))},
+        "mpc_iterations_max": int(rec.mpc_iterations.max()),
+        "P_trace_first_minute_max": float(tr[:6000].max()), "P_trace_max": float(tr.max()),
+        "P_trace_last_minute_max": float(tr[-6000:].max()),
+        "payload_error_last_minute_max_m": float(np.linalg.norm(rec.payload[-6000:] - rec.ref[-6000:], axis=1).max()),
+        "struct_bytes": {"kf_state": sizes["before"][0], "mpc_memory": sizes["before"][1],
+                         "planner_workspace": sizes["before"][2]},
+    }

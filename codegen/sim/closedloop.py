@@ -87,6 +87,7 @@ class LoopRecord:
     kf_status: np.ndarray
     mpc_time_us: np.ndarray
     kf_time_us: np.ndarray
+    kf_P_trace: np.ndarray = None                       # trace of the filter covariance per step
     planner: dict = field(default_factory=dict)        # statuses, iterations, solve times [ms]
     qp_instances: list = field(default_factory=list)   # (x_fb, u_last, ref) per step, if recorded
 
@@ -155,7 +156,7 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
             return None
         return Plan(t_start, ts, planner.payload.copy(), planner.traj[:, 13:16].copy())
 
-    rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks", "mt", "kt")}
+    rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks", "mt", "kt", "pt")}
     qps = []
     t = 0.0
     if planner is not None:
@@ -209,12 +210,14 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
             u_applied = u_sent.copy()
         for k, v in (("t", t), ("x_true", plant.x.copy()), ("x_est", kf.x), ("u", u_sent),
                      ("payload", plant.payload_position()), ("ref", ref[0, 0:3]),
-                     ("ms", st), ("mi", it), ("ks", ks), ("mt", (c3 - c2) * 1e6), ("kt", (c1 - c0) * 1e6)):
+                     ("ms", st), ("mi", it), ("ks", ks), ("mt", (c3 - c2) * 1e6), ("kt", (c1 - c0) * 1e6),
+                     ("pt", float(np.trace(kf.P)))):
             rec[k].append(v)
     return LoopRecord(np.array(rec["t"]), np.array(rec["x_true"]), np.array(rec["x_est"]), np.array(rec["u"]),
                       np.array(rec["payload"]), np.array(rec["ref"]), np.array(rec["ms"]), np.array(rec["mi"]),
                       np.array(rec["ks"]), np.array(rec["mt"]), np.array(rec["kt"]),
-                      {k: np.array(v) for k, v in pstat.items()}, qps)
+                      kf_P_trace=np.array(rec["pt"]), planner={k: np.array(v) for k, v in pstat.items()},
+                      qp_instances=qps)
 
 
 def run(cfg: Config, reference: Callable[[np.ndarray], np.ndarray], duration: float, **kw) -> LoopRecord:
