@@ -300,8 +300,9 @@ def bench_soak(cfg, duration: float = 3600.0, progress: bool = True) -> dict:
     reps = int(np.ceil(duration / period)) + 1
     wp = np.vstack([sq + np.array([k * period, 0.0, 0.0, 0.0]) for k in range(reps)])
     gen = generate_and_load(problem, "double")
-    sizes = {n: (KalmanFilter(gen).ffi.sizeof("sp_kf_state"), Mpc(gen).ffi.sizeof("sp_mpc_memory"),
-                 Planner(gen).ffi.sizeof("sp_plan_workspace")) for n in ("before",)}
+    # every struct is fixed at compile time (no allocation anywhere): report the sizes flown with
+    sizes = {"kf_state": KalmanFilter(gen).ffi.sizeof("sp_kf_state"), "mpc_memory": Mpc(gen).ffi.sizeof("sp_mpc_memory"),
+             "planner_workspace": Planner(gen).ffi.sizeof("sp_plan_workspace")}
     t0 = time.time()
     rec = cl.fly(cfg, duration, waypoints=wp, problem=problem, gen_dir=gen)
     wall = time.time() - t0
@@ -317,6 +318,5 @@ def bench_soak(cfg, duration: float = 3600.0, progress: bool = True) -> dict:
         "P_trace_first_minute_max": float(tr[:6000].max()), "P_trace_max": float(tr.max()),
         "P_trace_last_minute_max": float(tr[-6000:].max()),
         "payload_error_last_minute_max_m": float(np.linalg.norm(rec.payload[-6000:] - rec.ref[-6000:], axis=1).max()),
-        "struct_bytes": {"kf_state": sizes["before"][0], "mpc_memory": sizes["before"][1],
-                         "planner_workspace": sizes["before"][2]},
+        "struct_bytes": sizes,
     }

@@ -154,7 +154,7 @@ def memory(pp: PlannerProblem, precision: str) -> dict:
     nc = max(b.bnd_idx.size for b in pp.blocks) * 2
     # per block and stage: x, dx (nx), u, du, k (nu), K (nu nx), L (nu nu), 7 arrays per row
     blk = r * ((N + 1) * 2 * nx + N * (3 * nu + nu * nx + nu * nu) + N * nc * 7)
-    work = r * (nb * 0 + 2 * nx * nx + 3 * nx + 2 * nx * nu + nu * nu + 2 * nu + (N + 1) * 3 + (N + 1)) + nb * blk
+    work = r * (2 * nx * nx + 3 * nx + 2 * nx * nu + nu * nu + 2 * nu + (N + 1) * 3 + (N + 1)) + nb * blk
     out = r * ((N + 1) * NXA + N * NU + (N + 1) * 3 * 2 + (N + 1)) + 4 * 4
     const = 0
     for b in pp.blocks:

@@ -42,8 +42,8 @@ def test_short_mission_reaches_each_waypoint(default_cfg, problem, gen_dirs, fee
     for tk, *p in WP:
         win = (rec.t > tk - 0.4) & (rec.t < tk + 0.4)
         assert np.linalg.norm(rec.payload[win] - p, axis=1).min() < 0.3, tk
-    # stable: hovering over the last waypoint at the end, swing decayed, estimate close
-    assert np.linalg.norm(rec.payload[-1] - WP[-1, 1:]) < 0.5
+    # stable: near the last waypoint 2 s after it (measured 0.07-0.10 m), estimate close
+    assert np.linalg.norm(rec.payload[-1] - WP[-1, 1:]) < 0.25
     assert np.abs(rec.x_est[:, 3] - rec.x_true[:, 3]).max() < 0.1
 
 
@@ -51,7 +51,7 @@ def test_short_mission_reaches_each_waypoint(default_cfg, problem, gen_dirs, fee
 def test_latency_and_jitter_options(default_cfg, problem, gen_dirs, option):
     rec = cl.fly(default_cfg, 6.5, waypoints=WP, problem=problem, gen_dir=gen_dirs["double"], **option)
     assert np.all(np.isfinite(rec.payload)) and set(rec.mpc_status) == {0}
-    assert np.linalg.norm(rec.payload[-1] - WP[-1, 1:]) < 0.5
+    assert np.linalg.norm(rec.payload[-1] - WP[-1, 1:]) < 0.25     # measured 0.10 m with either option
 
 
 def test_committed_trajectories():
