@@ -133,7 +133,7 @@ SCHEMA = {
     "estimator": {
         "rate": positive, "q_nominal_dt": positive,
         "Q": covariance(NX), "R": covariance(NY), "P0": covariance(NX), "dt_max": positive,
-        "gate_position": positive, "gate_attitude": positive,
+        "gate_position": positive, "gate_attitude": positive, "gate_timeout": positive,
     },
     "mpc": {
         "rate": positive, "horizon": horizon, "sampling_time": positive,
@@ -175,6 +175,7 @@ class EstimatorParams:
     dt_max: float
     gate_position: float
     gate_attitude: float
+    gate_timeout: float
 
 
 @dataclass(frozen=True)

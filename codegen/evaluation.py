@@ -56,7 +56,7 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
     out["est_rmse"] = {k: metrics.state_rmse(rec.x_true[:, i], rec.x_est[:, i]) for k, i in SWING.items()}
     out["finite"] = bool(np.all(np.isfinite(rec.x_true)) and np.all(np.isfinite(rec.u)))
     out["solvers"] = {
-        "kf": {"status_counts": _counts(rec.kf_status), "time_us": _stats(rec.kf_time_us)},
+        "kf": {"status_counts": _counts(rec.kf_status), "time_us": _stats(rec.kf_time_us), **rec.kf_gate},
         "mpc": {"status_counts": _counts(rec.mpc_status), "iterations": _stats(rec.mpc_iterations),
                 "time_us": _stats(rec.mpc_time_us)},
         "planner": {"status_counts": _counts(rec.planner["status"]), "iterations": _stats(rec.planner["iterations"]),
@@ -411,14 +411,17 @@ def report(results: dict, cfg, wall: float, jobs: int, plant: str = "rigid", fig
     if any(k.startswith("fault/") for k in results):
         base = results["square/2/estimated"]
         L += ["## Faults (square, dt = 2 s, estimated-state feedback; see codegen/sim/faults.py)", "",
-              "| fault | tracking RMSE [m] | Delta_RMSE [%] | est. RMSE theta_l / phi_l [rad] | finite | MPC statuses |",
-              "|---|---|---|---|---|---|",
-              f"| none | {base['rmse_exec']:.3f} | {base['delta_rmse_pct']:+.2f} | {base['est_rmse']['theta_l']:.3f} / "
-              f"{base['est_rmse']['phi_l']:.3f} | {base['finite']} | {base['solvers']['mpc']['status_counts']} |"]
-        for f in FAULT_NAMES:
-            r = results[f"fault/{f}"]
+              "| fault | tracking RMSE [m] | Delta_RMSE [%] | est. RMSE theta_l / phi_l [rad] | finite | MPC statuses "
+              "| gated position / attitude (forced) |",
+              "|---|---|---|---|---|---|---|"]
+
+        def gate(r):
+            k = r["solvers"]["kf"]
+            return f"{k['n_gated'][0]} / {k['n_gated'][1]} ({k['n_forced'][0]} / {k['n_forced'][1]})"
+
+        for f, r in [("none", base)] + [(f, results[f"fault/{f}"]) for f in FAULT_NAMES]:
             L.append(f"| {f} | {r['rmse_exec']:.3f} | {r['delta_rmse_pct']:+.2f} | {r['est_rmse']['theta_l']:.3f} / "
-                     f"{r['est_rmse']['phi_l']:.3f} | {r['finite']} | {r['solvers']['mpc']['status_counts']} |")
+                     f"{r['est_rmse']['phi_l']:.3f} | {r['finite']} | {r['solvers']['mpc']['status_counts']} | {gate(r)} |")
         L.append("")
     L += ["## Solver statistics (all runs)", ""]
     mpc_it = max(r["solvers"]["mpc"]["iterations"]["max"] for r in results.values())

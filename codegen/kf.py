@@ -31,6 +31,7 @@ class KfData:
     payload_mass: float
     cable_length: float
     gate: tuple          # chi-square thresholds (position group, attitude group)
+    gate_timeout: float  # [s] a group gated this long in a row is used again
 
 
 def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) -> KfData:
@@ -38,7 +39,8 @@ def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) ->
     return KfData(A=A, B=B, x_hover=model.x_hover, u_hover=model.u_hover,
                   Q=np.array(e.Q), R=np.array(e.R), P0=np.array(e.P0),
                   q_nominal_dt=e.q_nominal_dt, dt_max=e.dt_max, payload_mass=cfg.model.payload_mass,
-                  cable_length=cfg.model.cable_length, gate=(e.gate_position, e.gate_attitude))
+                  cable_length=cfg.model.cable_length, gate=(e.gate_position, e.gate_attitude),
+                  gate_timeout=e.gate_timeout)
 
 
 def context(d: KfData, precision: str) -> dict:
@@ -54,6 +56,7 @@ def context(d: KfData, precision: str) -> dict:
         "meas_group": list(MEAS_GROUP),
         "payload_mass": literal(d.payload_mass, precision), "cable_length": literal(d.cable_length, precision),
         "gate": list(d.gate),
+        "gate_timeout_literal": literal(d.gate_timeout, precision), "gate_timeout": repr(d.gate_timeout),
     }
 
 
@@ -61,8 +64,8 @@ def memory(precision: str) -> dict:
     """Static memory in bytes: const tables, the caller's state and workspace structs."""
     r = 8 if precision == "double" else 4
     nx, nu, ny = mdl.NX, mdl.NU, mdl.NY
-    const = r * (nx * nx + nx * nu + nx + nu + nx * nx + ny * ny + nx * nx + 5 + 2) + 2 * ny
-    state = r * (nx + nx * nx) + 4 * 4   # + the gating counters (4 x unsigned int)
+    const = r * (nx * nx + nx * nu + nx + nu + nx * nx + ny * ny + nx * nx + 5 + 2 + 1) + 2 * ny
+    state = r * (nx + nx * nx + 2) + 4 * 6   # + gated_for (2 reals), the gate counters (6 x unsigned int)
     work = r * (nx + 3 * nx * nx + nx * ny + ny * ny + ny)
     return {"const_bytes": const, "state_bytes": state, "workspace_bytes": work,
             "total_bytes": const + state + work}

@@ -1,5 +1,6 @@
 """Independent numpy implementation of the filter, written from the equations in the manifest
-(not from the C): forward-Euler predict, block update, Joseph form."""
+(not from the C): forward-Euler predict, innovation gate per group with its timeout, block update,
+Joseph form."""
 from __future__ import annotations
 
 import numpy as np
@@ -20,6 +21,10 @@ class NumpyKF:
         self.meas_idx = np.array([names.index(n) for n in man["measurement_names"]])
         # position rows form group 1, attitude rows group 2
         self.groups = np.array([1 if n in ("x", "y", "z") else 2 for n in man["measurement_names"]])
+        self.gate = {1: est["gate_position"], 2: est["gate_attitude"]}
+        self.gate_timeout = est["gate_timeout"]
+        self.gated_for = {1: 0.0, 2: 0.0}      # [s] each group gated out in a row
+        self.n_used, self.n_gated, self.n_forced = [0, 0], [0, 0], [0, 0]
         self.x = self.xh.copy()
         self.P = self.P0.copy()
 
@@ -28,7 +33,26 @@ class NumpyKF:
         Ad = np.eye(n) + dt * self.A
         x = self.x + dt * (self.A @ (self.x - self.xh) + self.B @ (np.asarray(u) - self.uh))
         P = Ad @ self.P @ Ad.T + self.Q * (dt / self.qdt)
-        rows = np.flatnonzero(self.groups & mask)
+        y = np.asarray(y, dtype=float)
+        keep = []
+        for g in (1, 2):
+            gr = np.flatnonzero((self.groups == g) & (mask & g != 0))
+            if gr.size == 0:
+                continue
+            e = y[gr] - x[self.meas_idx[gr]]
+            Sg = P[np.ix_(self.meas_idx[gr], self.meas_idx[gr])] + self.R[np.ix_(gr, gr)]
+            inside = float(e @ np.linalg.solve(Sg, e)) <= self.gate[g]
+            if inside or self.gated_for[g] >= self.gate_timeout:
+                keep.extend(gr.tolist())
+                self.n_used[g - 1] += 1
+                if inside:
+                    self.gated_for[g] = 0.0
+                else:
+                    self.n_forced[g - 1] += 1
+            else:
+                self.n_gated[g - 1] += 1
+                self.gated_for[g] += dt
+        rows = np.array(sorted(keep), dtype=int)
         if rows.size:
             H = np.zeros((rows.size, n))
             H[np.arange(rows.size), self.meas_idx[rows]] = 1.0
@@ -42,14 +66,16 @@ class NumpyKF:
         self.x, self.P = x, P
 
 
-def random_sequence(man: dict, steps: int, seed: int, dt_range=(0.002, 0.05)):
+def random_sequence(man: dict, steps: int, seed: int, dt_range=(0.002, 0.05), scale: float = 1.0):
     """Inputs for a long filter run: varying dt, commands near hover, measurements of a slowly
-    moving truth with noise, and about 20 % of steps with a group dropped (all four masks occur)."""
+    moving truth with noise, and about 20 % of steps with a group dropped (all four masks occur).
+    At scale 1 the truth (0.05 per step) moves far faster than the default Q admits, so the gate
+    drops and, after its timeout, forces groups often; scale ~ sqrt(R / 10) makes it gate-free."""
     rng = np.random.default_rng(seed)
     uh = np.array(man["u_hover"])
     dts = rng.uniform(*dt_range, steps)
-    us = uh + rng.normal(0.0, 1.0, (steps, 3)) * np.array([0.1, 0.1, 2.0])
-    truth = np.cumsum(rng.normal(0.0, 0.05, (steps, 5)), axis=0)
-    ys = truth + rng.normal(0.0, 0.02, (steps, 5))
+    us = uh + rng.normal(0.0, 1.0, (steps, 3)) * np.array([0.1, 0.1, 2.0]) * scale
+    truth = np.cumsum(rng.normal(0.0, 0.05 * scale, (steps, 5)), axis=0)
+    ys = truth + rng.normal(0.0, 0.02 * scale, (steps, 5))
     masks = rng.choice([3, 3, 3, 3, 3, 3, 3, 1, 2, 0], steps)
     return dts, us, ys, masks

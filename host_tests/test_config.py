@@ -4,6 +4,7 @@ import subprocess
 import sys
 import tomllib
 
+import numpy as np
 import pytest
 
 from codegen import config
@@ -25,11 +26,17 @@ def test_default_has_paper_values(default_cfg):
     assert default_cfg.mpc.input_rate_weights == (100.0, 100.0, 5.0)
     assert default_cfg.planner.horizon == 300 and default_cfg.planner.input_rate_weights == (500.0, 500.0, 5.0)
     assert default_cfg.planner.sigma == 0.25 and default_cfg.planner.tilt_bound == 0.5
-    assert [e.R[i][i] for i in range(5)] == [10.0] * 5
-    # the deliberate difference from the paper: vz process noise (see default.toml)
-    assert e.Q[7][7] == 100.0
+    # the deliberate differences from the paper (see default.toml): vz process noise 100 instead
+    # of 1e5, and Q, R, P0 all multiplied by one factor c (same gains; the gate sees R = (14 mm)^2)
     paper = config.load(config.CONFIG_DIR / "paper.toml")
-    assert paper.estimator.Q[7][7] == 100000.0
+    c = 1.96e-5
+    assert [paper.estimator.R[i][i] for i in range(5)] == [10.0] * 5
+    np.testing.assert_allclose(np.array(e.R), c * np.array(paper.estimator.R), rtol=1e-15, atol=0)
+    np.testing.assert_allclose(np.array(e.P0), c * np.array(paper.estimator.P0), rtol=1e-15, atol=0)
+    q_paper = np.array(paper.estimator.Q)
+    assert q_paper[7, 7] == 100000.0
+    q_paper[7, 7] = 100.0
+    np.testing.assert_allclose(np.array(e.Q), c * q_paper, rtol=1e-15, atol=0)
     assert paper.to_dict()["model"] == default_cfg.to_dict()["model"]
 
 

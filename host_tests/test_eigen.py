@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kf_reference import random_sequence
+from kf_reference import NumpyKF, random_sequence
 
 EIGEN_DIR = Path(__file__).resolve().parent / "eigen"
 
-# Tolerances (relative to max(1, |value|_inf)), as for the numpy comparison: double measured
+# Tolerances (x relative to max(1, |x|_inf), P to its largest entry), as for the numpy comparison: double measured
 # ~1e-15, float ~1.7e-6 (float32 rounding, not accumulating; see test_kf.py).
 TOL = {"double": (1e-12, 1e-12), "float": (1e-5, 1e-5)}
 
@@ -21,7 +21,14 @@ def write_vectors(path: Path, man: dict, steps: int, seed: int):
     names = man["state_names"]
     idx = [names.index(n) for n in man["measurement_names"]]
     groups = [1 if n in ("x", "y", "z") else 2 for n in man["measurement_names"]]
-    dts, us, ys, masks = random_sequence(man, steps, seed)
+    # the Eigen filter implements the linear filter without the gate: the sequence is scaled to
+    # the configured R so that no group is gated (checked on the numpy reference, which has it)
+    scale = float(np.sqrt(np.array(est["R"]).max() / 10.0))
+    dts, us, ys, masks = random_sequence(man, steps, seed, scale=scale)
+    ref = NumpyKF(man)
+    for k in range(steps):
+        ref.step(dts[k], us[k], ys[k], int(masks[k]))
+    assert ref.n_gated == [0, 0], ref.n_gated
     g = lambda a: " ".join(f"{v:.17g}" for v in np.asarray(a, dtype=float).ravel())  # noqa: E731
     lines = [f"13 3 5 {steps}", g(man["A"]), g(man["B"]), g(man["x_hover"]), g(man["u_hover"]),
              g(est["Q"]), g(est["R"]), g(est["P0"]), f"{est['q_nominal_dt']:.17g}",

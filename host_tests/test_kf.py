@@ -13,16 +13,21 @@ from kf_reference import NumpyKF, random_sequence
 ROOT = config.CONFIG_DIR.parent.parent
 
 
-def run_pair(kf, man, steps, seed, dt_range=(0.002, 0.05)):
+def run_pair(kf, man, steps, seed, dt_range=(0.002, 0.05), scale=1.0):
+    """C filter and the numpy reference side by side; the largest difference of x (relative to
+    max(1, |x|)) and of P (relative to its largest entry: P's scale is set by Q and R), and the
+    gate's counters, which must agree exactly (every gate decision the same)."""
     ref = NumpyKF(man)
-    dts, us, ys, masks = random_sequence(man, steps, seed, dt_range)
+    dts, us, ys, masks = random_sequence(man, steps, seed, dt_range, scale)
     ex = ep = 0.0
     for k in range(steps):
         st = kf.step(dts[k], us[k], ys[k], int(masks[k]))
         assert st == kf.lib.SP_KF_OK, f"step {k}: status {kf.status_names.get(st, st)}"
         ref.step(dts[k], us[k], ys[k], int(masks[k]))
         ex = max(ex, np.abs(kf.x - ref.x).max() / max(1.0, np.abs(ref.x).max()))
-        ep = max(ep, np.abs(kf.P - ref.P).max() / max(1.0, np.abs(ref.P).max()))
+        ep = max(ep, np.abs(kf.P - ref.P).max() / np.abs(ref.P).max())
+    for name in ("n_used", "n_gated", "n_forced"):
+        assert list(getattr(kf.state, name)) == getattr(ref, name), name
     return ex, ep, ref
 
 
@@ -34,8 +39,11 @@ def test_double_matches_numpy_over_long_random_sequence(kf_factory, manifest):
     # 20000 steps.  Bound 1e-12 (tighter than the issue's 1e-10; leaves room for FMA contraction
     # on other compilers, ~10x eps per step).
     assert ex <= 1e-12 and ep <= 1e-12, (ex, ep)
-    # and the run was not trivial: every mask occurred and P converged to a non-trivial value
+    # and the run was not trivial: P converged to a non-trivial value, and the truth moves faster
+    # than Q admits, so every gate path occurs (measured: 2096 / 332 groups gated, 13730 / 15604
+    # used after the timeout), with the counters equal to the reference's
     assert np.all(np.linalg.eigvalsh(ref.P) > 0)
+    assert min(ref.n_gated) > 100 and min(ref.n_forced) > 100 and min(ref.n_used) > min(ref.n_forced)
 
 
 def test_float_matches_numpy_within_float_tolerance(kf_factory, manifest):
@@ -44,8 +52,9 @@ def test_float_matches_numpy_within_float_tolerance(kf_factory, manifest):
     # float32 eps is 6e-8; an entry of P- sums ~2 x 13 products per step and the innovation
     # update amplifies by the gain, so ~20 eps (1.2e-6) per step is expected; the closed error
     # dynamics settle such errors within a few steps instead of accumulating them.  Measured
-    # 1.0e-6 (x) and 1.4e-6 (P) over 20000 steps; the bound 1e-5 is ~7x that, and any wrong term
-    # in the filter gives >= 1e-3.
+    # 1.0e-6 (x) and 3.1e-6 (P, relative to its largest entry) over 20000 steps with every gate
+    # path taken (the gate decisions, compared exactly in run_pair, all agree); the bound 1e-5 is
+    # ~3x that, and any wrong term in the filter gives >= 1e-3.
     assert ex <= 1e-5 and ep <= 1e-5, (ex, ep)
 
 
@@ -209,6 +218,43 @@ def test_innovation_gate_drops_an_outlier_group(kf_factory, manifest, precision)
     assert kf.step(0.01, uh, [0.5, 0.0, 0.0, 0.0, 0.0], 3) == kf.lib.SP_KF_OK and kf.state.n_used[0] == 51
     kf.reset()
     assert kf.state.n_used[0] == 0 and kf.state.n_gated[0] == 0
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_gate_timeout_prevents_lock_out(kf_factory, manifest, precision):
+    """A true 1 m jump of the measured position (an RTK fix change) is first gated (distance
+    ~5000 with R = (14 mm)^2), for gate_timeout; then the group is used again (counted in
+    n_forced) until the estimate has followed and the distance is back inside the threshold,
+    after which the gate is closed again: a 5 m outlier (the `outliers` fault) is dropped."""
+    timeout = manifest["config"]["estimator"]["gate_timeout"]
+    kf, ref = kf_factory(precision), kf_factory(precision)
+    uh = manifest["u_hover"]
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 1.0, (700, 5)) * np.array([0.007, 0.007, 0.014, 0.003, 0.003])
+    for k in range(100):
+        assert kf.step(0.01, uh, noise[k], 3) == kf.lib.SP_KF_OK
+    assert list(kf.state.n_gated) == [0, 0]
+    gated, forced = [], []
+    for k in range(100, 600):
+        assert kf.step(0.01, uh, noise[k] + [1.0, 0, 0, 0, 0], 3) == kf.lib.SP_KF_OK
+        gated.append(kf.state.n_gated[0])
+        forced.append(kf.state.n_forced[0])
+        if k == 140:
+            assert abs(kf.x[0]) < 0.05              # still gated: the jump is not in the estimate
+    n_gate_steps = round(timeout / 0.01)
+    # gated_for accumulates dt in the filter's precision: the 50th or 51st step reaches 0.5 s
+    assert n_gate_steps <= gated[-1] <= n_gate_steps + 1, gated[-1]
+    assert 0 < forced[-1] < 200 and forced[-1] == forced[-300]    # the gate closed again
+    assert abs(kf.x[0] - 1.0) < 0.03 and kf.state.gated_for[0] == 0.0
+    # closed again: a 5 m outlier is dropped, exactly as a step without the position group
+    ref.state.x = kf.state.x
+    for i in range(13 * 13):
+        ref.state.P[i] = kf.state.P[i]
+    y = noise[600] + [6.0, 0, 0, 0, 0]
+    n0 = kf.state.n_gated[0]
+    assert kf.step(0.01, uh, y, 3) == kf.lib.SP_KF_OK and ref.step(0.01, uh, y, 2) == ref.lib.SP_KF_OK
+    assert kf.state.n_gated[0] == n0 + 1
+    np.testing.assert_array_equal(kf.x, ref.x)
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])

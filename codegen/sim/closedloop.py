@@ -6,8 +6,10 @@ the filter predicts with the measured interval and the command sent, then update
 the estimate (or, for ground-truth runs, the true state), the command sent last and the reference
 for its stages 1..N.  With a planner (mission mode) the reference comes from the current plan:
 every planning period (1 s) the planner starts from the MPC's predicted state at t + t_plan and
-its plan replaces the current one at t + t_plan (the simulated computation time).  Without a
-planner the reference is a given function of time (used by tests and the MPC benchmark).
+its plan replaces the current one at t + t_plan (the simulated computation time).  A failed
+planner solve (any status but OPTIMAL / ITER_LIMIT) replaces nothing: the MPC keeps tracking the
+previous plan in time, and past that plan's last waypoint it holds that waypoint (hover thrust).
+Without a planner the reference is a given function of time (used by tests and the MPC benchmark).
 """
 from __future__ import annotations
 
@@ -63,15 +65,22 @@ class Plan:
     ts: float
     payload: np.ndarray   # (N+1) x 3
     u: np.ndarray         # (N+1) x 3
+    hold_t: float = np.inf                 # [s] time of the last waypoint within the plan's horizon
+    hold: np.ndarray | None = None         # [payload position (3); hover command (3)] held after hold_t
 
     def reference(self, times: np.ndarray) -> np.ndarray:
-        """(len(times) x 6) [payload position; u], linear in time between stages, held at the ends."""
-        s = np.clip((np.asarray(times) - self.t_start) / self.ts, 0.0, self.payload.shape[0] - 1.0)
+        """(len(times) x 6) [payload position; u], linear in time between stages, held at the start;
+        from hold_t on (only reached when replanning failed) the last waypoint with hover thrust."""
+        times = np.asarray(times)
+        s = np.clip((times - self.t_start) / self.ts, 0.0, self.payload.shape[0] - 1.0)
         i0 = np.floor(s).astype(int)
         i1 = np.minimum(i0 + 1, self.payload.shape[0] - 1)
         a = (s - i0)[:, None]
         both = np.hstack([self.payload, self.u])
-        return (1 - a) * both[i0] + a * both[i1]
+        out = (1 - a) * both[i0] + a * both[i1]
+        if self.hold is not None:
+            out[times >= self.hold_t] = self.hold
+        return out
 
 
 @dataclass
@@ -89,7 +98,9 @@ class LoopRecord:
     kf_time_us: np.ndarray
     kf_P_trace: np.ndarray = None                       # trace of the filter covariance per step
     planner: dict = field(default_factory=dict)        # statuses, iterations, solve times [ms]
+    kf_gate: dict = field(default_factory=dict)        # filter gate counters at the end [position, attitude]
     qp_instances: list = field(default_factory=list)   # (x_fb, u_last, ref) per step, if recorded
+    plans: list = field(default_factory=list)          # every plan handed to the MPC (Plan), in order
 
 
 def _select_waypoints(wp: np.ndarray, t0: float, horizon: float, cap: int) -> np.ndarray:
@@ -107,10 +118,12 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
         seed: int = 0, problem: Problem | None = None, gen_dir: Path | None = None, record_qp: bool = False,
         sensors: SensorModel | None = None, plant_cfg: Config | None = None,
         jitter: tuple[float, float] | None = None, latency: float = 0.0, plant: str = "rigid",
-        mujoco_params=None, force: Callable[[float], np.ndarray] | None = None) -> LoopRecord:
+        mujoco_params=None, force: Callable[[float], np.ndarray] | None = None,
+        waypoint_fault: Callable[[float, np.ndarray], np.ndarray] | None = None) -> LoopRecord:
     """Fly `duration` seconds: with `waypoints` through the planner (mission), else tracking the
     reference function `reference(times) -> (len x 3)` payload positions directly.  plant: "rigid"
-    (the controller's own nonlinear model, RK4) or "mujoco" (multi-link cable, real attitude loop)."""
+    (the controller's own nonlinear model, RK4) or "mujoco" (multi-link cable, real attitude loop).
+    waypoint_fault(t, waypoints) -> waypoints corrupts what the planner is handed at time t."""
     if feedback not in ("estimated", "ground-truth"):
         raise ValueError(f"feedback: expected 'estimated' or 'ground-truth', got {feedback!r}")
     if (reference is None) == (waypoints is None):
@@ -146,21 +159,31 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
         wp_all = with_hold(waypoints, duration + cfg.planner.horizon * ts + 2.0)
 
     def make_plan(xi0, t_start):
-        sel = _select_waypoints(wp_all, t_start, cfg.planner.horizon * ts, cfg.planner.max_waypoints)
+        horizon = cfg.planner.horizon * cfg.planner.sampling_time
+        sel = _select_waypoints(wp_all, t_start, horizon, cfg.planner.max_waypoints)
+        handed = sel if waypoint_fault is None else waypoint_fault(t_start, sel.copy())
         c0 = time.perf_counter()
-        st, it = planner.solve(xi0, sel)
+        st, it = planner.solve(xi0, handed)
         pstat["solve_ms"].append((time.perf_counter() - c0) * 1e3)
         pstat["status"].append(st)
         pstat["iterations"].append(it)
         if st not in (0, 1):
             return None
-        return Plan(t_start, ts, planner.payload.copy(), planner.traj[:, 13:16].copy())
+        inside = np.flatnonzero(sel[:, 0] <= horizon)
+        hold_t, hold = np.inf, None
+        if inside.size:
+            hold_t = t_start + float(sel[inside[-1], 0])
+            hold = np.r_[sel[inside[-1], 1:4], 0.0, 0.0, F0]
+        return Plan(t_start, cfg.planner.sampling_time, planner.payload.copy(), planner.traj[:, 13:16].copy(),
+                    hold_t, hold)
 
     rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks", "mt", "kt", "pt")}
     qps = []
     t = 0.0
+    plans = []
     if planner is not None:
         plan = make_plan(np.concatenate([plant.x, u_sent]), 0.0)
+        plans.append(plan)
         next_plan_t = period
     while t < duration - 1e-9:
         dt = dt_nom if jitter is None else float(rng.uniform(*jitter))
@@ -184,6 +207,7 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
         if planner is not None:
             if pending_plan is not None and t >= pending_plan.t_start - 1e-9:
                 plan, pending_plan = pending_plan, None
+                plans.append(plan)
             ref = plan.reference(times) if plan is not None else np.tile(np.r_[plant.payload_position(), 0, 0, F0], (N, 1))
         else:
             ref = np.zeros((N, 6))
@@ -217,7 +241,8 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
                       np.array(rec["payload"]), np.array(rec["ref"]), np.array(rec["ms"]), np.array(rec["mi"]),
                       np.array(rec["ks"]), np.array(rec["mt"]), np.array(rec["kt"]),
                       kf_P_trace=np.array(rec["pt"]), planner={k: np.array(v) for k, v in pstat.items()},
-                      qp_instances=qps)
+                      kf_gate={k: [int(v) for v in getattr(kf.state, k)] for k in ("n_used", "n_gated", "n_forced")},
+                      qp_instances=qps, plans=[p for p in plans if p is not None])
 
 
 def run(cfg: Config, reference: Callable[[np.ndarray], np.ndarray], duration: float, **kw) -> LoopRecord:

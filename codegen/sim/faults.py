@@ -10,6 +10,7 @@
 | gusts | 1 - cos gusts of 2 s every 5 s: up to 5 N on the UAV and 1.5 N on the payload, along (0.8, 0.6, 0) |
 | latency | 20 ms command latency |
 | jitter | loop interval drawn from [5, 20] ms |
+| planner-failure | from t = 4 s every replan is handed a malformed waypoint list (NaN time) and fails: the MPC flies the last good plan, then holds its last waypoint |
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from ..config import Config
 from .sensors import SensorModel
 
 NAMES = ("gnss-dropout", "outliers", "attitude-bias", "mass-plus", "mass-minus", "length-plus", "length-minus",
-         "gusts", "latency", "jitter")
+         "gusts", "latency", "jitter", "planner-failure")
 
 
 @dataclasses.dataclass
@@ -52,6 +53,15 @@ def gust_force(t: float) -> np.ndarray:
     return np.concatenate([5.0 * s * d, 1.5 * s * d])
 
 
+def corrupt_waypoints_after(t0: float):
+    """A waypoint_fault for closedloop.fly: from t0 on the planner gets a NaN waypoint time."""
+    def fault(t: float, wp: np.ndarray) -> np.ndarray:
+        if t >= t0:
+            wp[0, 0] = np.nan
+        return wp
+    return fault
+
+
 def fly_kwargs(name: str, cfg: Config, seed: int = 0) -> dict:
     """Keyword arguments of closedloop.fly that realize the fault."""
     if name not in NAMES:
@@ -72,4 +82,6 @@ def fly_kwargs(name: str, cfg: Config, seed: int = 0) -> dict:
         return {"force": gust_force}
     if name == "latency":
         return {"latency": 0.02}
+    if name == "planner-failure":
+        return {"waypoint_fault": corrupt_waypoints_after(4.0)}
     return {"jitter": (0.005, 0.02)}

@@ -299,7 +299,8 @@ int main(int argc, char **argv) {
             for (int j = 0; j < nx; ++j) dP = std::max(dP, abs_diff(cs.P[i * nx + j], Pe(i, j)));
         }
         max_rel_x = std::max(max_rel_x, dx / std::max(1.0, xe.cwiseAbs().maxCoeff()));
-        max_rel_P = std::max(max_rel_P, dP / std::max(1.0, Pe.cwiseAbs().maxCoeff()));
+        // P is relative to its own largest entry (its scale is set by Q and R, ~1e-4 by default)
+        max_rel_P = std::max(max_rel_P, dP / std::max(1e-30, Pe.cwiseAbs().maxCoeff()));
     }
 
     std::printf("steps=%ld max_rel_x=%.3e max_rel_P=%.3e precision=%s\n", steps, max_rel_x,
