@@ -1,6 +1,11 @@
 """Host build of generated C: compile to a shared library with the project's strict flags and
 load it through cffi (ABI mode).  The cffi declarations are the public headers run through the
-C preprocessor, so they cannot drift from the generated code."""
+C preprocessor, so they cannot drift from the generated code.
+
+SP_SANITIZE=1 in the environment builds every shared library with AddressSanitizer and
+UndefinedBehaviorSanitizer (any report aborts).  The Python process must then load the ASan
+runtime first: `LD_PRELOAD=$(gcc -print-file-name=libasan.so) ASAN_OPTIONS=detect_leaks=0`
+(see `.ci/run`, which runs the whole suite once this way)."""
 from __future__ import annotations
 
 import hashlib
@@ -16,6 +21,15 @@ import cffi
 BUILD_CACHE = Path(tempfile.gettempdir()) / "sp_codegen_build"
 
 STRICT_FLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wconversion", "-Wdouble-promotion", "-Werror"]
+SANITIZE_FLAGS = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+
+
+def sanitize_flags() -> list[str]:
+    """The sanitizer flags when SP_SANITIZE=1 is set, else none."""
+    v = os.environ.get("SP_SANITIZE", "")
+    if v not in ("", "0", "1"):
+        raise ValueError(f"SP_SANITIZE: expected 0 or 1, got {v!r}")
+    return SANITIZE_FLAGS if v == "1" else []
 
 
 def cc() -> str:
@@ -25,7 +39,7 @@ def cc() -> str:
 def compile_shared(sources: list[Path], out: Path, extra_flags: list[str] | None = None,
                    opt: str = "-O2") -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [cc(), *STRICT_FLAGS, opt, "-fPIC", "-shared", *(extra_flags or []),
+    cmd = [cc(), *STRICT_FLAGS, opt, "-fPIC", "-shared", *sanitize_flags(), *(extra_flags or []),
            *[str(s) for s in sources], "-o", str(out), "-lm"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
@@ -51,7 +65,8 @@ class Loaded:
         gen_dir = Path(gen_dir)
         header = gen_dir / f"{component}.h"
         sources = [gen_dir / f"{component}.c"]
-        digest = hashlib.sha256(b"".join(s.read_bytes() for s in [header, *sources]) + opt.encode()).hexdigest()[:16]
+        flags = " ".join([opt, *sanitize_flags()])
+        digest = hashlib.sha256(b"".join(s.read_bytes() for s in [header, *sources]) + flags.encode()).hexdigest()[:16]
         build_dir = Path(build_dir) if build_dir else BUILD_CACHE
         lib_path = build_dir / f"lib{component}_{digest}.so"
         if not lib_path.exists():

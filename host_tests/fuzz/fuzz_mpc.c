@@ -28,10 +28,19 @@
  *     size of the working sets in mem.
  *
  * TOL_BOUND: the solver accepts a row as satisfied within its primal tolerance (1 + |bound|) tp,
- * tp = 1e-9 (double) / 1e-5 (float), the HI_TOL / LO_TOL tables; the command in traj is then
- * recomputed from the recovered du, which adds rounding of the order of eps times the magnitude
- * of the terms summed.  TOL_BOUND = 2 (1 + |bound|) tp + 64 eps scale, with scale the largest
- * magnitude among u_last and the hover thrust: the primal tolerance doubled plus rounding.
+ * tp = 1e-9 (double) / 1e-5 (float), the HI_TOL / LO_TOL tables of sp_mpc.c; the absolute command
+ * in traj is then u_n = ((u_last - u_hover) + du_0 + ... ) + u_hover, whose rounding is a few ulps
+ * of the largest term.  So TOL_BOUND = 2 (1 + |bound|) tp + 4 eps (|u_last - u_hover| + |u_hover|
+ * + |bound|): twice the solver's own tolerance plus the rounding of the sum; eps is the machine
+ * epsilon of the precision.
+ *
+ * FZ_MPC_OPTIMAL_SLACK (default 0: the strict contract) widens the bound of OPTIMAL solves only,
+ * by FZ_MPC_OPTIMAL_SLACK * eps * S, with S = 1 + the largest deviation of x, u_last and ref from
+ * hover.  It exists for a known finding (host_tests/test_fuzz.py, KNOWN_FINDINGS): OPTIMAL
+ * commands are recomputed from the recovered du without clipping, so their rounding error grows
+ * with the input's distance from hover times the conditioning of the QP (measured amplification
+ * up to ~2e4: in float a 10 m altitude error already puts the thrust 1e-2 N beyond the bound).
+ * Non-OPTIMAL statuses are clipped by the code and always checked with TOL_BOUND.
  */
 #include "sp_mpc.h"
 
@@ -139,12 +148,38 @@ static void decode_ref(fz_reader *r)
     }
 }
 
-static double tol_bound(int k, double scale)
+#ifndef FZ_MPC_OPTIMAL_SLACK
+#define FZ_MPC_OPTIMAL_SLACK 0.0
+#endif
+
+/* TOL_BOUND of channel k for the last command ul (see the top of the file) */
+static double tol_bound(int k, double ul)
 {
     const double tp = FZ_IS_FLOAT ? 1e-5 : 1e-9;
     const double eps = FZ_IS_FLOAT ? (double)FLT_EPSILON : DBL_EPSILON;
     const double b = fabs(HI[k]) > fabs(LO[k]) ? fabs(HI[k]) : fabs(LO[k]);
-    return 2.0 * (1.0 + b) * tp + 64.0 * eps * scale;
+    return 2.0 * (1.0 + b) * tp + 4.0 * eps * (fabs(ul - U_HOVER[k]) + fabs(U_HOVER[k]) + b);
+}
+
+/* S: 1 + the largest deviation of the solve's inputs from hover */
+static double input_scale(const real *x, const real *ul)
+{
+    double s = 0.0, d;
+    int i;
+    for (i = 0; i < SP_MPC_NX; ++i) {
+        d = fabs((double)x[i] - X_HOVER[i]);
+        s = d > s ? d : s;
+    }
+    for (i = 0; i < SP_MPC_NU; ++i) {
+        d = fabs((double)ul[i] - U_HOVER[i]);
+        s = d > s ? d : s;
+    }
+    for (i = 0; i < NREF; ++i) {
+        const int c = i % SP_MPC_NYT;
+        d = fabs((double)ref[i] - (c < 3 ? PAYLOAD_HOVER[c] : U_HOVER[c - 3]));
+        s = d > s ? d : s;
+    }
+    return 1.0 + s;
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
@@ -171,7 +206,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         const int null_which = ((ctl & 0x1f) == 0x1f) ? 1 + (ctl >> 5) % 6 : 0; /* mem w x u ref out */
         real x[SP_MPC_NX], ul[SP_MPC_NU];
         int st, bad, nw;
-        double scale;
+        double slack;
 
         for (i = 0; i < SP_MPC_NX; ++i) {
             x[i] = fz_value(&r, (double)x_base[i], X_SCALE[i]);
@@ -239,14 +274,11 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             FZ_CHECK(st != SP_MPC_ERR_INPUT, "solve %d: finite input gave ERR_INPUT", q);
             FZ_CHECK(out.iterations >= 0 && out.iterations <= SP_MPC_MAX_ITER, "solve %d: iterations %d", q,
                      out.iterations);
-            scale = fabs(U_HOVER[2]);
+            slack = st == SP_MPC_OPTIMAL ? FZ_MPC_OPTIMAL_SLACK * (FZ_IS_FLOAT ? (double)FLT_EPSILON : DBL_EPSILON)
+                                               * input_scale(x, ul)
+                                         : 0.0;
             for (k = 0; k < SP_MPC_NU; ++k) {
-                if (fabs((double)ul[k]) > scale) {
-                    scale = fabs((double)ul[k]);
-                }
-            }
-            for (k = 0; k < SP_MPC_NU; ++k) {
-                const double tol = tol_bound(k, scale);
+                const double tol = tol_bound(k, (double)ul[k]) + slack;
                 FZ_CHECK(out.u_cmd[k] == out.traj[SP_MPC_NXA + SP_MPC_NX + k], "solve %d: u_cmd[%d] != traj stage 1", q, k);
                 for (n = 1; n <= SP_MPC_N; ++n) {
                     const double u = (double)out.traj[n * SP_MPC_NXA + SP_MPC_NX + k];

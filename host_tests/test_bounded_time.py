@@ -1,0 +1,128 @@
+"""Bounded time: every solver stops at its iteration cap, and the cap path gives a usable result on
+the hardest instances the closed loop produces.
+
+The instances come from two closed-loop runs in float (the flight-controller build): the MPC
+tracking raw 5 m waypoint steps at 1.5 s spacing (its tilt bounds become active; the hardest MPC
+problems of any loop run), and the mission with the planner at the same spacing (the hardest
+planner problems).  Builds with caps below what those instances need must still return finite
+commands inside the hard bounds, recover once the cap is lifted, and keep the loop flying.  The
+instruction count of a solve at the cap on the Cortex-M7 is in `python -m codegen bench target`."""
+import tomllib
+
+import numpy as np
+import pytest
+
+from codegen import config, generate, target
+from codegen.handles import Mpc, Planner, generate_and_load
+from codegen.sim import closedloop as cl
+from codegen import waypoints as wpmod
+
+
+def cfg_with(section, **kw):
+    raw = tomllib.loads(config.DEFAULT_CONFIG.read_text())
+    raw[section].update(kw)
+    return config.from_dict(raw)
+
+
+@pytest.fixture(scope="module")
+def stress(default_cfg, problem, gen_dirs):
+    """MPC instances of the stress loop and the iterations the default float build needs for each
+    (in order, warm-started, as in the loop)."""
+    rec = target.record_stress(default_cfg, problem, gen_dirs["float"], duration=12.0, spacing=1.5)
+    mpc = Mpc(gen_dirs["float"])
+    its = [mpc.step(*inst)[3] for inst in rec["mpc"]]
+    return rec["mpc"], np.array(its)
+
+
+@pytest.fixture(scope="module")
+def mission(default_cfg, problem, gen_dirs):
+    return target.record_loop(default_cfg, problem, gen_dirs["float"], duration=12.0, spacing=1.5)
+
+
+def usable(p, u_cmd, traj, tol):
+    lo, hi = p.qp.lo[:3], p.qp.hi[:3]
+    return (np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(traj))
+            and np.all(u_cmd >= lo - tol * np.abs(lo) - tol) and np.all(u_cmd <= hi + tol * np.abs(hi) + tol))
+
+
+# float32: a clipped command is the bound rounded to float, 6e-8 relative; 1e-6 leaves 16 ulp
+F32 = 1e-6
+
+
+def test_mpc_cap_path_on_the_worst_loop_instances(problem, stress, tmp_path):
+    seq, its = stress
+    worst = int(its.max())
+    assert worst >= 8, "the stress loop should make the active-set solver iterate"   # measured 17
+    cap = max(1, worst // 3)
+    capped_p = generate.derive(cfg_with("mpc", max_iterations=cap))
+    capped = Mpc(generate_and_load(capped_p, "float", tmp_path / "capped"))
+    statuses = []
+    for inst in seq:                       # the whole loop sequence, warm-started, through the capped build
+        u_cmd, traj, st, it = capped.step(*inst)
+        assert st in (capped.lib.SP_MPC_OPTIMAL, capped.lib.SP_MPC_ITER_LIMIT) and it <= cap
+        assert usable(capped_p, u_cmd, traj, F32)
+        statuses.append(st)
+    assert statuses.count(capped.lib.SP_MPC_ITER_LIMIT) >= 1
+    # the five hardest instances cold: ITER_LIMIT at exactly the cap, a usable command equal to
+    # the first stage of the returned trajectory, and the default build solves the same
+    # instance from that (capped) warm start
+    full = Mpc(generate_and_load(problem, "float", tmp_path / "full"))
+    for k in np.argsort(its)[-5:]:
+        capped.reset()
+        u_cmd, traj, st, it = capped.step(*seq[k])
+        if its[k] > cap:
+            assert st == capped.lib.SP_MPC_ITER_LIMIT and it == cap
+        assert usable(capped_p, u_cmd, traj, F32)
+        np.testing.assert_array_equal(u_cmd, traj[1, 13:])
+        full.reset()
+        full.ffi.memmove(full.mem, capped.mem, full.ffi.sizeof("sp_mpc_memory"))
+        assert full.step(*seq[k])[2] == full.lib.SP_MPC_OPTIMAL
+
+
+def test_loop_keeps_flying_with_the_mpc_capped_at_one_iteration(default_cfg, gen_dirs, tmp_path):
+    """The stress loop (5 m steps) with the MPC capped at 1 iteration: ITER_LIMIT on more than half
+    of the steps, no NaN, and the payload path stays within 0.1 m of the uncapped loop's (measured
+    0.055 m; 0.029 / 0.018 / 0.008 m at caps 2 / 3 / 5): the warm start carries the unfinished
+    working set into the next solve, so the solver converges across steps."""
+    wp = wpmod.builtin("square", 1.5)[:6]
+    duration = float(wp[-1, 0]) + 3.0
+    ref = cl.run(default_cfg, cl.step_reference(wp), duration, precision="float", gen_dir=gen_dirs["float"])
+    rec = cl.run(cfg_with("mpc", max_iterations=1), cl.step_reference(wp), duration, precision="float",
+                 gen_dir=tmp_path)
+    assert ref.mpc_iterations.max() > 10
+    assert set(rec.mpc_status) <= {0, 1} and np.count_nonzero(rec.mpc_status == 1) > 0.5 * len(rec.t)
+    assert np.all(np.isfinite(rec.u)) and np.all(np.isfinite(rec.payload))
+    assert np.linalg.norm(rec.payload - ref.payload, axis=1).max() < 0.1
+
+
+def test_planner_cap_path_on_the_hardest_mission_solve(default_cfg, problem, gen_dirs, mission, tmp_path):
+    """The planner solve of the mission that needs the most interior-point iterations, with the
+    cap at half of that (7 of 14, measured): ITER_LIMIT, a finite plan whose tilt commands exceed
+    the hard bound by at most 1e-3 rad (measured: < 1e-4, the interior point approaches the bound
+    from inside), whose payload path is within 0.05 m of the converged plan's (measured 0.005 m),
+    and which the MPC tracks to a usable command."""
+    full = Planner(gen_dirs["float"])
+    its = [full.solve(xi0, wp)[1] for xi0, wp in mission["plan"]]
+    k = int(np.argmax(its))
+    assert its[k] >= 8                                    # measured 14
+    xi0, wp = mission["plan"][k]
+    assert full.solve(xi0, wp)[0] == full.lib.SP_PLAN_OPTIMAL
+    best = full.payload.copy()
+    cap = its[k] // 2
+    capped = Planner(generate_and_load(generate.derive(cfg_with("planner", max_iterations=cap)), "float",
+                                       tmp_path / "capped"))
+    st, it = capped.solve(xi0, wp)
+    assert st == capped.lib.SP_PLAN_ITER_LIMIT and it == cap
+    assert np.all(np.isfinite(capped.traj)) and np.all(np.isfinite(capped.payload))
+    tilt = np.abs(capped.traj[:, 13:15]).max()
+    dist = np.linalg.norm(capped.payload - best, axis=1).max()
+    print(f"planner capped at {cap} of {its[k]} iterations: tilt {tilt:.4f} rad "
+          f"(bound {default_cfg.planner.tilt_bound}), path {dist:.3f} m from the converged plan")
+    assert tilt <= default_cfg.planner.tilt_bound + 1e-3
+    assert dist < 0.05
+    plan = cl.Plan(0.0, default_cfg.planner.sampling_time, capped.payload.copy(), capped.traj[:, 13:16].copy())
+    ts = default_cfg.mpc.sampling_time
+    ref = plan.reference(ts * np.arange(1, default_cfg.mpc.horizon + 1))
+    mpc = Mpc(gen_dirs["float"])
+    u_cmd, traj, st, _ = mpc.step(xi0[:13], xi0[13:16], ref)
+    assert st == mpc.lib.SP_MPC_OPTIMAL and usable(problem, u_cmd, traj, F32)
