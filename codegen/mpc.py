@@ -274,6 +274,7 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
         "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
+        "u_lo_tol": c.lo[:NU] - tol * (1.0 + np.abs(c.lo[:NU])), "u_hi_tol": c.hi[:NU] + tol * (1.0 + np.abs(c.hi[:NU])),
         "primal_tol": repr(tol), "pivot_tol": lit(PIVOT_TOL[precision]),
     }
 
@@ -294,7 +295,7 @@ def memory(c: Condensed, blocks: list[Block], nw_cap: int, precision: str) -> di
     for b in blocks:
         const += r * (b.nz * b.nz + NXA * b.nz + b.r_cols.size * b.nz + b.nz + b.nc * b.nc + 5 * b.nc)
         const += 2 * (b.r_cols.size + b.nz + b.nc)
-    const += r * (NXA + 2 * NU + 3) + 3
+    const += r * (NXA + 4 * NU + 3) + 3   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars
     block_mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + 1 + nw)
     mem = NB * block_mem
     work = align(r * (NXA + 3 * c.nz + c.nc + nzb + 2 * ncb + NB * nw + 2 * nw + NXA) + 2 * ncb, r)

@@ -380,3 +380,34 @@ def test_memory_in_manifest_matches_c(gen_dirs, precision):
     assert mem["workspace_bytes"] == L.ffi.sizeof("sp_mpc_workspace")
     assert mem["output_bytes"] == L.ffi.sizeof("sp_mpc_output")
     assert mem["const_bytes"] == L.lib.sp_mpc_const_bytes()
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_references_beyond_every_bound(problem, gen_dirs, precision):
+    """References no command can follow: the payload 1 km away, tilt references of 1.5 rad and a
+    thrust reference of 5x hover (both beyond the hard bounds), then 10 km.  The QP stays feasible
+    (the references enter only the cost): every solve returns finite outputs and commands inside
+    the hard bounds, and a normal reference afterwards is solved to OPTIMAL from the warm start
+    those solves left.  Double: OPTIMAL or ITER_LIMIT.  Float cannot resolve these cost scales
+    (before the output guard it returned OPTIMAL with the thrust 5 N above its bound): the guard
+    clips and reports ERR_NUMERIC."""
+    lo, hi = problem.qp.lo[:3], problem.qp.hi[:3]
+    # the solver's primal tolerance is 1e-9 relative to the bound (measured 4e-10 here: 4e-8 N on
+    # the 98.1 N thrust bound with 10 km references); float: 1e-6 relative (bound rounding, 16 ulp)
+    tol = (1e-9 if precision == "double" else 1e-6) * np.maximum(1.0, np.abs(hi))
+    mpc = Mpc(gen_dirs[precision])
+    x, u = problem.model.x_hover.copy(), problem.model.u_hover.copy()
+    for dist in (1e3, 1e4):
+        ref = np.tile(np.r_[dist, -dist, dist, 1.5, -1.5, 5.0 * u[2]], (50, 1))
+        for _ in range(5):
+            u_cmd, traj, st, _ = mpc.step(x, u, ref)
+            allowed = {mpc.lib.SP_MPC_OPTIMAL, mpc.lib.SP_MPC_ITER_LIMIT}
+            assert st in (allowed if precision == "double" else allowed | {mpc.lib.SP_MPC_ERR_NUMERIC})
+            assert np.all(np.isfinite(traj))
+            assert np.all(traj[1:, 13:] >= lo - tol) and np.all(traj[1:, 13:] <= hi + tol)   # the whole sequence
+            u = u_cmd
+    normal = np.tile(np.r_[0.0, 0.0, -2.0, 0.0, 0.0, problem.model.u_hover[2]], (50, 1))
+    for _ in range(20):
+        u_cmd, traj, st, _ = mpc.step(x, u, normal)
+        u = u_cmd
+    assert st == mpc.lib.SP_MPC_OPTIMAL and np.all(np.isfinite(traj))

@@ -184,3 +184,20 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
     err = np.linalg.norm(pl.payload[idx] - wp[:, 1:4], axis=1)
     assert err.max() <= 0.3, err
     assert np.abs(pl.traj[:, 13:15]).max() <= 0.5 + 1e-9
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_waypoints_beyond_reach(problem, gen_dirs, precision):
+    """Waypoints no plan can reach (1 km and 10 km away, 1 s apart): the planner's QP stays
+    feasible (waypoints enter only the cost), returns OPTIMAL or ITER_LIMIT with a finite plan
+    whose tilt commands respect the hard bound (to 1e-3 rad: the interior point's accuracy at
+    the cap), and afterwards plans a normal mission to OPTIMAL."""
+    pl = Planner(gen_dirs[precision])
+    xi0 = hover_state(problem)
+    bound = problem.cfg.planner.tilt_bound
+    for dist in (1e3, 1e4):
+        wp = np.array([[1.0, dist, 0.0, -2.0], [2.0, dist, dist, -2.0], [3.0, 0.0, dist, dist]])
+        st, _ = pl.solve(xi0, wp)
+        assert st in (pl.lib.SP_PLAN_OPTIMAL, pl.lib.SP_PLAN_ITER_LIMIT), st
+        assert np.all(np.isfinite(pl.traj)) and np.abs(pl.traj[:, 13:15]).max() <= bound + 1e-3
+    assert pl.solve(xi0, square_waypoints())[0] == pl.lib.SP_PLAN_OPTIMAL

@@ -6685,6 +6685,9 @@ static const unsigned char VEL_IDX[3] = { 5, 6, 7 };
 /* Command bounds (hard) [rad, rad, N]. */
 static const real U_LO[NU] = { -0.75, -0.75, 12.262500000000001 };
 static const real U_HI[NU] = { 0.75, 0.75, 98.10000000000001 };
+/* the command bounds widened by the primal tolerance: an OPTIMAL sequence lies inside these */
+static const real U_LO_TOL[NU] = { -0.75000000175, -0.75000000175, 12.2624999867375 };
+static const real U_HI_TOL[NU] = { 0.75000000175, 0.75000000175, 98.10000009910001 };
 static const real PIVOT_TOL = 1e-12;
 static const real ZERO = 0.0;
 static const real ONE = 1.0;
@@ -7215,6 +7218,29 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
     if (n_active > 0 || status != SP_MPC_OPTIMAL) {
         simulate(w->xi0, w->z, status != SP_MPC_OPTIMAL, out->traj);
     } /* else z = zu and out->traj already holds its trajectory */
+    if (status == SP_MPC_OPTIMAL) {
+        /* guard: every command of the sequence inside its hard bounds.  An OPTIMAL sequence is
+         * inside up to the primal tolerance (then clipped exactly); beyond it the arithmetic could
+         * not resolve the problem (float with references kilometres away): clipped, ERR_NUMERIC */
+        int outside = 0, excess = 0;
+        for (i = 1; i <= N; ++i) {
+            for (k = 0; k < NU; ++k) {
+                const real u = out->traj[i * NXA + NX + k];
+                if (u > U_HI[k] || u < U_LO[k]) {
+                    outside = 1;
+                    if (u > U_HI_TOL[k] || u < U_LO_TOL[k]) {
+                        excess = 1;
+                    }
+                }
+            }
+        }
+        if (outside) {
+            simulate(w->xi0, w->z, 1, out->traj);
+            if (excess) {
+                status = SP_MPC_ERR_NUMERIC;
+            }
+        }
+    }
     for (k = 0; k < NU; ++k) {
         out->u_cmd[k] = out->traj[NXA + NX + k];
     }
@@ -7260,6 +7286,6 @@ unsigned long sp_mpc_const_bytes(void)
         + sizeof(RCOLS_2) + sizeof(G_2) + sizeof(INV_NORM_2) + sizeof(HI_2)
         + sizeof(LO_2) + sizeof(HI_TOL_2) + sizeof(LO_TOL_2) + sizeof(VARS_2)
         + sizeof(CONS_2) +
-        sizeof(XI_HOVER) + sizeof(VEL_IDX) + sizeof(U_LO) + sizeof(U_HI) + sizeof(PIVOT_TOL)
+        sizeof(XI_HOVER) + sizeof(VEL_IDX) + sizeof(U_LO) + sizeof(U_HI) + sizeof(U_LO_TOL) + sizeof(U_HI_TOL) + sizeof(PIVOT_TOL)
         + sizeof(ZERO) + sizeof(ONE));
 }

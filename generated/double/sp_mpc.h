@@ -56,7 +56,7 @@ enum sp_mpc_status {
     SP_MPC_WORKSET_FULL = 3, /* working set at capacity: best iterate, clipped */
     SP_MPC_ERR_NULL = 4,     /* a required pointer is NULL; nothing written */
     SP_MPC_ERR_INPUT = 5,    /* NaN/Inf in x, u_last or ref: u_cmd = u_last (u_hover if u_last is not finite) */
-    SP_MPC_ERR_NUMERIC = 6   /* a pivot of the working-set factor vanished: best iterate, clipped */
+    SP_MPC_ERR_NUMERIC = 6   /* a pivot of the working-set factor vanished, or a solution outside the command bounds by more than the tolerance (float with references kilometres away): best iterate, clipped */
 };
 
 /** Warm start of one block: its working set and the LDL' factor of G_WW. */

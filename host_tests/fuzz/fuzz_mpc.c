@@ -41,6 +41,11 @@
  * with the input's distance from hover times the conditioning of the QP (measured amplification
  * up to ~2e4: in float a 10 m altitude error already puts the thrust 1e-2 N beyond the bound).
  * Non-OPTIMAL statuses are clipped by the code and always checked with TOL_BOUND.
+ *
+ * FZ_MPC_MAX_INPUT (default: infinity, the strict contract): for a solve whose S exceeds it, the
+ * finiteness of u_cmd / traj and the bounds are not checked (every other invariant is).  Also for a
+ * known finding: the code checks its inputs only for NaN/Inf, and finite inputs of magnitude
+ * ~1e303 (double) / ~1e34 (float) overflow inside the solve into Inf/NaN outputs.
  */
 #include "sp_mpc.h"
 
@@ -151,6 +156,9 @@ static void decode_ref(fz_reader *r)
 #ifndef FZ_MPC_OPTIMAL_SLACK
 #define FZ_MPC_OPTIMAL_SLACK 0.0
 #endif
+#ifndef FZ_MPC_MAX_INPUT
+#define FZ_MPC_MAX_INPUT HUGE_VAL
+#endif
 
 /* TOL_BOUND of channel k for the last command ul (see the top of the file) */
 static double tol_bound(int k, double ul)
@@ -206,7 +214,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         const int null_which = ((ctl & 0x1f) == 0x1f) ? 1 + (ctl >> 5) % 6 : 0; /* mem w x u ref out */
         real x[SP_MPC_NX], ul[SP_MPC_NU];
         int st, bad, nw;
-        double slack;
+        double slack, in_scale;
 
         for (i = 0; i < SP_MPC_NX; ++i) {
             x[i] = fz_value(&r, (double)x_base[i], X_SCALE[i]);
@@ -246,11 +254,14 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         }
         FZ_CHECK(st != SP_MPC_ERR_NULL, "solve %d: ERR_NULL without a NULL pointer", q);
         FZ_CHECK(out.status == st, "solve %d: out.status %d != returned %d", q, out.status, st);
-        FZ_CHECK(finite_n(out.u_cmd, SP_MPC_NU), "solve %d: status %d, u_cmd not finite (%a %a %a)", q, st,
-                 (double)out.u_cmd[0], (double)out.u_cmd[1], (double)out.u_cmd[2]);
-        for (i = 0; i < (SP_MPC_N + 1) * SP_MPC_NXA; ++i) {
-            FZ_CHECK(isfinite(out.traj[i]), "solve %d: status %d, traj[%d][%d] = %a", q, st, i / SP_MPC_NXA,
-                     i % SP_MPC_NXA, (double)out.traj[i]);
+        in_scale = bad ? 0.0 : input_scale(x, ul);
+        if (bad || in_scale <= FZ_MPC_MAX_INPUT) {
+            FZ_CHECK(finite_n(out.u_cmd, SP_MPC_NU), "solve %d: status %d, u_cmd not finite (%a %a %a)", q, st,
+                     (double)out.u_cmd[0], (double)out.u_cmd[1], (double)out.u_cmd[2]);
+            for (i = 0; i < (SP_MPC_N + 1) * SP_MPC_NXA; ++i) {
+                FZ_CHECK(isfinite(out.traj[i]), "solve %d: status %d, traj[%d][%d] = %a", q, st, i / SP_MPC_NXA,
+                         i % SP_MPC_NXA, (double)out.traj[i]);
+            }
         }
         nw = 0;
         for (i = 0; i < SP_MPC_NB; ++i) {
@@ -275,9 +286,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             FZ_CHECK(out.iterations >= 0 && out.iterations <= SP_MPC_MAX_ITER, "solve %d: iterations %d", q,
                      out.iterations);
             slack = st == SP_MPC_OPTIMAL ? FZ_MPC_OPTIMAL_SLACK * (FZ_IS_FLOAT ? (double)FLT_EPSILON : DBL_EPSILON)
-                                               * input_scale(x, ul)
+                                               * in_scale
                                          : 0.0;
-            for (k = 0; k < SP_MPC_NU; ++k) {
+            for (k = 0; k < SP_MPC_NU && in_scale <= FZ_MPC_MAX_INPUT; ++k) {
                 const double tol = tol_bound(k, (double)ul[k]) + slack;
                 FZ_CHECK(out.u_cmd[k] == out.traj[SP_MPC_NXA + SP_MPC_NX + k], "solve %d: u_cmd[%d] != traj stage 1", q, k);
                 for (n = 1; n <= SP_MPC_N; ++n) {
