@@ -28,6 +28,12 @@
  *     2e-5 * 49.05 in float) plus rounding of the absolute command (4 eps (|bound| + |hover|)).
  *     ITER_LIMIT is documented as "feasible in the hard bounds only approximately": only the
  *     finiteness is checked there.
+ *
+ * FZ_PLAN_REQUIRE_CONVERGENCE (default 0; not part of the contract, which allows ERR_NUMERIC):
+ * with 1, a valid input inside a plausible envelope (xi0 within 10 m, 10 m/s, 1 rad, 2 rad/s of
+ * hover with the commands inside their bounds, waypoints within 50 m of the hover payload position
+ * at times in [0, 30] s) must give OPTIMAL or ITER_LIMIT.  Used by host_tests/test_fuzz.py to
+ * replay a known finding (the float planner's ERR_NUMERIC a few metres from the waypoints).
  */
 #include "sp_plan.h"
 
@@ -111,6 +117,42 @@ static int decode_count(fz_reader *r)
     }
 }
 
+#ifndef FZ_PLAN_REQUIRE_CONVERGENCE
+#define FZ_PLAN_REQUIRE_CONVERGENCE 0
+#endif
+
+/* the envelope of FZ_PLAN_REQUIRE_CONVERGENCE */
+static int plausible(const real *xi0, const real *wp, int n)
+{
+    static const double LIM[NX] = {10.0, 10.0, 10.0, 1.0, 1.0, 10.0, 10.0, 10.0, 2.0, 2.0, 1.0, 1.0, 1e300};
+    int i, k;
+    for (i = 0; i < NX; ++i) {
+        if (!(fabs((double)xi0[i] - X_HOVER[i]) <= LIM[i])) {
+            return 0;
+        }
+    }
+    if (!((double)xi0[12] >= U_LO[2] && (double)xi0[12] <= U_HI[2])) {
+        return 0;
+    }
+    for (i = 0; i < 3; ++i) {
+        const double u = (double)xi0[NX + i];
+        if (!(i < 2 ? fabs(u) <= FZ_PLAN_TILT : (u >= U_LO[2] && u <= U_HI[2]))) {
+            return 0;
+        }
+    }
+    for (k = 0; k < n; ++k) {
+        if (!((double)wp[4 * k] >= 0.0 && (double)wp[4 * k] <= 30.0)) {
+            return 0;
+        }
+        for (i = 0; i < 3; ++i) {
+            if (!(fabs((double)wp[4 * k + 1 + i] - PAYLOAD_HOVER[i]) <= 50.0)) {
+                return 0;
+            }
+        }
+    }
+    return 1;
+}
+
 static double tol_bound(double bound)
 {
     const double eps = FZ_IS_FLOAT ? (double)FLT_EPSILON : DBL_EPSILON;
@@ -162,10 +204,25 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         }
         expect_null = null_which == 1 || null_which == 2 || null_which == 4 || (null_which == 3 && n > 0);
 
+#ifdef FZ_VERBOSE /* replay: print the decoded arguments */
+        fprintf(stderr, "solve %d (NULL %d): xi0", q, null_which);
+        for (i = 0; i < NXA; ++i) {
+            fprintf(stderr, " %.9g", (double)xi0[i]);
+        }
+        fprintf(stderr, "\n  %d waypoints:", n);
+        for (k = 0; k < n && k < n_alloc; ++k) {
+            fprintf(stderr, " (%.9g: %.9g %.9g %.9g)", (double)wp[4 * k], (double)wp[4 * k + 1], (double)wp[4 * k + 2],
+                    (double)wp[4 * k + 3]);
+        }
+        fprintf(stderr, "\n");
+#endif
         memcpy(&out_before, &out, sizeof out);
         st = sp_plan_solve(null_which == 1 ? 0 : &w, null_which == 2 ? 0 : xi0, null_which == 3 ? 0 : wp, n,
                            null_which == 4 ? 0 : &out);
         fz_count(st, STATUS_NAMES, 6);
+#ifdef FZ_VERBOSE
+        fprintf(stderr, "  -> status %d, iterations %d\n", st, st <= SP_PLAN_ITER_LIMIT ? out.iterations : -1);
+#endif
         FZ_CHECK(st >= SP_PLAN_OPTIMAL && st <= SP_PLAN_ERR_NUMERIC, "solve %d: status %d outside the enum", q, st);
         if (expect_null) {
             FZ_CHECK(st == SP_PLAN_ERR_NULL, "solve %d: NULL argument %d (n %d) gave status %d", q, null_which, n, st);
@@ -180,6 +237,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         } else {
             FZ_CHECK(st == SP_PLAN_OPTIMAL || st == SP_PLAN_ITER_LIMIT || st == SP_PLAN_ERR_NUMERIC,
                      "solve %d: valid input gave status %d", q, st);
+            FZ_CHECK(!FZ_PLAN_REQUIRE_CONVERGENCE || st != SP_PLAN_ERR_NUMERIC || !plausible(xi0, wp, n),
+                     "solve %d: plausible input (n %d) gave ERR_NUMERIC", q, n);
         }
 
         if (st != SP_PLAN_OPTIMAL && st != SP_PLAN_ITER_LIMIT) {
