@@ -71,6 +71,13 @@ def count(name, v):
     return v
 
 
+def work_count(name, v):
+    v = count(name, v)
+    if v > 2**31 - 1:
+        raise ConfigError(f"{name}: must be <= 2147483647 (a 32-bit counter on the target), got {v}")
+    return v
+
+
 def vector(n, elem):
     def check(name, v):
         if not isinstance(v, list) or len(v) != n:
@@ -139,7 +146,7 @@ SCHEMA = {
         "rate": positive, "horizon": horizon, "sampling_time": positive,
         "output_weights": vector(6, nonnegative), "input_rate_weights": vector(3, positive),
         "slack_weight": positive, "velocity_bound": positive, "tilt_bound": angle_bound,
-        "thrust_bounds": thrust_ratio_bounds, "max_iterations": count, "working_set_capacity": count,
+        "thrust_bounds": thrust_ratio_bounds, "max_iterations": count, "working_set_capacity": count, "max_work": work_count,
     },
     "planner": {
         "rate": positive, "horizon": horizon, "sampling_time": positive,
@@ -191,6 +198,7 @@ class MpcParams:
     thrust_bounds: tuple
     max_iterations: int
     working_set_capacity: int
+    max_work: int
 
 
 @dataclass(frozen=True)

@@ -96,7 +96,7 @@ def render_all(p: Problem, precision: str) -> dict[str, str]:
     for tpl, out in kf.TEMPLATES:
         files[out] = emit.render(env, tpl, ctx)
     ctx = dict(base, **mpc.context(p.qp, p.qp_blocks, p.cfg.mpc.max_iterations,
-                                        p.cfg.mpc.working_set_capacity, precision))
+                                        p.cfg.mpc.working_set_capacity, precision, p.cfg.mpc.max_work))
     for tpl, out in mpc.TEMPLATES:
         files[out] = emit.render(env, tpl, ctx)
     ctx = dict(base, **planner.context(p.plan, precision))

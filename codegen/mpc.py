@@ -252,7 +252,7 @@ def split_blocks(c: Condensed) -> list[Block]:
     return blocks
 
 
-def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, precision: str) -> dict:
+def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, precision: str, max_work: int) -> dict:
     from .emit import literal
     lit = lambda v: literal(v, precision)  # noqa: E731
     tol = PRIMAL_TOL[precision]
@@ -270,7 +270,7 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
         "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts), "ts_literal": lit(c.aug.ts),
         "nz": c.nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nb": len(blocks),
         "nzb_max": max(b.nz for b in blocks), "ncb_max": ncb_max, "nwb": min(nw_cap, ncb_max),
-        "max_iter": max_iter, "max_adds": MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
+        "max_iter": max_iter, "max_work": int(max_work), "max_adds": MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
         "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
@@ -299,6 +299,6 @@ def memory(c: Condensed, blocks: list[Block], nw_cap: int, precision: str) -> di
     block_mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + 1 + nw)
     mem = NB * block_mem
     work = align(r * (NXA + 3 * c.nz + c.nc + nzb + 2 * ncb + NB * nw + 2 * nw + NXA) + 2 * ncb, r)
-    out = align(r * (NU + (c.N + 1) * NXA) + 3 * 4, r)
+    out = align(r * (NU + (c.N + 1) * NXA) + 4 * 4, r)   # + status, iterations, work, n_active
     return {"const_bytes": const, "memory_bytes": mem, "workspace_bytes": work, "output_bytes": out,
             "total_bytes": const + mem + work + out}

@@ -763,6 +763,44 @@ def record_stress(cfg, problem, gen_dir: Path, duration: float = 6.0, trajectory
             "name": f"stress: MPC tracking the {trajectory} waypoints directly ({spacing:g} s spacing), {duration:g} s"}
 
 
+def adversarial_mpc_instances(problem, n: int = 8) -> list:
+    """The MPC's worst case for the work cap: 25 m/s against the 10 m/s bound, a 0.6 rad swing,
+    commands far outside their bounds and the payload reference 50 m away, n times in a row
+    (warm-started: the working set grows from call to call).  Every solve stops at a cap."""
+    x = problem.model.x_hover.copy()
+    x[5:8] = [25.0, -25.0, 15.0]
+    x[3] = 0.6
+    u = np.array([1.5, -1.5, 3.0 * problem.model.u_hover[2]])
+    ref = np.tile(np.r_[50.0, 50.0, 10.0, 0.0, 0.0, u[2]], (problem.cfg.mpc.horizon, 1))
+    return [(x, u, ref)] * n
+
+
+def planner_at_cap(cfg, gen_float_elf_dir: Path, xi0, wp, cpu: str = "m7") -> dict:
+    """Instructions of a planner solve at its iteration cap, extrapolated from two float builds
+    capped at 2 and 4 iterations (every block stops at the cap there; an interior-point iteration
+    costs the same every time): cost(cap) = cost(2) + (cap - 2) (cost(4) - cost(2)) / 2."""
+    import dataclasses
+
+    from . import generate
+    from .handles import generate_and_load
+    ins = {}
+    for k in (2, 4):
+        c = cfg.replace(planner=dataclasses.replace(cfg.planner, max_iterations=k))
+        p = generate.derive(c)
+        gen = generate_and_load(p, "float", gen_float_elf_dir / f"plan_cap{k}" / "gen")
+        elf = build("float", cpu, gen_float_elf_dir / f"plan_cap{k}", gen_dir=gen)
+        tc = TargetComponents(elf)
+        st, r = tc.plan_solve(xi0, wp)
+        o = tc.plan_out()
+        if st != 1 or int(o.iterations) != k:
+            raise TargetError(f"planner capped at {k}: status {st}, {int(o.iterations)} iterations (expected the cap)")
+        ins[k] = r.instructions
+    per_it = (ins[4] - ins[2]) / 2.0
+    cap = cfg.planner.max_iterations
+    return {"instructions_cap2": ins[2], "instructions_cap4": ins[4], "instructions_per_iteration": per_it,
+            "max_iterations": cap, "instructions_at_cap": int(ins[2] + (cap - 2) * per_it)}
+
+
 def _stats(values) -> dict:
     v = np.asarray(values, dtype=float)
     return {"n": int(v.size), "median": float(np.median(v)), "max": float(v.max()), "min": float(v.min()),
@@ -920,9 +958,19 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
         tick = (lambda _: bar.update(1)) if bar else None
         rm = replay(elf, mission, progress=tick)
         rs = replay(elf, {"mpc": stress["mpc"]}, progress=tick)
+        rc = replay(elf, {"mpc": adversarial_mpc_instances(problem)})
         if bar:
             bar.close()
         fig = _figures(rm, rs, cfg.planner.t_plan)
+        fig["mpc_cap_instructions_max"] = int(rc["mpc"]["stats"]["max"])
+        fig["mpc_cap_statuses"] = rc["mpc"]["statuses"]
+        fig["mpc_cap_ms_at_f_cpu"] = rc["mpc"]["stats"]["max"] / F_CPU_HZ * 1e3
+        fig["cpu_share_loop_cap_max"] = cpu_share(rm["kf"]["stats"]["max"] + rc["mpc"]["stats"]["max"], LOOP_HZ)
+        if key == "m7_float":
+            hard = int(np.argmax(rm["plan"]["iterations"]))
+            pc = planner_at_cap(cfg, out_dir / key, *mission["plan"][hard])
+            fig["planner_cap"] = pc
+            fig["planner_cap_ms_at_f_cpu"] = pc["instructions_at_cap"] / F_CPU_HZ * 1e3
         fig["stack_static_bytes"] = max(v["chain_bytes"] + (v["harness_frame"] or 0) for v in st.values())
         fig["max_stack_bytes"] = max(fig["stack_static_bytes"], fig["stack_measured_bytes"])
         per_build[key] = {"build": info.to_dict(), "sizes": size_report(elf), "heap_symbols": heap_symbols(elf),
@@ -988,6 +1036,17 @@ def print_report(res: dict):
               f"{100 * f['cpu_share_planner']:9.1f}")
     print(f"  MPC active-set iterations: mission up to {res['mpc_iterations_max']}, stress up to "
           f"{res['mpc_stress_iterations_max']}; planner iterations {res['planner_iterations']}")
+    print("\nworst case at the caps (the bound the caps guarantee; adversarial MPC state: 25 m/s, commands "
+          "outside their bounds, reference 50 m away, 8 warm-started solves):")
+    for k, f in res["per_build"].items():
+        print(f"  {k:<10} MPC at its work cap: {f['mpc_cap_instructions_max']} instructions = "
+              f"{f['mpc_cap_ms_at_f_cpu']:.2f} ms; filter + MPC {100 * f['cpu_share_loop_cap_max']:.1f} % of the "
+              f"10 ms period (statuses {f['mpc_cap_statuses']})")
+        if "planner_cap" in f:
+            pc = f["planner_cap"]
+            print(f"  {k:<10} planner at its cap of {pc['max_iterations']} iterations: {pc['instructions_at_cap']} "
+                  f"instructions = {f['planner_cap_ms_at_f_cpu']:.0f} ms ({pc['instructions_per_iteration']:.0f} per "
+                  f"iteration, from builds capped at 2 and 4)")
     print(f"  planner worst solve at 216 MHz: {res['planner_ms_at_f_cpu']:.0f} ms (median "
           f"{res['planner_ms_at_f_cpu_median']:.0f} ms) against planner.t_plan = {1e3 * res['t_plan_s']:.0f} ms"
           f"{'' if res['planner_within_t_plan'] else ': does NOT fit'}")

@@ -27,6 +27,16 @@ def loop_instances(default_cfg, problem, gen_dirs):
     return rec.qp_instances
 
 
+@pytest.fixture(scope="module")
+def uncapped(tmp_path_factory):
+    """The default configuration with the work cap lifted: the comparisons with DAQP, qpOASES,
+    OSQP and the KKT check are about the solution, and a cold start from a random state needs up
+    to 317,000 multiply-adds (median 72,000) against the default cap of 150,000 (sized for the
+    flight controller's 10 ms, where the warm-started loop needs at most 31,000)."""
+    p = generate.derive(small_config(max_work=2**31 - 1))
+    return generate_and_load(p, "double", tmp_path_factory.mktemp("uncapped"))
+
+
 def random_instances(problem, n, seed):
     rng = np.random.default_rng(seed)
     xh, uh = problem.model.x_hover, problem.model.u_hover
@@ -67,8 +77,8 @@ def reference_solution(qp, inst):
     return z[:NH], act, mult
 
 
-def test_against_daqp_on_1000_instances(problem, gen_dirs, loop_instances):
-    mpc = Mpc(gen_dirs["double"])
+def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
+    mpc = Mpc(uncapped)
     insts = random_instances(problem, 500, seed=1) + loop_instances[::2]
     assert len(insts) >= 1000
     worst, worst_lam, n_soft, n_weak = 0.0, 0.0, 0, 0
@@ -101,8 +111,8 @@ def test_against_daqp_on_1000_instances(problem, gen_dirs, loop_instances):
 
 
 @pytest.mark.parametrize("solver", ["qpoases", "osqp"])
-def test_against_casadi_solvers(problem, gen_dirs, loop_instances, solver):
-    mpc = Mpc(gen_dirs["double"])
+def test_against_casadi_solvers(problem, uncapped, loop_instances, solver):
+    mpc = Mpc(uncapped)
     opts = {"printLevel": "none", "error_on_fail": True} if solver == "qpoases" else {
         "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 400000, "polish": True, "verbose": False},
         "error_on_fail": True}
@@ -166,8 +176,8 @@ def kkt_residuals(problem, inst, mpc):
     return np.abs(stat).max(), prim.max(), dual.max(), np.abs(gap).max()
 
 
-def test_kkt_residuals(problem, gen_dirs, loop_instances):
-    mpc = Mpc(gen_dirs["double"])
+def test_kkt_residuals(problem, uncapped, loop_instances):
+    mpc = Mpc(uncapped)
     for inst in random_instances(problem, 50, seed=4) + loop_instances[::50]:
         mpc.reset()
         mpc.step(*inst)
@@ -346,9 +356,9 @@ def extreme_instance(problem):
 def test_never_infeasible_for_extreme_inputs(problem, gen_dirs, tmp_path):
     """Commands far outside the bounds and velocities of 25 m/s against a 10 m/s bound: the QP is
     feasible (du_0 restores the command bounds, the velocity rows are soft).  With enough
-    iterations the C reaches the exact optimum (more than 150 rows active); the default build
-    returns OPTIMAL or, at its cap of 200, ITER_LIMIT with a finite command inside the hard
-    bounds; a build with a small working-set capacity stops at WORKSET_FULL the same way."""
+    iterations and work the C reaches the exact optimum (more than 150 rows active); the default
+    build stops at its work cap (ITER_LIMIT) with a finite command inside the hard bounds; a
+    build with a small working-set capacity stops at WORKSET_FULL the same way."""
     lo, hi = problem.qp.lo[:3], problem.qp.hi[:3]
     inst = extreme_instance(problem)
 
@@ -356,16 +366,23 @@ def test_never_infeasible_for_extreme_inputs(problem, gen_dirs, tmp_path):
         return np.all(np.isfinite(traj)) and np.all(u_cmd >= lo - 1e-9) and np.all(u_cmd <= hi + 1e-9)
 
     mpc = Mpc(gen_dirs["double"])
-    u_cmd, traj, st, _ = mpc.step(*inst)
-    assert st in (mpc.lib.SP_MPC_OPTIMAL, mpc.lib.SP_MPC_ITER_LIMIT) and usable(u_cmd, traj)
-    full = generate.derive(small_config(max_iterations=1000))
+    u_cmd, traj, st, it = mpc.step(*inst)
+    assert st == mpc.lib.SP_MPC_ITER_LIMIT and usable(u_cmd, traj)
+    # stopped by the work cap, before the iteration cap: within one iteration's cost of the cap
+    # (an iteration costs at most (NWB + 1)(NWB + NCB) multiply-adds)
+    m = problem.cfg.mpc
+    ncb = max(b.nc for b in problem.qp_blocks)
+    nwb = min(m.working_set_capacity, ncb)
+    assert it < m.max_iterations
+    assert m.max_work - (nwb + 1) * (nwb + ncb) < mpc.out.work <= m.max_work
+    full = generate.derive(small_config(max_iterations=1000, max_work=2**31 - 1))
     mpc = Mpc(generate_and_load(full, "double", tmp_path / "full"))
     u_cmd, traj, st, it = mpc.step(*inst)
     assert st == 0, (st, it)
     z_ref, act_ref, _ = reference_solution(full.qp, inst)
     assert np.abs(mpc.z - z_ref).max() <= 1e-6
     assert mpc.nw > 150 and usable(u_cmd, traj)
-    small = generate.derive(small_config(max_iterations=1000, working_set_capacity=20))
+    small = generate.derive(small_config(max_iterations=1000, max_work=2**31 - 1, working_set_capacity=20))
     mpc = Mpc(generate_and_load(small, "double", tmp_path / "small"))
     u_cmd, traj, st, it = mpc.step(*inst)
     assert st == mpc.lib.SP_MPC_WORKSET_FULL and usable(u_cmd, traj)
