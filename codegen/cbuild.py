@@ -4,7 +4,7 @@ C preprocessor, so they cannot drift from the generated code.
 
 SP_SANITIZE=1 in the environment builds every shared library with AddressSanitizer and
 UndefinedBehaviorSanitizer (any report aborts).  The Python process must then load the ASan
-runtime first: `LD_PRELOAD=$(gcc -print-file-name=libasan.so) ASAN_OPTIONS=detect_leaks=0`
+runtime first: `LD_PRELOAD="$(gcc -print-file-name=libasan.so) $(gcc -print-file-name=libstdc++.so)" ASAN_OPTIONS=detect_leaks=0`
 (see `.ci/run`, which runs the whole suite once this way)."""
 from __future__ import annotations
 

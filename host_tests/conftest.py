@@ -3,6 +3,7 @@ temporary directory for each precision and compiled once (cbuild caches by conte
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -41,3 +42,11 @@ def kf_factory(gen_dirs):
     def make(precision="double"):
         return KalmanFilter(gen_dirs[precision])
     return make
+
+
+#: Tests that load CasADi's QP solver plugins (qpOASES, OSQP, HPIPM): CasADi opens its plugins with
+#: RTLD_DEEPBIND, which the AddressSanitizer runtime cannot host (google/sanitizers#611), so the
+#: sanitized pass of .ci/run (SP_SANITIZE=1) skips them; they run in the plain pass.
+casadi_plugins = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",
+                                    reason="CasADi's plugins use RTLD_DEEPBIND, incompatible with ASan "
+                                           "(google/sanitizers#611); run in the plain pass")

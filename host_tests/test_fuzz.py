@@ -163,28 +163,33 @@ def seeds(harness: str) -> dict[str, bytes]:
 
 KNOWN_FINDINGS = [
     Finding(
-        id="mpc-optimal-unclipped",
-        harness="mpc",
-        what=("sp_mpc_solve returns OPTIMAL with commands beyond the hard bounds (more than twice the primal "
-              "tolerance): OPTIMAL commands are recomputed from the recovered du without clipping, and their "
-              "rounding grows with the input's distance from hover times the QP's conditioning.  float: a 10 m "
-              "altitude error from hover gives F_cmd ~2e-3 N above 98.1 N (10 m/s vz: ~1e-2 N); double: from "
-              "~1e5 m.  Fix: clip the commands in simulate() for OPTIMAL too, as for the other statuses."),
-        relax={"double": ["-DFZ_MPC_OPTIMAL_SLACK=1e6"], "float": ["-DFZ_MPC_OPTIMAL_SLACK=1e6"]},
-        reproducer={"float": b"\x00" + val(0.0) * 2 + val(10.0),                  # x[2] = z = 10 m, rest hover
-                    "double": b"\x00" + val(0.0) * 2 + b"\xe5\xff\x7f"},          # z = 99997 m
-        expect=r"FUZZ VIOLATION \[sp_mpc \w+\]: solve 0: status 0, command 2 at stage \d+ = "),
-    Finding(
         id="mpc-overflow",
         harness="mpc",
-        what=("sp_mpc_solve checks its inputs only for NaN/Inf: a finite but huge state (|x_i| ~1e303 in double, "
-              "~1e34 in float) overflows inside the solve and the outputs hold Inf/NaN with a non-rejection "
-              "status (here CYCLING).  Fix: reject inputs beyond a physical magnitude as ERR_INPUT, or check the "
-              "outputs and fall back."),
+        what=("sp_mpc_solve checks its inputs only for NaN/Inf: a finite but huge state (|x_i| from ~1e305 in "
+              "double, ~1e35 in float; here z = 1e306 / 1e36 m) overflows inside the solve, and u_cmd / traj hold "
+              "Inf/NaN with a non-rejection status (ITER_LIMIT here, OPTIMAL for some components: the output guard "
+              "of OPTIMAL compares with the bounds, which a NaN passes).  Fix: reject inputs beyond a physical "
+              "magnitude as ERR_INPUT, or check the outputs for finiteness and fall back as for ERR_INPUT."),
         relax={"double": ["-DFZ_MPC_MAX_INPUT=1e290"], "float": ["-DFZ_MPC_MAX_INPUT=1e30"]},
-        reproducer={"float": b"\x00" + val(0.0) * 2 + raw(1e34, "float"),
-                    "double": b"\x00" + val(0.0) * 2 + raw(1e304, "double")},
+        reproducer={"float": b"\x00" + val(0.0) * 2 + raw(1e36, "float"),      # x[2] = z, rest hover
+                    "double": b"\x00" + val(0.0) * 2 + raw(1e306, "double")},
         expect=r"FUZZ VIOLATION \[sp_mpc \w+\]: solve 0: status \d, (u_cmd not finite|traj\[)"),
+    Finding(
+        id="plan-stale-workspace",
+        harness="plan",
+        what=("sp_plan_solve reads the previous solve's Newton directions from the workspace: solve_block's first "
+              "complementarity(B, bw, ZERO, &m) computes (lam + 0 * dlam) (t + 0 * dt) with dt / dlam left by the "
+              "last solve, and solve_block does not reset them.  After one solve that ends non-finite (ERR_NUMERIC on "
+              "a huge finite xi0: phi_l = -3e302 in double, 1e30 in float) every later solve with that workspace "
+              "returns ERR_NUMERIC at iteration 0, also from hover (a fresh or zeroed workspace: OPTIMAL in 7 "
+              "iterations): the planner stays dead until the workspace is cleared.  A NaN-filled workspace shows "
+              "it on every input.  Fix: set dt, dlam (and ds, corr) to 0 in solve_block's initialization (checked: "
+              "resetting dt and dlam removes it)."),
+        relax={"double": ["-DFZ_WS_FILL=0"], "float": ["-DFZ_WS_FILL=0"]},
+        reproducer={p: plan_solve(0, xi0={4: raw(-3.0792216e302 if p == "double" else 1e30, p)}, wps=[(0.0,) * 4],
+                                  ctl=0x80) + plan_solve(0, wps=[(0.0,) * 4]) for p in ("double", "float")},
+        expect=r"FUZZ VIOLATION \[sp_plan \w+\]: solve 1: ERR_NUMERIC depends on the workspace contents \(zeroed: status 0\)",
+        replay_flags=["-DFZ_WS_FILL=-1"]),
     Finding(
         id="plan-float-err-numeric",
         harness="plan",
@@ -247,6 +252,7 @@ def _wait_builds(builds: dict[str, subprocess.Popen]) -> None:
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
+    env.pop("LD_PRELOAD", None)   # a preloaded gcc libasan (the sanitized pass of .ci/run) clashes with clang's
     env["ASAN_OPTIONS"] = "detect_leaks=1:abort_on_error=0"
     env["UBSAN_OPTIONS"] = "print_stacktrace=1:halt_on_error=1"
     return env

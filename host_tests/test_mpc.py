@@ -13,6 +13,7 @@ import scipy.linalg
 from codegen import cbuild, config, generate
 from codegen.handles import Mpc, generate_and_load
 from codegen.sim import closedloop as cl
+from conftest import casadi_plugins
 
 NH = 150  # hard rows (3 commands x N = 50) come first, then 150 soft velocity rows
 
@@ -110,6 +111,7 @@ def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
     assert n_weak <= 0.01 * len(insts)   # measured: 2 weakly active rows in 1050 instances
 
 
+@casadi_plugins
 @pytest.mark.parametrize("solver", ["qpoases", "osqp"])
 def test_against_casadi_solvers(problem, uncapped, loop_instances, solver):
     mpc = Mpc(uncapped)

@@ -9,6 +9,7 @@ import pytest
 from codegen import reference_planner as ref
 from codegen import cbuild, config, generate
 from codegen.handles import Planner, generate_and_load
+from conftest import casadi_plugins
 
 
 def cfg_with(**planner):
@@ -63,6 +64,7 @@ def test_against_dense_exact_solution(small, case):
     assert ref.objective(qp, pl.traj, pl.du) <= info["objective"] * (1 + 1e-9) + 1e-9
 
 
+@casadi_plugins
 def test_against_hpipm_and_osqp_at_full_horizon(problem, gen_dirs):
     pl = Planner(gen_dirs["double"])
     xi0 = hover_state(problem)

@@ -206,6 +206,26 @@ static inline void fz_count(int status, const char *const *names, int n_names)
     fz_counts[(status >= 0 && status < FZ_MAX_STATUS) ? status : FZ_MAX_STATUS] += 1UL;
 }
 
+/*
+ * Workspace fill: before every call a harness fills the entry point's workspace with the byte
+ * FZ_WS_FILL (default 0xff: NaN in float and double), since the headers declare its contents
+ * meaningless between calls; this keeps a run deterministic (nothing carries over between inputs
+ * through the workspace) and makes a read of stale workspace data visible.  A call that fails with a
+ * status the input does not force (ERR_NUMERIC, the MPC's non-OPTIMAL statuses) is repeated from the
+ * same state with a zeroed workspace and must give the same status and bytes.
+ * FZ_WS_FILL -1 leaves the workspace as the previous call left it (static storage: carried across
+ * the calls of an input and across inputs, as in firmware), to replay a stale-workspace finding.
+ */
+#ifndef FZ_WS_FILL
+#define FZ_WS_FILL 0xff
+#endif
+#define FZ_FILL_WORKSPACE(p, n)              \
+    do {                                     \
+        if (FZ_WS_FILL >= 0) {               \
+            memset((p), FZ_WS_FILL & 0xff, (n)); \
+        }                                    \
+    } while (0)
+
 /* Violation: message to stderr (with the input position) and trap, so libFuzzer saves the input. */
 #define FZ_FAIL(...)                                                                           \
     do {                                                                                       \

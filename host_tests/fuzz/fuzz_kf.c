@@ -19,6 +19,7 @@
  *   - OK: x and P finite, P exactly symmetric (the code symmetrizes by assigning one value to
  *     both entries), diagonal of P > 0; every counter is non-decreasing and, per group named in
  *     the mask, exactly one of n_used / n_gated grew by one (the others unchanged);
+ *   - ERR_NUMERIC: the same status with a zeroed instead of a NaN-filled workspace (fuzz_common.h);
  *   - OK, differential: the same step with NaN in every absent group of y (y = NULL for mask 0)
  *     gives a byte-identical state ("an absent group may hold anything"); a group counted as
  *     gated gives the same x and P as the step without that group in the mask ("dropped exactly
@@ -99,6 +100,7 @@ static real decode_dt(fz_reader *r)
 static int step_from(const sp_kf_state *from, real dt, const real *u, const real *y, unsigned int mask)
 {
     memcpy(&alt, from, sizeof alt);
+    FZ_FILL_WORKSPACE(&w, sizeof w);
     return sp_kf_step(&alt, &w, dt, u, y, mask);
 }
 
@@ -169,6 +171,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         expect_null = null_which == 1 || null_which == 2 || null_which == 3 || (null_which == 4 && mask != 0U);
 
         memcpy(&before, &s, sizeof s);
+        FZ_FILL_WORKSPACE(&w, sizeof w);
         st = sp_kf_step(null_which == 1 ? 0 : &s, null_which == 2 ? 0 : &w, dt, null_which == 3 ? 0 : u,
                         null_which == 4 ? 0 : y, mask);
         FZ_CHECK(st >= SP_KF_OK && st <= SP_KF_ERR_NUMERIC, "step %d: status %d outside the enum", k, st);
@@ -188,6 +191,13 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 
         if (st != SP_KF_OK) {
             FZ_CHECK(memcmp(&s, &before, sizeof s) == 0, "step %d: status %d but the state changed", k, st);
+            if (st == SP_KF_ERR_NUMERIC) { /* not forced by the input: the same with a zeroed workspace */
+                int st2;
+                memcpy(&alt, &before, sizeof alt);
+                memset(&w, 0, sizeof w);
+                st2 = sp_kf_step(&alt, &w, dt, u, y, mask);
+                FZ_CHECK(st2 == st, "step %d: ERR_NUMERIC depends on the workspace contents (zeroed: %d)", k, st2);
+            }
             continue;
         }
 

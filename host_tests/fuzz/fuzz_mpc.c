@@ -19,13 +19,15 @@
  *     holds a NaN/Inf; ERR_NULL exactly when a pointer is NULL, and then mem and out are
  *     byte-identical;
  *   - for every status: u_cmd and traj finite;
+ *   - a status other than OPTIMAL / ERR_INPUT: the same status, output and warm start with a zeroed
+ *     instead of a NaN-filled workspace (fuzz_common.h);
  *   - ERR_INPUT: the warm start (mem) is byte-identical; u_cmd = u_last (u_hover when u_last is
  *     not finite) and traj = hover, exactly;
  *   - any other status (OPTIMAL, ITER_LIMIT, CYCLING, WORKSET_FULL, ERR_NUMERIC): u_cmd equals
  *     the command of traj's stage 1 and the commands of stages 1..N respect the hard bounds
  *     (|theta|, |phi| <= 0.75 rad, F in [0.25, 2] x hover thrust, the U_LO / U_HI tables of
- *     sp_mpc.c) within TOL_BOUND (below); iterations in [0, SP_MPC_MAX_ITER], n_active the
- *     size of the working sets in mem.
+ *     sp_mpc.c) within TOL_BOUND (below); iterations in [0, SP_MPC_MAX_ITER], work at most
+ *     SP_MPC_MAX_WORK (when the header has a work cap), n_active the size of the working sets.
  *
  * TOL_BOUND: the solver accepts a row as satisfied within its primal tolerance (1 + |bound|) tp,
  * tp = 1e-9 (double) / 1e-5 (float), the HI_TOL / LO_TOL tables of sp_mpc.c; the absolute command
@@ -34,18 +36,12 @@
  * + |bound|): twice the solver's own tolerance plus the rounding of the sum; eps is the machine
  * epsilon of the precision.
  *
- * FZ_MPC_OPTIMAL_SLACK (default 0: the strict contract) widens the bound of OPTIMAL solves only,
- * by FZ_MPC_OPTIMAL_SLACK * eps * S, with S = 1 + the largest deviation of x, u_last and ref from
- * hover.  It exists for a known finding (host_tests/test_fuzz.py, KNOWN_FINDINGS): OPTIMAL
- * commands are recomputed from the recovered du without clipping, so their rounding error grows
- * with the input's distance from hover times the conditioning of the QP (measured amplification
- * up to ~2e4: in float a 10 m altitude error already puts the thrust 1e-2 N beyond the bound).
- * Non-OPTIMAL statuses are clipped by the code and always checked with TOL_BOUND.
- *
- * FZ_MPC_MAX_INPUT (default: infinity, the strict contract): for a solve whose S exceeds it, the
- * finiteness of u_cmd / traj and the bounds are not checked (every other invariant is).  Also for a
- * known finding: the code checks its inputs only for NaN/Inf, and finite inputs of magnitude
- * ~1e303 (double) / ~1e34 (float) overflow inside the solve into Inf/NaN outputs.
+ * FZ_MPC_MAX_INPUT (default: infinity, the strict contract): for a solve whose S (1 + the largest
+ * deviation of x, u_last and ref from hover) exceeds it, the finiteness of u_cmd / traj and the
+ * bounds are not checked (every other invariant is).  It exists for a known finding
+ * (host_tests/test_fuzz.py, KNOWN_FINDINGS): the code checks its inputs only for NaN/Inf, and
+ * finite inputs of magnitude ~1e305 (double) / ~1e35 (float) overflow inside the solve into
+ * Inf/NaN outputs.
  */
 #include "sp_mpc.h"
 
@@ -90,9 +86,9 @@ static const double PAYLOAD_HOVER[3] = FZ_PAYLOAD_HOVER;
 static const double X_SCALE[SP_MPC_NX] = {1.0, 1.0, 1.0, 0.1, 0.1, 1.0, 1.0, 1.0, 0.2, 0.2, 0.1, 0.1, 5.0};
 static const double U_SCALE[SP_MPC_NU] = {0.1, 0.1, 5.0};
 
-static sp_mpc_memory mem, mem_before;
+static sp_mpc_memory mem, mem_before, mem2;
 static sp_mpc_workspace w;
-static sp_mpc_output out, out_before;
+static sp_mpc_output out, out_before, out2;
 static real ref[NREF];
 
 static real fz_value(fz_reader *r, double base, double scale)
@@ -153,9 +149,6 @@ static void decode_ref(fz_reader *r)
     }
 }
 
-#ifndef FZ_MPC_OPTIMAL_SLACK
-#define FZ_MPC_OPTIMAL_SLACK 0.0
-#endif
 #ifndef FZ_MPC_MAX_INPUT
 #define FZ_MPC_MAX_INPUT HUGE_VAL
 #endif
@@ -214,7 +207,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         const int null_which = ((ctl & 0x1f) == 0x1f) ? 1 + (ctl >> 5) % 6 : 0; /* mem w x u ref out */
         real x[SP_MPC_NX], ul[SP_MPC_NU];
         int st, bad, nw;
-        double slack, in_scale;
+        double in_scale;
 
         for (i = 0; i < SP_MPC_NX; ++i) {
             x[i] = fz_value(&r, (double)x_base[i], X_SCALE[i]);
@@ -238,6 +231,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 #endif
         memcpy(&mem_before, &mem, sizeof mem);
         memcpy(&out_before, &out, sizeof out);
+        FZ_FILL_WORKSPACE(&w, sizeof w);
         st = sp_mpc_solve(null_which == 1 ? 0 : &mem, null_which == 2 ? 0 : &w, null_which == 3 ? 0 : x,
                           null_which == 4 ? 0 : ul, null_which == 5 ? 0 : ref, null_which == 6 ? 0 : &out);
         fz_count(st, STATUS_NAMES, 7);
@@ -253,6 +247,15 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             continue;
         }
         FZ_CHECK(st != SP_MPC_ERR_NULL, "solve %d: ERR_NULL without a NULL pointer", q);
+        if (st != SP_MPC_OPTIMAL && st != SP_MPC_ERR_INPUT) { /* the same with a zeroed workspace */
+            int st2;
+            memcpy(&mem2, &mem_before, sizeof mem2);
+            memcpy(&out2, &out_before, sizeof out2);
+            memset(&w, 0, sizeof w);
+            st2 = sp_mpc_solve(&mem2, &w, x, ul, ref, &out2);
+            FZ_CHECK(st2 == st && memcmp(&out2, &out, sizeof out) == 0 && memcmp(&mem2, &mem, sizeof mem) == 0,
+                     "solve %d: status %d depends on the workspace contents (zeroed: status %d)", q, st, st2);
+        }
         FZ_CHECK(out.status == st, "solve %d: out.status %d != returned %d", q, out.status, st);
         in_scale = bad ? 0.0 : input_scale(x, ul);
         if (bad || in_scale <= FZ_MPC_MAX_INPUT) {
@@ -285,11 +288,11 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             FZ_CHECK(st != SP_MPC_ERR_INPUT, "solve %d: finite input gave ERR_INPUT", q);
             FZ_CHECK(out.iterations >= 0 && out.iterations <= SP_MPC_MAX_ITER, "solve %d: iterations %d", q,
                      out.iterations);
-            slack = st == SP_MPC_OPTIMAL ? FZ_MPC_OPTIMAL_SLACK * (FZ_IS_FLOAT ? (double)FLT_EPSILON : DBL_EPSILON)
-                                               * in_scale
-                                         : 0.0;
+#ifdef SP_MPC_MAX_WORK
+            FZ_CHECK(out.work <= SP_MPC_MAX_WORK, "solve %d: work %u above the cap", q, out.work);
+#endif
             for (k = 0; k < SP_MPC_NU && in_scale <= FZ_MPC_MAX_INPUT; ++k) {
-                const double tol = tol_bound(k, (double)ul[k]) + slack;
+                const double tol = tol_bound(k, (double)ul[k]);
                 FZ_CHECK(out.u_cmd[k] == out.traj[SP_MPC_NXA + SP_MPC_NX + k], "solve %d: u_cmd[%d] != traj stage 1", q, k);
                 for (n = 1; n <= SP_MPC_N; ++n) {
                     const double u = (double)out.traj[n * SP_MPC_NXA + SP_MPC_NX + k];

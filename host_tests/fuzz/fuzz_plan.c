@@ -20,6 +20,7 @@
  *     n > SP_PLAN_MAX_WP, NaN/Inf, times not strictly increasing), one of them when both;
  *     valid input: OPTIMAL, ITER_LIMIT or ERR_NUMERIC;
  *   - every status but OPTIMAL / ITER_LIMIT: out byte-identical to before the call;
+ *   - ERR_NUMERIC: the same status with a zeroed instead of a NaN-filled workspace (fuzz_common.h);
  *   - OPTIMAL / ITER_LIMIT: every entry of out finite, out.status / n_waypoints / iterations
  *     consistent, weights in [0, 1], each stage's reference one of the waypoints' positions;
  *   - OPTIMAL: the commands of stages 1..N (theta_cmd, phi_cmd, F_cmd in traj) within the
@@ -80,7 +81,7 @@ static const double PAYLOAD_HOVER[3] = FZ_PAYLOAD_HOVER;
 static const double XI_SCALE[NXA] = {1.0, 1.0, 1.0, 0.1, 0.1, 1.0, 1.0, 1.0, 0.2, 0.2, 0.1, 0.1, 5.0, 0.1, 0.1, 5.0};
 
 static sp_plan_workspace w;
-static sp_plan_output out, out_before;
+static sp_plan_output out, out_before, out2;
 
 static real fz_value(fz_reader *r, double base, double scale)
 {
@@ -217,6 +218,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         fprintf(stderr, "\n");
 #endif
         memcpy(&out_before, &out, sizeof out);
+        FZ_FILL_WORKSPACE(&w, sizeof w);
         st = sp_plan_solve(null_which == 1 ? 0 : &w, null_which == 2 ? 0 : xi0, null_which == 3 ? 0 : wp, n,
                            null_which == 4 ? 0 : &out);
         fz_count(st, STATUS_NAMES, 6);
@@ -241,6 +243,13 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                      "solve %d: plausible input (n %d) gave ERR_NUMERIC", q, n);
         }
 
+        if (st == SP_PLAN_ERR_NUMERIC) { /* not forced by the input: the same with a zeroed workspace */
+            int st2;
+            memcpy(&out2, &out_before, sizeof out2);
+            memset(&w, 0, sizeof w);
+            st2 = sp_plan_solve(&w, xi0, wp, n, &out2);
+            FZ_CHECK(st2 == st, "solve %d: ERR_NUMERIC depends on the workspace contents (zeroed: status %d)", q, st2);
+        }
         if (st != SP_PLAN_OPTIMAL && st != SP_PLAN_ITER_LIMIT) {
             FZ_CHECK(memcmp(&out, &out_before, sizeof out) == 0, "solve %d: status %d but the plan changed", q, st);
         } else {
