@@ -14,13 +14,17 @@ the sanitizers).
 Invariants (a violation prints "FUZZ VIOLATION" and traps; details in each harness):
 - sp_kf_step: the status the bad-input contract names; on any rejection the state is byte-identical;
   on OK x and P finite, P exactly symmetric with a positive diagonal, the counters never decrease and
-  grow by one per group in the mask; NaN in an absent group and a gated group change nothing.
+  grow by one per group in the mask, the gate timeout (gated_for, n_forced) as documented; NaN in an
+  absent group and a gated group change nothing.
 - sp_mpc_solve: ERR_INPUT exactly for NaN/Inf input, then the warm start byte-identical and the
   documented u_cmd / traj; u_cmd and traj always finite; for the other statuses the commands of
   stages 1..N inside the hard bounds within twice the solver's primal tolerance plus rounding.
 - sp_plan_solve: ERR_NULL / ERR_INPUT / ERR_WAYPOINTS exactly for the malformed input, and then the
   previous plan byte-identical; OPTIMAL / ITER_LIMIT plans finite with consistent fields, weights in
   [0, 1] and references taken from the waypoints; OPTIMAL commands inside the tilt and thrust bounds.
+- every workspace is filled with NaN bytes before each call (its contents are meaningless between
+  calls); a failure status the input does not force (ERR_NUMERIC, the MPC's non-OPTIMAL statuses)
+  must repeat with a zeroed workspace, so no result depends on stale workspace data.
 - any AddressSanitizer, LeakSanitizer or UndefinedBehaviorSanitizer report, a libFuzzer error
   (crash, timeout of 10 s per input, 2 GB RSS), a nonzero exit.
 
@@ -30,7 +34,8 @@ reproducer against the strict harness and xfails while the finding reproduces, a
 longer does (then drop the relaxation).
 
 Budget: the three fuzzers of a precision run concurrently (2 cores) for SP_FUZZ_SECONDS each
-(default 60 s for double, 20 s for float: ~80 s of fuzzing for the module plus ~15 s of builds),
+(default 60 s for double, 20 s for float: 80 s of fuzzing; the module takes ~105 s here with the
+session's code generation, the builds and the replays of KNOWN_FINDINGS),
 -seed=1, on a seed corpus of a few valid and malformed inputs written to tmp_path.  Each fuzzer must
 execute a minimum number of inputs (MIN_RUNS_PER_S, far below the measured rates), so a harness that
 exits early fails.  A missing clang-14 or fuzzer runtime skips the test (fails instead when CI is
@@ -62,10 +67,10 @@ FAILURE_MARKERS = ("ERROR: AddressSanitizer", "ERROR: LeakSanitizer", "runtime e
                    "FUZZ VIOLATION")
 # Executed inputs per second of budget that each fuzzer must reach.  Measured on this 2-core machine
 # with the three fuzzers of a precision running concurrently at the default budget (runs / seconds):
-# double kf ~75/s, mpc ~10/s, plan ~2/s; float kf ~90/s, mpc ~12/s, plan ~30/s (mostly cheap
-# rejections).  The floors are ~1/5 to 1/10 of that: they catch a harness that exits or hangs early,
-# not a slower CI machine.
-MIN_RUNS_PER_S = {"kf": 8.0, "mpc": 1.0, "plan": 0.2}
+# double kf 53/s, mpc 69/s, plan 2.8/s; float kf 42/s, mpc 63/s, plan 4.0/s (a planner solve takes
+# ~0.2 s under ASan + UBSan + coverage).  The floors are 1/6 to 1/10 of that: they catch a harness
+# that exits or hangs after the seeds (6 inputs), not a CI machine a few times slower.
+MIN_RUNS_PER_S = {"kf": 5.0, "mpc": 6.0, "plan": 0.5}
 
 
 @dataclass
@@ -143,8 +148,11 @@ def seeds(harness: str) -> dict[str, bytes]:
                + kf_step(u=(0.0, 0.0, 0.0), y=(bytes([0xE3]) + struct.pack("<h", 19661),) + (0.0,) * 4)  # 30 m outlier
                + kf_step(ctl=0x1F) + kf_step(ctl=0x7F, mask=3) + kf_step(dt=1.0))
         x0 = b"\x01" + b"".join(val(d) for d in (0.5, -0.5, 0.2, 1.0, -1.0) + (0.0,) * 8)
+        # a 30 m position jump held for 40 steps of 0.02 s: gated, then used past the gate timeout
+        jump = b"".join(kf_step(dt=2.0, mask=1, y=(bytes([0xE3]) + struct.pack("<h", 19661),) + (0.0,) * 4)
+                        for _ in range(40))
         return {"hover": bytes(600), "walk": b"\x00" + walk, "bad": b"\x00" + bad + walk[:300],
-                "x0": x0 + walk[:600]}
+                "x0": x0 + walk[:600], "jump": b"\x00" + jump}
     if harness == "mpc":
         step = b"".join(mpc_solve(kind=1, step_at=10, b=(2.5, 0.0, 0.0)) for _ in range(6))
         outside = (mpc_solve(u=(8.0, -8.0, 12.0), x={5: 8.0, 3: 2.0})
@@ -166,10 +174,11 @@ KNOWN_FINDINGS = [
         id="mpc-overflow",
         harness="mpc",
         what=("sp_mpc_solve checks its inputs only for NaN/Inf: a finite but huge state (|x_i| from ~1e305 in "
-              "double, ~1e35 in float; here z = 1e306 / 1e36 m) overflows inside the solve, and u_cmd / traj hold "
-              "Inf/NaN with a non-rejection status (ITER_LIMIT here, OPTIMAL for some components: the output guard "
-              "of OPTIMAL compares with the bounds, which a NaN passes).  Fix: reject inputs beyond a physical "
-              "magnitude as ERR_INPUT, or check the outputs for finiteness and fall back as for ERR_INPUT."),
+              "double, ~1e35 in float; here z = 1e306 / 1e36 m) overflows inside the solve, and u_cmd / traj "
+              "hold Inf/NaN with a non-rejection status (here OPTIMAL with F_cmd NaN: the output guard of "
+              "OPTIMAL compares with the bounds, which a NaN passes; ITER_LIMIT for other components).  Fix: "
+              "reject inputs beyond a physical magnitude as ERR_INPUT, or check the outputs for finiteness and "
+              "fall back as for ERR_INPUT."),
         relax={"double": ["-DFZ_MPC_MAX_INPUT=1e290"], "float": ["-DFZ_MPC_MAX_INPUT=1e30"]},
         reproducer={"float": b"\x00" + val(0.0) * 2 + raw(1e36, "float"),      # x[2] = z, rest hover
                     "double": b"\x00" + val(0.0) * 2 + raw(1e306, "double")},
@@ -177,30 +186,32 @@ KNOWN_FINDINGS = [
     Finding(
         id="plan-stale-workspace",
         harness="plan",
-        what=("sp_plan_solve reads the previous solve's Newton directions from the workspace: solve_block's first "
-              "complementarity(B, bw, ZERO, &m) computes (lam + 0 * dlam) (t + 0 * dt) with dt / dlam left by the "
-              "last solve, and solve_block does not reset them.  After one solve that ends non-finite (ERR_NUMERIC on "
-              "a huge finite xi0: phi_l = -3e302 in double, 1e30 in float) every later solve with that workspace "
-              "returns ERR_NUMERIC at iteration 0, also from hover (a fresh or zeroed workspace: OPTIMAL in 7 "
-              "iterations): the planner stays dead until the workspace is cleared.  A NaN-filled workspace shows "
-              "it on every input.  Fix: set dt, dlam (and ds, corr) to 0 in solve_block's initialization (checked: "
-              "resetting dt and dlam removes it)."),
+        what=("sp_plan_solve reads the previous solve's Newton directions from the workspace: solve_block's "
+              "first complementarity(B, bw, ZERO, &m) computes (lam + 0 * dlam) (t + 0 * dt) with dt / dlam "
+              "left by the last solve, and solve_block does not reset them.  After one solve that ends "
+              "non-finite (ERR_NUMERIC on a huge finite xi0: phi_l = -3e302 in double, 1e30 in float) every "
+              "later solve with that workspace returns ERR_NUMERIC at iteration 0, also from hover (a fresh or "
+              "zeroed workspace: OPTIMAL in 7 iterations): the planner stays dead until the workspace is "
+              "cleared.  A NaN-filled workspace shows it on every input.  Fix: set dt, dlam (and ds, corr) to 0 "
+              "in solve_block's initialization (checked: resetting dt and dlam removes it)."),
         relax={"double": ["-DFZ_WS_FILL=0"], "float": ["-DFZ_WS_FILL=0"]},
         reproducer={p: plan_solve(0, xi0={4: raw(-3.0792216e302 if p == "double" else 1e30, p)}, wps=[(0.0,) * 4],
                                   ctl=0x80) + plan_solve(0, wps=[(0.0,) * 4]) for p in ("double", "float")},
-        expect=r"FUZZ VIOLATION \[sp_plan \w+\]: solve 1: ERR_NUMERIC depends on the workspace contents \(zeroed: status 0\)",
+        expect=(r"FUZZ VIOLATION \[sp_plan \w+\]: solve 1: ERR_NUMERIC depends on the workspace contents "
+                r"\(zeroed: status 0\)"),
         replay_flags=["-DFZ_WS_FILL=-1"]),
     Finding(
         id="plan-float-err-numeric",
         harness="plan",
-        what=("float sp_plan_solve returns ERR_NUMERIC when the UAV starts a few metres from waypoints that sit at "
-              "the origin (xi0 x = 5 m, hover otherwise, 6 waypoints at the hover payload position; also x/y/z "
-              ">= 5 m, theta_l >= 2 rad): the dual residual stalls at ~3e-4 (float rounding of w Q x) while the "
-              "termination test scales it by max(1, |q|) = 1 when the references are 0, so the interior point "
-              "runs on until a Riccati pivot fails.  Double converges (18 iterations).  The contract allows "
-              "ERR_NUMERIC, so the fuzz run does not flag it; the replay adds FZ_PLAN_REQUIRE_CONVERGENCE."),
+        what=("float sp_plan_solve returns ERR_NUMERIC when the UAV starts a few metres from waypoints that sit "
+              "at the origin (xi0 x = 5 m, hover otherwise, 6 waypoints at the hover payload position 1.5 s "
+              "apart; with them also y or z >= 5 m, theta_l >= 2 rad; 1 waypoint: from 10 m): the dual residual "
+              "stalls at ~3e-4 (float rounding of w Q x) while the termination test scales it by max(1, |q|) = "
+              "1 when the references are 0, so the interior point runs on until a Riccati pivot fails.  Double "
+              "converges (18 iterations).  The contract allows ERR_NUMERIC, so the fuzz run does not flag it; "
+              "the replay adds FZ_PLAN_REQUIRE_CONVERGENCE."),
         relax={},
-        reproducer={"float": plan_solve(5, xi0={0: 5 / 1.0})[:5]},                 # n = 6, xi0 x = 5 m
+        reproducer={"float": plan_solve(5, xi0={0: 5.0})[:5]},                      # n = 6, xi0 x = 5 m
         expect=r"FUZZ VIOLATION \[sp_plan float\]: solve 0: plausible input \(n 6\) gave ERR_NUMERIC",
         replay_flags=["-DFZ_PLAN_REQUIRE_CONVERGENCE=1"]),
 ]
@@ -235,7 +246,8 @@ def _config_defines(gen: Path) -> list[str]:
     payload = [sum(row[j] * xi[j] for j in range(len(xi))) + m["cy"][i] for i, row in enumerate(m["Cy"][:3])]
     return [f"-DFZ_U_LO={c(m['mpc_constraints']['u_lo'])}", f"-DFZ_U_HI={c(m['mpc_constraints']['u_hi'])}",
             f"-DFZ_U_HOVER={c(m['u_hover'])}", f"-DFZ_X_HOVER={c(m['x_hover'])}", f"-DFZ_PAYLOAD_HOVER={c(payload)}",
-            f"-DFZ_PLAN_TILT={float(m['config']['planner']['tilt_bound'])!r}"]
+            f"-DFZ_PLAN_TILT={float(m['config']['planner']['tilt_bound'])!r}",
+            f"-DFZ_GATE_TIMEOUT={float(m['config']['estimator']['gate_timeout'])!r}"]
 
 
 def _build(clang: str, gen: Path, harness: str, exe: Path, extra: list[str]) -> subprocess.Popen:
@@ -321,7 +333,8 @@ def test_fuzz(gen_dirs, precision, tmp_path, capsys):
     assert not problems, "\n\n".join(problems)
     # both accepted and rejected calls were reached (the seeds alone guarantee this)
     joined = "\n".join(lines)
-    for pattern in (r"sp_kf .*OK=[1-9]", r"sp_kf .*ERR_DT=[1-9]", r"sp_kf .*GATED=[1-9]", r"sp_mpc .*OPTIMAL=[1-9]",
+    for pattern in (r"sp_kf .*OK=[1-9]", r"sp_kf .*ERR_DT=[1-9]", r"sp_kf .*GATED=[1-9]", r"sp_kf .*FORCED=[1-9]",
+                    r"sp_mpc .*OPTIMAL=[1-9]",
                     r"sp_mpc .*ERR_INPUT=[1-9]", r"sp_plan .*OPTIMAL=[1-9]", r"sp_plan .*ERR_WAYPOINTS=[1-9]"):
         assert re.search(pattern, joined), f"{pattern} not reached:\n{joined}"
 

@@ -18,7 +18,10 @@
  *   - any status but OK: the state is byte-identical to the copy taken before the call;
  *   - OK: x and P finite, P exactly symmetric (the code symmetrizes by assigning one value to
  *     both entries), diagonal of P > 0; every counter is non-decreasing and, per group named in
- *     the mask, exactly one of n_used / n_gated grew by one (the others unchanged);
+ *     the mask, exactly one of n_used / n_gated grew by one (the others unchanged); the gate
+ *     timeout: a gated group's gated_for grows by dt, a use past the gate (n_forced) happens only
+ *     once gated_for >= estimator.gate_timeout and keeps it, a normal use resets it to 0, an absent
+ *     group keeps it; n_forced <= n_used;
  *   - ERR_NUMERIC: the same status with a zeroed instead of a NaN-filled workspace (fuzz_common.h);
  *   - OK, differential: the same step with NaN in every absent group of y (y = NULL for mask 0)
  *     gives a byte-identical state ("an absent group may hold anything"); a group counted as
@@ -34,8 +37,13 @@ typedef sp_kf_real real;
 #define FZ_PRECISION (FZ_IS_FLOAT ? "float" : "double")
 #include "fuzz_common.h"
 
-static const char *const STATUS_NAMES[] = {"OK", "ERR_NULL", "ERR_DT", "ERR_INPUT", "ERR_MEAS", "ERR_NUMERIC", "GATED"};
+static const char *const STATUS_NAMES[] = {"OK", "ERR_NULL", "ERR_DT", "ERR_INPUT", "ERR_MEAS", "ERR_NUMERIC", "GATED", "FORCED"};
 #define MAX_STEPS 48
+
+/* estimator.gate_timeout [s], passed by host_tests/test_fuzz.py from manifest.json */
+#ifndef FZ_GATE_TIMEOUT
+#define FZ_GATE_TIMEOUT 0.5
+#endif
 
 static const int MEAS_IDX[SP_KF_NY] = {0, 1, 2, 10, 11}; /* x y z theta phi (sp_kf.h) */
 static const unsigned int MEAS_BIT[SP_KF_NY] = {1U, 1U, 1U, 2U, 2U};
@@ -175,7 +183,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         st = sp_kf_step(null_which == 1 ? 0 : &s, null_which == 2 ? 0 : &w, dt, null_which == 3 ? 0 : u,
                         null_which == 4 ? 0 : y, mask);
         FZ_CHECK(st >= SP_KF_OK && st <= SP_KF_ERR_NUMERIC, "step %d: status %d outside the enum", k, st);
-        fz_count(st, STATUS_NAMES, 7);
+        fz_count(st, STATUS_NAMES, 8);
         if (expect_null) {
             FZ_CHECK(st == SP_KF_ERR_NULL, "step %d: NULL argument %d gave status %d", k, null_which, st);
         } else if (n_bad == 1) {
@@ -215,13 +223,29 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         for (i = 0; i < 2; ++i) {
             const unsigned int bit = (unsigned int)(i + 1);
             const unsigned int du = s.n_used[i] - before.n_used[i], dg = s.n_gated[i] - before.n_gated[i];
-            FZ_CHECK(s.n_used[i] >= before.n_used[i] && s.n_gated[i] >= before.n_gated[i],
-                     "step %d: a counter of group %d decreased", k, i);
+            const unsigned int df = s.n_forced[i] - before.n_forced[i];
+            FZ_CHECK(s.n_used[i] >= before.n_used[i] && s.n_gated[i] >= before.n_gated[i]
+                         && s.n_forced[i] >= before.n_forced[i] && s.n_forced[i] <= s.n_used[i],
+                     "step %d: a counter of group %d decreased (or n_forced > n_used)", k, i);
+            FZ_CHECK(isfinite(s.gated_for[i]) && s.gated_for[i] >= (real)0, "step %d: gated_for[%d] = %a", k, i,
+                     (double)s.gated_for[i]);
             if (mask & bit) {
-                FZ_CHECK(du + dg == 1U && du <= 1U && dg <= 1U, "step %d: group %d in the mask, counters +%u used +%u gated",
-                         k, i, du, dg);
+                FZ_CHECK(du + dg == 1U && du <= 1U && dg <= 1U && df <= du,
+                         "step %d: group %d in the mask, counters +%u used +%u gated +%u forced", k, i, du, dg, df);
+                if (dg) { /* gated: the time out of the gate grows by dt */
+                    FZ_CHECK(s.gated_for[i] == before.gated_for[i] + dt, "step %d: gated, gated_for[%d] %a -> %a", k, i,
+                             (double)before.gated_for[i], (double)s.gated_for[i]);
+                } else if (df) { /* forced: only after the timeout, which stays open */
+                    fz_count(7, STATUS_NAMES, 8);
+                    FZ_CHECK(before.gated_for[i] >= (real)FZ_GATE_TIMEOUT && s.gated_for[i] == before.gated_for[i],
+                             "step %d: forced use of group %d with gated_for %a -> %a", k, i, (double)before.gated_for[i],
+                             (double)s.gated_for[i]);
+                } else {
+                    FZ_CHECK(s.gated_for[i] == (real)0, "step %d: used group %d, gated_for not reset", k, i);
+                }
             } else {
-                FZ_CHECK(du == 0U && dg == 0U, "step %d: group %d absent but its counters changed", k, i);
+                FZ_CHECK(du == 0U && dg == 0U && df == 0U && s.gated_for[i] == before.gated_for[i],
+                         "step %d: group %d absent but its counters changed", k, i);
             }
         }
 
@@ -240,7 +264,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         for (i = 0; i < 2; ++i) {
             const unsigned int bit = (unsigned int)(i + 1);
             if (s.n_gated[i] != before.n_gated[i]) {
-                fz_count(6, STATUS_NAMES, 7);
+                fz_count(6, STATUS_NAMES, 8);
                 const int st2 = step_from(&before, dt, u, null_which == 4 ? 0 : y, mask & ~bit);
                 FZ_CHECK(st2 == SP_KF_OK && memcmp(alt.x, s.x, sizeof s.x) == 0 && memcmp(alt.P, s.P, sizeof s.P) == 0,
                          "step %d: gated group %d differs from the step without it (status %d)", k, i, st2);
