@@ -168,6 +168,11 @@ def build(cfg: Config, aug: augmented.Augmented, model: mdl.PayloadModel) -> Con
 
 PRIMAL_TOL = {"double": 1e-9, "float": 1e-5}   # relative to max(1, |bound|)
 PIVOT_TOL = {"double": 1e-12, "float": 1e-6}   # relative to the diagonal of G
+# An OPTIMAL sequence whose commands exceed a bound by more than this (relative to 1 + |bound|)
+# is reported as ERR_NUMERIC (it is clipped either way): beyond any physical resolution of a
+# command (float: 0.013 N on the 12 N thrust bound, 1.8e-3 rad on the tilt).
+GUARD_TOL = {"double": 1e-6, "float": 1e-3}
+INPUT_MAX = 1e8    # largest accepted input magnitude (x, u_last, ref), any unit (float overflows from ~1e35)
 MAX_ADDS = 8                                   # cycling guard: additions of one constraint per solve
 
 
@@ -274,7 +279,9 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
         "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
-        "u_lo_tol": c.lo[:NU] - tol * (1.0 + np.abs(c.lo[:NU])), "u_hi_tol": c.hi[:NU] + tol * (1.0 + np.abs(c.hi[:NU])),
+        "u_lo_tol": c.lo[:NU] - GUARD_TOL[precision] * (1.0 + np.abs(c.lo[:NU])),
+        "u_hi_tol": c.hi[:NU] + GUARD_TOL[precision] * (1.0 + np.abs(c.hi[:NU])),
+        "guard_tol": repr(GUARD_TOL[precision]), "input_max_literal": lit(INPUT_MAX),
         "primal_tol": repr(tol), "pivot_tol": lit(PIVOT_TOL[precision]),
     }
 
@@ -295,7 +302,7 @@ def memory(c: Condensed, blocks: list[Block], nw_cap: int, precision: str) -> di
     for b in blocks:
         const += r * (b.nz * b.nz + NXA * b.nz + b.r_cols.size * b.nz + b.nz + b.nc * b.nc + 5 * b.nc)
         const += 2 * (b.r_cols.size + b.nz + b.nc)
-    const += r * (NXA + 4 * NU + 3) + 3   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars
+    const += r * (NXA + 4 * NU + 4) + 3   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars
     block_mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + 1 + nw)
     mem = NB * block_mem
     work = align(r * (NXA + 3 * c.nz + c.nc + nzb + 2 * ncb + NB * nw + 2 * nw + NXA) + 2 * ncb, r)

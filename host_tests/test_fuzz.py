@@ -28,13 +28,14 @@ Invariants (a violation prints "FUZZ VIOLATION" and traps; details in each harne
 - any AddressSanitizer, LeakSanitizer or UndefinedBehaviorSanitizer report, a libFuzzer error
   (crash, timeout of 10 s per input, 2 GB RSS), a nonzero exit.
 
-KNOWN_FINDINGS lists what the fuzzers found in the generated code and how the fuzz run is relaxed
-for it (a compile-time define of the harness, nothing else); test_known_finding replays a minimal
-reproducer against the strict harness and xfails while the finding reproduces, and fails once it no
-longer does (then drop the relaxation).
+FIXED_FINDINGS lists what the fuzzers found in the generated code (a planner workspace that kept a
+failed solve's directions, MPC overflow on huge finite inputs, float planner stalls from a few
+metres away), fixed in the generator; test_fixed_finding replays each minimal reproducer against
+the strict harness and it must pass.  KNOWN_FINDINGS (none open) would relax the fuzz run for an
+open finding (a compile-time define of the harness) and xfail its reproducer while it reproduces.
 
 Budget: the three fuzzers of a precision run concurrently (2 cores) for SP_FUZZ_SECONDS each
-(default 60 s for double, 20 s for float: 80 s of fuzzing; the module takes ~105 s here with the
+(default 60 s for double, 20 s for float: 80 s of fuzzing; the module takes 105-115 s here with the
 session's code generation, the builds and the replays of KNOWN_FINDINGS),
 -seed=1, on a seed corpus of a few valid and malformed inputs written to tmp_path.  Each fuzzer must
 execute a minimum number of inputs (MIN_RUNS_PER_S, far below the measured rates), so a harness that
@@ -68,9 +69,10 @@ FAILURE_MARKERS = ("ERROR: AddressSanitizer", "ERROR: LeakSanitizer", "runtime e
 # Executed inputs per second of budget that each fuzzer must reach.  Measured on this 2-core machine
 # with the three fuzzers of a precision running concurrently at the default budget (runs / seconds):
 # double kf 53/s, mpc 69/s, plan 2.8/s; float kf 42/s, mpc 63/s, plan 4.0/s (a planner solve takes
-# ~0.2 s under ASan + UBSan + coverage).  The floors are 1/6 to 1/10 of that: they catch a harness
-# that exits or hangs after the seeds (6 inputs), not a CI machine a few times slower.
-MIN_RUNS_PER_S = {"kf": 5.0, "mpc": 6.0, "plan": 0.5}
+# ~0.2 s under ASan + UBSan + coverage); with the rest of the suite running beside it, 30-40 % less.
+# The floors are 1/5 to 1/10 of the quiet figures: they catch a harness that exits or hangs after
+# the seeds (at most 7 inputs), not a loaded or a slower CI machine.
+MIN_RUNS_PER_S = {"kf": 5.0, "mpc": 6.0, "plan": 0.4}
 
 
 @dataclass
@@ -145,10 +147,10 @@ def seeds(harness: str) -> dict[str, bytes]:
                                 mask=(3, 1, 2, 0)[k % 4], dt=0.5 * ((k % 5) - 2)) for k in range(40))
         bad = (kf_step(dt_special=8) + kf_step(dt_special=0) + kf_step(dt_special=4) + kf_step(mask=3, mask_bit=5)
                + kf_step(y=(special(0), 0.0, 0.0, 0.0, 0.0), mask=1) + kf_step(y=(special(0),) * 3 + (0.0, 0.0), mask=2)
-               + kf_step(u=(0.0, 0.0, 0.0), y=(bytes([0xE3]) + struct.pack("<h", 19661),) + (0.0,) * 4)  # 30 m outlier
+               + kf_step(u=(0.0, 0.0, 0.0), y=(bytes([0xE3]) + struct.pack("<h", 19661),) + (0.0,) * 4)  # 12 m outlier
                + kf_step(ctl=0x1F) + kf_step(ctl=0x7F, mask=3) + kf_step(dt=1.0))
         x0 = b"\x01" + b"".join(val(d) for d in (0.5, -0.5, 0.2, 1.0, -1.0) + (0.0,) * 8)
-        # a 30 m position jump held for 40 steps of 0.02 s: gated, then used past the gate timeout
+        # a 12 m position jump held for 40 steps of 0.02 s: gated, then used past the gate timeout
         jump = b"".join(kf_step(dt=2.0, mask=1, y=(bytes([0xE3]) + struct.pack("<h", 19661),) + (0.0,) * 4)
                         for _ in range(40))
         return {"hover": bytes(600), "walk": b"\x00" + walk, "bad": b"\x00" + bad + walk[:300],
@@ -169,7 +171,9 @@ def seeds(harness: str) -> dict[str, bytes]:
             "null": plan_solve(0, wps=[(0.0,) * 4], ctl=0x87)}
 
 
-KNOWN_FINDINGS = [
+#: Findings of the fuzzers, fixed in the generator; each reproducer replays against the strict harness
+#: (test_fixed_finding) and must pass.
+FIXED_FINDINGS = [
     Finding(
         id="mpc-overflow",
         harness="mpc",
@@ -215,6 +219,11 @@ KNOWN_FINDINGS = [
         expect=r"FUZZ VIOLATION \[sp_plan float\]: solve 0: plausible input \(n 6\) gave ERR_NUMERIC",
         replay_flags=["-DFZ_PLAN_REQUIRE_CONVERGENCE=1"]),
 ]
+
+
+#: Open findings: the fuzz run is relaxed for each (a compile-time define of the harness) and its
+#: reproducer xfails in test_known_finding while it reproduces.  None open.
+KNOWN_FINDINGS: list[Finding] = []
 
 
 # ---- build and run ----
@@ -320,7 +329,7 @@ def test_fuzz(gen_dirs, precision, tmp_path, capsys):
         floor = int(MIN_RUNS_PER_S[h] * seconds)
         if procs[h].returncode != 0 or found or runs < floor or stats is None:
             crashes = sorted((tmp_path / f"artifacts_{h}").glob("*"))
-            detail = "".join(f"\n  {c.name}: {c.read_bytes()[:2048].hex()}" for c in crashes)
+            detail = "".join(f"\n  {c.name}: {c.read_bytes()[:2048].hex() or '(empty input)'}" for c in crashes)
             violation = "\n".join(ln for ln in text.splitlines() if "FUZZ VIOLATION" in ln or "runtime error" in ln
                                   or "ERROR:" in ln or "SUMMARY:" in ln)
             problems.append(f"{line}\n  exit {procs[h].returncode}, markers {found}, floor {floor} runs"
@@ -356,3 +365,20 @@ def test_known_finding(gen_dirs, finding, precision, tmp_path):
                     f"{finding.relax.get(precision)} from KNOWN_FINDINGS")
     assert re.search(finding.expect, out), f"the reproducer of {finding.id} fails differently:\n{out[-3000:]}"
     pytest.xfail(f"{finding.id}: {finding.what}")
+
+
+@pytest.mark.parametrize("finding,precision", [(f, p) for f in FIXED_FINDINGS for p in f.reproducer],
+                         ids=[f"{f.id}-{p}" for f in FIXED_FINDINGS for p in f.reproducer])
+def test_fixed_finding(gen_dirs, finding, precision, tmp_path):
+    """The reproducer of a fixed finding passes the strict harness (with the finding's replay flags,
+    e.g. FZ_PLAN_REQUIRE_CONVERGENCE): no violation, no sanitizer report, exit 0."""
+    clang = _toolchain_or_skip(tmp_path)
+    gen = gen_dirs[precision]
+    exe = tmp_path / f"strict_{finding.harness}"
+    _wait_builds({finding.harness: _build(clang, gen, finding.harness, exe, finding.replay_flags)})
+    repro = tmp_path / "reproducer"
+    repro.write_bytes(finding.reproducer[precision])
+    r = subprocess.run([str(exe), str(repro)], capture_output=True, text=True, env=_env(), timeout=120)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0 and not any(m in out for m in FAILURE_MARKERS), \
+        f"fixed finding {finding.id} ({precision}) reproduces again:\n{out[-3000:]}"

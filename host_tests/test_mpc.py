@@ -430,3 +430,25 @@ def test_references_beyond_every_bound(problem, gen_dirs, precision):
         u_cmd, traj, st, _ = mpc.step(x, u, normal)
         u = u_cmd
     assert st == mpc.lib.SP_MPC_OPTIMAL and np.all(np.isfinite(traj))
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+@pytest.mark.parametrize("where", ["x", "u_last", "ref"])
+def test_huge_finite_input_is_rejected_and_keeps_warm_start(problem, gen_dirs, loop_instances, precision, where):
+    """A finite value above 1e8 (the fuzzers' finding: 1e306 in double, 1e35 in float overflowed
+    inside the solve and returned OPTIMAL with a NaN thrust) is ERR_INPUT like NaN: the warm start
+    byte-identical, finite outputs; 1e7 is accepted."""
+    mpc = Mpc(gen_dirs[precision])
+    k = 0
+    while mpc.nw == 0:
+        mpc.step(*loop_instances[k])
+        k += 1
+    before = mpc.memory_snapshot()
+    for big, rejected in ((1e30, True), (-1e9, True), (1e7, False)):
+        x, u, r = (np.array(a, dtype=float) for a in loop_instances[k])
+        {"x": x, "u_last": u, "ref": r}[where].flat[2] = big
+        u_cmd, traj, st, _ = mpc.step(x, u, r)
+        assert (st == mpc.lib.SP_MPC_ERR_INPUT) == rejected, (big, st)
+        assert np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(traj))
+        if rejected:
+            assert mpc.memory_snapshot() == before

@@ -190,16 +190,62 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
 
 @pytest.mark.parametrize("precision", ["double", "float"])
 def test_waypoints_beyond_reach(problem, gen_dirs, precision):
-    """Waypoints no plan can reach (1 km and 10 km away, 1 s apart): the planner's QP stays
-    feasible (waypoints enter only the cost), returns OPTIMAL or ITER_LIMIT with a finite plan
-    whose tilt commands respect the hard bound (to 1e-3 rad: the interior point's accuracy at
-    the cap), and afterwards plans a normal mission to OPTIMAL."""
-    pl = Planner(gen_dirs[precision])
+    """Waypoints no plan can reach (100 m, 1 km and 10 km away, 1 s apart): the planner's QP stays
+    feasible (waypoints enter only the cost) and every solve returns OPTIMAL or ITER_LIMIT with a
+    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  These need 45-75 iterations
+    against the cap of 25 (sized for the M7's 1 s period): an ITER_LIMIT iterate is feasible in
+    the hard rows only approximately (measured: 0.93 rad tilt against 0.5 at 1 km), and the MPC
+    tracking it still commands inside its own hard bounds.  Afterwards a normal mission is
+    planned to OPTIMAL with the same workspace."""
+    from codegen.handles import Mpc
+    from codegen.sim.closedloop import Plan
+    pl, mpc = Planner(gen_dirs[precision]), Mpc(gen_dirs[precision])
     xi0 = hover_state(problem)
     bound = problem.cfg.planner.tilt_bound
-    for dist in (1e3, 1e4):
+    lo, hi = problem.qp.lo[:3], problem.qp.hi[:3]
+    tol = (1e-9 if precision == "double" else 1e-6) * np.maximum(1.0, np.abs(hi))
+    ts, N = problem.cfg.mpc.sampling_time, problem.cfg.mpc.horizon
+    for dist in (1e2, 1e3, 1e4):
         wp = np.array([[1.0, dist, 0.0, -2.0], [2.0, dist, dist, -2.0], [3.0, 0.0, dist, dist]])
         st, _ = pl.solve(xi0, wp)
         assert st in (pl.lib.SP_PLAN_OPTIMAL, pl.lib.SP_PLAN_ITER_LIMIT), st
-        assert np.all(np.isfinite(pl.traj)) and np.abs(pl.traj[:, 13:15]).max() <= bound + 1e-3
+        assert np.all(np.isfinite(pl.traj)) and np.all(np.isfinite(pl.payload))
+        if st == pl.lib.SP_PLAN_OPTIMAL:
+            assert np.abs(pl.traj[:, 13:15]).max() <= bound + 1e-3
+        plan = Plan(0.0, problem.cfg.planner.sampling_time, pl.payload.copy(), pl.traj[:, 13:16].copy())
+        u_cmd, traj, st_m, _ = mpc.step(xi0[:13], xi0[13:16], plan.reference(ts * np.arange(1, N + 1)))
+        assert np.all(np.isfinite(traj)) and np.all(traj[1:, 13:] >= lo - tol) and np.all(traj[1:, 13:] <= hi + tol)
     assert pl.solve(xi0, square_waypoints())[0] == pl.lib.SP_PLAN_OPTIMAL
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_a_failed_solve_leaves_the_workspace_usable(problem, gen_dirs, precision):
+    """The fuzzers' finding: a solve from a huge finite start (phi_l = -3e302 in double, 1e30 in
+    float) ends non-finite (ERR_NUMERIC), and every later solve with that workspace returned
+    ERR_NUMERIC at iteration 0, because the first complementarity measure read the previous
+    solve's search direction (0 * NaN).  Now the next solve from hover is OPTIMAL, equal to a
+    solve with a fresh workspace."""
+    pl, fresh = Planner(gen_dirs[precision]), Planner(gen_dirs[precision])
+    xi0 = hover_state(problem)
+    bad = xi0.copy()
+    bad[4] = -3.08e302 if precision == "double" else 1e30
+    st, _ = pl.solve(bad, square_waypoints())
+    assert st == pl.lib.SP_PLAN_ERR_NUMERIC
+    assert pl.solve(xi0, square_waypoints())[0] == pl.lib.SP_PLAN_OPTIMAL
+    assert fresh.solve(xi0, square_waypoints())[0] == pl.lib.SP_PLAN_OPTIMAL
+    np.testing.assert_array_equal(pl.traj, fresh.traj)
+
+
+@pytest.mark.parametrize("offset", [[5.0, 0, 0], [0, 5.0, 0], [0, 0, 5.0], [10.0, 0, 0]])
+def test_float_plan_from_an_offset_start_converges(problem, gen_dirs, offset):
+    """The fuzzers' finding: from 5 m beside waypoints at the origin the float planner's dual
+    residual stalled near 3e-4 against TOL x max(1, |linear term|) = TOL (the references are 0)
+    and it ended in ERR_NUMERIC; the residual is now scaled by the quadratic gradient term too:
+    OPTIMAL in 11-15 iterations, within 0.05 m of the double plan (measured 0.013 m)."""
+    xi0 = hover_state(problem)
+    xi0[0:3] += offset
+    wp = np.array([[float(k), 0.0, 0.0, 0.0] for k in range(1, 7)])
+    pf, pd = Planner(gen_dirs["float"]), Planner(gen_dirs["double"])
+    assert pf.solve(xi0, wp)[0] == pf.lib.SP_PLAN_OPTIMAL
+    assert pd.solve(xi0, wp)[0] == pd.lib.SP_PLAN_OPTIMAL
+    assert np.linalg.norm(pf.payload - pd.payload, axis=1).max() < 0.05

@@ -585,12 +585,20 @@ static void residuals(const block_t *B, const sp_plan_block_work *bw, sp_plan_wo
         const real *x = &bw->x[i * NXB];
         stage_q(B, w, i, w->gx);
         for (a = 0; a < nx; ++a) {
+            /* the scale of the stationarity residual: the larger of the linear and the quadratic
+             * gradient terms (with references near 0 and the state far from them the linear term
+             * alone is ~0 and a float solve could never reach TOL) */
+            real qx = ZERO;
             if (absr(w->gx[a]) > sc) {
                 sc = absr(w->gx[a]);
             }
             for (c = 0; c < nx; ++c) {
-                w->gx[a] += w->weight[i] * B->Q[a * nx + c] * x[c];
+                qx += w->weight[i] * B->Q[a * nx + c] * x[c];
             }
+            if (absr(qx) > sc) {
+                sc = absr(qx);
+            }
+            w->gx[a] += qx;
         }
         for (j = 0; j < B->nbnd; ++j) {
             const int q = B->bidx[j];
@@ -671,6 +679,8 @@ static int solve_block(const block_t *B, sp_plan_block_work *bw, sp_plan_workspa
                 real cv = sg * (b - bw->x[i * NXB + q]);
                 bw->s[cc] = ZERO;
                 bw->ds[cc] = ZERO;
+                bw->dt[cc] = ZERO;   /* no direction yet: complementarity(.., ZERO, ..) must not */
+                bw->dlam[cc] = ZERO; /* see a previous solve's (possibly non-finite) direction */
                 bw->t[cc] = cv > ONE ? cv : ONE;
                 bw->lam[cc] = ONE;
             }

@@ -6690,9 +6690,12 @@ static const unsigned char VEL_IDX[3] = { 5, 6, 7 };
 /* Command bounds (hard) [rad, rad, N]. */
 static const real U_LO[NU] = { -7.5e-1f, -7.5e-1f, 1.22625e1f };
 static const real U_HI[NU] = { 7.5e-1f, 7.5e-1f, 9.81e1f };
-/* the command bounds widened by the primal tolerance: an OPTIMAL sequence lies inside these */
-static const real U_LO_TOL[NU] = { -7.500175e-1f, -7.500175e-1f, 1.2262367e1f };
-static const real U_HI_TOL[NU] = { 7.500175e-1f, 7.500175e-1f, 9.810099e1f };
+/* the command bounds widened by the guard tolerance: an OPTIMAL sequence outside is ERR_NUMERIC */
+static const real U_LO_TOL[NU] = { -7.5175e-1f, -7.5175e-1f, 1.2249237e1f };
+static const real U_HI_TOL[NU] = { 7.5175e-1f, 7.5175e-1f, 9.81991e1f };
+/* largest accepted input magnitude [m, m/s, rad, rad/s, N]: no physical value of this problem
+ * comes near; beyond it the products of the solve overflow (float from ~1e35) */
+static const real INPUT_MAX = SP_MPC_INPUT_MAX;
 static const real PIVOT_TOL = 1e-6f;
 static const real ZERO = 0.0f;
 static const real ONE = 1.0f;
@@ -7054,6 +7057,18 @@ static int all_finite(const real *v, int n)
     return 1;
 }
 
+/* Finite and at most INPUT_MAX in magnitude (beyond it the products of the solve may overflow). */
+static int all_plausible(const real *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (!(v[i] <= INPUT_MAX && v[i] >= -INPUT_MAX)) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
 int sp_mpc_init(sp_mpc_memory *mem)
 {
     int b;
@@ -7075,8 +7090,8 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
     if (mem == 0 || w == 0 || x == 0 || u_last == 0 || ref == 0 || out == 0) {
         return SP_MPC_ERR_NULL;
     }
-    if (!all_finite(x, NX) || !all_finite(u_last, NU) || !all_finite(ref, N * NYT)) {
-        const int ok = all_finite(u_last, NU);
+    if (!all_plausible(x, NX) || !all_plausible(u_last, NU) || !all_plausible(ref, N * NYT)) {
+        const int ok = all_plausible(u_last, NU);
         for (k = 0; k < NU; ++k) {
             out->u_cmd[k] = ok ? u_last[k] : XI_HOVER[NX + k];
         }
@@ -7233,8 +7248,9 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
     } /* else z = zu and out->traj already holds its trajectory */
     if (status == SP_MPC_OPTIMAL) {
         /* guard: every command of the sequence inside its hard bounds.  An OPTIMAL sequence is
-         * inside up to the primal tolerance (then clipped exactly); beyond it the arithmetic could
-         * not resolve the problem (float with references kilometres away): clipped, ERR_NUMERIC */
+         * inside up to a tolerance (then clipped exactly); beyond it (0.001 (1 + |bound|))
+         * the arithmetic could not resolve the problem (float with references kilometres away):
+         * clipped, ERR_NUMERIC */
         int outside = 0, excess = 0;
         for (i = 1; i <= N; ++i) {
             for (k = 0; k < NU; ++k) {
@@ -7253,6 +7269,22 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
                 status = SP_MPC_ERR_NUMERIC;
             }
         }
+    }
+    if (!all_finite(out->traj, (N + 1) * NXA)) {
+        /* never reached with inputs inside INPUT_MAX; kept so that no output can be NaN: the
+         * last command clipped to its bounds, the hover trajectory, and a cold start next time */
+        for (i = 0; i < (N + 1) * NXA; ++i) {
+            out->traj[i] = XI_HOVER[i % NXA];
+        }
+        for (k = 0; k < NU; ++k) {
+            const real u = u_last[k];
+            out->traj[NXA + NX + k] = u > U_HI[k] ? U_HI[k] : (u < U_LO[k] ? U_LO[k] : u);
+        }
+        for (b = 0; b < NB; ++b) {
+            mem->blk[b].nw = 0;
+        }
+        n_active = 0;
+        status = SP_MPC_ERR_NUMERIC;
     }
     for (k = 0; k < NU; ++k) {
         out->u_cmd[k] = out->traj[NXA + NX + k];
@@ -7300,6 +7332,6 @@ unsigned int sp_mpc_const_bytes(void)
         + sizeof(RCOLS_2) + sizeof(G_2) + sizeof(INV_NORM_2) + sizeof(HI_2)
         + sizeof(LO_2) + sizeof(HI_TOL_2) + sizeof(LO_TOL_2) + sizeof(VARS_2)
         + sizeof(CONS_2) +
-        sizeof(XI_HOVER) + sizeof(VEL_IDX) + sizeof(U_LO) + sizeof(U_HI) + sizeof(U_LO_TOL) + sizeof(U_HI_TOL) + sizeof(PIVOT_TOL)
+        sizeof(XI_HOVER) + sizeof(VEL_IDX) + sizeof(U_LO) + sizeof(U_HI) + sizeof(U_LO_TOL) + sizeof(U_HI_TOL) + sizeof(INPUT_MAX) + sizeof(PIVOT_TOL)
         + sizeof(ZERO) + sizeof(ONE));
 }

@@ -51,6 +51,7 @@ extern "C" {
  * time: the cost of an iteration grows with the working set (mpc.max_work; calibrate it with
  * `python -m codegen bench target`, which reports the instructions of a solve at the cap). */
 #define SP_MPC_MAX_WORK 150000U
+#define SP_MPC_INPUT_MAX 1e8f /* largest accepted |value| of x, u_last, ref (any unit); beyond: ERR_INPUT */
 
 typedef float sp_mpc_real;
 
@@ -61,8 +62,8 @@ enum sp_mpc_status {
     SP_MPC_CYCLING = 2,      /* a constraint entered the working set too often: best iterate, clipped */
     SP_MPC_WORKSET_FULL = 3, /* working set at capacity: best iterate, clipped */
     SP_MPC_ERR_NULL = 4,     /* a required pointer is NULL; nothing written */
-    SP_MPC_ERR_INPUT = 5,    /* NaN/Inf in x, u_last or ref: u_cmd = u_last (u_hover if u_last is not finite) */
-    SP_MPC_ERR_NUMERIC = 6   /* a pivot of the working-set factor vanished, or a solution outside the command bounds by more than the tolerance (float with references kilometres away): best iterate, clipped */
+    SP_MPC_ERR_INPUT = 5,    /* NaN/Inf or a magnitude above 1e8 in x, u_last or ref: u_cmd = u_last (u_hover if u_last is not acceptable) */
+    SP_MPC_ERR_NUMERIC = 6   /* a pivot of the working-set factor vanished, or a solution outside the command bounds by more than the guard tolerance (float with references kilometres away): best iterate, clipped; a non-finite result (never seen): u_last clipped, hover trajectory, cold start */
 };
 
 /** Warm start of one block: its working set and the LDL' factor of G_WW. */

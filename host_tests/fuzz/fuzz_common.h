@@ -226,7 +226,7 @@ static inline void fz_count(int status, const char *const *names, int n_names)
         }                                    \
     } while (0)
 
-/* Violation: message to stderr (with the input position) and trap, so libFuzzer saves the input. */
+/* Violation: message to stderr (the harness names the call) and a trap, so libFuzzer saves the input. */
 #define FZ_FAIL(...)                                                                           \
     do {                                                                                       \
         fprintf(stderr, "FUZZ VIOLATION [%s %s]: ", FZ_COMPONENT, FZ_PRECISION);                \

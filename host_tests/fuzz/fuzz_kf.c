@@ -9,7 +9,8 @@
  *                dt: one byte d, d < 0xe0: then fz_value(0.01, 0.005), else one of 32 special dt values
  *                (0, -0, negative, DT_MAX, just above DT_MAX, denormal, NaN, Inf, ...);
  *                u: 3 fz_values around u_hover; mask byte (low 2 bits, or unknown bits when the
- *                high nibble is 0xf); y: 5 fz_values around the current estimate's x y z theta phi.
+ *                high nibble is 0xf); y: 5 fz_values around the current estimate's x y z theta phi
+ *                (scale 0.02 m, 0.01 rad: near the gate of estimator.R, outliers up to 10^31 times that).
  *
  * Invariants checked after every call (violation: message "FUZZ VIOLATION" and a trap):
  *   - the status is one of the enum, and the one the bad-input contract names for the input
@@ -37,7 +38,8 @@ typedef sp_kf_real real;
 #define FZ_PRECISION (FZ_IS_FLOAT ? "float" : "double")
 #include "fuzz_common.h"
 
-static const char *const STATUS_NAMES[] = {"OK", "ERR_NULL", "ERR_DT", "ERR_INPUT", "ERR_MEAS", "ERR_NUMERIC", "GATED", "FORCED"};
+static const char *const STATUS_NAMES[] = {"OK",       "ERR_NULL",    "ERR_DT", "ERR_INPUT",
+                                           "ERR_MEAS", "ERR_NUMERIC", "GATED",  "FORCED"};
 #define MAX_STEPS 48
 
 /* estimator.gate_timeout [s], passed by host_tests/test_fuzz.py from manifest.json */
@@ -126,7 +128,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     for (i = 0; i < SP_KF_NX; ++i) {
         FZ_CHECK(memcmp(&s.x[i], &sp_kf_x_hover[i], sizeof(real)) == 0, "init: x[%d] is not x_hover", i);
     }
-    FZ_CHECK(s.n_used[0] == 0U && s.n_used[1] == 0U && s.n_gated[0] == 0U && s.n_gated[1] == 0U,
+    FZ_CHECK(s.n_used[0] == 0U && s.n_used[1] == 0U && s.n_gated[0] == 0U && s.n_gated[1] == 0U
+                 && s.n_forced[0] == 0U && s.n_forced[1] == 0U && s.gated_for[0] == (real)0 && s.gated_for[1] == (real)0,
              "init: counters not zero");
     if (mode & 1U) {
         real x0[SP_KF_NX];
@@ -164,7 +167,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             mask = (mb & 0x0fU) | (1U << (fz_u8(&r) & 31));
         }
         for (i = 0; i < SP_KF_NY; ++i) {
-            y[i] = fz_value(&r, (double)s.x[MEAS_IDX[i]], i < 3 ? 0.05 : 0.02);
+            y[i] = fz_value(&r, (double)s.x[MEAS_IDX[i]], i < 3 ? 0.02 : 0.01); /* R: (14 mm)^2 */
         }
 
         bad_dt = !isfinite(dt) || !(dt > (real)0) || dt > (real)SP_KF_DT_MAX;

@@ -16,7 +16,8 @@
  *
  * Invariants checked after every call (violation: "FUZZ VIOLATION" and a trap):
  *   - the status is in the enum and equals out->status; ERR_INPUT exactly when x, u_last or ref
- *     holds a NaN/Inf; ERR_NULL exactly when a pointer is NULL, and then mem and out are
+ *     holds a NaN/Inf or a magnitude above SP_MPC_INPUT_MAX (1e8); ERR_NULL exactly when a
+ *     pointer is NULL, and then mem and out are
  *     byte-identical;
  *   - for every status: u_cmd and traj finite;
  *   - a status other than OPTIMAL / ERR_INPUT: the same status, output and warm start with a zeroed
@@ -38,10 +39,10 @@
  *
  * FZ_MPC_MAX_INPUT (default: infinity, the strict contract): for a solve whose S (1 + the largest
  * deviation of x, u_last and ref from hover) exceeds it, the finiteness of u_cmd / traj and the
- * bounds are not checked (every other invariant is).  It exists for a known finding
- * (host_tests/test_fuzz.py, KNOWN_FINDINGS): the code checks its inputs only for NaN/Inf, and
- * finite inputs of magnitude ~1e305 (double) / ~1e35 (float) overflow inside the solve into
- * Inf/NaN outputs.
+ * bounds are not checked (every other invariant is).  It was the relaxation of a finding, fixed
+ * since (host_tests/test_fuzz.py, FIXED_FINDINGS "mpc-overflow": finite inputs of ~1e305 in
+ * double / ~1e35 in float overflowed inside the solve; now above SP_MPC_INPUT_MAX they are
+ * ERR_INPUT).
  */
 #include "sp_mpc.h"
 
@@ -101,6 +102,18 @@ static int finite_n(const real *v, int n)
     int i;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* finite and at most SP_MPC_INPUT_MAX in magnitude: what sp_mpc_solve accepts */
+static int acceptable_n(const real *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (!(fabs((double)v[i]) <= (double)SP_MPC_INPUT_MAX)) {
             return 0;
         }
     }
@@ -216,7 +229,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             ul[k] = fz_value(&r, (double)u_base[k], U_SCALE[k]);
         }
         decode_ref(&r);
-        bad = !finite_n(x, SP_MPC_NX) || !finite_n(ul, SP_MPC_NU) || !finite_n(ref, NREF);
+        bad = !acceptable_n(x, SP_MPC_NX) || !acceptable_n(ul, SP_MPC_NU) || !acceptable_n(ref, NREF);
 
 #ifdef FZ_VERBOSE /* replay: print the decoded arguments of every solve */
         fprintf(stderr, "solve %d (NULL %d): x", q, null_which);
@@ -272,8 +285,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         }
         FZ_CHECK(out.n_active == nw, "solve %d: n_active %d, working sets hold %d", q, out.n_active, nw);
         if (bad) {
-            const int ok = finite_n(ul, SP_MPC_NU);
-            FZ_CHECK(st == SP_MPC_ERR_INPUT, "solve %d: non-finite input gave status %d", q, st);
+            const int ok = acceptable_n(ul, SP_MPC_NU);
+            FZ_CHECK(st == SP_MPC_ERR_INPUT, "solve %d: non-finite or huge input gave status %d", q, st);
             FZ_CHECK(memcmp(&mem, &mem_before, sizeof mem) == 0, "solve %d: ERR_INPUT modified the warm start", q);
             for (k = 0; k < SP_MPC_NU; ++k) {
                 const real want = ok ? ul[k] : (real)hover_xa(SP_MPC_NX + k);
@@ -285,7 +298,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             }
             FZ_CHECK(out.iterations == 0, "solve %d: ERR_INPUT with %d iterations", q, out.iterations);
         } else {
-            FZ_CHECK(st != SP_MPC_ERR_INPUT, "solve %d: finite input gave ERR_INPUT", q);
+            FZ_CHECK(st != SP_MPC_ERR_INPUT, "solve %d: acceptable input gave ERR_INPUT", q);
             FZ_CHECK(out.iterations >= 0 && out.iterations <= SP_MPC_MAX_ITER, "solve %d: iterations %d", q,
                      out.iterations);
 #ifdef SP_MPC_MAX_WORK
