@@ -12,7 +12,7 @@ from kf_reference import NumpyKF, random_sequence
 EIGEN_DIR = Path(__file__).resolve().parent / "eigen"
 
 # Tolerances (x relative to max(1, |x|_inf), P to its largest entry), as for the numpy comparison: double measured
-# ~1e-15, float ~1.7e-6 (float32 rounding, not accumulating; see test_kf.py).
+# 1.3e-15, float 1.2e-6 (float32 rounding, not accumulating; see test_kf.py).
 TOL = {"double": (1e-12, 1e-12), "float": (1e-5, 1e-5)}
 
 
