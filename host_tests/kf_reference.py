@@ -23,7 +23,7 @@ class NumpyKF:
         self.groups = np.array([1 if n in ("x", "y", "z") else 2 for n in man["measurement_names"]])
         self.gate = {1: est["gate_position"], 2: est["gate_attitude"]}
         self.gate_timeout = est["gate_timeout"]
-        self.gated_for = {1: 0.0, 2: 0.0}      # [s] each group gated out in a row
+        self.gated_for = {1: 0.0, 2: 0.0}      # [s] since each group was first gated and not used
         self.n_used, self.n_gated, self.n_forced = [0, 0], [0, 0], [0, 0]
         self.x = self.xh.copy()
         self.P = self.P0.copy()
@@ -38,6 +38,8 @@ class NumpyKF:
         for g in (1, 2):
             gr = np.flatnonzero((self.groups == g) & (mask & g != 0))
             if gr.size == 0:
+                if self.gated_for[g] > 0.0:          # the time since first gated runs on
+                    self.gated_for[g] = min(self.gated_for[g] + dt, self.gate_timeout)
                 continue
             e = y[gr] - x[self.meas_idx[gr]]
             Sg = P[np.ix_(self.meas_idx[gr], self.meas_idx[gr])] + self.R[np.ix_(gr, gr)]
@@ -51,7 +53,7 @@ class NumpyKF:
                     self.n_forced[g - 1] += 1
             else:
                 self.n_gated[g - 1] += 1
-                self.gated_for[g] += dt
+                self.gated_for[g] = min(self.gated_for[g] + dt, self.gate_timeout)
         rows = np.array(sorted(keep), dtype=int)
         if rows.size:
             H = np.zeros((rows.size, n))

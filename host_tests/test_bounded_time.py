@@ -126,3 +126,27 @@ def test_planner_cap_path_on_the_hardest_mission_solve(default_cfg, problem, gen
     mpc = Mpc(gen_dirs["float"])
     u_cmd, traj, st, _ = mpc.step(xi0[:13], xi0[13:16], ref)
     assert st == mpc.lib.SP_MPC_OPTIMAL and usable(problem, u_cmd, traj, F32)
+
+
+def test_work_cap_does_not_starve_the_thrust_block(problem, gen_dirs, tmp_path):
+    """The work cap is shared by the blocks in the order x, y, z (review finding: the x block could
+    use it all, so the z block, which carries thrust, returned its unconstrained optimum clipped:
+    98.1 N against the optimum's 12.26 N for 12-15 calls).  Each block now keeps a reserve for
+    the later ones: on the adversarial instance (25 m/s, commands outside their bounds) every
+    warm-started call stays within the cap, the z block's working set grows on every call, and
+    the thrust command equals the uncapped optimum's from the 6th call on (measured: the 6th)."""
+    from test_mpc import extreme_instance          # host_tests is on sys.path (conftest.py)
+    inst = extreme_instance(problem)
+    uncapped = generate.derive(cfg_with("mpc", max_iterations=1000, max_work=2**31 - 1))
+    u_opt = Mpc(generate_and_load(uncapped, "double", tmp_path / "uncapped")).step(*inst)[0]
+    mpc = Mpc(gen_dirs["double"])
+    nz_prev = 0
+    thrust = []
+    for _ in range(8):
+        u_cmd, traj, st, _ = mpc.step(*inst)
+        assert st == mpc.lib.SP_MPC_ITER_LIMIT and mpc.out.work <= problem.cfg.mpc.max_work
+        nz = mpc.mem.blk[2].nw
+        assert nz > nz_prev
+        nz_prev = nz
+        thrust.append(u_cmd[2])
+    np.testing.assert_allclose(thrust[5:], u_opt[2], rtol=1e-9)

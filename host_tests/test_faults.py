@@ -41,11 +41,18 @@ def test_fault_scenario_stays_bounded(default_cfg, problem, gen_dirs, fault):
         assert np.linalg.norm(rec.payload[win] - p, axis=1).min() < wp_err, (fault, tk)
     assert np.sqrt(np.mean((rec.x_est[:, 3] - rec.x_true[:, 3]) ** 2)) < est_bound
     assert np.abs(rec.x_true[:, 3:5]).max() < 1.0          # no divergence of the swing
-    # the gate drops exactly the 8 outliers (t = 0.5, 1.5, ... 7.5 s) and nothing in the other
-    # scenarios except the first 0.11 s of the attitude bias (measured: 11 samples, below the
-    # 0.5 s timeout); no group is ever forced through it
-    gated = {"outliers": [8, 0], "attitude-bias": [0, 11]}.get(fault, [0, 0])
-    assert rec.kf_gate["n_gated"] == gated and rec.kf_gate["n_forced"] == [0, 0], rec.kf_gate
+    # the gate drops all 8 outliers (t = 0.5, 1.5, ... 7.5 s) and (nearly) nothing else: at a
+    # 99.9 % threshold an occasional noise sample may be gated (measured with seed 1: none; seeds
+    # 2-4 gate at most one position sample in a scenario), the attitude bias is gated for less than
+    # the 0.5 s timeout at its onset (measured 11-16 samples over seeds 1-4); nothing is forced
+    n_pos, n_att = rec.kf_gate["n_gated"]
+    if fault == "outliers":
+        assert 8 <= n_pos <= 10 and n_att <= 2, rec.kf_gate
+    elif fault == "attitude-bias":
+        assert n_pos <= 2 and 1 <= n_att < 50, rec.kf_gate
+    else:
+        assert n_pos <= 2 and n_att <= 2, rec.kf_gate
+    assert rec.kf_gate["n_forced"] == [0, 0], rec.kf_gate
 
 
 def test_unknown_fault_is_named(default_cfg):

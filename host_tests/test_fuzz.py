@@ -16,8 +16,8 @@ Invariants (a violation prints "FUZZ VIOLATION" and traps; details in each harne
   on OK x and P finite, P exactly symmetric with a positive diagonal, the counters never decrease and
   grow by one per group in the mask, the gate timeout (gated_for, n_forced) as documented; NaN in an
   absent group and a gated group change nothing.
-- sp_mpc_solve: ERR_INPUT exactly for NaN/Inf input, then the warm start byte-identical and the
-  documented u_cmd / traj; u_cmd and traj always finite; for the other statuses the commands of
+- sp_mpc_solve: ERR_INPUT exactly for NaN/Inf input or a magnitude above SP_MPC_INPUT_MAX, then the
+  warm start byte-identical and the documented u_cmd (the last command, clipped) / traj; u_cmd and traj always finite; for the other statuses the commands of
   stages 1..N inside the hard bounds within twice the solver's primal tolerance plus rounding.
 - sp_plan_solve: ERR_NULL / ERR_INPUT / ERR_WAYPOINTS exactly for the malformed input, and then the
   previous plan byte-identical; OPTIMAL / ITER_LIMIT plans finite with consistent fields, weights in

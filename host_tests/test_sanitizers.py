@@ -85,11 +85,14 @@ def test_sanitized_mode_catches_bugs_in_a_cffi_library(tmp_path, fn, report):
 
 def test_the_sanitized_pass_loads_sanitized_libraries(gen_dirs):
     """In the sanitized pass (SP_SANITIZE=1) every generated library the suite loads links the ASan
-    runtime; in the plain pass none does."""
+    runtime (its own NEEDED entries, read with readelf: ldd would also list the preloaded
+    libasan for any library); in the plain pass none does."""
     import os
     from codegen import cbuild
     sanitized = os.environ.get("SP_SANITIZE") == "1"
     for comp in ("sp_kf", "sp_mpc", "sp_plan"):
         lib = cbuild.Loaded(gen_dirs["float"], comp)
-        deps = subprocess.run(["ldd", str(lib.path)], capture_output=True, text=True).stdout
-        assert ("libasan" in deps) == sanitized, (comp, deps)
+        dyn = subprocess.run(["readelf", "-d", str(lib.path)], capture_output=True, text=True, check=True).stdout
+        needed = [ln for ln in dyn.splitlines() if "(NEEDED)" in ln]
+        assert needed, dyn
+        assert any("libasan" in ln for ln in needed) == sanitized, (comp, needed)

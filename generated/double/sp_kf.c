@@ -404,10 +404,15 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU],
     }
     for (g = 0; g < 2; ++g) {
         const unsigned int bit = (unsigned int)(g + 1);
-        if ((meas_mask & bit) != 0U) {
+        if ((meas_mask & bit) == 0U) {
+            /* absent: the time since the group was first gated runs on (held at the timeout) */
+            if (s->gated_for[g] > ZERO) {
+                s->gated_for[g] = s->gated_for[g] + dt < GATE_TIMEOUT ? s->gated_for[g] + dt : GATE_TIMEOUT;
+            }
+        } else {
             if ((gated & bit) != 0U) {
                 s->n_gated[g] += 1U;
-                s->gated_for[g] += dt;
+                s->gated_for[g] = s->gated_for[g] + dt < GATE_TIMEOUT ? s->gated_for[g] + dt : GATE_TIMEOUT;
             } else {
                 s->n_used[g] += 1U;
                 if ((forced & bit) != 0U) {

@@ -14,9 +14,10 @@
  *   P- = Ad P Ad^T + Q dt / 0.01            (Q is the covariance per nominal step)
  * then, for the measurement groups present (rows H selected from y):
  * A present group g is gated out (not used, counted) when e_g' S_g^-1 e_g exceeds its chi-square
- * threshold (S_g = H_g P- H_g^T + R_g, e_g = y_g - H_g x-), unless it has been gated out for
- * 0.5 s in a row: then it is used (counted in n_forced) until its distance is back
- * inside the threshold, so a true jump (an RTK fix change) cannot lock the filter out for good.
+ * threshold (S_g = H_g P- H_g^T + R_g, e_g = y_g - H_g x-), unless 0.5 s have passed
+ * since it was first gated without being used (steps without the group count too): then it is
+ * used (counted in n_forced) until its distance is back inside the threshold, so a true jump (an
+ * RTK fix change) cannot lock the filter out for good.
  * With the remaining rows H:
  *   S = H P- H^T + R_H,  K = P- H^T S^-1,  x = x- + K (y_H - H x-),
  *   P = (I - K H) P- (I - K H)^T + K R_H K^T            (Joseph form), symmetrized.
@@ -62,7 +63,7 @@ enum sp_kf_status {
 typedef struct sp_kf_state {
     sp_kf_real x[SP_KF_NX];                /* state estimate, absolute, units above */
     sp_kf_real P[SP_KF_NX * SP_KF_NX]; /* covariance, row-major [state units^2] */
-    sp_kf_real gated_for[2];              /* [s] time each group has been gated out in a row */
+    sp_kf_real gated_for[2];              /* [s] since each group was first gated and not used (<= timeout) */
     unsigned int n_used[2];                      /* updates with the position / attitude group */
     unsigned int n_gated[2];                     /* groups rejected by the innovation gate */
     unsigned int n_forced[2];                    /* of n_used: outside the gate, used after the timeout */

@@ -7092,8 +7092,9 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
     }
     if (!all_plausible(x, NX) || !all_plausible(u_last, NU) || !all_plausible(ref, N * NYT)) {
         const int ok = all_plausible(u_last, NU);
-        for (k = 0; k < NU; ++k) {
-            out->u_cmd[k] = ok ? u_last[k] : XI_HOVER[NX + k];
+        for (k = 0; k < NU; ++k) { /* the last command, clipped to the hard bounds */
+            const real u = ok ? u_last[k] : XI_HOVER[NX + k];
+            out->u_cmd[k] = u > U_HI[k] ? U_HI[k] : (u < U_LO[k] ? U_LO[k] : u);
         }
         for (i = 0; i < (N + 1) * NXA; ++i) {
             out->traj[i] = XI_HOVER[i % NXA];
@@ -7151,7 +7152,16 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
         if (bm->nw < 0 || bm->nw > NWB) {
             bm->nw = 0; /* corrupted warm start: start this block cold */
         }
-        st = solve_block(&BLOCKS[b], b, bm, w, &budget, &work);
+        {
+            /* a block may use what is left but a reserve of MAX_WORK / (2 NB) for each later
+             * block, so that a block that needs much cannot starve the later ones (the z block
+             * carries thrust); what a block leaves passes on */
+            const unsigned int reserve = (SP_MPC_MAX_WORK / (2U * (unsigned int)NB)) * (unsigned int)(NB - 1 - b);
+            const unsigned int share = work > reserve ? work - reserve : 0U;
+            unsigned int left = share;
+            st = solve_block(&BLOCKS[b], b, bm, w, &budget, &left);
+            work -= share - left;
+        }
         if (st > status) {
             status = st;
         }
@@ -7317,9 +7327,9 @@ int sp_mpc_active_set(const sp_mpc_memory *mem, const sp_mpc_workspace *w, unsig
 }
 
 /* The tables; the NB-entry descriptor BLOCKS (pointers, size depends on the target) is not counted. */
-unsigned int sp_mpc_const_bytes(void)
+unsigned long sp_mpc_const_bytes(void)
 {
-    return (unsigned int)(
+    return (unsigned long)(
         sizeof(HINV_0) + sizeof(ZT_XI_0) + sizeof(ZT_R_0) + sizeof(Z0_0)
         + sizeof(RCOLS_0) + sizeof(G_0) + sizeof(INV_NORM_0) + sizeof(HI_0)
         + sizeof(LO_0) + sizeof(HI_TOL_0) + sizeof(LO_TOL_0) + sizeof(VARS_0)

@@ -62,7 +62,7 @@ enum sp_mpc_status {
     SP_MPC_CYCLING = 2,      /* a constraint entered the working set too often: best iterate, clipped */
     SP_MPC_WORKSET_FULL = 3, /* working set at capacity: best iterate, clipped */
     SP_MPC_ERR_NULL = 4,     /* a required pointer is NULL; nothing written */
-    SP_MPC_ERR_INPUT = 5,    /* NaN/Inf or a magnitude above 1e8 in x, u_last or ref: u_cmd = u_last (u_hover if u_last is not acceptable) */
+    SP_MPC_ERR_INPUT = 5,    /* NaN/Inf or a magnitude above 1e8 in x, u_last or ref: u_cmd = u_last clipped to the bounds (u_hover if u_last is not acceptable), warm start unchanged */
     SP_MPC_ERR_NUMERIC = 6   /* a pivot of the working-set factor vanished, or a solution outside the command bounds by more than the guard tolerance (float with references kilometres away): best iterate, clipped; a non-finite result (never seen): u_last clipped, hover trajectory, cold start */
 };
 
@@ -130,7 +130,7 @@ int sp_mpc_active_set(const sp_mpc_memory *mem, const sp_mpc_workspace *w, unsig
                             signed char *side, sp_mpc_real *lam, int cap);
 
 /** Size in bytes of the constant tables (flash on a microcontroller). */
-unsigned int sp_mpc_const_bytes(void);
+unsigned long sp_mpc_const_bytes(void);
 
 #ifdef __cplusplus
 }

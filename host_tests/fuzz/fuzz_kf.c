@@ -20,9 +20,10 @@
  *   - OK: x and P finite, P exactly symmetric (the code symmetrizes by assigning one value to
  *     both entries), diagonal of P > 0; every counter is non-decreasing and, per group named in
  *     the mask, exactly one of n_used / n_gated grew by one (the others unchanged); the gate
- *     timeout: a gated group's gated_for grows by dt, a use past the gate (n_forced) happens only
- *     once gated_for >= estimator.gate_timeout and keeps it, a normal use resets it to 0, an absent
- *     group keeps it; n_forced <= n_used;
+ *     timeout: a gated group's gated_for grows by dt (held at estimator.gate_timeout), a use past
+ *     the gate (n_forced) happens only once gated_for >= the timeout and keeps it, a normal use
+ *     resets it to 0, an absent group's nonzero gated_for grows by dt too (held at the timeout),
+ *     a zero one stays 0; n_forced <= n_used;
  *   - ERR_NUMERIC: the same status with a zeroed instead of a NaN-filled workspace (fuzz_common.h);
  *   - OK, differential: the same step with NaN in every absent group of y (y = NULL for mask 0)
  *     gives a byte-identical state ("an absent group may hold anything"); a group counted as
@@ -52,6 +53,13 @@ static const unsigned int MEAS_BIT[SP_KF_NY] = {1U, 1U, 1U, 2U, 2U};
 
 static sp_kf_state s, before, alt;
 static sp_kf_workspace w;
+
+/* gated_for after a step of dt, as the filter computes it: grows by dt, held at the timeout */
+static real grown(real g, real dt)
+{
+    const real t = (real)FZ_GATE_TIMEOUT;
+    return g + dt < t ? g + dt : t;
+}
 
 static real fz_value(fz_reader *r, double base, double scale)
 {
@@ -235,9 +243,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             if (mask & bit) {
                 FZ_CHECK(du + dg == 1U && du <= 1U && dg <= 1U && df <= du,
                          "step %d: group %d in the mask, counters +%u used +%u gated +%u forced", k, i, du, dg, df);
-                if (dg) { /* gated: the time out of the gate grows by dt */
-                    FZ_CHECK(s.gated_for[i] == before.gated_for[i] + dt, "step %d: gated, gated_for[%d] %a -> %a", k, i,
-                             (double)before.gated_for[i], (double)s.gated_for[i]);
+                if (dg) { /* gated: the time out of the gate grows by dt, held at the timeout */
+                    FZ_CHECK(s.gated_for[i] == grown(before.gated_for[i], dt), "step %d: gated, gated_for[%d] %a -> %a",
+                             k, i, (double)before.gated_for[i], (double)s.gated_for[i]);
                 } else if (df) { /* forced: only after the timeout, which stays open */
                     fz_count(7, STATUS_NAMES, 8);
                     FZ_CHECK(before.gated_for[i] >= (real)FZ_GATE_TIMEOUT && s.gated_for[i] == before.gated_for[i],
@@ -247,8 +255,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                     FZ_CHECK(s.gated_for[i] == (real)0, "step %d: used group %d, gated_for not reset", k, i);
                 }
             } else {
-                FZ_CHECK(du == 0U && dg == 0U && df == 0U && s.gated_for[i] == before.gated_for[i],
-                         "step %d: group %d absent but its counters changed", k, i);
+                FZ_CHECK(du == 0U && dg == 0U && df == 0U, "step %d: group %d absent but its counters changed", k, i);
+                FZ_CHECK(s.gated_for[i] == (before.gated_for[i] > (real)0 ? grown(before.gated_for[i], dt) : (real)0),
+                         "step %d: group %d absent, gated_for %a -> %a", k, i, (double)before.gated_for[i],
+                         (double)s.gated_for[i]);
             }
         }
 

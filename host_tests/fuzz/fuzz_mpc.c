@@ -22,8 +22,8 @@
  *   - for every status: u_cmd and traj finite;
  *   - a status other than OPTIMAL / ERR_INPUT: the same status, output and warm start with a zeroed
  *     instead of a NaN-filled workspace (fuzz_common.h);
- *   - ERR_INPUT: the warm start (mem) is byte-identical; u_cmd = u_last (u_hover when u_last is
- *     not finite) and traj = hover, exactly;
+ *   - ERR_INPUT: the warm start (mem) is byte-identical; u_cmd = u_last clipped to the hard
+ *     bounds (u_hover when u_last is not acceptable) and traj = hover, exactly;
  *   - any other status (OPTIMAL, ITER_LIMIT, CYCLING, WORKSET_FULL, ERR_NUMERIC): u_cmd equals
  *     the command of traj's stage 1 and the commands of stages 1..N respect the hard bounds
  *     (|theta|, |phi| <= 0.75 rad, F in [0.25, 2] x hover thrust, the U_LO / U_HI tables of
@@ -289,7 +289,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             FZ_CHECK(st == SP_MPC_ERR_INPUT, "solve %d: non-finite or huge input gave status %d", q, st);
             FZ_CHECK(memcmp(&mem, &mem_before, sizeof mem) == 0, "solve %d: ERR_INPUT modified the warm start", q);
             for (k = 0; k < SP_MPC_NU; ++k) {
-                const real want = ok ? ul[k] : (real)hover_xa(SP_MPC_NX + k);
+                const real u0 = ok ? ul[k] : (real)hover_xa(SP_MPC_NX + k);
+                const real want = (double)u0 > HI[k] ? (real)HI[k] : ((double)u0 < LO[k] ? (real)LO[k] : u0);
                 FZ_CHECK(out.u_cmd[k] == want, "solve %d: ERR_INPUT u_cmd[%d] = %a, expected %a", q, k,
                          (double)out.u_cmd[k], (double)want);
             }
