@@ -317,6 +317,9 @@ def bench_soak(cfg, duration: float = 3600.0, progress: bool = True) -> dict:
         "mpc_iterations_max": int(rec.mpc_iterations.max()),
         "P_trace_first_minute_max": float(tr[:6000].max()), "P_trace_max": float(tr.max()),
         "P_trace_last_minute_max": float(tr[-6000:].max()),
+        "P_trace_first_minute_median": float(np.median(tr[:6000])),
+        "P_trace_last_minute_median": float(np.median(tr[-6000:])),
+        "kf_gate": rec.kf_gate,   # a gated sample lets P grow for that step (the max above)
         "payload_error_last_minute_max_m": float(np.linalg.norm(rec.payload[-6000:] - rec.ref[-6000:], axis=1).max()),
         "struct_bytes": sizes,
     }
