@@ -348,18 +348,23 @@ def test_fuzz(gen_dirs, precision, tmp_path, capsys):
         assert re.search(pattern, joined), f"{pattern} not reached:\n{joined}"
 
 
+def _replay(gen_dirs, finding, precision, tmp_path):
+    """Build the strict harness of a finding (with its replay flags) and run its reproducer:
+    (completed process, stdout + stderr)."""
+    clang = _toolchain_or_skip(tmp_path)
+    exe = tmp_path / f"strict_{finding.harness}"
+    _wait_builds({finding.harness: _build(clang, gen_dirs[precision], finding.harness, exe, finding.replay_flags)})
+    repro = tmp_path / "reproducer"
+    repro.write_bytes(finding.reproducer[precision])
+    r = subprocess.run([str(exe), str(repro)], capture_output=True, text=True, env=_env(), timeout=120)
+    return r, r.stdout + r.stderr
+
+
 @pytest.mark.parametrize("finding,precision", [(f, p) for f in KNOWN_FINDINGS for p in f.reproducer],
                          ids=[f"{f.id}-{p}" for f in KNOWN_FINDINGS for p in f.reproducer])
 def test_known_finding(gen_dirs, finding, precision, tmp_path):
     """The reproducer of a known finding against the strict harness: xfail while it reproduces."""
-    clang = _toolchain_or_skip(tmp_path)
-    gen = gen_dirs[precision]
-    exe = tmp_path / f"strict_{finding.harness}"
-    _wait_builds({finding.harness: _build(clang, gen, finding.harness, exe, finding.replay_flags)})
-    repro = tmp_path / "reproducer"
-    repro.write_bytes(finding.reproducer[precision])
-    r = subprocess.run([str(exe), str(repro)], capture_output=True, text=True, env=_env(), timeout=120)
-    out = r.stdout + r.stderr
+    r, out = _replay(gen_dirs, finding, precision, tmp_path)
     if r.returncode == 0 and "FUZZ VIOLATION" not in out:
         pytest.fail(f"known finding {finding.id} ({precision}) no longer reproduces: drop its relaxation "
                     f"{finding.relax.get(precision)} from KNOWN_FINDINGS")
@@ -372,13 +377,6 @@ def test_known_finding(gen_dirs, finding, precision, tmp_path):
 def test_fixed_finding(gen_dirs, finding, precision, tmp_path):
     """The reproducer of a fixed finding passes the strict harness (with the finding's replay flags,
     e.g. FZ_PLAN_REQUIRE_CONVERGENCE): no violation, no sanitizer report, exit 0."""
-    clang = _toolchain_or_skip(tmp_path)
-    gen = gen_dirs[precision]
-    exe = tmp_path / f"strict_{finding.harness}"
-    _wait_builds({finding.harness: _build(clang, gen, finding.harness, exe, finding.replay_flags)})
-    repro = tmp_path / "reproducer"
-    repro.write_bytes(finding.reproducer[precision])
-    r = subprocess.run([str(exe), str(repro)], capture_output=True, text=True, env=_env(), timeout=120)
-    out = r.stdout + r.stderr
+    r, out = _replay(gen_dirs, finding, precision, tmp_path)
     assert r.returncode == 0 and not any(m in out for m in FAILURE_MARKERS), \
         f"fixed finding {finding.id} ({precision}) reproduces again:\n{out[-3000:]}"

@@ -243,4 +243,22 @@ static inline void fz_count(int status, const char *const *names, int n_names)
         }                         \
     } while (0)
 
+/* The harness typedefs `real` (its component's real type) and defines FZ_IS_FLOAT before including
+ * this header; these two use them. */
+static inline real fz_value(fz_reader *r, double base, double scale)
+{
+    return (real)fz_value_p(r, base, scale, FZ_IS_FLOAT);
+}
+
+static inline int finite_n(const real *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (!isfinite(v[i])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
 #endif /* FUZZ_COMMON_H */

@@ -61,22 +61,6 @@ static real grown(real g, real dt)
     return g + dt < t ? g + dt : t;
 }
 
-static real fz_value(fz_reader *r, double base, double scale)
-{
-    return (real)fz_value_p(r, base, scale, FZ_IS_FLOAT);
-}
-
-static int finite_n(const real *v, int n)
-{
-    int i;
-    for (i = 0; i < n; ++i) {
-        if (!isfinite(v[i])) {
-            return 0;
-        }
-    }
-    return 1;
-}
-
 static real next_toward(real a, real b)
 {
     if (FZ_IS_FLOAT) {

@@ -92,22 +92,6 @@ static sp_mpc_workspace w;
 static sp_mpc_output out, out_before, out2;
 static real ref[NREF];
 
-static real fz_value(fz_reader *r, double base, double scale)
-{
-    return (real)fz_value_p(r, base, scale, FZ_IS_FLOAT);
-}
-
-static int finite_n(const real *v, int n)
-{
-    int i;
-    for (i = 0; i < n; ++i) {
-        if (!isfinite(v[i])) {
-            return 0;
-        }
-    }
-    return 1;
-}
-
 /* finite and at most SP_MPC_INPUT_MAX in magnitude: what sp_mpc_solve accepts */
 static int acceptable_n(const real *v, int n)
 {

@@ -83,22 +83,6 @@ static const double XI_SCALE[NXA] = {1.0, 1.0, 1.0, 0.1, 0.1, 1.0, 1.0, 1.0, 0.2
 static sp_plan_workspace w;
 static sp_plan_output out, out_before, out2;
 
-static real fz_value(fz_reader *r, double base, double scale)
-{
-    return (real)fz_value_p(r, base, scale, FZ_IS_FLOAT);
-}
-
-static int finite_n(const real *v, int n)
-{
-    int i;
-    for (i = 0; i < n; ++i) {
-        if (!isfinite(v[i])) {
-            return 0;
-        }
-    }
-    return 1;
-}
-
 static int decode_count(fz_reader *r)
 {
     const uint8_t b = fz_u8(r);
