@@ -404,23 +404,20 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU],
     }
     for (g = 0; g < 2; ++g) {
         const unsigned int bit = (unsigned int)(g + 1);
-        if ((meas_mask & bit) == 0U) {
-            /* absent: the time since the group was first gated runs on (held at the timeout) */
-            if (s->gated_for[g] > ZERO) {
-                s->gated_for[g] = s->gated_for[g] + dt < GATE_TIMEOUT ? s->gated_for[g] + dt : GATE_TIMEOUT;
-            }
-        } else {
-            if ((gated & bit) != 0U) {
-                s->n_gated[g] += 1U;
-                s->gated_for[g] = s->gated_for[g] + dt < GATE_TIMEOUT ? s->gated_for[g] + dt : GATE_TIMEOUT;
+        const int present = (meas_mask & bit) != 0U;
+        if (present && (gated & bit) == 0U) {
+            s->n_used[g] += 1U;
+            if ((forced & bit) != 0U) {
+                s->n_forced[g] += 1U; /* gated_for stays >= GATE_TIMEOUT: open until back inside */
             } else {
-                s->n_used[g] += 1U;
-                if ((forced & bit) != 0U) {
-                    s->n_forced[g] += 1U; /* gated_for stays >= GATE_TIMEOUT: open until back inside */
-                } else {
-                    s->gated_for[g] = ZERO;
-                }
+                s->gated_for[g] = ZERO;
             }
+        } else if (present || s->gated_for[g] > ZERO) {
+            /* gated, or absent since it was gated: the clock runs on, held at the timeout */
+            if (present) {
+                s->n_gated[g] += 1U;
+            }
+            s->gated_for[g] = s->gated_for[g] + dt < GATE_TIMEOUT ? s->gated_for[g] + dt : GATE_TIMEOUT;
         }
     }
     return SP_KF_OK;

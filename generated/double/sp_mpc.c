@@ -6764,6 +6764,12 @@ static void adjoint_step(const real mu[NXA], real nxt[NXA], real g[NU])
 /* Strictly lower part of a block's working-set factor: element (r, c), c < r. */
 #define LW(bm, r, c) ((bm)->Lw[(r) * ((r) - 1) / 2 + (c)])
 
+/* Command u of channel k clipped to its hard bounds. */
+static real clip_u(int k, real u)
+{
+    return u > U_HI[k] ? U_HI[k] : (u < U_LO[k] ? U_LO[k] : u);
+}
+
 /*
  * xi_{n+1} = Aa xi_n + Ba du_n from xi0 with du = z; writes the absolute trajectory to traj
  * (N + 1 rows).  With clip, each command u_{n+1} = u_n + du_n is clipped to its hard bounds (and
@@ -6784,12 +6790,7 @@ static void simulate(const real *xi0, real *z, int clip, real *traj)
         real *t;
         if (clip) {
             for (k = 0; k < NU; ++k) {
-                real u = xi[NX + k] + XI_HOVER[NX + k] + du[k];
-                if (u > U_HI[k]) {
-                    u = U_HI[k];
-                } else if (u < U_LO[k]) {
-                    u = U_LO[k];
-                }
+                const real u = clip_u(k, xi[NX + k] + XI_HOVER[NX + k] + du[k]);
                 du[k] = u - (xi[NX + k] + XI_HOVER[NX + k]);
             }
         }
@@ -7093,8 +7094,7 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
     if (!all_plausible(x, NX) || !all_plausible(u_last, NU) || !all_plausible(ref, N * NYT)) {
         const int ok = all_plausible(u_last, NU);
         for (k = 0; k < NU; ++k) { /* the last command, clipped to the hard bounds */
-            const real u = ok ? u_last[k] : XI_HOVER[NX + k];
-            out->u_cmd[k] = u > U_HI[k] ? U_HI[k] : (u < U_LO[k] ? U_LO[k] : u);
+            out->u_cmd[k] = clip_u(k, ok ? u_last[k] : XI_HOVER[NX + k]);
         }
         for (i = 0; i < (N + 1) * NXA; ++i) {
             out->traj[i] = XI_HOVER[i % NXA];
@@ -7287,8 +7287,7 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
             out->traj[i] = XI_HOVER[i % NXA];
         }
         for (k = 0; k < NU; ++k) {
-            const real u = u_last[k];
-            out->traj[NXA + NX + k] = u > U_HI[k] ? U_HI[k] : (u < U_LO[k] ? U_LO[k] : u);
+            out->traj[NXA + NX + k] = clip_u(k, u_last[k]);
         }
         for (b = 0; b < NB; ++b) {
             mem->blk[b].nw = 0;
