@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import config as cfgmod
+from .generator import config as cfgmod
 
 
 def _add_config_args(p: argparse.ArgumentParser):
@@ -20,7 +20,7 @@ def _load(args) -> cfgmod.Config:
 
 
 def cmd_generate(args) -> int:
-    from .generate import generate
+    from .generator import generate
     cfg = _load(args)
     precisions = ("double", "float") if args.precision == "both" else (args.precision,)
     for prec in precisions:
@@ -35,8 +35,8 @@ def cmd_simulate(args) -> int:
     if args.trajectory is None and args.waypoints is None:
         from .sim import estimation
         return estimation.main(cfg, args)
-    from . import evaluation
-    from .waypoints import WaypointError
+    from .sim.waypoints import WaypointError
+    from .tools import evaluation
     try:
         return evaluation.simulate_main(cfg, args)
     except WaypointError as exc:
@@ -45,7 +45,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from . import evaluation
+    from .tools import evaluation
     return evaluation.evaluate_main(_load(args), args)
 
 
@@ -101,9 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_bench(args) -> int:
     if args.component == "target":
-        from . import target
+        from .tools import target
         return target.main(args)
-    from . import bench
+    from .tools import bench
     return bench.main(args)
 
 

@@ -12,8 +12,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from codegen import config, generate  # noqa: E402
-from codegen.handles import KalmanFilter, generate_and_load  # noqa: E402
+from codegen import generator  # noqa: E402
+from codegen.generator import config  # noqa: E402
+from codegen.host.handles import KalmanFilter  # noqa: E402
+from codegen.generator import render_to_dir  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -23,12 +25,12 @@ def default_cfg():
 
 @pytest.fixture(scope="session")
 def problem(default_cfg):
-    return generate.derive(default_cfg)
+    return generator.derive(default_cfg)
 
 
 @pytest.fixture(scope="session")
 def gen_dirs(problem, tmp_path_factory):
-    return {prec: generate_and_load(problem, prec, tmp_path_factory.mktemp(f"gen_{prec}"))
+    return {prec: render_to_dir(problem, prec, tmp_path_factory.mktemp(f"gen_{prec}"))
             for prec in ("double", "float")}
 
 

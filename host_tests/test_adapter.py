@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from codegen import cbuild
+from codegen.host import build as cbuild
 from codegen.sim import closedloop as cl
 
 ADAPTER = Path(__file__).resolve().parent.parent / "firmware_module" / "adapter"
@@ -153,7 +153,7 @@ def test_replay_of_a_flight_through_the_px4_boundary(ad, default_cfg, problem, g
     them back into the model's measurements, and the commands into set points and back.  The
     measurements and commands agree with the simulation's to float32 resolution."""
     ffi, lib = ad
-    from codegen import waypoints as wpmod
+    from codegen.sim import waypoints as wpmod
     wp = wpmod.builtin("square", 2.0)
     rec = cl.fly(default_cfg, 8.0, waypoints=wp, problem=problem, gen_dir=gen_dirs["double"])
     psi = 0.6

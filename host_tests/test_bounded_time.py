@@ -12,10 +12,13 @@ import tomllib
 import numpy as np
 import pytest
 
-from codegen import config, generate, target
-from codegen.handles import Mpc, Planner, generate_and_load
+from codegen import generator
+from codegen.generator import config
+from codegen.tools import target
+from codegen.host.handles import Mpc, Planner
+from codegen.generator import render_to_dir
 from codegen.sim import closedloop as cl
-from codegen import waypoints as wpmod
+from codegen.sim import waypoints as wpmod
 
 
 def cfg_with(section, **kw):
@@ -40,7 +43,7 @@ def mission(default_cfg, problem, gen_dirs):
 
 
 def usable(p, u_cmd, traj, tol):
-    lo, hi = p.qp.lo[:3], p.qp.hi[:3]
+    lo, hi = p.mpc_qp.lo[:3], p.mpc_qp.hi[:3]
     return (np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(traj))
             and np.all(u_cmd >= lo - tol * np.abs(lo) - tol) and np.all(u_cmd <= hi + tol * np.abs(hi) + tol))
 
@@ -54,8 +57,8 @@ def test_mpc_cap_path_on_the_worst_loop_instances(problem, stress, tmp_path):
     worst = int(its.max())
     assert worst >= 8, "the stress loop should make the active-set solver iterate"   # measured 17
     cap = max(1, worst // 3)
-    capped_p = generate.derive(cfg_with("mpc", max_iterations=cap))
-    capped = Mpc(generate_and_load(capped_p, "float", tmp_path / "capped"))
+    capped_p = generator.derive(cfg_with("mpc", max_iterations=cap))
+    capped = Mpc(render_to_dir(capped_p, "float", tmp_path / "capped"))
     statuses = []
     for inst in seq:                       # the whole loop sequence, warm-started, through the capped build
         u_cmd, traj, st, it = capped.step(*inst)
@@ -66,7 +69,7 @@ def test_mpc_cap_path_on_the_worst_loop_instances(problem, stress, tmp_path):
     # the five hardest instances cold: ITER_LIMIT at exactly the cap, a usable command equal to
     # the first stage of the returned trajectory, and the default build solves the same
     # instance from that (capped) warm start
-    full = Mpc(generate_and_load(problem, "float", tmp_path / "full"))
+    full = Mpc(render_to_dir(problem, "float", tmp_path / "full"))
     for k in np.argsort(its)[-5:]:
         capped.reset()
         u_cmd, traj, st, it = capped.step(*seq[k])
@@ -109,7 +112,7 @@ def test_planner_cap_path_on_the_hardest_mission_solve(default_cfg, problem, gen
     assert full.solve(xi0, wp)[0] == full.lib.SP_PLAN_OPTIMAL
     best = full.payload.copy()
     cap = its[k] // 2
-    capped = Planner(generate_and_load(generate.derive(cfg_with("planner", max_iterations=cap)), "float",
+    capped = Planner(render_to_dir(generator.derive(cfg_with("planner", max_iterations=cap)), "float",
                                        tmp_path / "capped"))
     st, it = capped.solve(xi0, wp)
     assert st == capped.lib.SP_PLAN_ITER_LIMIT and it == cap
@@ -137,8 +140,8 @@ def test_work_cap_does_not_starve_the_thrust_block(problem, gen_dirs, tmp_path):
     the thrust command equals the uncapped optimum's from the 6th call on (measured: the 6th)."""
     from test_mpc import extreme_instance          # host_tests is on sys.path (conftest.py)
     inst = extreme_instance(problem)
-    uncapped = generate.derive(cfg_with("mpc", max_iterations=1000, max_work=2**31 - 1))
-    u_opt = Mpc(generate_and_load(uncapped, "double", tmp_path / "uncapped")).step(*inst)[0]
+    uncapped = generator.derive(cfg_with("mpc", max_iterations=1000, max_work=2**31 - 1))
+    u_opt = Mpc(render_to_dir(uncapped, "double", tmp_path / "uncapped")).step(*inst)[0]
     mpc = Mpc(gen_dirs["double"])
     nz_prev = 0
     thrust = []

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from codegen import waypoints as wpmod
+from codegen.sim import waypoints as wpmod
 from codegen.sim import closedloop as cl
 from codegen.sim import metrics
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.handles import KalmanFilter, Mpc
+from codegen.host.handles import KalmanFilter, Mpc
 from codegen.sim.plant import Plant
 from codegen.sim.sensors import SensorModel
 

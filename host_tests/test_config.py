@@ -7,8 +7,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from codegen import config
-from codegen.config import ConfigError
+from codegen.generator import config
+from codegen.generator.config import ConfigError
 
 ROOT = config.CONFIG_DIR.parent.parent
 

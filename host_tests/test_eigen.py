@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kf_reference import NumpyKF, random_sequence
+from codegen.references.kf import NumpyKF, random_sequence
 
 EIGEN_DIR = Path(__file__).resolve().parent / "eigen"
 

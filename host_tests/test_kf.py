@@ -7,8 +7,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from codegen import cbuild, config, generate, kf as kfmod
-from kf_reference import NumpyKF, random_sequence
+from codegen import generator
+from codegen.generator import config, kf as kfmod
+from codegen.host import build as cbuild
+from codegen.references.kf import NumpyKF, random_sequence
 
 ROOT = config.CONFIG_DIR.parent.parent
 
@@ -172,8 +174,8 @@ def test_strict_build_no_heap_prefixed_symbols(gen_dirs, precision, component, t
 
 def test_generation_is_deterministic_and_generated_dir_is_current(problem):
     for prec in ("double", "float"):
-        files = generate.render_all(problem, prec)
-        assert files == generate.render_all(generate.derive(config.load_default()), prec)
+        files = generator.render_all(problem, prec)
+        assert files == generator.render_all(generator.derive(config.load_default()), prec)
         committed = ROOT / "generated" / prec
         assert sorted(p.name for p in committed.iterdir() if p.is_file()) == sorted(files), \
             f"generated/{prec} lists other files; run `python -m codegen generate --out generated --precision both`"
@@ -192,7 +194,7 @@ def test_manifest_contents(manifest, problem):
     assert manifest["config_hash"] == problem.cfg.digest()
     assert manifest["u_hover"] == [0.0, 0.0, pytest.approx(5.0 * 9.81)]
     np.testing.assert_array_equal(np.array(manifest["A"]), problem.A)
-    np.testing.assert_array_equal(np.array(manifest["Ad"]), problem.mpc.Ad)
+    np.testing.assert_array_equal(np.array(manifest["Ad"]), problem.augmented.Ad)
     assert np.array(manifest["Bd"]).shape == (13, 3)
     # the manifest's configuration reloads to the same configuration
     assert config.from_dict(manifest["config"]).digest() == problem.cfg.digest()

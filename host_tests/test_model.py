@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from codegen import augmented, config
-from codegen import model as mdl
+from codegen.generator import config, discrete
+from codegen.generator import model as mdl
 from codegen.sim.plant import Plant
 
 
@@ -76,12 +76,12 @@ def test_zoh_matches_scipy_cont2discrete(problem):
     ts = problem.cfg.mpc.sampling_time
     C, D = np.eye(13), np.zeros((13, 3))
     Ad, Bd, *_ = scipy.signal.cont2discrete((problem.A, problem.B, C, D), ts, method="zoh")
-    np.testing.assert_allclose(problem.mpc.Ad, Ad, rtol=0, atol=1e-13)
-    np.testing.assert_allclose(problem.mpc.Bd, Bd, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(problem.augmented.Ad, Ad, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(problem.augmented.Bd, Bd, rtol=0, atol=1e-13)
 
 
 def test_augmented_model_structure(problem):
-    a = problem.mpc
+    a = problem.augmented
     assert a.Aa.shape == (16, 16) and a.Ba.shape == (16, 3)
     np.testing.assert_array_equal(a.Aa[13:, :13], 0.0)
     np.testing.assert_array_equal(a.Aa[13:, 13:], np.eye(3))

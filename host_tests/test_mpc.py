@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from codegen import cbuild, config, generate
-from codegen.handles import Mpc, generate_and_load
+from codegen import generator
+from codegen.generator import config
+from codegen.host import build as cbuild
+from codegen.host.handles import Mpc
+from codegen.generator import render_to_dir
 from codegen.sim import closedloop as cl
 from conftest import casadi_plugins
 
@@ -34,8 +37,8 @@ def uncapped(tmp_path_factory):
     OSQP and the KKT check are about the solution, and a cold start from a random state needs up
     to 317,000 multiply-adds (median 72,000) against the default cap of 150,000 (sized for the
     flight controller's 10 ms, where the warm-started loop needs at most 31,000)."""
-    p = generate.derive(small_config(max_work=2**31 - 1))
-    return generate_and_load(p, "double", tmp_path_factory.mktemp("uncapped"))
+    p = generator.derive(small_config(max_work=2**31 - 1))
+    return render_to_dir(p, "double", tmp_path_factory.mktemp("uncapped"))
 
 
 def random_instances(problem, n, seed):
@@ -87,7 +90,7 @@ def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
         mpc.reset()
         _, _, st, _ = mpc.step(*inst)
         assert st == 0
-        z_ref, act_ref, mult_ref = reference_solution(problem.qp, inst)
+        z_ref, act_ref, mult_ref = reference_solution(problem.mpc_qp, inst)
         worst = max(worst, np.abs(mpc.z - z_ref).max())
         act = mpc.active_set()
         lam = dict(zip(act, mpc.lam))
@@ -119,13 +122,13 @@ def test_against_casadi_solvers(problem, uncapped, loop_instances, solver):
         "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 400000, "polish": True, "verbose": False},
         "error_on_fail": True}
     insts = random_instances(problem, 10, seed=2) + loop_instances[::100]
-    Hs, *_ = problem.qp.slack_qp(*insts[0])
-    _, _, As, _, _ = problem.qp.slack_qp(*insts[0])
+    Hs, *_ = problem.mpc_qp.slack_qp(*insts[0])
+    _, _, As, _, _ = problem.mpc_qp.slack_qp(*insts[0])
     S = ca.conic("s", solver, {"h": ca.DM(Hs).sparsity(), "a": ca.DM(As).sparsity()}, opts)
     for inst in insts:
         mpc.reset()
         mpc.step(*inst)
-        Hs, fs, As, ls, us = problem.qp.slack_qp(*inst)
+        Hs, fs, As, ls, us = problem.mpc_qp.slack_qp(*inst)
         z = np.array(S(h=Hs, g=fs, a=As, lba=ls, uba=us)["x"]).ravel()[:NH]
         # qpOASES is an exact active-set method (1e-8 covers its round-off); OSQP's polished
         # ADMM solution at eps 1e-10 agrees to ~1e-6 on this conditioning
@@ -161,7 +164,7 @@ def test_float_build_against_double(problem, gen_dirs, loop_instances):
 
 def kkt_residuals(problem, inst, mpc):
     """Stationarity, primal and dual feasibility, complementarity of the C solution of the soft QP."""
-    qp = problem.qp
+    qp = problem.mpc_qp
     H, f, A, lo, hi = qp.qp(*inst)
     z = mpc.z
     lam = np.zeros(qp.nc)
@@ -185,7 +188,7 @@ def test_kkt_residuals(problem, uncapped, loop_instances):
         mpc.step(*inst)
         stat, prim, dual, gap = kkt_residuals(problem, inst, mpc)
         # |f| ~ 1e5 here (weights 1e4 on z_l); 1e-6 relative of that for stationarity
-        assert stat <= 1e-6 * max(1.0, np.abs(problem.qp.qp(*inst)[1]).max())
+        assert stat <= 1e-6 * max(1.0, np.abs(problem.mpc_qp.qp(*inst)[1]).max())
         assert prim <= 1e-7 and dual == 0.0 and gap <= 1e-7
 
 
@@ -196,10 +199,10 @@ def test_unconstrained_case_is_closed_form(problem, gen_dirs):
     ref = np.tile(np.r_[0.0, 0.0, -2.0, 0.0, 0.0, u[2]], (50, 1))
     mpc.step(x, u, ref)
     assert mpc.out.n_active == 0
-    H, f, *_ = problem.qp.qp(x, u, ref)
+    H, f, *_ = problem.mpc_qp.qp(x, u, ref)
     np.testing.assert_allclose(mpc.z, np.linalg.solve(H, -f), rtol=0, atol=1e-10)
     # and the predicted trajectory is the model's
-    np.testing.assert_allclose(mpc.traj, problem.qp.predict(x, u, np.linalg.solve(H, -f)), atol=1e-9)
+    np.testing.assert_allclose(mpc.traj, problem.mpc_qp.predict(x, u, np.linalg.solve(H, -f)), atol=1e-9)
 
 
 def test_known_optimum_by_construction(problem, gen_dirs):
@@ -209,7 +212,7 @@ def test_known_optimum_by_construction(problem, gen_dirs):
     Design: pitch command a triangle reaching -0.75 rad (its lower bound) at stage n_p, roll a
     triangle reaching +0.75 rad at stage n_r, hover thrust; the initial vx is chosen so that the
     stage-1 velocity row sits at v_max + lambda/rho (soft, active); every other row keeps a margin."""
-    qp, mpc = problem.qp, Mpc(gen_dirs["double"])
+    qp, mpc = problem.mpc_qp, Mpc(gen_dirs["double"])
     rng = np.random.default_rng(7)
     xh, uh = problem.model.x_hover, problem.model.u_hover
     N = 50
@@ -302,18 +305,18 @@ def small_config(**mpc):
 
 def test_iteration_cap_returns_usable_command(tmp_path):
     cfg = small_config(max_iterations=3)
-    p = generate.derive(cfg)
-    mpc = Mpc(generate_and_load(p, "double", tmp_path))
+    p = generator.derive(cfg)
+    mpc = Mpc(render_to_dir(p, "double", tmp_path))
     x, u = p.model.x_hover.copy(), p.model.u_hover.copy()
     ref = np.tile(np.r_[5.0, -5.0, -2.0, 0.0, 0.0, u[2]], (50, 1))
     u_cmd, traj, st, it = mpc.step(x, u, ref)
     assert st == 1 and it == 3          # SP_MPC_ITER_LIMIT after exactly the cap
     assert np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(traj))
-    lo, hi = p.qp.lo[:3], p.qp.hi[:3]
+    lo, hi = p.mpc_qp.lo[:3], p.mpc_qp.hi[:3]
     assert np.all(traj[1:, 13:] >= lo - 1e-12) and np.all(traj[1:, 13:] <= hi + 1e-12)
     np.testing.assert_array_equal(u_cmd, traj[1, 13:])
     # and the next, uncapped solve from that warm start still works
-    mpc2 = Mpc(generate_and_load(generate.derive(config.load_default()), "double", tmp_path / "full"))
+    mpc2 = Mpc(render_to_dir(generator.derive(config.load_default()), "double", tmp_path / "full"))
     mpc2.step(x, u, ref)
     assert mpc2.out.status == 0
 
@@ -361,7 +364,7 @@ def test_never_infeasible_for_extreme_inputs(problem, gen_dirs, tmp_path):
     iterations and work the C reaches the exact optimum (more than 150 rows active); the default
     build stops at its work cap (ITER_LIMIT) with a finite command inside the hard bounds; a
     build with a small working-set capacity stops at WORKSET_FULL the same way."""
-    lo, hi = problem.qp.lo[:3], problem.qp.hi[:3]
+    lo, hi = problem.mpc_qp.lo[:3], problem.mpc_qp.hi[:3]
     inst = extreme_instance(problem)
 
     def usable(u_cmd, traj):
@@ -373,19 +376,19 @@ def test_never_infeasible_for_extreme_inputs(problem, gen_dirs, tmp_path):
     # stopped by the work cap, before the iteration cap: within one iteration's cost of the cap
     # (an iteration costs at most (NWB + 1)(NWB + NCB) multiply-adds)
     m = problem.cfg.mpc
-    ncb = max(b.nc for b in problem.qp_blocks)
+    ncb = max(b.nc for b in problem.mpc_blocks)
     nwb = min(m.working_set_capacity, ncb)
     assert it < m.max_iterations
     assert m.max_work - (nwb + 1) * (nwb + ncb) < mpc.out.work <= m.max_work
-    full = generate.derive(small_config(max_iterations=1000, max_work=2**31 - 1))
-    mpc = Mpc(generate_and_load(full, "double", tmp_path / "full"))
+    full = generator.derive(small_config(max_iterations=1000, max_work=2**31 - 1))
+    mpc = Mpc(render_to_dir(full, "double", tmp_path / "full"))
     u_cmd, traj, st, it = mpc.step(*inst)
     assert st == 0, (st, it)
-    z_ref, act_ref, _ = reference_solution(full.qp, inst)
+    z_ref, act_ref, _ = reference_solution(full.mpc_qp, inst)
     assert np.abs(mpc.z - z_ref).max() <= 1e-6
     assert mpc.nw > 150 and usable(u_cmd, traj)
-    small = generate.derive(small_config(max_iterations=1000, max_work=2**31 - 1, working_set_capacity=20))
-    mpc = Mpc(generate_and_load(small, "double", tmp_path / "small"))
+    small = generator.derive(small_config(max_iterations=1000, max_work=2**31 - 1, working_set_capacity=20))
+    mpc = Mpc(render_to_dir(small, "double", tmp_path / "small"))
     u_cmd, traj, st, it = mpc.step(*inst)
     assert st == mpc.lib.SP_MPC_WORKSET_FULL and usable(u_cmd, traj)
 
@@ -410,7 +413,7 @@ def test_references_beyond_every_bound(problem, gen_dirs, precision):
     those solves left.  Double: OPTIMAL or ITER_LIMIT.  Float cannot resolve these cost scales
     (before the output guard it returned OPTIMAL with the thrust 5 N above its bound): the guard
     clips and reports ERR_NUMERIC."""
-    lo, hi = problem.qp.lo[:3], problem.qp.hi[:3]
+    lo, hi = problem.mpc_qp.lo[:3], problem.mpc_qp.hi[:3]
     # the solver's primal tolerance is 1e-9 relative to the bound (measured 4e-10 here: 4e-8 N on
     # the 98.1 N thrust bound with 10 km references); float: 1e-6 relative (bound rounding, 16 ulp)
     tol = (1e-9 if precision == "double" else 1e-6) * np.maximum(1.0, np.abs(hi))

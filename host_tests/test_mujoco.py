@@ -4,8 +4,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from codegen import model as mdl
-from codegen import waypoints as wpmod
+from codegen.generator import model as mdl
+from codegen.sim import waypoints as wpmod
 from codegen.sim import closedloop as cl
 from codegen.sim.mujoco_plant import MujocoPlant
 

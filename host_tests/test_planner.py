@@ -6,9 +6,12 @@ import tomllib
 import numpy as np
 import pytest
 
-from codegen import reference_planner as ref
-from codegen import cbuild, config, generate
-from codegen.handles import Planner, generate_and_load
+from codegen.references import planner as ref
+from codegen import generator
+from codegen.generator import config
+from codegen.host import build as cbuild
+from codegen.host.handles import Planner
+from codegen.generator import render_to_dir
 from conftest import casadi_plugins
 
 
@@ -21,8 +24,8 @@ def cfg_with(**planner):
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     """A planner generated for N = 40 (small enough for the dense exact reference)."""
-    p = generate.derive(cfg_with(horizon=40))
-    gens = {prec: generate_and_load(p, prec, tmp_path_factory.mktemp(f"plan40_{prec}")) for prec in ("double", "float")}
+    p = generator.derive(cfg_with(horizon=40))
+    gens = {prec: render_to_dir(p, prec, tmp_path_factory.mktemp(f"plan40_{prec}")) for prec in ("double", "float")}
     return p, gens
 
 
@@ -140,8 +143,8 @@ def test_bad_waypoints_leave_the_plan_intact(problem, gen_dirs, bad):
 
 
 def test_iteration_cap_path(tmp_path):
-    p = generate.derive(cfg_with(max_iterations=2))
-    pl = Planner(generate_and_load(p, "double", tmp_path))
+    p = generator.derive(cfg_with(max_iterations=2))
+    pl = Planner(render_to_dir(p, "double", tmp_path))
     st, it = pl.solve(hover_state(p), square_waypoints())
     assert st == pl.lib.SP_PLAN_ITER_LIMIT and it == 2
     assert np.all(np.isfinite(pl.traj)) and pl.out.status == st
@@ -149,8 +152,8 @@ def test_iteration_cap_path(tmp_path):
 
 def test_cost_linear_in_horizon(problem, gen_dirs, tmp_path):
     """Iterations do not grow with N and the memory grows linearly (time: see bench planner)."""
-    p600 = generate.derive(cfg_with(horizon=600))
-    g600 = generate_and_load(p600, "double", tmp_path)
+    p600 = generator.derive(cfg_with(horizon=600))
+    g600 = render_to_dir(p600, "double", tmp_path)
     wp = np.array([[1.0 + 2 * k, 5.0 * (k % 2), 5.0 * ((k // 2) % 2), -2.0] for k in range(14)])
     pl300, pl600 = Planner(gen_dirs["double"]), Planner(g600)
     st3, it3 = pl300.solve(hover_state(problem), wp[wp[:, 0] < 15])
@@ -177,7 +180,7 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
     """The OL plan of the whole square (dt 2 s, 9 waypoints, 21 s) from one long-horizon planner:
     the payload passes every waypoint within 0.3 m at its time (the weights peak there; measured
     0.07-0.17 m: 5 m steps in 2 s within the 0.5 rad tilt bound leave that much lag)."""
-    from codegen import waypoints as wpmod
+    from codegen.sim import waypoints as wpmod
     from codegen.sim.openloop import plan_open_loop
     wp = wpmod.builtin("square", 2.0)
     pl = plan_open_loop(default_cfg, wp, gen_dir=tmp_path)
@@ -197,12 +200,12 @@ def test_waypoints_beyond_reach(problem, gen_dirs, precision):
     the hard rows only approximately (measured: 0.93 rad tilt against 0.5 at 1 km), and the MPC
     tracking it still commands inside its own hard bounds.  Afterwards a normal mission is
     planned to OPTIMAL with the same workspace."""
-    from codegen.handles import Mpc
+    from codegen.host.handles import Mpc
     from codegen.sim.closedloop import Plan
     pl, mpc = Planner(gen_dirs[precision]), Mpc(gen_dirs[precision])
     xi0 = hover_state(problem)
     bound = problem.cfg.planner.tilt_bound
-    lo, hi = problem.qp.lo[:3], problem.qp.hi[:3]
+    lo, hi = problem.mpc_qp.lo[:3], problem.mpc_qp.hi[:3]
     tol = (1e-9 if precision == "double" else 1e-6) * np.maximum(1.0, np.abs(hi))
     ts, N = problem.cfg.mpc.sampling_time, problem.cfg.mpc.horizon
     for dist in (1e2, 1e3, 1e4):

@@ -50,7 +50,7 @@ BUG_PY = """
 import sys
 from pathlib import Path
 import cffi
-from codegen import cbuild
+from codegen.host import build as cbuild
 out = cbuild.compile_shared([Path(sys.argv[1])], Path(sys.argv[2]))
 ffi = cffi.FFI()
 ffi.cdef("int sp_bug(int n); int sp_ovf(int n);")
@@ -88,7 +88,7 @@ def test_the_sanitized_pass_loads_sanitized_libraries(gen_dirs):
     runtime (its own NEEDED entries, read with readelf: ldd would also list the preloaded
     libasan for any library); in the plain pass none does."""
     import os
-    from codegen import cbuild
+    from codegen.host import build as cbuild
     sanitized = os.environ.get("SP_SANITIZE") == "1"
     for comp in ("sp_kf", "sp_mpc", "sp_plan"):
         lib = cbuild.Loaded(gen_dirs["float"], comp)

@@ -24,7 +24,7 @@ import time
 import numpy as np
 import pytest
 
-from codegen import target
+from codegen.tools import target
 
 pytestmark = pytest.mark.skipif(target.toolchain_missing() is not None,
                                 reason=f"cross toolchain: {target.toolchain_missing()}")

@@ -20,9 +20,10 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import Config
-from ..generate import Problem, derive
-from ..handles import KalmanFilter, Mpc, Planner, generate_and_load
+from ..generator.config import Config
+from ..generator import Problem, derive
+from ..host.handles import KalmanFilter, Mpc, Planner
+from ..generator import render_to_dir
 from .plant import Plant
 from .sensors import SensorModel
 
@@ -129,7 +130,7 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
     if (reference is None) == (waypoints is None):
         raise ValueError("give exactly one of reference and waypoints")
     problem = problem or derive(cfg)
-    gen = generate_and_load(problem, precision, gen_dir)
+    gen = render_to_dir(problem, precision, gen_dir)
     kf, mpc = KalmanFilter(gen), Mpc(gen)
     planner = Planner(gen) if waypoints is not None else None
     plant_model = problem.model if plant_cfg is None else derive(plant_cfg).model

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import model as mdl
-from ..config import Config
-from ..generate import derive
-from ..handles import KalmanFilter, generate_and_load
+from ..generator import model as mdl
+from ..generator.config import Config
+from ..generator import derive
+from ..host.handles import KalmanFilter
+from ..generator import render_to_dir
 from .plant import Plant
 from .sensors import SensorModel
 
@@ -52,7 +53,7 @@ def run(cfg: Config, *, duration: float = 60.0, precision: str = "double", seed:
         progress: bool = False) -> EstimationResult:
     """Fly the open-loop excitation; the filter runs at 100 Hz (or jittered intervals)."""
     problem = derive(cfg)
-    gen = generate_and_load(problem, precision, gen_dir)
+    gen = render_to_dir(problem, precision, gen_dir)
     kf = KalmanFilter(gen)
     plant_model = problem.model if plant_cfg is None else derive(plant_cfg).model
     plant = Plant(plant_model)

@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from ..config import Config
+from ..generator.config import Config
 from .sensors import SensorModel
 
 NAMES = ("gnss-dropout", "outliers", "attitude-bias", "mass-plus", "mass-minus", "length-plus", "length-minus",

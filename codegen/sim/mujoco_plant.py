@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import model as mdl
+from ..generator import model as mdl
 
 
 @dataclass(frozen=True)

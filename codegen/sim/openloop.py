@@ -9,9 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config
-from ..generate import derive
-from ..handles import Planner, generate_and_load
+from ..generator.config import Config
+from ..generator import derive
+from ..host.handles import Planner
+from ..generator import render_to_dir
 
 
 def ol_config(cfg: Config, waypoints: np.ndarray, tail: float = 3.0) -> Config:
@@ -29,7 +30,7 @@ def plan_open_loop(cfg: Config, waypoints: np.ndarray, xi0=None, gen_dir: Path |
     handle, whose .payload / .traj / .ref hold the OL plan at the planner's sampling time."""
     wp = np.asarray(waypoints, dtype=float)
     problem = derive(ol_config(cfg, wp))
-    pl = Planner(generate_and_load(problem, precision, gen_dir))
+    pl = Planner(render_to_dir(problem, precision, gen_dir))
     if xi0 is None:
         xi0 = np.concatenate([problem.model.x_hover, problem.model.u_hover])
     st, _ = pl.solve(xi0, wp)

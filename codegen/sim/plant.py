@@ -6,7 +6,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .. import model as mdl
+from ..generator import model as mdl
 
 
 class Plant:

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import model as mdl
-from ..kf import GROUP_ALL, GROUP_ATTITUDE, GROUP_POSITION
+from ..generator import model as mdl
+from ..generator.names import GROUP_ALL, GROUP_ATTITUDE, GROUP_POSITION
 
 
 @dataclass

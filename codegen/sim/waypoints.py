@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-DATA = Path(__file__).resolve().parent / "trajectories"
+DATA = Path(__file__).resolve().parent.parent / "trajectories"
 
 
 class WaypointError(ValueError):

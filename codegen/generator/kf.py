@@ -7,14 +7,12 @@ import numpy as np
 
 from . import model as mdl
 from .config import Config
-from .emit import literal
+from .literals import literal
+from .names import MEAS_GROUP_BITS, MEAS_GROUPS, MEAS_ROW_GROUP
 
 PREFIX = "sp_kf"
 TEMPLATES = (("sp_kf.h.j2", "sp_kf.h"), ("sp_kf.c.j2", "sp_kf.c"))
 
-# measurement group bit of each measurement row (position rows 1, attitude rows 2)
-MEAS_GROUP = (1, 1, 1, 2, 2)
-GROUP_POSITION, GROUP_ATTITUDE, GROUP_ALL = 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -53,7 +51,8 @@ def context(d: KfData, precision: str) -> dict:
         "q_per_second_literal": literal(1.0 / d.q_nominal_dt, precision),
         "dt_max_literal": literal(d.dt_max, precision),
         "meas_index": list(mdl.MEASUREMENT_INDEX),
-        "meas_group": list(MEAS_GROUP),
+        "meas_group": list(MEAS_ROW_GROUP), "group_bits": list(MEAS_GROUP_BITS),
+        "group_names": [name for name, _ in MEAS_GROUPS],
         "payload_mass": literal(d.payload_mass, precision), "cable_length": literal(d.cable_length, precision),
         "gate": list(d.gate),
         "gate_timeout_literal": literal(d.gate_timeout, precision), "gate_timeout": repr(d.gate_timeout),

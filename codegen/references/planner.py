@@ -553,7 +553,7 @@ def _main():
     import subprocess
     import sys
     import tempfile
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     out = Path(tempfile.mkdtemp(prefix="planner_ref_"))
     subprocess.run([sys.executable, "-m", "codegen", "generate", "--out", str(out),
                     "--precision", "double"], cwd=root, check=True, capture_output=True)

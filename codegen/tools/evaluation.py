@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import config as cfgmod
-from . import waypoints as wpmod
-from .sim import closedloop as cl
-from .sim import metrics
-from .sim.faults import NAMES as FAULT_NAMES
-from .sim.faults import fly_kwargs
-from .sim.openloop import plan_open_loop
+from ..generator import config as cfgmod
+from ..sim import waypoints as wpmod
+from ..sim import closedloop as cl
+from ..sim import metrics
+from ..sim.faults import NAMES as FAULT_NAMES
+from ..sim.faults import fly_kwargs
+from ..sim.openloop import plan_open_loop
 
 TAIL = 2.0          # [s] flown (and scored) after the last waypoint
 SWING = {"theta_l": 3, "phi_l": 4, "dtheta_l": 8, "dphi_l": 9}
@@ -142,7 +142,7 @@ def simulate_main(cfg, args) -> int:
                                 cable_length=args.plant_cable_length or cfg.model.cable_length)
     extra = {}
     if args.fault is not None:
-        from .sim.faults import fly_kwargs
+        from ..sim.faults import fly_kwargs
         extra = fly_kwargs(args.fault, cfg, args.seed)
         if "plant_cfg" in extra and plant_cfg is not None:
             raise SystemExit("error: --fault with a mass/length change cannot be combined with --plant-payload-mass/--plant-cable-length")
@@ -341,7 +341,7 @@ def figures(series: dict, cfg, out: Path):
     # Fig. 4-like: the Gaussian weighting over a planning horizon
     wp = wpmod.builtin("square", 2.0)
     tt = cfg.planner.sampling_time * np.arange(cfg.planner.horizon + 1)
-    from .reference_planner import stage_weights
+    from ..references.planner import stage_weights
     w, _ = stage_weights(tt, wp[wp[:, 0] <= tt[-1]], cfg.planner.sigma)
     fig, ax = plt.subplots(figsize=(10, 3))
     ax.plot(tt, w, "C0")

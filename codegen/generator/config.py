@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-CONFIG_DIR = Path(__file__).parent / "configs"
-DEFAULT_CONFIG = CONFIG_DIR / "default.toml"
+from .names import NX, NY
 
-NX, NU, NY = 13, 3, 5
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "default.toml"
 
 
 class ConfigError(ValueError):

@@ -1,7 +1,7 @@
 """Condensed incremental MPC: the QP, condensed at generation time, and the solver's tables.
 
 Decision variable z = [du_0; ...; du_{N-1}] (3N).  With the augmented deviation state
-xi_0 = [x - x_hover; u_last - u_hover] and the model of codegen.augmented,
+xi_0 = [x - x_hover; u_last - u_hover] and the model of codegen.generator.discrete,
 
     xi_n = Phi_n xi_0 + Gamma_n z,                        n = 1..N
     e_n  = Cy (xi_n + xi_hover) + cy - r_n                (tracked-output error, r_n the reference)
@@ -28,15 +28,19 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from . import augmented
+from . import discrete
 from . import model as mdl
+from .blocks import components
 from .config import Config
+from .constants import (MPC_GUARD_TOL, MPC_INPUT_MAX, MPC_MAX_ADDS, MPC_PIVOT_TOL,
+                        MPC_PRIMAL_TOL)
+from .names import VEL_IDX
+from .literals import literal
 
 PREFIX = "sp_mpc"
 TEMPLATES = (("sp_mpc.h.j2", "sp_mpc.h"), ("sp_mpc.c.j2", "sp_mpc.c"))
 
-NXA, NU, NYT = augmented.NXA, mdl.NU, augmented.NYT
-VEL_IDX = (5, 6, 7)  # vx vy vz in the state
+NXA, NU, NYT = discrete.NXA, mdl.NU, discrete.NYT
 
 
 @dataclass(frozen=True)
@@ -57,7 +61,7 @@ class Condensed:
     soft: np.ndarray      # (nc) bool
     rho: float            # slack weight
     xi_hover: np.ndarray  # (16)
-    aug: augmented.Augmented
+    aug: discrete.Augmented
 
     @property
     def nz(self) -> int:
@@ -110,7 +114,7 @@ class Condensed:
         return traj + self.xi_hover
 
 
-def condense(aug: augmented.Augmented, N: int, W, R, rho: float, v_max: float,
+def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
              u_lo, u_hi, xi_hover) -> Condensed:
     Aa, Ba, Cy, cy = aug.Aa, aug.Ba, aug.Cy, aug.cy
     nz = NU * N
@@ -156,7 +160,7 @@ def condense(aug: augmented.Augmented, N: int, W, R, rho: float, v_max: float,
                      np.asarray(xi_hover, float), aug)
 
 
-def build(cfg: Config, aug: augmented.Augmented, model: mdl.PayloadModel) -> Condensed:
+def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel) -> Condensed:
     m = cfg.mpc
     F0 = cfg.hover_thrust
     u_lo = np.array([-m.tilt_bound, -m.tilt_bound, m.thrust_bounds[0] * F0])
@@ -164,16 +168,6 @@ def build(cfg: Config, aug: augmented.Augmented, model: mdl.PayloadModel) -> Con
     xi_h = np.concatenate([model.x_hover, model.u_hover])
     return condense(aug, m.horizon, m.output_weights, m.input_rate_weights, m.slack_weight,
                     m.velocity_bound, u_lo, u_hi, xi_h)
-
-
-PRIMAL_TOL = {"double": 1e-9, "float": 1e-5}   # relative to max(1, |bound|)
-PIVOT_TOL = {"double": 1e-12, "float": 1e-6}   # relative to the diagonal of G
-# An OPTIMAL sequence whose commands exceed a bound by more than this (relative to 1 + |bound|)
-# is reported as ERR_NUMERIC (it is clipped either way): beyond any physical resolution of a
-# command (float: 0.013 N on the 12 N thrust bound, 1.8e-3 rad on the tilt).
-GUARD_TOL = {"double": 1e-6, "float": 1e-3}
-INPUT_MAX = 1e8    # largest accepted input magnitude (x, u_last, ref), any unit (float overflows from ~1e35)
-MAX_ADDS = 8                                   # cycling guard: additions of one constraint per solve
 
 
 def sparse_products(M: np.ndarray, x: str, lit) -> list[str]:
@@ -213,26 +207,16 @@ def split_blocks(c: Condensed) -> list[Block]:
     """Group the command channels that H or a constraint row couples (exact zeros elsewhere:
     at hover the x, y and z axes decouple), and build each group's tables."""
     chan = np.arange(c.nz) % NU
-    parent = list(range(NU))
-
-    def find(a):
-        while parent[a] != a:
-            a = parent[a]
-        return a
-
+    edges = []
     for a in range(NU):
         for b in range(a + 1, NU):
             if np.any(c.H[np.ix_(chan == a, chan == b)] != 0.0):
-                parent[find(b)] = find(a)
+                edges.append((a, b))
     for i in range(c.nc):
         ks = sorted(set(chan[np.flatnonzero(c.A[i])]))
-        for k in ks[1:]:
-            parent[find(k)] = find(ks[0])
-    groups = {}
-    for k in range(NU):
-        groups.setdefault(find(k), []).append(k)
+        edges += [(ks[0], k) for k in ks[1:]]
     blocks = []
-    for chans in sorted(groups.values()):
+    for chans in components(NU, edges):
         vars_ = np.flatnonzero(np.isin(chan, chans))
         rows = [i for i in range(c.nc) if np.isin(chan[np.flatnonzero(c.A[i])], chans).all()]
         cons = np.array(rows, dtype=int)
@@ -258,9 +242,8 @@ def split_blocks(c: Condensed) -> list[Block]:
 
 
 def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, precision: str, max_work: int) -> dict:
-    from .emit import literal
     lit = lambda v: literal(v, precision)  # noqa: E731
-    tol = PRIMAL_TOL[precision]
+    tol = MPC_PRIMAL_TOL[precision]
     bctx = []
     for b in blocks:
         hi, lo = c.hi[b.cons], c.lo[b.cons]
@@ -275,14 +258,14 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
         "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts), "ts_literal": lit(c.aug.ts),
         "nz": c.nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nb": len(blocks),
         "nzb_max": max(b.nz for b in blocks), "ncb_max": ncb_max, "nwb": min(nw_cap, ncb_max),
-        "max_iter": max_iter, "max_work": int(max_work), "max_adds": MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
+        "max_iter": max_iter, "max_work": int(max_work), "max_adds": MPC_MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
         "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
-        "u_lo_tol": c.lo[:NU] - GUARD_TOL[precision] * (1.0 + np.abs(c.lo[:NU])),
-        "u_hi_tol": c.hi[:NU] + GUARD_TOL[precision] * (1.0 + np.abs(c.hi[:NU])),
-        "guard_tol": repr(GUARD_TOL[precision]), "input_max_literal": lit(INPUT_MAX),
-        "primal_tol": repr(tol), "pivot_tol": lit(PIVOT_TOL[precision]),
+        "u_lo_tol": c.lo[:NU] - MPC_GUARD_TOL[precision] * (1.0 + np.abs(c.lo[:NU])),
+        "u_hi_tol": c.hi[:NU] + MPC_GUARD_TOL[precision] * (1.0 + np.abs(c.hi[:NU])),
+        "guard_tol": repr(MPC_GUARD_TOL[precision]), "input_max_literal": lit(MPC_INPUT_MAX),
+        "primal_tol": repr(tol), "pivot_tol": lit(MPC_PIVOT_TOL[precision]),
     }
 
 

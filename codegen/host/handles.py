@@ -4,20 +4,18 @@ Used by the tests, the reference simulation and the benchmarks.  Each handle own
 and workspace structs (allocated once by cffi; the C itself never allocates)."""
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from . import cbuild
-from .generate import Problem, render_all, write
+from . import build as cbuild
 
 
-def generate_and_load(problem: Problem, precision: str, out_dir: Path | None = None) -> Path:
-    """Render the problem's code into out_dir (a fresh temporary directory by default)."""
-    out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix=f"sp_gen_{precision}_"))
-    write(render_all(problem, precision), out)
-    return out
+def status_names(ffi, prefix: str) -> dict[int, str]:
+    """{value: name} of the component's `enum <prefix>_status`, read from the library's header
+    (names without the prefix: OPTIMAL, ERR_INPUT, ...)."""
+    cut = len(prefix) + 1
+    return {v: n[cut:] for v, n in ffi.typeof(f"enum {prefix}_status").elements.items()}
 
 
 class KalmanFilter:
@@ -32,8 +30,7 @@ class KalmanFilter:
         self.work = self.ffi.new("sp_kf_workspace *")
         self._u = self.ffi.new("sp_kf_real[3]")
         self._y = self.ffi.new("sp_kf_real[5]")
-        self.status_names = {getattr(self.lib, n): n for n in dir(self.lib)
-                             if n.startswith("SP_KF_") and (n.startswith("SP_KF_ERR") or n == "SP_KF_OK")}
+        self.status_names = status_names(self.ffi, "sp_kf")
         self.reset(x0)
 
     def reset(self, x0=None) -> int:
@@ -81,8 +78,7 @@ class Mpc:
         self._x = self.ffi.new("sp_mpc_real[13]")
         self._u = self.ffi.new("sp_mpc_real[3]")
         self._r = self.ffi.new(f"sp_mpc_real[{self.N * 6}]")
-        self.status_names = {0: "OPTIMAL", 1: "ITER_LIMIT", 2: "CYCLING", 3: "WORKSET_FULL",
-                             4: "ERR_NULL", 5: "ERR_INPUT", 6: "ERR_NUMERIC"}
+        self.status_names = status_names(self.ffi, "sp_mpc")
         self.reset()
 
     def reset(self):
@@ -152,8 +148,7 @@ class Planner:
         self.out = self.ffi.new("sp_plan_output *")
         self.N = len(self.out.weight) - 1
         self._xi = self.ffi.new("sp_plan_real[16]")
-        self.status_names = {0: "OPTIMAL", 1: "ITER_LIMIT", 2: "ERR_NULL", 3: "ERR_INPUT", 4: "ERR_WAYPOINTS",
-                             5: "ERR_NUMERIC"}
+        self.status_names = status_names(self.ffi, "sp_plan")
 
     def solve(self, xi0, waypoints):
         """xi0: absolute augmented state (16); waypoints: M x 4 rows (t [s], x, y, z [m])."""

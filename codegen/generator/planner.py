@@ -19,18 +19,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import augmented
+from . import discrete
 from . import model as mdl
+from .blocks import components
 from .config import Config
+from .constants import PLAN_MU_TOL, PLAN_STEP_FRACTION, PLAN_TOL
+from .names import VEL_IDX
+from .literals import literal
 
 PREFIX = "sp_plan"
 TEMPLATES = (("sp_plan.h.j2", "sp_plan.h"), ("sp_plan.c.j2", "sp_plan.c"))
-NXA, NU = augmented.NXA, mdl.NU
-VEL_IDX = (5, 6, 7)
-CMD_IDX = (13, 14, 15)
-
-TOL = {"double": 1e-10, "float": 2e-5}      # relative termination tolerance of the IPM (residuals)
-MU_TOL = {"double": 1e-13, "float": 1e-6}   # absolute tolerance on the average complementarity
+NXA, NU = discrete.NXA, mdl.NU
+CMD_IDX = discrete.CMD_IDX
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ class PlannerProblem:
     blocks: list
 
 
-def build(cfg: Config, aug: augmented.Augmented, model: mdl.PayloadModel, horizon: int | None = None,
+def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel, horizon: int | None = None,
           max_waypoints: int | None = None) -> PlannerProblem:
     p, m = cfg.planner, cfg.mpc
     xi_h = np.concatenate([model.x_hover, model.u_hover])
@@ -112,31 +112,13 @@ def split(Aa, Ba, Q, CW) -> list[tuple[np.ndarray, np.ndarray]]:
     """Connected components of the coupling graph of states and inputs: states coupled by Aa or
     Q or a shared tracked output, inputs by Ba.  Exact zeros decide (at hover the axes decouple)."""
     n, m = Ba.shape
-    parent = list(range(n + m))
-
-    def find(a):
-        while parent[a] != a:
-            a = parent[a]
-        return a
-
-    def join(a, b):
-        parent[find(a)] = find(b)
-
-    for i, j in zip(*np.nonzero(Aa)):
-        join(i, j)
-    for i, j in zip(*np.nonzero(Q)):
-        join(i, j)
+    edges = list(zip(*np.nonzero(Aa))) + list(zip(*np.nonzero(Q)))
     for col in CW.T:
         nz = np.flatnonzero(col)
-        for i in nz[1:]:
-            join(i, nz[0])
-    for i, k in zip(*np.nonzero(Ba)):
-        join(i, n + k)
-    groups = {}
-    for v in range(n + m):
-        groups.setdefault(find(v), []).append(v)
+        edges += [(i, nz[0]) for i in nz[1:]]
+    edges += [(i, n + k) for i, k in zip(*np.nonzero(Ba))]
     res = []
-    for g in sorted(groups.values()):
+    for g in components(n + m, edges):
         states = np.array([v for v in g if v < n], dtype=int)
         inputs = np.array([v - n for v in g if v >= n], dtype=int)
         if states.size:
@@ -165,7 +147,6 @@ def memory(pp: PlannerProblem, precision: str) -> dict:
 
 
 def context(pp: PlannerProblem, precision: str) -> dict:
-    from .emit import literal
     lit = lambda v: literal(v, precision)  # noqa: E731
     blocks = []
     for b in pp.blocks:
@@ -173,7 +154,7 @@ def context(pp: PlannerProblem, precision: str) -> dict:
                        "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "inputs": b.inputs,
                        "bnd_idx": b.bnd_idx, "bnd_lo": b.bnd_lo, "bnd_hi": b.bnd_hi,
                        "bnd_soft": b.bnd_soft.astype(int),
-                       "names": ", ".join(augmented.STATE_NAMES[s] for s in b.states)})
+                       "names": ", ".join(discrete.STATE_NAMES[s] for s in b.states)})
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(), "N": pp.N, "ts": lit(pp.ts), "ts_repr": repr(pp.ts),
         "nxa": NXA, "nu": NU, "nb": len(blocks), "blocks": blocks,
@@ -183,6 +164,6 @@ def context(pp: PlannerProblem, precision: str) -> dict:
         "t_plan": lit(pp.t_plan), "period": lit(pp.period),
         "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "rho": lit(pp.rho), "sigma_repr": repr(pp.sigma),
         "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[0:3], "cy_pos": pp.cy[0:3],
-        "tol": lit(TOL[precision]), "mu_tol": lit(MU_TOL[precision]), "exp": "exp" if precision == "double" else "expf",
+        "tol": lit(PLAN_TOL[precision]), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
     }

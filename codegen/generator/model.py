@@ -20,20 +20,12 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
-from .config import Config, ModelParams, FcuParams
+from .config import Config, FcuParams, ModelParams
+from .constants import JACOBIAN_ZERO
 
-STATE_NAMES = ("x", "y", "z", "theta_l", "phi_l", "vx", "vy", "vz", "dtheta_l", "dphi_l",
-               "theta", "phi", "F")
-STATE_UNITS = ("m", "m", "m", "rad", "rad", "m/s", "m/s", "m/s", "rad/s", "rad/s", "rad", "rad", "N")
-INPUT_NAMES = ("theta_cmd", "phi_cmd", "F_cmd")
-INPUT_UNITS = ("rad", "rad", "N")
-MEASUREMENT_NAMES = ("x", "y", "z", "theta", "phi")
-MEASUREMENT_UNITS = ("m", "m", "m", "rad", "rad")
-# index of each measured quantity in the state vector
-MEASUREMENT_INDEX = tuple(STATE_NAMES.index(n) for n in MEASUREMENT_NAMES)
-NX, NU, NY = len(STATE_NAMES), len(INPUT_NAMES), len(MEASUREMENT_NAMES)
+from .names import (INPUT_NAMES, INPUT_UNITS, MEASUREMENT_INDEX, MEASUREMENT_NAMES,  # noqa: F401 (re-exported)
+                    MEASUREMENT_UNITS, NU, NX, NY, STATE_NAMES, STATE_UNITS, VEL_IDX, F_IDX, Z_IDX)
 
 # Half-width of the region around theta_l = +-pi/2 (where M(q) is singular) that the
 # reference simulation refuses to enter [rad].
@@ -69,7 +61,7 @@ class PayloadModel:
 
     @property
     def hover_thrust(self) -> float:
-        return float(self.x_hover[12])
+        return float(self.x_hover[F_IDX])
 
 
 def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
@@ -116,7 +108,7 @@ def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
 
     F0 = (m_u + m_l) * g
     x_h = np.zeros(NX)
-    x_h[12] = F0
+    x_h[F_IDX] = F0
     u_h = np.array([0.0, 0.0, F0 / K[2]])
     return PayloadModel(params, fcu, f, f_dist, Mf, Ef, slf, x_h, u_h)
 
@@ -134,20 +126,10 @@ def linearize(model: PayloadModel) -> tuple[np.ndarray, np.ndarray]:
     A, B = jac(model.x_hover, model.u_hover)
     A, B = np.array(A, dtype=float), np.array(B, dtype=float)
     # CasADi's symbolic solve of M(q) leaves round-off (~1e-17) where the exact Jacobian is 0;
-    # entries below 1e-13 of the largest entry are set to exact zeros.
+    # entries below JACOBIAN_ZERO of the largest entry are set to exact zeros.
     for J in (A, B):
-        J[np.abs(J) < 1e-13 * np.abs(J).max()] = 0.0
+        J[np.abs(J) < JACOBIAN_ZERO * np.abs(J).max()] = 0.0
     return A, B
-
-
-def zoh(A: np.ndarray, B: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretization: expm([[A, B], [0, 0]] ts) = [[Ad, Bd], [0, I]]."""
-    n, m = B.shape
-    blk = np.zeros((n + m, n + m))
-    blk[:n, :n] = A
-    blk[:n, n:] = B
-    e = scipy.linalg.expm(blk * ts)
-    return e[:n, :n].copy(), e[:n, n:].copy()
 
 
 def check_state(x: np.ndarray, t: float | None = None):
@@ -169,7 +151,7 @@ def mechanical_energy(model: PayloadModel, x: np.ndarray, thrust_potential: bool
     T, V = model.energy(x)
     e = float(T) + float(V)
     if thrust_potential:
-        e -= float(x[12]) * float(x[2])
+        e -= float(x[F_IDX]) * float(x[Z_IDX])
     return e
 
 

@@ -1,7 +1,7 @@
 """Benchmarks: the generated solvers against the anchors, in one process, on the same inputs.
 
 `python -m codegen bench mpc` times the generated MPC (C, in-process, timed in C by
-codegen/csrc/mpc_bench.c around each call) and DAQP (its own reported solve time; through daqp.Model, so the
+codegen/tools/csrc/mpc_bench.c around each call) and DAQP (its own reported solve time; through daqp.Model, so the
 Hessian's setup is done once) on the same QP instances, each repeated and the fastest repetition
 kept, warm starts reproduced exactly for every repetition.  qpOASES and OSQP through CasADi solve a
 subset for correctness and scale (their wall time includes CasADi's copying of the dense data).
@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import config as cfgmod
-from .generate import derive, render_all
-from .handles import Mpc, generate_and_load
-from .sim import closedloop as cl
+from ..generator import config as cfgmod
+from ..generator import derive, render_all
+from ..host.handles import Mpc
+from ..generator import render_to_dir
+from ..sim import closedloop as cl
 
 
 def _instances(cfg, problem, gen_dir, seed: int):
@@ -43,11 +44,11 @@ CSRC = Path(__file__).resolve().parent / "csrc"
 
 
 class _MpcBench(Mpc):
-    """The generated MPC linked with the C timing helper (codegen/csrc/mpc_bench.c)."""
+    """The generated MPC linked with the C timing helper (codegen/tools/csrc/mpc_bench.c)."""
 
     def __init__(self, gen_dir: Path, opt: str):
         import cffi
-        from . import cbuild
+        from ..host import build as cbuild
         super().__init__(gen_dir, build_dir=cbuild.BUILD_CACHE / ("bench" + opt.replace(" ", "_")), opt=opt)
         lib_path = self._c.path.with_name(self._c.path.stem + "_timer.so")
         if not lib_path.exists():
@@ -131,7 +132,7 @@ def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: 
               progress: bool = True) -> dict:
     from tqdm import tqdm
     problem = derive(cfg)
-    gen = generate_and_load(problem, "double")
+    gen = render_to_dir(problem, "double")
     seq, jumps = _instances(cfg, problem, gen, seed)
     mpc = _MpcBench(gen, opt)
     out = {"config": cfg.name, "opt_flags": opt, "reps": reps, "scenarios": {}}
@@ -140,13 +141,13 @@ def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: 
     for name, inst, warm in steps:
         t_o, i_o, z_o, st_o, soft_o = _time_ours(mpc, inst, warm, reps)
         bar.update()
-        t_d, i_d, z_d = _time_daqp(problem.qp, inst, warm, reps)
+        t_d, i_d, z_d = _time_daqp(problem.mpc_qp, inst, warm, reps)
         bar.update()
         sub = inst[:: max(1, len(inst) // casadi_subset)][:casadi_subset]
         idx = list(range(0, len(inst), max(1, len(inst) // casadi_subset)))[:casadi_subset]
         cas = {}
         for solver in ("qpoases", "osqp"):
-            t_c, i_c, z_c = _time_casadi(problem.qp, sub, solver)
+            t_c, i_c, z_c = _time_casadi(problem.mpc_qp, sub, solver)
             same = [k for k, j in enumerate(idx) if not soft_o[j]]
             cas[solver] = dict(_summary(t_c, i_c), instances=len(sub),
                                max_abs_du_diff=float(max(np.abs(z_c[k] - z_o[idx[k]]).max() for k in same)) if same else None)
@@ -218,18 +219,18 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True) -
     complex trajectory, planned from hover."""
     import dataclasses
     from tqdm import tqdm
-    from . import reference_planner as ref
-    from . import waypoints as wpmod
-    from .handles import Planner
+    from ..host.handles import Planner
+    from ..references import planner as ref
+    from ..sim import waypoints as wpmod
     problem = derive(cfg)
     out = {"config": cfg.name, "opt_flags": opt, "problems": {}}
-    gen = generate_and_load(problem, "double")
+    gen = render_to_dir(problem, "double")
     pl = Planner(gen, opt=opt)
     xi0 = np.concatenate([problem.model.x_hover, problem.model.u_hover])
     manifest = json.loads((gen / "manifest.json").read_text())
     cases = [(f"square_dt{dt:g}", wpmod.builtin("square", dt)) for dt in (1.5, 2.0, 2.5)]
     cases.append(("complex_dt2", wpmod.builtin("complex", 2.0)))
-    N, horizon_s = problem.plan.N, problem.plan.N * problem.plan.ts
+    N, horizon_s = problem.planner.N, problem.planner.N * problem.planner.ts
     bar = tqdm(total=len(cases) + 1, desc="bench planner", disable=not progress)
     ratios = []
     for name, wp in cases:
@@ -256,7 +257,7 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True) -
     p600 = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, horizon=2 * cfg.planner.horizon,
                                                                 max_waypoints=2 * cfg.planner.max_waypoints))
     pr600 = derive(p600)
-    pl600 = Planner(generate_and_load(pr600, "double"), opt=opt)
+    pl600 = Planner(render_to_dir(pr600, "double"), opt=opt)
     wp2 = wpmod.builtin("square", 2.0)
     long = np.vstack([wp2, wp2[1:] + np.array([wp2[-1, 0], 0.0, 0.0, 0.0])])
     t300, _, it300 = _time_planner(pl, xi0, long[long[:, 0] <= horizon_s], reps)
@@ -292,14 +293,14 @@ def bench_soak(cfg, duration: float = 3600.0, progress: bool = True) -> dict:
     """One hour of simulated flight (360,000 control steps at 100 Hz): the square at dt = 2 s
     flown over and over with estimated-state feedback; no NaN, statuses counted, the filter
     covariance bounded, the warm start and every struct of constant size (static by design)."""
-    from . import waypoints as wpmod
-    from .handles import KalmanFilter, Mpc, Planner
+    from ..host.handles import KalmanFilter, Mpc, Planner
+    from ..sim import waypoints as wpmod
     problem = derive(cfg)
     sq = wpmod.builtin("square", 2.0)
     period = float(sq[-1, 0])
     reps = int(np.ceil(duration / period)) + 1
     wp = np.vstack([sq + np.array([k * period, 0.0, 0.0, 0.0]) for k in range(reps)])
-    gen = generate_and_load(problem, "double")
+    gen = render_to_dir(problem, "double")
     # every struct is fixed at compile time (no allocation anywhere): report the sizes flown with
     sizes = {"kf_state": KalmanFilter(gen).ffi.sizeof("sp_kf_state"), "mpc_memory": Mpc(gen).ffi.sizeof("sp_mpc_memory"),
              "planner_workspace": Planner(gen).ffi.sizeof("sp_plan_workspace")}

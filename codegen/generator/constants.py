@@ -1,0 +1,29 @@
+"""Solver tolerances and fixed constants of the generated C, in one place (per precision where
+they differ).  Configuration values (weights, bounds, caps) are in the configuration instead."""
+from __future__ import annotations
+
+# ---- MPC (dual active-set solver) -----------------------------------------------------------
+#: a row counts as satisfied within this tolerance, relative to max(1, |bound|)
+MPC_PRIMAL_TOL = {"double": 1e-9, "float": 1e-5}
+#: a pivot of the working-set factor below this, relative to the diagonal of G, is a vanishing pivot
+MPC_PIVOT_TOL = {"double": 1e-12, "float": 1e-6}
+#: an OPTIMAL sequence whose commands exceed a bound by more than this (relative to 1 + |bound|)
+#: is reported as ERR_NUMERIC (it is clipped either way): beyond any physical resolution of a
+#: command (float: 0.013 N on the 12 N thrust bound, 1.8e-3 rad on the tilt)
+MPC_GUARD_TOL = {"double": 1e-6, "float": 1e-3}
+#: largest accepted input magnitude (x, u_last, ref), any unit (float overflows from ~1e35)
+MPC_INPUT_MAX = 1e8
+#: cycling guard: additions of one constraint per solve
+MPC_MAX_ADDS = 8
+
+# ---- planner (primal-dual interior point) ---------------------------------------------------
+#: relative termination tolerance of the residuals
+PLAN_TOL = {"double": 1e-10, "float": 2e-5}
+#: absolute tolerance on the average complementarity
+PLAN_MU_TOL = {"double": 1e-13, "float": 1e-6}
+#: fraction to the boundary of each step
+PLAN_STEP_FRACTION = 0.995
+
+# ---- model ------------------------------------------------------------------------------------
+#: Jacobian entries below this fraction of the largest are CasADi round-off of exact zeros
+JACOBIAN_ZERO = 1e-13

@@ -1,0 +1,1 @@
+"""Host bindings: build the generated C with the project's strict flags and load it through cffi."""

@@ -1,0 +1,2 @@
+"""Independent references for the tests and benchmarks: built from the configuration and the model,
+never from the generator's tables, and solved by solvers the project did not write."""
