@@ -38,9 +38,11 @@ from .names import VEL_IDX
 from .literals import literal
 
 PREFIX = "sp_mpc"
-TEMPLATES = (("sp_mpc.h.j2", "sp_mpc.h"), ("sp_mpc.c.j2", "sp_mpc.c"))
+TEMPLATES = (("sp_mpc.h.j2", "sp_mpc.h"), ("sp_mpc_tables.h.j2", "sp_mpc_tables.h"))
+SOURCES = ("sp_mpc.c", "sp_linalg.h")   # plain C, copied as they are
 
 NXA, NU, NYT = discrete.NXA, mdl.NU, discrete.NYT
+RCOLS_PAD = 4   # the C's zu product runs four reference columns per pass (checked there by #error)
 
 
 @dataclass(frozen=True)
@@ -153,9 +155,9 @@ def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
     A = np.vstack([S, A_v])
     A_xi = np.vstack([A_h_xi, A_v_xi])
     a_0 = np.concatenate([a_h_0, a_v_0])
-    lo = np.concatenate([np.tile(u_lo, N), np.full(3 * N, -v_max)])
-    hi = np.concatenate([np.tile(u_hi, N), np.full(3 * N, v_max)])
-    soft = np.concatenate([np.zeros(NU * N, bool), np.ones(3 * N, bool)])
+    lo = np.concatenate([np.tile(u_lo, N), np.full(len(VEL_IDX) * N, -v_max)])
+    hi = np.concatenate([np.tile(u_hi, N), np.full(len(VEL_IDX) * N, v_max)])
+    soft = np.concatenate([np.zeros(NU * N, bool), np.ones(len(VEL_IDX) * N, bool)])
     return Condensed(N, Phi, Gamma, H, F_xi, F_r, f_0, A, A_xi, a_0, lo, hi, soft, float(rho),
                      np.asarray(xi_hover, float), aug)
 
@@ -226,7 +228,7 @@ def split_blocks(c: Condensed) -> list[Block]:
         Hinv = 0.5 * (Hinv + Hinv.T)
         Fr = c.F_r[vars_]
         used = np.flatnonzero(np.any(Fr != 0.0, axis=0))
-        pad = (-used.size) % 4          # the zu product runs four columns per pass
+        pad = (-used.size) % RCOLS_PAD  # the zu product runs RCOLS_PAD columns per pass
         Z_r = np.hstack([-Hinv @ Fr[:, used], np.zeros((vars_.size, pad))])
         r_cols = np.concatenate([used, np.zeros(pad, dtype=int)])
         Ab = c.A[np.ix_(cons, vars_)]
@@ -261,7 +263,7 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
         "max_iter": max_iter, "max_work": int(max_work), "max_adds": MPC_MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
-        "vel_idx": list(VEL_IDX), "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
+        "vel_idx": list(VEL_IDX), "nv": len(VEL_IDX), "rcols_pad": RCOLS_PAD, "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
         "u_lo_tol": c.lo[:NU] - MPC_GUARD_TOL[precision] * (1.0 + np.abs(c.lo[:NU])),
         "u_hi_tol": c.hi[:NU] + MPC_GUARD_TOL[precision] * (1.0 + np.abs(c.hi[:NU])),
         "guard_tol": repr(MPC_GUARD_TOL[precision]), "input_max_literal": lit(MPC_INPUT_MAX),
@@ -285,7 +287,7 @@ def memory(c: Condensed, blocks: list[Block], nw_cap: int, precision: str) -> di
     for b in blocks:
         const += r * (b.nz * b.nz + NXA * b.nz + b.r_cols.size * b.nz + b.nz + b.nc * b.nc + 5 * b.nc)
         const += 2 * (b.r_cols.size + b.nz + b.nc)
-    const += r * (NXA + 4 * NU + 4) + 3   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars
+    const += r * (NXA + 4 * NU + 4) + len(VEL_IDX)   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars, VEL_IDX
     block_mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + 1 + nw)
     mem = NB * block_mem
     work = align(r * (NXA + 3 * c.nz + c.nc + nzb + 2 * ncb + NB * nw + 2 * nw + NXA) + 2 * ncb, r)

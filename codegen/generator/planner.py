@@ -28,7 +28,9 @@ from .names import VEL_IDX
 from .literals import literal
 
 PREFIX = "sp_plan"
-TEMPLATES = (("sp_plan.h.j2", "sp_plan.h"), ("sp_plan.c.j2", "sp_plan.c"))
+TEMPLATES = (("sp_plan.h.j2", "sp_plan.h"), ("sp_plan_tables.h.j2", "sp_plan_tables.h"))
+SOURCES = ("sp_plan.c", "sp_linalg.h")   # plain C, copied as they are
+NP = 3   # tracked payload-position components (x_l, y_l, z_l)
 NXA, NU = discrete.NXA, mdl.NU
 CMD_IDX = discrete.CMD_IDX
 
@@ -41,7 +43,7 @@ class PlanBlock:
     B: np.ndarray          # (nx x nu)
     Q: np.ndarray          # (nx x nx)  Cy' W Cy restricted
     q_const: np.ndarray    # (nx)       q_i = w_i (q_const + Q_pos p_k)
-    Q_pos: np.ndarray      # (nx x 3)   -(Cy' W)[:, 0:3]
+    Q_pos: np.ndarray      # (nx x NP)  -(Cy' W)[:, :NP]
     R: np.ndarray          # (nu)       diagonal
     bnd_idx: np.ndarray    # local state index of each bounded component
     bnd_lo: np.ndarray     # deviation bounds
@@ -83,7 +85,7 @@ def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel, horizon
     F0 = model.u_hover[2]
     r_u = np.array([0.0, 0.0, F0])
     q_const_full = CW @ (aug.Cy @ xi_h + aug.cy - np.concatenate([np.zeros(3), r_u]))
-    Qpos_full = -CW[:, 0:3]
+    Qpos_full = -CW[:, :NP]
     lo = np.full(NXA, -np.inf)
     hi = np.full(NXA, np.inf)
     soft = np.zeros(NXA, bool)
@@ -134,15 +136,16 @@ def memory(pp: PlannerProblem, precision: str) -> dict:
     nx = max(b.nx for b in pp.blocks)
     nu = max(b.nu for b in pp.blocks)
     nc = max(b.bnd_idx.size for b in pp.blocks) * 2
-    # per block and stage: x, dx (nx), u, du, k (nu), K (nu nx), L (nu nu), 7 arrays per row
+    # per block and stage: x, dx (nx), du, ddu, k (nu), K (nu nx), L (nu nu), 7 arrays per row
     blk = r * ((N + 1) * 2 * nx + N * (3 * nu + nu * nx + nu * nu) + N * nc * 7)
-    work = r * (2 * nx * nx + 3 * nx + 2 * nx * nu + nu * nu + 2 * nu + (N + 1) * 3 + (N + 1)) + nb * blk
-    out = r * ((N + 1) * NXA + N * NU + (N + 1) * 3 * 2 + (N + 1)) + 4 * 4
+    # P, PA (nx nx), p, pn, gx (nx), PB, Ge (nx nu), ge, tu (nu), ref (N+1 NP), weight (N+1)
+    work = r * (2 * nx * nx + 3 * nx + 2 * nx * nu + 2 * nu + (N + 1) * NP + (N + 1)) + nb * blk
+    out = r * ((N + 1) * NXA + N * NU + (N + 1) * NP * 2 + (N + 1)) + 4 * 4
     const = 0
     for b in pp.blocks:
         nbd = b.bnd_idx.size
-        const += r * (2 * b.nx * b.nx + b.nx * b.nu + b.nx + 3 * b.nx + b.nu + 2 * nbd) + b.nx + b.nu + 2 * nbd
-    const += r * (NXA + 3 * NXA + 3 + 9)
+        const += r * (2 * b.nx * b.nx + b.nx * b.nu + b.nx + NP * b.nx + b.nu + 2 * nbd) + b.nx + b.nu + 2 * nbd
+    const += r * (NXA + NP * NXA + NP + 9)   # XI_HOVER, CY_POS, CY0, nine scalars
     return {"const_bytes": const, "workspace_bytes": work, "output_bytes": out, "total_bytes": const + work + out}
 
 
@@ -157,13 +160,13 @@ def context(pp: PlannerProblem, precision: str) -> dict:
                        "names": ", ".join(discrete.STATE_NAMES[s] for s in b.states)})
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(), "N": pp.N, "ts": lit(pp.ts), "ts_repr": repr(pp.ts),
-        "nxa": NXA, "nu": NU, "nb": len(blocks), "blocks": blocks,
+        "nxa": NXA, "nu": NU, "nb": len(blocks), "blocks": blocks, "np": NP,
         "nxb": max(b.nx for b in pp.blocks), "nub": max(b.nu for b in pp.blocks),
         "ncb": 2 * max(b.bnd_idx.size for b in pp.blocks),
         "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,
         "t_plan": lit(pp.t_plan), "period": lit(pp.period),
         "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "rho": lit(pp.rho), "sigma_repr": repr(pp.sigma),
-        "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[0:3], "cy_pos": pp.cy[0:3],
+        "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
         "tol": lit(PLAN_TOL[precision]), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
     }

@@ -80,7 +80,11 @@ COMPONENTS = (kf, mpc, planner)
 
 
 def template_names() -> list[str]:
-    return [tpl for comp in COMPONENTS for tpl, _ in comp.TEMPLATES]
+    """Every file of templates/ that goes into an output: the Jinja2 templates and the plain C
+    sources each component copies as they are (getattr: a component may have none)."""
+    names = [tpl for comp in COMPONENTS for tpl, _ in comp.TEMPLATES]
+    names += [src for comp in COMPONENTS for src in getattr(comp, "SOURCES", ())]
+    return sorted(set(names))
 
 
 def stamp(cfg: Config, precision: str) -> str:
@@ -90,7 +94,7 @@ def stamp(cfg: Config, precision: str) -> str:
     h = hashlib.sha256()
     h.update(f"codegen {__version__} {precision}\n".encode())
     h.update(cfg.digest().encode())
-    for name in sorted(template_names()):
+    for name in template_names():
         h.update(name.encode() + b"\0" + (template_dir() / name).read_bytes())
     return h.hexdigest()
 
@@ -115,6 +119,8 @@ def render_all(p: Problem, precision: str) -> dict[str, str]:
     for comp, ctx in contexts(p, precision).items():
         for tpl, out in comp.TEMPLATES:
             files[out] = render(env, tpl, dict(base, **ctx))
+        for src in getattr(comp, "SOURCES", ()):
+            files[src] = (template_dir() / src).read_text()
     man = manifest(p, precision, sorted(files))
     man["stamp"] = st
     files["manifest.json"] = json.dumps(man, indent=1, sort_keys=False) + "\n"

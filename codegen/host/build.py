@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -58,6 +59,19 @@ def cdef_of(header: Path) -> str:
     return res.stdout
 
 
+def local_includes(source: Path) -> list[Path]:
+    """The source and every file it includes with `#include "..."` from its own directory,
+    recursively, in a fixed order (what a build of it depends on)."""
+    seen, todo = [], [Path(source)]
+    while todo:
+        f = todo.pop(0)
+        if f in seen or not f.exists():
+            continue
+        seen.append(f)
+        todo += [f.parent / m for m in re.findall(r'^\s*#\s*include\s+"([^"]+)"', f.read_text(), re.M)]
+    return seen
+
+
 class Loaded:
     """A generated component compiled and loaded: .ffi and .lib."""
 
@@ -66,7 +80,7 @@ class Loaded:
         header = gen_dir / f"{component}.h"
         sources = [gen_dir / f"{component}.c"]
         flags = " ".join([opt, *sanitize_flags()])
-        digest = hashlib.sha256(b"".join(s.read_bytes() for s in [header, *sources]) + flags.encode()).hexdigest()[:16]
+        digest = hashlib.sha256(b"".join(f.read_bytes() for f in local_includes(sources[0])) + flags.encode()).hexdigest()[:16]
         build_dir = Path(build_dir) if build_dir else BUILD_CACHE
         lib_path = build_dir / f"lib{component}_{digest}.so"
         if not lib_path.exists():
