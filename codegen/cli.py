@@ -96,7 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--opt", default="-O2", help="optimization flags for the generated C, e.g. '-O3 -march=native'")
     b.add_argument("--json", type=Path, default=None)
     b.set_defaults(func=cmd_bench)
+
+    m = sub.add_parser("mutate", help="mutation testing of the solvers' plain C with universalmutator (hours; not in CI)")
+    from .tools import mutate
+    mutate.add_arguments(m)
+    m.set_defaults(func=cmd_mutate)
     return ap
+
+
+def cmd_mutate(args) -> int:
+    from .tools import mutate
+    return mutate.main(args)
 
 
 def cmd_bench(args) -> int:
