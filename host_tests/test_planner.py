@@ -1,5 +1,9 @@
 """The generated MPCC planner against independent solvers (DAQP dense, HPIPM and OSQP through
-CasADi, see planner_reference.py), the weight formula, bad input, the cap path and linearity."""
+CasADi, see codegen/references/planner.py, whose problem is built from the configuration and the
+continuous model only, never from the generator's tables), generator variants the comparison must
+reject, the interior point's iteration counts and stopping rule, the weight formula, bad input,
+the cap path and the cost in N."""
+import dataclasses
 import json
 import tomllib
 
@@ -9,10 +13,15 @@ import pytest
 from codegen.references import planner as ref
 from codegen import generator
 from codegen.generator import config
+from codegen.generator import planner as gen_planner
+from codegen.generator.constants import PLAN_MU_TOL, PLAN_TOL
 from codegen.host import build as cbuild
 from codegen.host.handles import Planner
 from codegen.generator import render_to_dir
+from codegen.sim import waypoints as wpmod
 from conftest import casadi_plugins
+
+SMALL_N = 40          # small enough for the dense exact reference (DAQP on 9 N variables)
 
 
 def cfg_with(**planner):
@@ -22,9 +31,14 @@ def cfg_with(**planner):
 
 
 @pytest.fixture(scope="module")
-def small(tmp_path_factory):
+def small_cfg():
+    return cfg_with(horizon=SMALL_N)
+
+
+@pytest.fixture(scope="module")
+def small(small_cfg, tmp_path_factory):
     """A planner generated for N = 40 (small enough for the dense exact reference)."""
-    p = generator.derive(cfg_with(horizon=40))
+    p = generator.derive(small_cfg)
     gens = {prec: render_to_dir(p, prec, tmp_path_factory.mktemp(f"plan40_{prec}")) for prec in ("double", "float")}
     return p, gens
 
@@ -34,98 +48,298 @@ def square_waypoints(t0=0.5, dt=0.7, n=4):
     return np.array([[t0 + dt * k, *pts[k], -2.0] for k in range(n)])
 
 
-def hover_state(p):
-    return np.concatenate([p.model.x_hover, p.model.u_hover])
+def hover_state(cfg):
+    """[x_hover; u_hover] (16) as the reference computes it from the masses."""
+    return np.concatenate(ref.hover_point(cfg))
 
 
+_E = np.eye(16)
 CASES = {
-    "square from hover": lambda p: (hover_state(p), square_waypoints()),
-    "moving, swinging start": lambda p: (hover_state(p) + np.r_[0, 0, 0, 0.2, -0.1, 2.0, -1.0, 0.5, 0.3, 0.0, 0.1,
+    "square from hover": lambda c: (hover_state(c), square_waypoints()),
+    "moving, swinging start": lambda c: (hover_state(c) + np.r_[0, 0, 0, 0.2, -0.1, 2.0, -1.0, 0.5, 0.3, 0.0, 0.1,
                                                                  -0.05, 3.0, 0.1, -0.05, 2.0], square_waypoints(0.3, 0.5, 5)),
-    "soft velocity row active": lambda p: (hover_state(p) + np.r_[0, 0, 0, 0, 0, 11.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0],
+    "soft velocity row active": lambda c: (hover_state(c) + 11.0 * _E[5],
                                            np.array([[1.0, 12.0, 0.0, -2.0], [1.9, 14.0, 0.0, -2.0]])),
+    # the MPC's tilt bound (0.75 rad) is wider than the planner's (0.5 rad): a start whose last
+    # command lies beyond the planner's bound (the first stages' rows start violated)
+    "start beyond the tilt bound": lambda c: (hover_state(c) + 0.7 * _E[13] - 0.6 * _E[14] + 0.6 * _E[10]
+                                              + 3.0 * _E[5] + 0.3 * _E[3], square_waypoints(0.4, 0.6, 4)),
 }
+
+# ---- comparison with the dense exact solution (double, N = 40) --------------------------------
+# DAQP's active-set solution is exact up to round-off; the interior point stops when the average
+# complementarity is below MU_TOL = 1e-13 (its residual tests are then far below TOL = 1e-10).
+# Measured (the four CASES, host -O2):
+#   trajectory and du: 1.0e-7, all of it in theta_cmd where the tilt bound is weakly active (an
+#     active row ends ~MU_TOL / lam from its bound: small lam, larger distance) -> TRAJ_TOL 5e-7;
+#   linearized payload position (what the MPC tracks): 3.8e-13 -> PAYLOAD_TOL 4e-12;
+#   exact cost of the plan, relative to the optimum: 1.3e-14 -> COST_TOL 1e-13;
+#   stage weights: 1.1e-16 -> WEIGHT_TOL 1e-14.
+# An unconverged iterate cannot meet these: stopping on the residuals alone (the complementarity
+# test dropped or flipped) ends 5-15 iterations in with trajectory errors of 1e-4 to 2 and payload
+# errors of 7e-8 to 0.28 m; a complementarity tolerance of 1e-9 instead of 1e-13 gives 2e-5.
+TRAJ_TOL = 5e-7
+PAYLOAD_TOL = 4e-12
+COST_TOL = 1e-13
+WEIGHT_TOL = 1e-14
+
+
+@pytest.fixture(scope="module")
+def dense_refs(small_cfg):
+    """{case: (qp, (xi_abs, du, info))}: the exact solutions of the CASES at N = 40."""
+    out = {}
+    for case, make in CASES.items():
+        xi0, wp = make(small_cfg)
+        qp = ref.build(small_cfg, xi0, wp, SMALL_N)
+        sol = ref.solve_dense(qp)
+        assert sol[2]["status"] == 1, case
+        out[case] = (qp, sol)
+    return out
+
+
+def deviation(pl, qp, sol) -> dict:
+    """Largest differences between the generated planner's last plan and the reference's exact
+    solution, over the stages both have (a planner with another N is compared on the common
+    stages and flagged)."""
+    xi_ref, du_ref, info = sol
+    n = min(pl.N, qp.N)
+    payload_ref = xi_ref @ qp.Cy[0:3].T + qp.cy[0:3]
+    d = {"N_match": pl.N == qp.N,
+         "traj": float(np.abs(pl.traj[:n + 1] - xi_ref[:n + 1]).max()),
+         "du": float(np.abs(pl.du[:n] - du_ref[:n]).max()),
+         "payload": float(np.abs(pl.payload[:n + 1] - payload_ref[:n + 1]).max()),
+         "weight": float(np.abs(pl.weight[:n + 1] - qp.w[:n + 1]).max())}
+    d["cost"] = (abs(ref.objective(qp, pl.traj, pl.du) - info["objective"]) / info["objective"]
+                 if d["N_match"] else np.inf)
+    return d
+
+
+def accepted(d) -> bool:
+    return (d["N_match"] and d["traj"] <= TRAJ_TOL and d["du"] <= TRAJ_TOL and d["payload"] <= PAYLOAD_TOL
+            and d["weight"] <= WEIGHT_TOL and d["cost"] <= COST_TOL)
+
+
+def final_iterate(pl, pp):
+    """The acceptance measures of the C's last iterate, recomputed here from its workspace per
+    block: average complementarity mean(t lam), largest row residual |sg (b - x_q) + s - t| and
+    largest soft-row residual |rho s - lam| (pp: the generator's block layout, used only to read
+    the workspace)."""
+    out = []
+    NCB = 2 * max(b.bnd_idx.size for b in pp.blocks)
+    NXB = max(b.nx for b in pp.blocks)
+    for bi, b in enumerate(pp.blocks):
+        bw = pl.work.blk[bi]
+        get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(bw, name)), dtype=pl.dtype).astype(float)  # noqa: E731
+        t, lam, s = (get(k).reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size] for k in ("t", "lam", "s"))
+        x = get("x").reshape(pp.N + 1, NXB)[1:, :b.nx]
+        xq = np.repeat(x[:, b.bnd_idx], 2, axis=1)                         # rows (j, lower), (j, upper)
+        sg = np.tile([-1.0, 1.0], b.bnd_idx.size)
+        bnd = np.ravel(np.column_stack([b.bnd_lo, b.bnd_hi]))
+        soft = np.repeat(b.bnd_soft, 2)
+        r = sg * (bnd - xq) + np.where(soft, s, 0.0) - t
+        rs = np.abs(pp.rho * s - lam)[:, soft] if soft.any() else np.zeros(1)
+        out.append({"mu": float(np.mean(t * lam)), "res_p": float(np.abs(r).max()), "res_soft": float(rs.max()),
+                    "min_t_lam": float(min(t.min(), lam.min()))})
+    return out
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_against_dense_exact_solution(small, case):
+def test_against_dense_exact_solution(small, small_cfg, dense_refs, case):
     p, gens = small
     pl = Planner(gens["double"])
-    xi0, wp = CASES[case](p)
+    xi0, wp = CASES[case](small_cfg)
     st, it = pl.solve(xi0, wp)
-    assert st == 0, pl.status_names[st]
-    qp = ref.build(json.loads((gens["double"] / "manifest.json").read_text()), xi0, wp, 40)
-    xi_ref, du_ref, info = ref.solve_dense(qp)
-    assert info["status"] == 1
-    # double: the interior point stops at a relative tolerance of 1e-10; the trajectory then
-    # agrees with the exact active-set solution to ~1e-8 (the issue's bound is 1e-5)
-    assert np.abs(pl.traj - xi_ref).max() <= 1e-5
-    assert np.abs(pl.du - du_ref).max() <= 1e-5
+    assert st == pl.lib.SP_PLAN_OPTIMAL, pl.status_names[st]
+    qp, sol = dense_refs[case]
+    d = deviation(pl, qp, sol)
+    assert accepted(d), d
+    np.testing.assert_array_equal(pl.ref, qp.r[:, 0:3])          # the waypoint attaining each stage's weight
     if case == "soft velocity row active":
-        assert ref.max_velocity_violation(qp, xi_ref) > 1e-3     # the soft row really is active
-    # the objective is optimal: not above the reference's beyond round-off
-    assert ref.objective(qp, pl.traj, pl.du) <= info["objective"] * (1 + 1e-9) + 1e-9
+        assert ref.max_velocity_violation(qp, sol[0]) > 0.5      # measured 0.97 m/s: the soft row really is active
+    if case == "start beyond the tilt bound":
+        assert abs(xi0[13]) > qp.hard_hi[0]                      # the first stage's row starts violated
+    # the plan is feasible: hard bounds (tilt, thrust) within round-off (measured: on or inside
+    # every bound) and the reference's dynamics (measured 1.1e-14; the reference's own rollout 6e-15)
+    cmd, eps = pl.traj[1:, 13:16], 1e-15 * np.maximum(1.0, np.abs(qp.hard_hi))
+    assert np.all(cmd <= qp.hard_hi + eps) and np.all(cmd >= qp.hard_lo - eps)
+    assert ref.dynamics_residual(qp, pl.traj, pl.du) <= 1e-13
+    # the acceptance rule (the C's specification, not a measured bound), recomputed from the C's
+    # last iterate: complementarity <= MU_TOL, row residuals <= TOL x max(1, |bounds|), t, lam > 0
+    # (measured per block: mu 7e-16 to 5.2e-14, row residuals <= 7.1e-15, soft rows <= 6.2e-15)
+    scale = max(1.0, max(float(np.abs(np.r_[b.bnd_lo, b.bnd_hi]).max()) for b in p.planner.blocks))
+    for blk in final_iterate(pl, p.planner):
+        assert blk["mu"] <= PLAN_MU_TOL["double"], blk
+        assert blk["res_p"] <= PLAN_TOL["double"] * scale and blk["res_soft"] <= PLAN_TOL["double"] * scale, blk
+        assert blk["min_t_lam"] > 0.0, blk
 
 
+# ---- generator variants the comparison must reject ---------------------------------------------
+def _per_block(fn):
+    return lambda pp: dataclasses.replace(pp, blocks=[fn(b) for b in pp.blocks])
+
+
+def _scale_rate_weight(b, channel, factor):
+    R = b.R.copy()
+    R[b.inputs == channel] *= factor
+    return dataclasses.replace(b, R=R)
+
+
+def _scale_bound(b, state, factor):
+    sel = b.states[b.bnd_idx] == state
+    lo, hi = b.bnd_lo.copy(), b.bnd_hi.copy()
+    lo[sel] *= factor                       # deviation bounds; tilt and velocity have hover value 0
+    hi[sel] *= factor
+    return dataclasses.replace(b, bnd_lo=lo, bnd_hi=hi)
+
+
+#: Wrong generator tables, each applied to the generator's PlannerProblem (codegen.generator.
+#: planner.build) before rendering; the configuration (and so the reference) is unchanged.
+VARIANTS = {
+    "input-rate weight of theta_cmd x1.5": _per_block(lambda b: _scale_rate_weight(b, 0, 1.5)),
+    "tilt bound of theta_cmd 0.5 -> 0.51 rad": _per_block(lambda b: _scale_bound(b, 13, 1.02)),
+    "velocity bound of vx 10 -> 9.8 m/s": _per_block(lambda b: _scale_bound(b, 5, 0.98)),
+    "N - 1 stages while the configuration declares N": lambda pp: dataclasses.replace(pp, N=pp.N - 1),
+    "weight time grid stretched by N / (N - 1)": lambda pp: dataclasses.replace(pp, ts=pp.ts * pp.N / (pp.N - 1)),
+}
+#: Largest trajectory deviation over the CASES measured for each variant (the planner still
+#: reports OPTIMAL): weight 0.83, tilt 0.34, velocity 0.024 (only where the soft row is active),
+#: N - 1 1.7, time grid 0.53; DETECTED requires 1e-2, 2e4 x TRAJ_TOL.
+DETECTED = 1e-2
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_comparison_rejects_generator_errors(small_cfg, dense_refs, variant, monkeypatch, tmp_path):
+    build = gen_planner.build
+    monkeypatch.setattr(gen_planner, "build", lambda *a, **k: VARIANTS[variant](build(*a, **k)))
+    p = generator.derive(small_cfg)
+    monkeypatch.undo()
+    pl = Planner(render_to_dir(p, "double", tmp_path))
+    devs = {}
+    for case, make in CASES.items():
+        st, _ = pl.solve(*make(small_cfg))
+        assert st == pl.lib.SP_PLAN_OPTIMAL, (case, pl.status_names[st])
+        devs[case] = deviation(pl, *dense_refs[case])
+    assert not all(accepted(d) for d in devs.values())
+    assert max(d["traj"] for d in devs.values()) >= DETECTED, devs
+
+
+# ---- iteration counts --------------------------------------------------------------------------
+#: Interior-point iterations measured on representative problems (host build -O2; the C reports
+#: the largest count over its blocks): the first 15 s of the committed missions planned from hover
+#: at the default N = 300, and the CASES at N = 40.  Each may need at most ITER_MARGIN more: the
+#: step fraction 0.95 instead of 0.995 gives 12-13 (double) on the missions, 13 / 25 (float) on
+#: complex_dt2 / dt3, 15 and 19 on the first and third CASES (double).
+ITERATIONS = {
+    "double": {"square_dt1.5": 9, "square_dt2": 7, "square_dt2.5": 7, "complex_dt2": 8, "complex_dt3": 7,
+               "square from hover": 13, "moving, swinging start": 20, "soft velocity row active": 17,
+               "start beyond the tilt bound": 18},
+    "float": {"square_dt1.5": 9, "square_dt2": 16, "square_dt2.5": 14, "complex_dt2": 7, "complex_dt3": 10,
+              "square from hover": 10, "moving, swinging start": 13, "soft velocity row active": 10,
+              "start beyond the tilt bound": 11},
+}
+ITER_MARGIN = 1
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_iterations_on_representative_problems(default_cfg, gen_dirs, small, small_cfg, precision):
+    got = {}
+    pl = Planner(gen_dirs[precision])
+    horizon_s = default_cfg.planner.horizon * default_cfg.planner.sampling_time
+    for name, dt in (("square", 1.5), ("square", 2.0), ("square", 2.5), ("complex", 2.0), ("complex", 3.0)):
+        wp = wpmod.builtin(name, dt)
+        st, it = pl.solve(hover_state(default_cfg), wp[wp[:, 0] <= horizon_s])
+        assert st == pl.lib.SP_PLAN_OPTIMAL, (name, dt, pl.status_names[st])
+        got[f"{name}_dt{dt:g}"] = it
+    pl40 = Planner(small[1][precision])
+    for case, make in CASES.items():
+        st, it = pl40.solve(*make(small_cfg))
+        assert st == pl40.lib.SP_PLAN_OPTIMAL, (case, pl40.status_names[st])
+        got[case] = it
+    over = {k: (v, ITERATIONS[precision][k]) for k, v in got.items() if v > ITERATIONS[precision][k] + ITER_MARGIN}
+    assert not over, f"iterations (got, measured) above measured + {ITER_MARGIN}: {over}"
+
+
+# ---- full horizon against HPIPM and OSQP -------------------------------------------------------
 @casadi_plugins
-def test_against_hpipm_and_osqp_at_full_horizon(problem, gen_dirs):
+def test_against_hpipm_and_osqp_at_full_horizon(default_cfg, gen_dirs):
     pl = Planner(gen_dirs["double"])
-    xi0 = hover_state(problem)
+    xi0 = hover_state(default_cfg)
     wp = np.array([[1.0, 0, 0, -2], [3.0, 5, 0, -2], [5.0, 5, 5, -2], [7.0, 0, 5, -2], [9.0, 0, 0, -2],
                    [11.0, 5, 0, -2], [13.0, 5, 5, -2]])
     st, it = pl.solve(xi0, wp)
-    assert st == 0
-    qp = ref.build(json.loads((gen_dirs["double"] / "manifest.json").read_text()), xi0, wp, 300)
+    assert st == pl.lib.SP_PLAN_OPTIMAL
+    qp = ref.build(default_cfg, xi0, wp)
+    assert qp.N == pl.N == default_cfg.planner.horizon
     xi_h, du_h, info_h = ref.solve_hpipm(qp)
+    assert info_h["status"] == 0
     assert ref.max_velocity_violation(qp, xi_h) < 0      # no velocity row active: hard = soft
-    assert np.abs(pl.traj - xi_h).max() <= 1e-5
+    # HPIPM stops at residuals of 1e-10 (HPIPM_OPTIONS): measured 4.5e-11 on the trajectory,
+    # relative cost 1e-15 -> 3e-10 and 1e-13
+    assert np.abs(pl.traj - xi_h).max() <= 3e-10
+    assert abs(ref.objective(qp, pl.traj, pl.du) - info_h["objective"]) <= 1e-13 * info_h["objective"]
     xi_o, du_o, info_o = ref.solve_osqp(qp)
-    # OSQP (ADMM, eps 1e-10, polished) agrees less tightly on a 5400-variable problem
-    assert np.abs(pl.traj - xi_o).max() <= 1e-4
+    assert info_o["status"] == "solved"
+    # OSQP (ADMM, eps 1e-10, polished) on a 7500-variable problem agrees less tightly: measured
+    # 2.7e-7 on the trajectory and a relative cost difference of 9.7e-11 (OSQP's cost the lower:
+    # its iterate satisfies the dynamics only to its eps) -> 1e-6 and 5e-10
+    assert np.abs(pl.traj - xi_o).max() <= 1e-6
+    assert abs(ref.objective(qp, pl.traj, pl.du) - info_o["objective"]) <= 5e-10 * info_o["objective"]
 
 
-def test_float_against_double(small):
-    """float: the interior point stops when its own float32 residuals reach 2e-5 relative; on
-    this problem (position weights 10, cost scale 1e4 on altitude) that is a plan within 0.1 %
-    of the optimal cost, whose trajectory may still differ from the double plan where the cost
-    is flat.  Measured: cost +0.086 % and 0.24 m on the payload in the hardest case (moving,
-    swinging start), 1.3e-3 m and 4e-6 m in the others."""
+# ---- float ---------------------------------------------------------------------------------------
+#: float: the interior point stops when its own float32 residuals reach 2e-5 relative, which can be
+#: a plan measurably above the optimal cost whose trajectory differs from the double plan where
+#: the cost is flat.  Measured per case (cost excess over the double plan, payload difference):
+#: square 3.5e-6 / 1.3e-3 m, moving 8.6e-4 / 0.24 m, soft velocity -4.8e-7 / 4.3e-6 m, beyond the
+#: tilt bound 5.7e-3 / 0.29 m.  Bounds: 2x the cost excess (at least 1e-6), 1.5x the payload.
+FLOAT_BOUNDS = {"square from hover": (1e-5, 2e-3), "moving, swinging start": (2e-3, 0.36),
+                "soft velocity row active": (1e-6, 1e-5), "start beyond the tilt bound": (1.2e-2, 0.45)}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_float_against_double(small, small_cfg, dense_refs, case):
     p, gens = small
     d, f = Planner(gens["double"]), Planner(gens["float"])
-    man = json.loads((gens["double"] / "manifest.json").read_text())
-    for case in CASES:
-        xi0, wp = CASES[case](p)
-        assert d.solve(xi0, wp)[0] == 0 and f.solve(xi0, wp)[0] == 0
-        qp = ref.build(man, xi0, wp, 40)
-        Jd, Jf = ref.objective(qp, d.traj, d.du), ref.objective(qp, f.traj, f.du)
-        assert Jd * (1 - 1e-5) <= Jf <= Jd * (1 + 2e-3), (case, Jd, Jf)   # below: float round-off on the bounds
-        assert np.abs(d.payload - f.payload).max() <= 0.3
-        # the float plan satisfies the hard bounds and its own dynamics
-        assert np.all(np.abs(f.traj[1:, 13:15]) <= 0.5 + 1e-5)
-        assert np.abs(ref.rollout(qp, f.du) - f.traj).max() <= 1e-4
+    xi0, wp = CASES[case](small_cfg)
+    assert d.solve(xi0, wp)[0] == 0 and f.solve(xi0, wp)[0] == 0
+    qp, _ = dense_refs[case]
+    Jd, Jf = ref.objective(qp, d.traj, d.du), ref.objective(qp, f.traj, f.du)
+    cost_bound, payload_bound = FLOAT_BOUNDS[case]
+    # below: the float plan may sit up to float round-off outside the bounds, measured -4.8e-7
+    assert Jd * (1 - 1e-6) <= Jf <= Jd * (1 + cost_bound), (Jd, Jf)
+    assert np.abs(d.payload - f.payload).max() <= payload_bound
+    # the float plan satisfies the hard bounds (measured exactly) and the reference's dynamics
+    # (float round-off over 40 stages, measured 2.7e-6 to 1.2e-5 absolute on states of up to 49 N)
+    assert np.all(np.abs(f.traj[1:, 13:15]) <= qp.hard_hi[0] * (1 + 1e-7))
+    assert np.abs(ref.rollout(qp, f.du) - f.traj).max() <= 5e-5
 
 
-def test_weights_reproduce_the_formula(problem, gen_dirs):
+# ---- weights, bad input, caps ------------------------------------------------------------------
+def test_weights_reproduce_the_formula(default_cfg, gen_dirs):
     pl = Planner(gen_dirs["double"])
     wp = np.array([[0.4, 1, 2, -2], [1.0, 3, 4, -1], [2.5, -1, 0, -3], [2.6, 0, 0, -2], [9.0, 7, 7, -2]])
-    assert pl.solve(hover_state(problem), wp)[0] == 0
-    t = 0.05 * np.arange(301)
-    w, k = ref.stage_weights(t, wp, 0.25)
+    assert pl.solve(hover_state(default_cfg), wp)[0] == 0
+    p = default_cfg.planner
+    t = p.sampling_time * np.arange(p.horizon + 1)
+    w, k = ref.stage_weights(t, wp, p.sigma)
+    # libm exp of the same argument: measured equal to 1 ulp
     np.testing.assert_allclose(pl.weight, w, rtol=1e-13, atol=1e-300)
     np.testing.assert_array_equal(pl.ref, wp[k, 1:4])
+    assert w.min() < 1e-100 and w.max() > 0.99      # the formula's range is exercised (far and near stages)
 
 
 @pytest.mark.parametrize("bad", ["empty", "too many", "not increasing", "equal times", "nan", "inf time"])
-def test_bad_waypoints_leave_the_plan_intact(problem, gen_dirs, bad):
+def test_bad_waypoints_leave_the_plan_intact(default_cfg, gen_dirs, bad):
     pl = Planner(gen_dirs["double"])
-    xi0 = hover_state(problem)
+    xi0 = hover_state(default_cfg)
     assert pl.solve(xi0, square_waypoints())[0] == 0
     before = pl.output_snapshot()
     wp = square_waypoints()
     if bad == "empty":
         wp = np.zeros((0, 4))
     elif bad == "too many":
-        wp = np.column_stack([0.1 * np.arange(1, 66), np.zeros((65, 2)), -2 * np.ones(65)])
+        n = default_cfg.planner.max_waypoints + 1
+        wp = np.column_stack([0.1 * np.arange(1, n + 1), np.zeros((n, 2)), -2 * np.ones(n)])
     elif bad == "not increasing":
         wp[2, 0] = wp[1, 0] - 0.1
     elif bad == "equal times":
@@ -143,26 +357,35 @@ def test_bad_waypoints_leave_the_plan_intact(problem, gen_dirs, bad):
 
 
 def test_iteration_cap_path(tmp_path):
-    p = generator.derive(cfg_with(max_iterations=2))
-    pl = Planner(render_to_dir(p, "double", tmp_path))
-    st, it = pl.solve(hover_state(p), square_waypoints())
+    c = cfg_with(max_iterations=2)
+    pl = Planner(render_to_dir(generator.derive(c), "double", tmp_path))
+    st, it = pl.solve(hover_state(c), square_waypoints())
     assert st == pl.lib.SP_PLAN_ITER_LIMIT and it == 2
     assert np.all(np.isfinite(pl.traj)) and pl.out.status == st
 
 
-def test_cost_linear_in_horizon(problem, gen_dirs, tmp_path):
-    """Iterations do not grow with N and the memory grows linearly (time: see bench planner)."""
-    p600 = generator.derive(cfg_with(horizon=600))
-    g600 = render_to_dir(p600, "double", tmp_path)
+def test_cost_linear_in_horizon(default_cfg, gen_dirs, small, tmp_path):
+    """Iterations do not grow with N and the C's memory (sizeof of its structs) is affine in N and
+    doubles from N = 300 to 600 (time: see bench planner)."""
+    g600 = render_to_dir(generator.derive(cfg_with(horizon=600)), "double", tmp_path)
     wp = np.array([[1.0 + 2 * k, 5.0 * (k % 2), 5.0 * ((k // 2) % 2), -2.0] for k in range(14)])
     pl300, pl600 = Planner(gen_dirs["double"]), Planner(g600)
-    st3, it3 = pl300.solve(hover_state(problem), wp[wp[:, 0] < 15])
-    st6, it6 = pl600.solve(hover_state(problem), wp)
+    st3, it3 = pl300.solve(hover_state(default_cfg), wp[wp[:, 0] < 15])
+    st6, it6 = pl600.solve(hover_state(default_cfg), wp)
     assert st3 == 0 and st6 == 0
-    assert it6 <= it3 + 3
-    m3 = json.loads((gen_dirs["double"] / "manifest.json").read_text())["memory"]["planner"]
-    m6 = json.loads((g600 / "manifest.json").read_text())["memory"]["planner"]
-    assert 1.95 < m6["total_bytes"] / m3["total_bytes"] < 2.05
+    assert it6 <= it3 + 1                       # measured 7 and 8
+    sizes = {}
+    for N, g in ((SMALL_N, small[1]["double"]), (300, gen_dirs["double"]), (600, g600)):
+        L = cbuild.Loaded(g, "sp_plan")
+        s = {"workspace_bytes": L.ffi.sizeof("sp_plan_workspace"), "output_bytes": L.ffi.sizeof("sp_plan_output"),
+             "const_bytes": int(L.lib.sp_plan_const_bytes())}
+        s["total_bytes"] = sum(s.values())
+        assert json.loads((g / "manifest.json").read_text())["memory"]["planner"] == s, N
+        sizes[N] = s
+    for k in ("workspace_bytes", "output_bytes"):      # exactly affine: the same bytes per stage
+        assert (sizes[600][k] - sizes[300][k]) * (300 - SMALL_N) == (sizes[300][k] - sizes[SMALL_N][k]) * 300, k
+    assert sizes[600]["const_bytes"] == sizes[300]["const_bytes"]
+    assert 1.95 < sizes[600]["total_bytes"] / sizes[300]["total_bytes"] < 2.0   # measured 1.990 (constants fixed)
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
@@ -180,7 +403,6 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
     """The OL plan of the whole square (dt 2 s, 9 waypoints, 21 s) from one long-horizon planner:
     the payload passes every waypoint within 0.3 m at its time (the weights peak there; measured
     0.07-0.17 m: 5 m steps in 2 s within the 0.5 rad tilt bound leave that much lag)."""
-    from codegen.sim import waypoints as wpmod
     from codegen.sim.openloop import plan_open_loop
     wp = wpmod.builtin("square", 2.0)
     pl = plan_open_loop(default_cfg, wp, gen_dir=tmp_path)
@@ -203,7 +425,7 @@ def test_waypoints_beyond_reach(problem, gen_dirs, precision):
     from codegen.host.handles import Mpc
     from codegen.sim.closedloop import Plan
     pl, mpc = Planner(gen_dirs[precision]), Mpc(gen_dirs[precision])
-    xi0 = hover_state(problem)
+    xi0 = hover_state(problem.cfg)
     bound = problem.cfg.planner.tilt_bound
     lo, hi = problem.mpc_qp.lo[:3], problem.mpc_qp.hi[:3]
     tol = (1e-9 if precision == "double" else 1e-6) * np.maximum(1.0, np.abs(hi))
@@ -229,7 +451,7 @@ def test_a_failed_solve_leaves_the_workspace_usable(problem, gen_dirs, precision
     solve's search direction (0 * NaN).  Now the next solve from hover is OPTIMAL, equal to a
     solve with a fresh workspace."""
     pl, fresh = Planner(gen_dirs[precision]), Planner(gen_dirs[precision])
-    xi0 = hover_state(problem)
+    xi0 = hover_state(problem.cfg)
     bad = xi0.copy()
     bad[4] = -3.08e302 if precision == "double" else 1e30
     st, _ = pl.solve(bad, square_waypoints())
@@ -245,7 +467,7 @@ def test_float_plan_from_an_offset_start_converges(problem, gen_dirs, offset):
     residual stalled near 3e-4 against TOL x max(1, |linear term|) = TOL (the references are 0)
     and it ended in ERR_NUMERIC; the residual is now scaled by the quadratic gradient term too:
     OPTIMAL in 11-15 iterations, within 0.05 m of the double plan (measured 0.013 m)."""
-    xi0 = hover_state(problem)
+    xi0 = hover_state(problem.cfg)
     xi0[0:3] += offset
     wp = np.array([[float(k), 0.0, 0.0, 0.0] for k in range(1, 7)])
     pf, pd = Planner(gen_dirs["float"]), Planner(gen_dirs["double"])

@@ -2,6 +2,16 @@
 project's generator or C code) and solved by independent solvers: OSQP and HPIPM through
 casadi.conic, and DAQP on the condensed problem.
 
+Independence: the problem is assembled from the configuration (codegen.generator.config.Config)
+and the continuous nonlinear model f(x, u) (codegen.generator.model.derive_from_config(cfg).f, the
+CasADi function of the Lagrangian model) alone.  Nothing else of codegen.generator is used: the
+hover point is computed here from the masses, the Jacobians at hover are taken here with CasADi,
+the zero-order hold is the matrix exponential written here, the tracked-output map is written
+here from the project's conventions (the linearized payload position s_uav + l (-theta_l, phi_l,
+-1), then the command; stage weights w_i W), and the weights, bounds, sigma, horizon and sampling
+time are read from the configuration.  A wrong table in the generator (discretization, output map, weights, bounds, time
+grid) therefore shows as a difference between the generated planner and this reference.
+
 Problem (all variables in deviation from hover, xi = [x; u] - xi_h, xi_h = [x_hover; u_hover]):
 
     minimise   sum_{i=1..N} w_i/2 e_i' W e_i + sum_{i=0..N-1} 1/2 du_i' R du_i
@@ -11,7 +21,15 @@ Problem (all variables in deviation from hover, xi = [x; u] - xi_h, xi_h = [x_ho
                |xi_abs[13]|, |xi_abs[14]| <= tilt_bound,  u_lo[2] <= xi_abs[15] <= u_hi[2],
                -v_max - s^l_{i,k} <= xi_abs[k] <= v_max + s^u_{i,k},  k = 5, 6, 7,
     with       e_i = Cy (xi_i + xi_h) + cy - r_i,  xi_abs = xi + xi_h,
-               Aa = [[Ad, Bd], [0, I3]],  Ba = [[Bd], [I3]].
+               Aa = [[Ad, Bd], [0, I3]],  Ba = [[Bd], [I3]],
+               (Ad, Bd) the exact zero-order hold of (df/dx, df/du) at hover over ts,
+               w_i = max_k exp(-(t_k - t_i)^2 / (2 sigma^2)), t_i = i ts, r_i = [p_k*, 0, 0, u_hover[2]]
+               with k* the waypoint attaining the max (the first on ties).
+
+Configuration values used (cfg.planner: horizon, sampling_time, input_rate_weights (R),
+tilt_bound, sigma; cfg.mpc: output_weights (W), velocity_bound (v_max), slack_weight (rho),
+thrust_bounds (u_lo[2], u_hi[2] = thrust_bounds x (m_u + m_l) g); cfg.model: masses, gravity,
+cable length; cfg.fcu: the thrust gain K_F for u_hover[2] = (m_u + m_l) g / K_F).
 
 Units: positions m, angles rad, velocities m/s, thrust N, times s.  Augmented state index map
 (16): 0-12 = model state (x y z theta_l phi_l vx vy vz dtheta_l dphi_l theta phi F),
@@ -19,7 +37,10 @@ Units: positions m, angles rad, velocities m/s, thrust N, times s.  Augmented st
 
 Public API
     stage_weights(times, waypoints, sigma) -> (w (len(times),), kstar (len(times),) int)
-    build(manifest, xi0_abs, waypoints, N) -> PlannerQP
+    hover_point(cfg)                          -> (x_hover (13,), u_hover (3,))
+    output_map(cable_length)                  -> (Cy (6,16), cy (6,))
+    dynamics(cfg, ts=None)                    -> (Aa (16,16), Ba (16,3), xi_h (16,))
+    build(cfg, xi0_abs, waypoints, N=None)    -> PlannerQP   (N defaults to cfg.planner.horizon)
     solve_osqp(qp, eps=1e-10, max_iter=OSQP_MAX_ITER, escalate=True)
                                               -> (xi_abs (N+1,16), du (N,3), info)
     solve_hpipm(qp, with_velocity=True)       -> (xi_abs (N+1,16), du (N,3), info)
@@ -36,20 +57,30 @@ are variables, 'slack' (N, 6) = per stage [s^u_5, s^u_6, s^u_7, s^l_5, s^l_6, s^
 """
 from __future__ import annotations
 
-import json
+import functools
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 
+# Index maps written from the state order of the conventions (not imported from the generator):
+# x y z theta_l phi_l vx vy vz dtheta_l dphi_l theta phi F, then the last command theta_cmd
+# phi_cmd F_cmd in the augmented state.
+NXM = 13                  # model state size
 NX = 16                   # augmented state size (13 model states + 3 last commands)
 NU = 3                    # input-rate size
+F_STATE = 12              # collective thrust F in the model state
+THETA_L, PHI_L = 3, 4     # payload swing angles in the model state
 HARD_IDX = (13, 14, 15)   # theta_cmd, phi_cmd, F_cmd in the augmented state
 VEL_IDX = (5, 6, 7)       # vx, vy, vz
 NS = 2 * len(VEL_IDX)     # slacks per stage: 3 upper then 3 lower
+#: |f(x_hover, u_hover)| must vanish (hover is an equilibrium of the model); the symbolic solve
+#: of M(q) leaves round-off of ~1e-15 at most, so 1e-9 (in m/s^2, rad/s^2, N/s) separates a
+#: wrong hover point (error of order g or F0 / tau) from round-off by many decades.
+HOVER_EQUILIBRIUM_TOL = 1e-9
 
 #: Options given to casadi.conic(..., 'hpipm', ...) besides N/nx/nu/ng (see solve_hpipm).
 #: Valid keys of the 'hpipm' sub-dict in CasADi 3.8 (hpipm_interface.cpp, HpipmInterface::init;
@@ -91,7 +122,7 @@ OSQP_EPS_MAX = 1e-8
 class PlannerQP:
     """One planner QP instance.  Shapes: N stages, NX = 16, NU = 3, M waypoints.
 
-    Aa (16,16), Ba (16,3): augmented ZOH dynamics in deviation from hover (ts [s]).
+    Aa (16,16), Ba (16,3): augmented ZOH dynamics in deviation from hover (ts [s]), read-only.
     xi_h (16,): hover [x_hover; u_hover].  xi0_abs (16,): absolute initial augmented state;
     xi0 (16,) = xi0_abs - xi_h.
     times (N+1,) [s]: t_i = i ts.  waypoints (M,4): rows (t_k [s], x, y, z [m]).
@@ -158,52 +189,100 @@ def stage_weights(times, waypoints, sigma):
     return g[np.arange(times.size), kstar], kstar.astype(int)
 
 
-def load_manifest(path):
-    """Read manifest.json (path to the file or to its directory) into a dict."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / "manifest.json"
-    return json.loads(p.read_text())
+def hover_point(cfg):
+    """Hover with the payload at rest: every angle and rate 0, F = F0 = (m_u + m_l) g, and the
+    command holding it, u = (0, 0, F0 / K_F) (K_F: the flight controller's thrust gain).
+    Returns (x_hover (13,), u_hover (3,))."""
+    return _hover(cfg.model, cfg.fcu)
 
 
-def build(manifest, xi0_abs, waypoints, N) -> PlannerQP:
-    """Assemble the planner QP from a manifest (dict, or path to manifest.json / its dir).
+def _hover(model_params, fcu_params):
+    m = model_params
+    F0 = (m.uav_mass + m.payload_mass) * m.gravity
+    x_h = np.zeros(NXM)
+    x_h[F_STATE] = F0
+    return x_h, np.array([0.0, 0.0, F0 / fcu_params.gain[2]])
+
+
+def output_map(cable_length):
+    """Tracked output y~ = Cy xi_abs + cy (6): the linearized payload position
+    s_uav + l (-theta_l, phi_l, -1) [m], then the command (theta_cmd, phi_cmd, F_cmd).
+    Returns (Cy (6,16), cy (6,))."""
+    l = float(cable_length)
+    Cy = np.zeros((6, NX))
+    Cy[0:3, 0:3] = np.eye(3)
+    Cy[0, THETA_L] = -l
+    Cy[1, PHI_L] = l
+    Cy[3:6, NXM:NX] = np.eye(NU)
+    return Cy, np.array([0.0, 0.0, -l, 0.0, 0.0, 0.0])
+
+
+@functools.lru_cache(maxsize=16)
+def _dynamics(model_params, fcu_params, ts):
+    from codegen.generator.model import derive   # the continuous model f only
+    f = derive(model_params, fcu_params).f
+    x_h, u_h = _hover(model_params, fcu_params)
+    x = ca.SX.sym("x", NXM)
+    u = ca.SX.sym("u", NU)
+    fx = f(x, u)
+    jac = ca.Function("ref_jac", [x, u], [fx, ca.jacobian(fx, x), ca.jacobian(fx, u)])
+    f0, A, B = (np.array(v, dtype=float) for v in jac(x_h, u_h))
+    if np.abs(f0).max() > HOVER_EQUILIBRIUM_TOL:
+        raise ValueError(f"hover point is not an equilibrium of the model: max |f| = {np.abs(f0).max():.3g}")
+    # exact zero-order hold: expm([[A, B], [0, 0]] ts) = [[Ad, Bd], [0, I]]
+    M = np.zeros((NXM + NU, NXM + NU))
+    M[:NXM, :NXM] = A
+    M[:NXM, NXM:] = B
+    E = scipy.linalg.expm(M * ts)
+    Ad, Bd = E[:NXM, :NXM], E[:NXM, NXM:]
+    Aa = np.block([[Ad, Bd], [np.zeros((NU, NXM)), np.eye(NU)]])
+    Ba = np.vstack([Bd, np.eye(NU)])
+    xi_h = np.concatenate([x_h, u_h])
+    for a in (Aa, Ba, xi_h):
+        a.setflags(write=False)
+    return Aa, Ba, xi_h
+
+
+def dynamics(cfg, ts=None):
+    """Augmented ZOH dynamics in deviation from hover at ts (default cfg.planner.sampling_time):
+    the Jacobians of the configuration's nonlinear model f at hover, taken here with CasADi, and
+    the matrix exponential of the block matrix.  Returns (Aa (16,16), Ba (16,3), xi_h (16,))
+    (read-only; cached per model, flight controller and ts)."""
+    return _dynamics(cfg.model, cfg.fcu, float(cfg.planner.sampling_time if ts is None else ts))
+
+
+def build(cfg, xi0_abs, waypoints, N=None) -> PlannerQP:
+    """Assemble the planner QP from a configuration (codegen.generator.config.Config) and its model.
 
     xi0_abs (16,): absolute augmented initial state [x (13); last command (3)].
     waypoints (M,4): rows (t_k [s] from the planning start, payload x, y, z [m]).
-    N: number of stages (stage times 0, ts, ..., N ts with ts = manifest mpc_sampling_time).
+    N: number of stages (default cfg.planner.horizon); stage times 0, ts, ..., N ts with
+    ts = cfg.planner.sampling_time.
     """
-    m = manifest if isinstance(manifest, dict) else load_manifest(manifest)
-    Ad = np.asarray(m["Ad"], dtype=float)
-    Bd = np.asarray(m["Bd"], dtype=float)
-    n, nu = Bd.shape
-    assert n + nu == NX and nu == NU
-    Aa = np.block([[Ad, Bd], [np.zeros((nu, n)), np.eye(nu)]])
-    Ba = np.vstack([Bd, np.eye(nu)])
-    xh = np.asarray(m["x_hover"], dtype=float)
-    uh = np.asarray(m["u_hover"], dtype=float)
-    xi_h = np.concatenate([xh, uh])
-    ts = float(m["mpc_sampling_time"])
-    mpc, pl = m["config"]["mpc"], m["config"]["planner"]
-    cons = m["mpc_constraints"]
-    tilt = float(pl["tilt_bound"])
+    p, m = cfg.planner, cfg.mpc
+    N = int(p.horizon if N is None else N)
+    ts = float(p.sampling_time)
+    Aa, Ba, xi_h = dynamics(cfg, ts)
+    u_h = xi_h[NXM:]
+    F0 = (cfg.model.uav_mass + cfg.model.payload_mass) * cfg.model.gravity
+    Cy, cy = output_map(cfg.model.cable_length)
+    tilt = float(p.tilt_bound)
     xi0_abs = np.asarray(xi0_abs, dtype=float).reshape(NX)
     wp = np.asarray(waypoints, dtype=float).reshape(-1, 4)
     times = ts * np.arange(N + 1)
-    w, kstar = stage_weights(times, wp, float(pl["sigma"]))
+    w, kstar = stage_weights(times, wp, float(p.sigma))
     r = np.zeros((N + 1, 6))
-    r[:, 5] = uh[2]
+    r[:, 5] = u_h[2]
     if wp.shape[0]:
         r[:, 0:3] = wp[kstar, 1:4]
     return PlannerQP(
-        N=int(N), ts=ts, Aa=Aa, Ba=Ba, xi_h=xi_h, xi0_abs=xi0_abs, xi0=xi0_abs - xi_h,
-        times=times, waypoints=wp, w=w, kstar=kstar, r=r,
-        Cy=np.asarray(m["Cy"], dtype=float), cy=np.asarray(m["cy"], dtype=float),
-        W=np.asarray(mpc["output_weights"], dtype=float),
-        R=np.asarray(pl["input_rate_weights"], dtype=float),
-        hard_lo=np.array([-tilt, -tilt, float(cons["u_lo"][2])]),
-        hard_hi=np.array([tilt, tilt, float(cons["u_hi"][2])]),
-        v_max=float(mpc["velocity_bound"]), rho=float(mpc["slack_weight"]),
+        N=N, ts=ts, Aa=Aa, Ba=Ba, xi_h=xi_h.copy(), xi0_abs=xi0_abs, xi0=xi0_abs - xi_h,
+        times=times, waypoints=wp, w=w, kstar=kstar, r=r, Cy=Cy, cy=cy,
+        W=np.asarray(m.output_weights, dtype=float),
+        R=np.asarray(p.input_rate_weights, dtype=float),
+        hard_lo=np.array([-tilt, -tilt, float(m.thrust_bounds[0]) * F0]),
+        hard_hi=np.array([tilt, tilt, float(m.thrust_bounds[1]) * F0]),
+        v_max=float(m.velocity_bound), rho=float(m.slack_weight),
     )
 
 
@@ -550,15 +629,9 @@ def _hpipm_option_findings():
 
 
 def _main():
-    import subprocess
-    import sys
-    import tempfile
-    root = Path(__file__).resolve().parents[2]
-    out = Path(tempfile.mkdtemp(prefix="planner_ref_"))
-    subprocess.run([sys.executable, "-m", "codegen", "generate", "--out", str(out),
-                    "--precision", "double"], cwd=root, check=True, capture_output=True)
-    man = load_manifest(out)
-    xi_h = np.concatenate([man["x_hover"], man["u_hover"]])
+    from codegen.generator.config import load_default
+    cfg = load_default()
+    xi_h = np.concatenate(hover_point(cfg))
     e5 = np.eye(NX)[5]
     _hpipm_option_findings()
 
@@ -569,7 +642,7 @@ def _main():
              ("initial vx = 9 m/s, far waypoints (hard-v problem feasible)", xi_h + 9.0 * e5,
               wp_far))
     for title, xi0, w in cases:
-        qp = build(man, xi0, w, 40)
+        qp = build(cfg, xi0, w, 40)
         print(f"\nN = 40, {title}:")
         o = solve_osqp(qp)
         d = solve_dense(qp)
@@ -578,7 +651,7 @@ def _main():
         for name, r in (("osqp", o), ("dense/daqp", d), ("hpipm (v hard)", h),
                         ("hpipm (no v bound)", h0)):
             _report(name, r, qp)
-        print(f"  osqp attempts (eps, status, s): "
+        print("  osqp attempts (eps, status, s): "
               + ", ".join(f"({a:.0e}, {b}, {c:.2f})" for a, b, c in o[2]["attempts"]))
         print(f"  max slack: osqp {o[2]['slack'].max():.6f}, daqp {d[2]['slack'].max():.6f} m/s;"
               f" tilt bound active: {bool(np.any(np.abs(d[0][1:, 13:15]) > qp.hard_hi[0] - 1e-6))}")
@@ -588,10 +661,10 @@ def _main():
 
     # N = 300: waypoints every 1.5 s with 5 m steps alternately in x and y
     N = 300
-    t_k = np.arange(0.5, N * man["mpc_sampling_time"], 1.5)
+    t_k = np.arange(0.5, N * cfg.planner.sampling_time, 1.5)
     steps = np.array([[5.0, 0.0] if k % 2 == 0 else [0.0, 5.0] for k in range(t_k.size)])
     wp300 = np.column_stack([t_k, np.cumsum(steps, axis=0), np.full(t_k.size, -2.0)])
-    qp = build(man, xi_h, wp300, N)
+    qp = build(cfg, xi_h, wp300, N)
     print(f"\nN = 300 ({t_k.size} waypoints every 1.5 s, 5 m steps), hover start:")
     os_ = [solve_osqp(qp) for _ in range(3)]
     hs = [solve_hpipm(qp) for _ in range(5)]

@@ -227,7 +227,6 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True) -
     gen = render_to_dir(problem, "double")
     pl = Planner(gen, opt=opt)
     xi0 = np.concatenate([problem.model.x_hover, problem.model.u_hover])
-    manifest = json.loads((gen / "manifest.json").read_text())
     cases = [(f"square_dt{dt:g}", wpmod.builtin("square", dt)) for dt in (1.5, 2.0, 2.5)]
     cases.append(("complex_dt2", wpmod.builtin("complex", 2.0)))
     N, horizon_s = problem.planner.N, problem.planner.N * problem.planner.ts
@@ -236,7 +235,7 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True) -
     for name, wp in cases:
         wp = wp[wp[:, 0] <= horizon_s]
         t_ms, st, it = _time_planner(pl, xi0, wp, reps)
-        qp = ref.build(manifest, xi0, wp, N)
+        qp = ref.build(cfg, xi0, wp, N)   # from the configuration and the model, not the tables
         hp = [ref.solve_hpipm(qp) for _ in range(3)]
         xi_h, _, info_h = hp[-1]
         t_h = float(np.median([h[2]["t_wall_solver"] for h in hp])) * 1e3
