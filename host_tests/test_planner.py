@@ -130,7 +130,7 @@ def final_iterate(pl, pp):
     for bi, b in enumerate(pp.blocks):
         bw = pl.work.blk[bi]
         get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(bw, name)), dtype=pl.dtype).astype(float)  # noqa: E731
-        t, lam, s = (get(k).reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size] for k in ("t", "lam", "s"))
+        t, lam, s = (get(k).reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size] for k in ("slack", "lam", "s"))
         x = get("x").reshape(pp.N + 1, NXB)[1:, :b.nx]
         xq = np.repeat(x[:, b.bnd_idx], 2, axis=1)                         # rows (j, lower), (j, upper)
         sg = np.tile([-1.0, 1.0], b.bnd_idx.size)
