@@ -5,6 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from . import _extras
 from .generator import config as cfgmod
 
 
@@ -110,7 +111,8 @@ def cmd_bench(args) -> int:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        _extras.check_command(args)
         return args.func(args)
-    except cfgmod.ConfigError as exc:
+    except (cfgmod.ConfigError, _extras.MissingExtra) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

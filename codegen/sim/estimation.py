@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._extras import check
 from ..generator import model as mdl
 from ..generator.config import Config
 from ..generator import derive
@@ -67,6 +68,7 @@ def run(cfg: Config, *, duration: float = 60.0, precision: str = "double", seed:
     n_steps = int(round(duration / nominal))
     it = range(n_steps)
     if progress:
+        check("sim", "tqdm")
         from tqdm import tqdm
         it = tqdm(it, desc="estimation run", unit="step", leave=False)
     for _ in it:
@@ -88,6 +90,7 @@ def run(cfg: Config, *, duration: float = 60.0, precision: str = "double", seed:
 
 
 def plot(res: EstimationResult, path: Path):
+    check("sim", "matplotlib", what="plotting")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._extras import check
 from ..generator import model as mdl
 
 
@@ -88,6 +89,7 @@ class MujocoPlant:
     """Same interface as Plant: .x (13 model states), .t, .step(u, duration), .payload_position()."""
 
     def __init__(self, model: mdl.PayloadModel, params: MujocoParams | None = None):
+        check("sim", "mujoco", what="the MuJoCo plant")
         import mujoco
         self._mj = mujoco
         self.model = model

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._extras import check
 from ..generator import config as cfgmod
 from ..generator import derive, render_all
 from ..host.handles import Mpc
@@ -79,6 +80,7 @@ def _time_ours(mpc: Mpc, instances, warm: bool, reps: int):
 
 
 def _time_daqp(qp, instances, warm: bool, reps: int):
+    check("bench", "daqp")
     import daqp
     H, f, A, lo, hi = qp.qp(*instances[0])
     model = daqp.Model()
@@ -130,6 +132,7 @@ def _summary(t, it):
 
 def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: str = "-O2",
               progress: bool = True) -> dict:
+    check("bench", "tqdm")
     from tqdm import tqdm
     problem = derive(cfg)
     gen = render_to_dir(problem, "double")
@@ -218,6 +221,7 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True) -
     time) on the same problems: the first 15 s of the square at dt 1.5, 2.0, 2.5 s and of the
     complex trajectory, planned from hover."""
     import dataclasses
+    check("bench", "tqdm")
     from tqdm import tqdm
     from ..host.handles import Planner
     from ..references import planner as ref

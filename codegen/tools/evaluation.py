@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._extras import check
 from ..generator import config as cfgmod
 from ..sim import waypoints as wpmod
 from ..sim import closedloop as cl
@@ -79,6 +80,7 @@ def load_trajectory(args) -> tuple[str, np.ndarray]:
 
 
 def plot_case(res: dict, wp: np.ndarray, path: Path, title: str):
+    check("sim", "matplotlib", what="plotting")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -231,6 +233,7 @@ def _jobs(cfg: cfgmod.Config, seed: int) -> list[dict]:
 
 def evaluate(cfg: cfgmod.Config, out: Path, jobs: int | None = None, seed: int = 0, progress: bool = True,
              plants: tuple = ("rigid",)) -> dict:
+    check("sim", "tqdm")
     from tqdm import tqdm
     specs = [sp for pl in plants for sp in jobs_list(cfg, seed, pl)]
     jobs = jobs or max(1, os.cpu_count() or 1)
@@ -281,6 +284,7 @@ def side_by_side(results: dict, plants: tuple) -> str:
 
 
 def figures(series: dict, cfg, out: Path):
+    check("sim", "matplotlib", what="plotting")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -44,7 +44,8 @@ def toolchain_missing() -> str | None:
         return ("missing " + ", ".join(missing) +
                 " (Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi cmake)")
     if not TOOLCHAIN.exists():
-        return f"{TOOLCHAIN} not found (the firmware_module directory is not next to the codegen package)"
+        return (f"{TOOLCHAIN} not found: the target build needs a source checkout of the repository "
+                "(firmware_module/ next to codegen/); an installed wheel does not ship it")
     return None
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..._extras import check
 from .build import FLASH_BASE, FLASH_SIZE, HALT, RAM_BASE, TargetError, _run, build_info
 
 @dataclass
@@ -102,6 +103,7 @@ class Emulator:
     PAINT = 0xA5
 
     def __init__(self, elf: Path, cpu: str | None = None, count: str = "code"):
+        check("target", "elftools", "unicorn", what="the Cortex-M emulator")
         from elftools.elf.elffile import ELFFile
         import unicorn
         from unicorn import UC_ARCH_ARM, UC_MODE_MCLASS, UC_MODE_THUMB, UC_HOOK_BLOCK, UC_HOOK_CODE, Uc

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..._extras import check
 from .build import F_CPU_HZ, LOOP_HZ, PLANNER_HZ, build, build_info, toolchain_missing
 from .elf import heap_symbols, size_report, stack_report, undefined_references
 from .replay import adversarial_mpc_instances, planner_at_cap, record_loop, record_stress, replay
@@ -74,6 +75,7 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
         st = stack_report(elf)
         bar = None
         if progress:
+            check("target", "tqdm")
             from tqdm import tqdm
             bar = tqdm(total=n_calls, desc=f"emulating {key}", unit="call", leave=False,
                        disable=not sys.stderr.isatty(), mininterval=0.5)
