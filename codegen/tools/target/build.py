@@ -37,15 +37,15 @@ class TargetError(RuntimeError):
 
 
 def toolchain_missing() -> str | None:
-    """None when the cross toolchain and cmake are installed, else what is missing."""
+    """None when the sources (a checkout), the cross toolchain and cmake are there, else what is missing."""
+    if not TOOLCHAIN.exists():
+        return (f"{TOOLCHAIN} not found: the target build needs a source checkout of the repository "
+                "(firmware_module/ next to codegen/); an installed wheel does not ship it")
     missing = [t for t in ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-nm", "cmake")
                if shutil.which(t) is None]
     if missing:
         return ("missing " + ", ".join(missing) +
                 " (Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi cmake)")
-    if not TOOLCHAIN.exists():
-        return (f"{TOOLCHAIN} not found: the target build needs a source checkout of the repository "
-                "(firmware_module/ next to codegen/); an installed wheel does not ship it")
     return None
 
 
