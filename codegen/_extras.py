@@ -1,10 +1,9 @@
 """Optional dependencies.  The generator needs only its core dependencies (pyproject.toml); the
 simulation's figures and progress bars, the MuJoCo plant, the benchmarks' anchors and the target
-emulator come from extras, imported where they are used through `require`, so that a missing one
+emulator come from extras, checked where they are imported (`check`) and before a command starts (`check_command`), so that a missing one
 is reported as one line naming the extra to install."""
 from __future__ import annotations
 
-import importlib
 import importlib.util
 
 DIST = "suspended-payload-codegen"
@@ -37,12 +36,6 @@ def check(extra: str, *modules: str, what: str | None = None) -> None:
     absent = missing(*modules)
     if absent:
         raise MissingExtra(message(extra, absent, what))
-
-
-def require(extra: str, module: str, what: str | None = None):
-    """Import `module` (e.g. "matplotlib", "unicorn.arm_const"), or raise MissingExtra naming `extra`."""
-    check(extra, module, what=what)
-    return importlib.import_module(module)
 
 
 def check_command(args) -> None:
