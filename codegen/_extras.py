@@ -1,7 +1,7 @@
 """Optional dependencies.  The generator needs only its core dependencies (pyproject.toml); the
 simulation's figures and progress bars, the MuJoCo plant, the benchmarks' anchors and the target
-emulator come from extras, checked where they are imported (`check`) and before a command starts (`check_command`), so that a missing one
-is reported as one line naming the extra to install."""
+emulator come from extras.  Each is checked where it is imported (`check`) and before a command
+starts (`check_command`), so that a missing one is reported as one line naming the extra."""
 from __future__ import annotations
 
 import importlib.util
