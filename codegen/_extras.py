@@ -13,6 +13,7 @@ EXTRAS = {
     "sim": ("matplotlib", "tqdm", "mujoco"),
     "bench": ("daqp", "tqdm"),
     "target": ("unicorn", "elftools", "tqdm"),
+    "mutate": ("universalmutator", "tqdm"),
 }
 
 
@@ -64,3 +65,5 @@ def check_command(args) -> None:
             check("bench", "daqp", "tqdm", what="bench mpc")
         elif comp == "planner":
             check("bench", "tqdm", what="bench planner")
+    elif cmd == "mutate":
+        check("mutate", *EXTRAS["mutate"], what="mutate")

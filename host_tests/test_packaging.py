@@ -22,7 +22,7 @@ from codegen.generator.render import template_names
 ROOT = Path(__file__).resolve().parent.parent
 
 CORE = {"casadi", "numpy", "scipy", "jinja2", "cffi"}
-EXTRAS = {"sim", "bench", "target", "test"}
+EXTRAS = {"sim", "bench", "target", "mutate", "test"}
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +97,7 @@ def test_wheel_core_dependencies_are_the_generators_own(wheel):
     assert set(msg.get_all("Provides-Extra") or []) == EXTRAS
     by_extra = {e: {name(r) for r in reqs if f'extra == "{e}"' in r} for e in EXTRAS}
     dist = {"matplotlib": "matplotlib", "tqdm": "tqdm", "mujoco": "mujoco", "daqp": "daqp",
-            "unicorn": "unicorn", "elftools": "pyelftools"}
+            "unicorn": "unicorn", "elftools": "pyelftools", "universalmutator": "universalmutator"}
     for extra, modules in _extras.EXTRAS.items():   # what the messages name is what the extra installs
         assert {dist[m] for m in modules} == by_extra[extra], extra
     assert by_extra["test"] == {"pytest", "suspended-payload-codegen"}

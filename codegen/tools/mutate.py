@@ -67,7 +67,8 @@ class Mutant:
 def _universalmutator() -> str:
     exe = shutil.which("mutate")
     if exe is None:
-        raise SystemExit("error: mutate needs universalmutator: pip install 'suspended-payload-codegen[mutate]'")
+        raise SystemExit("error: mutate needs universalmutator's `mutate` command from the 'mutate' extra: "
+                         "pip install 'suspended-payload-codegen[mutate]'")
     return exe
 
 
