@@ -30,21 +30,85 @@ def cmd_generate(args) -> int:
     return 0
 
 
+#: mission-only options of `simulate` (refused for the estimation run) and the attribute each sets
+MISSION_ONLY = {"--dt": "dt", "--feedback": "feedback", "--latency": "latency", "--fault": "fault"}
+
+
+def check_simulate(args, error) -> None:
+    """Refuse, through error(message) (argparse: exit status 2), every option that cannot apply to
+    the path it would reach; then fill in the defaults that depend on the path."""
+    mission = args.trajectory is not None or args.waypoints is not None
+    if args.trajectory is not None and args.waypoints is not None:
+        error("--trajectory and --waypoints: give one mission, not both")
+    if args.duration is not None and not args.duration > 0:
+        error(f"--duration: must be > 0 s, got {args.duration:g}")
+    if args.jitter is not None and not 0 < args.jitter[0] <= args.jitter[1]:
+        error(f"--jitter MIN MAX: need 0 < MIN <= MAX, got {args.jitter[0]:g} {args.jitter[1]:g}")
+    if not mission:
+        for opt, attr in MISSION_ONLY.items():
+            if getattr(args, attr) is not None:
+                error(f"{opt}: applies to a mission only (--trajectory or --waypoints); the open-loop "
+                      "estimation run has no planner, MPC or feedback loop")
+        if args.plant == "mujoco":
+            error("--plant mujoco: the open-loop estimation run flies the rigid model only; use it with a mission "
+                  "(--trajectory or --waypoints)")
+        args.plant = "rigid"
+        return
+    from .sim.estimation import ESTIMATION_ONLY
+    for opt in ESTIMATION_ONLY:
+        if getattr(args, opt[2:].replace("-", "_")) is not None:
+            error(f"{opt}: applies to the open-loop estimation run only, not to a mission (--trajectory/--waypoints)")
+    if args.dt is not None and args.trajectory is None:
+        error("--dt: sets the waypoint spacing of a committed --trajectory; a --waypoints file has its own times")
+    if args.latency is not None and not args.latency >= 0:
+        error(f"--latency: must be >= 0 s, got {args.latency:g}")
+    if args.fault is not None:
+        from .sim.faults import fly_kwargs
+        sets = fly_kwargs(args.fault, _load(args), args.seed)
+        clash = [opt for opt, key, given in (
+            ("--plant-payload-mass/--plant-cable-length", "plant_cfg",
+             args.plant_payload_mass is not None or args.plant_cable_length is not None),
+            ("--latency", "latency", args.latency is not None),
+            ("--jitter", "jitter", args.jitter is not None)) if given and key in sets]
+        if clash:
+            error(f"{clash[0]}: cannot be combined with --fault {args.fault}, which sets the same thing")
+    args.dt = 2.0 if args.dt is None and args.trajectory is not None else args.dt
+    args.feedback = args.feedback or "estimated"
+    args.plant = args.plant or "rigid"
+
+
+def _plant_cfg(cfg, args):
+    """The plant's configuration under --plant-payload-mass/--plant-cable-length (None without
+    them): the generated code's configuration with the values given, validated by the schema."""
+    if args.plant_payload_mass is None and args.plant_cable_length is None:
+        return None
+    try:
+        return cfgmod.load(args.config,
+                           payload_mass=cfg.model.payload_mass if args.plant_payload_mass is None else args.plant_payload_mass,
+                           cable_length=cfg.model.cable_length if args.plant_cable_length is None else args.plant_cable_length)
+    except cfgmod.ConfigError as exc:
+        raise cfgmod.ConfigError(f"--plant-payload-mass/--plant-cable-length: {exc}") from None
+
+
 def cmd_simulate(args) -> int:
+    check_simulate(args, args.parser.error)
     cfg = _load(args)
+    plant_cfg = _plant_cfg(cfg, args)
     if args.trajectory is None and args.waypoints is None:
         from .sim import estimation
-        return estimation.main(cfg, args)
+        return estimation.main(cfg, args, plant_cfg)
     from .sim.waypoints import WaypointError
     from .tools import evaluation
     try:
-        return evaluation.simulate_main(cfg, args)
+        return evaluation.simulate_main(cfg, args, plant_cfg)
     except WaypointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
 
 def cmd_evaluate(args) -> int:
+    if args.jobs is not None and args.jobs < 1:
+        args.parser.error(f"--jobs: need at least 1 worker process, got {args.jobs}")
     from .tools import evaluation
     return evaluation.evaluate_main(_load(args), args)
 
@@ -66,20 +130,24 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(s)
     from .sim import estimation
     estimation.add_arguments(s)
-    s.add_argument("--trajectory", choices=("square", "complex"), default=None, help="a committed trajectory")
-    s.add_argument("--dt", type=float, default=2.0, help="waypoint spacing of the committed trajectory [s]")
-    s.add_argument("--waypoints", type=Path, default=None, help="a waypoint file (CSV with columns t,x,y,z)")
-    s.add_argument("--feedback", choices=("estimated", "ground-truth"), default="estimated")
-    s.add_argument("--latency", type=float, default=0.0, metavar="S", help="command latency [s] (mission)")
+    s.add_argument("--trajectory", choices=("square", "complex"), default=None, help="a committed trajectory (mission)")
+    s.add_argument("--dt", type=float, default=None,
+                   help="waypoint spacing of the committed --trajectory [s] (default 2)")
+    s.add_argument("--waypoints", type=Path, default=None, help="a waypoint file (CSV with columns t,x,y,z) (mission)")
+    s.add_argument("--feedback", choices=("estimated", "ground-truth"), default=None,
+                   help="state fed to the MPC (mission only; default estimated)")
+    s.add_argument("--latency", type=float, default=None, metavar="S", help="command latency [s] (mission only; default 0)")
     from .sim.faults import NAMES as FAULTS
-    s.add_argument("--fault", choices=FAULTS, default=None, help="a fault scenario (see codegen/sim/faults.py)")
-    s.add_argument("--plant", choices=("rigid", "mujoco"), default="rigid",
-                   help="rigid: the controller's own nonlinear model; mujoco: 10-link cable, real attitude loop")
+    s.add_argument("--fault", choices=FAULTS, default=None,
+                   help="a fault scenario (mission only; see codegen/sim/faults.py)")
+    s.add_argument("--plant", choices=("rigid", "mujoco"), default=None,
+                   help="rigid (default): the controller's own nonlinear model; mujoco (mission only): 10-link cable, "
+                        "real attitude loop")
     s.add_argument("--plant-payload-mass", type=float, default=None, metavar="KG",
                    help="payload mass of the plant when it differs from the generated code's (mismatch)")
     s.add_argument("--plant-cable-length", type=float, default=None, metavar="M",
                    help="cable length of the plant when it differs from the generated code's (mismatch)")
-    s.set_defaults(func=cmd_simulate)
+    s.set_defaults(func=cmd_simulate, parser=s)
 
     e = sub.add_parser("evaluate", help="reproduce the paper's Tables I-IV on the reference plant")
     _add_config_args(e)
@@ -87,19 +155,40 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     e.add_argument("--plant", choices=("rigid", "mujoco", "both"), default="rigid",
                    help="plant(s) to evaluate on; 'both' adds a side-by-side table")
-    e.set_defaults(func=cmd_evaluate)
+    e.add_argument("--precision", choices=("double", "float", "both"), default="both",
+                   help="build(s) flown; 'both' (default) flies every mission with each and adds a float-beside-double "
+                        "table; the tables I-IV are from the double runs when there are any")
+    e.set_defaults(func=cmd_evaluate, parser=e)
     b = sub.add_parser("bench", help="benchmark a generated component against the anchor solvers")
     b.add_argument("component", choices=("mpc", "planner", "target", "soak"))
-    b.add_argument("--duration", type=float, default=3600.0, help="soak: simulated flight time [s]")
-    b.add_argument("--config", type=Path, default=None)
-    b.add_argument("--reps", type=int, default=15, help="repetitions per instance (fastest kept)")
-    b.add_argument("--opt", default="-O2", help="optimization flags for the generated C, e.g. '-O3 -march=native'")
-    b.add_argument("--json", type=Path, default=None)
-    b.set_defaults(func=cmd_bench)
+    b.add_argument("--duration", type=float, default=None, help="soak only: simulated flight time [s] (default 3600)")
+    b.add_argument("--config", type=Path, default=None, help="payload configuration (TOML); default: the shipped one")
+    b.add_argument("--reps", type=int, default=None,
+                   help="mpc and planner only: repetitions per instance, fastest kept (default 15 for mpc, 7 for planner)")
+    b.add_argument("--opt", default=None,
+                   help="mpc and planner only: optimization flags for the generated host C (default '-O2'), "
+                        "e.g. '-O3 -march=native'")
+    b.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+    b.set_defaults(func=cmd_bench, parser=b)
     return ap
 
 
+#: the bench options and the components that use them (any other component refuses them)
+BENCH_OPTIONS = {"--duration": ("soak",), "--reps": ("mpc", "planner"), "--opt": ("mpc", "planner")}
+
+
+def check_bench(args, error) -> None:
+    for opt, users in BENCH_OPTIONS.items():
+        if getattr(args, opt[2:]) is not None and args.component not in users:
+            error(f"{opt}: bench {args.component} does not use it (only bench {' and '.join(users)})")
+    if args.duration is not None and not args.duration > 0:
+        error(f"--duration: must be > 0 s, got {args.duration:g}")
+    if args.reps is not None and args.reps < 1:
+        error(f"--reps: need at least 1 repetition, got {args.reps}")
+
+
 def cmd_bench(args) -> int:
+    check_bench(args, args.parser.error)
     if args.component == "target":
         from .tools import target
         return target.main(args)

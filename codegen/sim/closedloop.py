@@ -102,6 +102,7 @@ class LoopRecord:
     kf_gate: dict = field(default_factory=dict)        # filter gate counters at the end [position, attitude]
     qp_instances: list = field(default_factory=list)   # (x_fb, u_last, ref) per step, if recorded
     plans: list = field(default_factory=list)          # every plan handed to the MPC (Plan), in order
+    precision: dict = field(default_factory=dict)      # real type of each component flown (from the libraries)
 
 
 def _select_waypoints(wp: np.ndarray, t0: float, horizon: float, cap: int) -> np.ndarray:
@@ -124,15 +125,22 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
     """Fly `duration` seconds: with `waypoints` through the planner (mission), else tracking the
     reference function `reference(times) -> (len x 3)` payload positions directly.  plant: "rigid"
     (the controller's own nonlinear model, RK4) or "mujoco" (multi-link cable, real attitude loop).
-    waypoint_fault(t, waypoints) -> waypoints corrupts what the planner is handed at time t."""
+    waypoint_fault(t, waypoints) -> waypoints corrupts what the planner is handed at time t.
+    precision: the build ("double" or "float") of all three components flown: filter, MPC and
+    planner come from one rendering in that precision (checked against each loaded library)."""
     if feedback not in ("estimated", "ground-truth"):
         raise ValueError(f"feedback: expected 'estimated' or 'ground-truth', got {feedback!r}")
     if (reference is None) == (waypoints is None):
         raise ValueError("give exactly one of reference and waypoints")
+    if precision not in ("double", "float"):
+        raise ValueError(f"precision: expected 'double' or 'float', got {precision!r}")
     problem = problem or derive(cfg)
     gen = render_to_dir(problem, precision, gen_dir)
     kf, mpc = KalmanFilter(gen), Mpc(gen)
     planner = Planner(gen) if waypoints is not None else None
+    built = {"kf": kf.real, "mpc": mpc.real, **({"planner": planner.real} if planner is not None else {})}
+    if set(built.values()) != {precision}:      # each handle reads its real type off the built library
+        raise RuntimeError(f"asked for the {precision} build, loaded {built}")
     plant_model = problem.model if plant_cfg is None else derive(plant_cfg).model
     if plant == "rigid":
         plant = Plant(plant_model)
@@ -243,7 +251,7 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
                       np.array(rec["ks"]), np.array(rec["mt"]), np.array(rec["kt"]),
                       kf_P_trace=np.array(rec["pt"]), planner={k: np.array(v) for k, v in pstat.items()},
                       kf_gate={k: [int(v) for v in getattr(kf.state, k)] for k in ("n_used", "n_gated", "n_forced")},
-                      qp_instances=qps, plans=[p for p in plans if p is not None])
+                      qp_instances=qps, plans=[p for p in plans if p is not None], precision=built)
 
 
 def run(cfg: Config, reference: Callable[[np.ndarray], np.ndarray], duration: float, **kw) -> LoopRecord:

@@ -43,7 +43,7 @@ class EstimationResult:
 
     def to_json(self) -> dict:
         return {"est_rmse": self.rmse, "est_max_abs_error": self.max_abs_error,
-                "steps": int(self.t.size),
+                "steps": int(self.t.size), "t_end_s": float(self.t[-1]) if self.t.size else 0.0,
                 "status_counts": {str(int(k)): int(v) for k, v in zip(*np.unique(self.statuses, return_counts=True))}}
 
 
@@ -64,12 +64,14 @@ def run(cfg: Config, *, duration: float = 60.0, precision: str = "double", seed:
     ts, xs, xes, sts = [], [], [], []
     t = 0.0
     u = excitation(0.0, problem.model.u_hover, amplitude)
-    n_steps = int(round(duration / nominal))
-    it = range(n_steps)
+    bar = None
     if progress:
         from tqdm import tqdm
-        it = tqdm(it, desc="estimation run", unit="step", leave=False)
-    for _ in it:
+        mean_dt = nominal if jitter is None else 0.5 * (jitter[0] + jitter[1])
+        bar = tqdm(total=int(round(duration / mean_dt)), desc="estimation run", unit="step", leave=False)
+    while t < duration - 1e-9:      # `duration` of simulated time, also with jittered intervals
+        if bar is not None:
+            bar.update()
         dt = nominal if jitter is None else float(rng.uniform(*jitter))
         plant.step(u, dt)
         t += dt
@@ -80,6 +82,8 @@ def run(cfg: Config, *, duration: float = 60.0, precision: str = "double", seed:
         xes.append(kf.x)
         sts.append(st)
         u = excitation(t, problem.model.u_hover, amplitude)
+    if bar is not None:
+        bar.close()
     x_true, x_est = np.array(xs), np.array(xes)
     err = x_est - x_true
     rmse = {k: float(np.sqrt(np.mean(err[:, i] ** 2))) for k, i in SWING.items()}
@@ -108,23 +112,39 @@ def plot(res: EstimationResult, path: Path):
     plt.close(fig)
 
 
+#: options of `simulate` this module adds; the ones marked estimation-only are refused with a mission
+ESTIMATION_ONLY = ("--scenario",)
+
+
 def add_arguments(p):
-    p.add_argument("--scenario", choices=("excitation",), default="excitation",
-                   help="excitation: open-loop attitude doublets and sines, filter only")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated time [s]")
-    p.add_argument("--precision", choices=("double", "float"), default="double")
-    p.add_argument("--seed", type=int, default=0)
+    """The options of the open-loop estimation run; all but ESTIMATION_ONLY apply to missions too.
+    Defaults that differ between the two (the duration) are None here and resolved by cli.py."""
+    p.add_argument("--scenario", choices=("excitation",), default=None,
+                   help="estimation run only (no --trajectory/--waypoints): excitation, open-loop attitude "
+                        "doublets and sines, filter only (the default)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated time [s]; estimation run: default 60; mission: default the last waypoint + 2 s")
+    p.add_argument("--precision", choices=("double", "float"), default="double",
+                   help="the build flown: filter (estimation run) or filter, MPC and planner (mission)")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise (and jitter) seed")
     p.add_argument("--jitter", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
-                   help="draw each loop interval uniformly from [MIN, MAX] seconds")
+                   help="draw each loop interval uniformly from [MIN, MAX] seconds (0 < MIN <= MAX)")
     p.add_argument("--gen-dir", type=Path, default=None, help="where to write the generated code (default: a temp dir)")
     p.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
-    p.add_argument("--plot", type=Path, default=None, help="write a PNG of true vs estimated swing")
+    p.add_argument("--plot", type=Path, default=None, help="write a PNG of true vs estimated swing (mission: of the flight)")
 
 
-def main(cfg: Config, args) -> int:
-    res = run(cfg, duration=args.duration, precision=args.precision, seed=args.seed,
-              jitter=tuple(args.jitter) if args.jitter else None, gen_dir=args.gen_dir, progress=True)
-    print(f"open-loop excitation, {args.duration:g} s, {res.t.size} filter steps ({args.precision}), config {cfg.name}")
+def main(cfg: Config, args, plant_cfg: Config | None = None) -> int:
+    """The estimation run from the command line (cli.py has refused the mission-only options);
+    plant_cfg: the plant's configuration under --plant-payload-mass/--plant-cable-length."""
+    duration = 60.0 if args.duration is None else args.duration
+    res = run(cfg, duration=duration, precision=args.precision, seed=args.seed,
+              jitter=tuple(args.jitter) if args.jitter else None, gen_dir=args.gen_dir, plant_cfg=plant_cfg,
+              progress=True)
+    print(f"open-loop excitation, {duration:g} s, {res.t.size} filter steps ({args.precision}), config {cfg.name}")
+    pm = (plant_cfg or cfg).model
+    if plant_cfg is not None:
+        print(f"  plant: m_l {pm.payload_mass:g} kg, l {pm.cable_length:g} m (mismatch)")
     print(f"{'state':>10} {'RMSE':>10} {'max |err|':>10}")
     for k in SWING:
         unit = "rad" if k in ("theta_l", "phi_l") else "rad/s"
@@ -133,7 +153,12 @@ def main(cfg: Config, args) -> int:
     print(f"filter statuses other than OK: {bad}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(dict(res.to_json(), config=cfg.name, precision=args.precision), indent=1) + "\n")
+        args.json.write_text(json.dumps(dict(res.to_json(), config=cfg.name, precision=args.precision, seed=args.seed,
+                                             duration_s=duration,
+                                             jitter_s=None if args.jitter is None else [float(v) for v in args.jitter],
+                                             plant_model={"payload_mass": pm.payload_mass,
+                                                          "cable_length": pm.cable_length}),
+                                        indent=1) + "\n")
         print(f"wrote {args.json}")
     if args.plot:
         plot(res, args.plot)

@@ -184,15 +184,18 @@ def print_mpc(res: dict):
 
 
 def main(args) -> int:
+    """`python -m codegen bench mpc|planner|soak`; cli.py has refused the options a component does
+    not use; None means the component's default (mpc: 15 reps, planner: 7, -O2; soak: 3600 s)."""
     cfg = cfgmod.load(args.config)
+    opt = "-O2" if args.opt is None else args.opt
     if args.component == "mpc":
-        res = bench_mpc(cfg, reps=args.reps, opt=args.opt)
+        res = bench_mpc(cfg, reps=15 if args.reps is None else args.reps, opt=opt)
         print_mpc(res)
     elif args.component == "planner":
-        res = bench_planner(cfg, reps=min(args.reps, 7), opt=args.opt)
+        res = bench_planner(cfg, reps=7 if args.reps is None else args.reps, opt=opt)
         print_planner(res)
     elif args.component == "soak":
-        res = bench_soak(cfg, duration=args.duration)
+        res = bench_soak(cfg, duration=3600.0 if args.duration is None else args.duration)
         for k, v in res.items():
             print(f"  {k}: {v}")
     else:

@@ -42,15 +42,20 @@ def _counts(a) -> dict:
 
 def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated", seed: int = 0,
              gen_dir: Path | None = None, ol_dir: Path | None = None, plant_cfg=None, jitter=None,
-             latency: float = 0.0, keep: bool = False, plant: str = "rigid", **fly_extra) -> dict:
+             latency: float = 0.0, keep: bool = False, plant: str = "rigid", precision: str = "double",
+             duration: float | None = None, **fly_extra) -> dict:
     """One mission and its metrics (JSON-ready); with keep, also the records for plots.
+    precision: the build flown (filter, MPC and planner); the open-loop baseline is always the
+    double build (an offline reference, not flown), so rmse_ol is the same for both precisions.
+    duration: flown (and scored) time [s]; default the last waypoint + TAIL.
     fly_extra goes to closedloop.fly (sensors, force: the fault scenarios of sim/faults.py)."""
-    duration = float(wp[-1, 0]) + TAIL
+    duration = float(wp[-1, 0]) + TAIL if duration is None else float(duration)
     rec = cl.fly(cfg, duration, waypoints=wp, feedback=feedback, seed=seed, gen_dir=gen_dir,
-                 plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant, **fly_extra)
+                 plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant, precision=precision,
+                 **fly_extra)
     out_plant = plant
     # the OL plan sees the same waypoints as the closed loop's planner, hold waypoints included
-    ol = plan_open_loop(cfg, cl.with_hold(wp, duration + 1.0), gen_dir=ol_dir)
+    ol = plan_open_loop(cfg, cl.with_hold(wp, duration + 1.0), gen_dir=ol_dir, precision="double")
     g = metrics.grid(cfg.planner.sampling_time, duration)
     out = metrics.tracking(wp, g, ol.payload[:len(g)], rec.t, rec.payload)
     out["est_rmse"] = {k: metrics.state_rmse(rec.x_true[:, i], rec.x_est[:, i]) for k, i in SWING.items()}
@@ -64,7 +69,16 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
     }
     out["feedback"] = feedback
     out["plant"] = out_plant
+    out["precision"] = precision
+    out["component_precision"] = rec.precision      # read off the loaded libraries
+    out["ol_precision"] = "double"
+    out["seed"] = seed
+    out["latency_s"] = latency
+    out["jitter_s"] = None if jitter is None else [float(v) for v in jitter]
+    pm = (plant_cfg or cfg).model
+    out["plant_model"] = {"payload_mass": pm.payload_mass, "cable_length": pm.cable_length}
     out["duration_s"] = duration
+    out["steps"] = int(rec.t.size)
     out["rmse_sampling"] = (f"grid of {cfg.planner.sampling_time:g} s from 0 to the last waypoint + {TAIL:g} s, "
                             "zero-order-hold waypoints, payload position of the nonlinear plant")
     if keep:
@@ -133,25 +147,24 @@ def public(res: dict) -> dict:
     return {k: v for k, v in res.items() if not k.startswith("_")}
 
 
-def simulate_main(cfg, args) -> int:
+def simulate_main(cfg, args, plant_cfg=None) -> int:
+    """A mission from the command line (cli.py has refused every option that cannot apply to it);
+    plant_cfg: the plant's configuration under --plant-payload-mass/--plant-cable-length."""
     name, wp = load_trajectory(args)
     t0 = time.time()
-    plant_cfg = None
-    if args.plant_payload_mass is not None or args.plant_cable_length is not None:
-        plant_cfg = cfgmod.load(args.config, payload_mass=args.plant_payload_mass or cfg.model.payload_mass,
-                                cable_length=args.plant_cable_length or cfg.model.cable_length)
     extra = {}
     if args.fault is not None:
-        from ..sim.faults import fly_kwargs
         extra = fly_kwargs(args.fault, cfg, args.seed)
-        if "plant_cfg" in extra and plant_cfg is not None:
-            raise SystemExit("error: --fault with a mass/length change cannot be combined with --plant-payload-mass/--plant-cable-length")
         plant_cfg = extra.pop("plant_cfg", plant_cfg)
+    if args.jitter:
+        extra["jitter"] = tuple(args.jitter)
+    if args.latency is not None:
+        extra["latency"] = args.latency
     res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir, keep=args.plot is not None,
-                   jitter=tuple(args.jitter) if args.jitter else extra.pop("jitter", None),
-                   latency=args.latency or extra.pop("latency", 0.0), plant_cfg=plant_cfg, plant=args.plant, **extra)
+                   plant_cfg=plant_cfg, plant=args.plant, precision=args.precision, duration=args.duration, **extra)
     res["fault"] = args.fault
-    print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.feedback} feedback, {args.plant} plant, config {cfg.name} "
+    print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.precision} build, {args.feedback} feedback, "
+          f"{args.plant} plant, config {cfg.name} "
           f"(m_l {cfg.model.payload_mass:g} kg, l {cfg.model.cable_length:g} m), {time.time() - t0:.1f} s wall")
     if plant_cfg is not None:
         print(f"  plant: m_l {plant_cfg.model.payload_mass:g} kg, l {plant_cfg.model.cable_length:g} m (mismatch)")
@@ -168,7 +181,7 @@ def simulate_main(cfg, args) -> int:
         args.json.write_text(json.dumps(dict(public(res), trajectory=name), indent=1) + "\n")
         print(f"wrote {args.json}")
     if args.plot:
-        plot_case(res, wp, args.plot, f"{name}, {args.feedback} feedback")
+        plot_case(res, wp, args.plot, f"{name}, {args.feedback} feedback, {args.precision}")
         print(f"wrote {args.plot}")
     ok = res["finite"] and set(s["mpc"]["status_counts"]) <= {"0", "1", "2", "3"}
     return 0 if ok else 1
@@ -183,7 +196,8 @@ def _job(spec: dict) -> tuple[str, dict]:
     extra = fly_kwargs(spec["fault"], cfg, spec["seed"]) if spec.get("fault") else {}
     res = run_case(cfg, wp, feedback=spec["feedback"], seed=spec["seed"], keep=spec.get("keep", False),
                    gen_dir=Path(spec["gen_dir"]) if spec.get("gen_dir") else None, plant=spec.get("plant", "rigid"),
-                   **extra)
+                   precision=spec.get("precision", "double"), **extra)
+    res["case"] = spec.get("case", spec["key"])
     if spec.get("keep"):
         rec = res.pop("_rec")
         ol, weight = res.pop("_ol")
@@ -194,13 +208,27 @@ def _job(spec: dict) -> tuple[str, dict]:
     return spec["key"], res
 
 
-def jobs_list(cfg: cfgmod.Config, seed: int = 0, plant: str = "rigid") -> list[dict]:
+def run_key(plant: str, precision: str, case: str) -> str:
+    """The key of a run in results.json: the case ("square/2/estimated"), prefixed by the plant
+    unless rigid and by the precision unless double ("mujoco:float:square/2/estimated")."""
+    return "".join(f"{v}:" for v, dflt in ((plant, "rigid"), (precision, "double")) if v != dflt) + case
+
+
+def jobs_list(cfg: cfgmod.Config, seed: int = 0, plant: str = "rigid", precision: str = "double",
+              keep: bool = True) -> list[dict]:
+    """The evaluation's missions on one plant in one precision; keep=False drops the records kept
+    for the figures (which are drawn from one precision only)."""
     specs = _jobs(cfg, seed)
     for sp in specs:
-        sp["plant"] = plant
-        if plant != "rigid":
-            sp["key"] = f"{plant}:{sp['key']}"
+        sp["plant"], sp["precision"], sp["case"] = plant, precision, sp["key"]
+        sp["key"] = run_key(plant, precision, sp["key"])
+        sp["keep"] = sp.get("keep", False) and keep
     return specs
+
+
+def select(results: dict, plant: str, precision: str) -> dict:
+    """The runs on one plant in one precision, by case."""
+    return {r["case"]: r for r in results.values() if r["plant"] == plant and r["precision"] == precision}
 
 
 def _jobs(cfg: cfgmod.Config, seed: int) -> list[dict]:
@@ -229,10 +257,9 @@ def _jobs(cfg: cfgmod.Config, seed: int) -> list[dict]:
     return specs
 
 
-def evaluate(cfg: cfgmod.Config, out: Path, jobs: int | None = None, seed: int = 0, progress: bool = True,
-             plants: tuple = ("rigid",)) -> dict:
+def run_jobs(specs: list[dict], jobs: int | None = None, progress: bool = True) -> tuple[dict, float, int]:
+    """Run the specs over a process pool: (results by key, wall time [s], worker processes)."""
     from tqdm import tqdm
-    specs = [sp for pl in plants for sp in jobs_list(cfg, seed, pl)]
     jobs = jobs or max(1, os.cpu_count() or 1)
     results = {}
     t0 = time.time()
@@ -241,30 +268,80 @@ def evaluate(cfg: cfgmod.Config, out: Path, jobs: int | None = None, seed: int =
         for f in tqdm(as_completed(futs), total=len(futs), desc="evaluate", disable=not progress):
             k, r = f.result()
             results[k] = r
-    wall = time.time() - t0
+    return {s["key"]: results[s["key"]] for s in specs}, time.time() - t0, jobs
+
+
+def evaluate(cfg: cfgmod.Config, out: Path, jobs: int | None = None, seed: int = 0, progress: bool = True,
+             plants: tuple = ("rigid",), precisions: tuple = ("double", "float")) -> dict:
+    """Every mission on every plant in every precision.  The tables I-IV, the fault table and the
+    figures come from the first precision (double when it is flown); with both precisions each
+    plant's section adds the float-beside-double table."""
+    main_prec = precisions[0]
+    specs = [sp for pl in plants for prec in precisions
+             for sp in jobs_list(cfg, seed, pl, prec, keep=prec == main_prec)]
+    results, wall, jobs = run_jobs(specs, jobs, progress)
     out.mkdir(parents=True, exist_ok=True)
     series = {k: r.pop("_series") for k, r in results.items() if "_series" in r}
-    summary = {"config": cfg.name, "config_hash": cfg.digest(), "wall_time_s": wall, "jobs": jobs, "runs": results}
+    summary = {"config": cfg.name, "config_hash": cfg.digest(), "wall_time_s": wall, "jobs": jobs,
+               "plants": list(plants), "precisions": list(precisions), "runs": results}
     (out / "results.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
     text = []
     for pl in plants:
-        pre = "" if pl == "rigid" else f"{pl}:"
-        sub = {k[len(pre):]: v for k, v in results.items() if (k.startswith(pre) if pre else ":" not in k)}
-        ser = {k[len(pre):]: v for k, v in series.items() if (k.startswith(pre) if pre else ":" not in k)}
+        sub = select(results, pl, main_prec)
+        ser = {results[k]["case"]: v for k, v in series.items() if results[k]["plant"] == pl}
         d = out if pl == plants[0] else out / pl
         d.mkdir(parents=True, exist_ok=True)
         figures(ser, cfg, d)
-        text.append(report(sub, cfg, wall, jobs, pl, "" if pl == plants[0] else f"{pl}/"))
+        text.append(report(sub, cfg, wall, jobs, pl, "" if pl == plants[0] else f"{pl}/", main_prec, len(results)))
+        if len(precisions) > 1:
+            text.append(precision_table(results, pl, precisions))
     if len(plants) > 1:
-        text.append(side_by_side(results, plants))
+        text.append(side_by_side(results, plants, main_prec))
     (out / "report.md").write_text("\n".join(text))
     return summary
 
 
-def side_by_side(results: dict, plants: tuple) -> str:
+def precision_table(results: dict, plant: str, precisions: tuple = ("double", "float")) -> str:
+    """Float beside double on one plant: Delta_RMSE and the swing estimation RMSE of every case
+    flown in both precisions (in the order of the runs), the largest differences, and the float
+    runs' statuses."""
+    a, b = precisions
+    A, B = select(results, plant, a), select(results, plant, b)
+    cases = [c for c in A if c in B]
+    L = [f"## {b.capitalize()} beside {a}: the {b} build flies the same missions ({plant} plant)", "",
+         f"Every mission above flown again with the filter, MPC and planner generated in {b} (the build a flight "
+         f"controller runs) on the same plant, seed and sensor noise; the open-loop baseline (RMSE_OL) is the "
+         f"double build's in both. Differences: {b} - {a}.", "",
+         f"| run | Delta_RMSE {a} / {b} [%] | diff [pp] | est. RMSE theta_l {a} / {b} [rad] | "
+         f"est. RMSE phi_l {a} / {b} [rad] | max est. diff [rad] |",
+         "|---|---|---|---|---|---|"]
+    worst_d, worst_e = (0.0, None), (0.0, None)
+    for c in cases:
+        x, y = A[c], B[c]
+        dd = y["delta_rmse_pct"] - x["delta_rmse_pct"]
+        de = max(abs(y["est_rmse"][k] - x["est_rmse"][k]) for k in ("theta_l", "phi_l"))
+        worst_d = max(worst_d, (abs(dd), c), key=lambda v: v[0])
+        worst_e = max(worst_e, (de, c), key=lambda v: v[0])
+        L.append(f"| {c} | {x['delta_rmse_pct']:+.3f} / {y['delta_rmse_pct']:+.3f} | {dd:+.3f} | "
+                 f"{x['est_rmse']['theta_l']:.4f} / {y['est_rmse']['theta_l']:.4f} | "
+                 f"{x['est_rmse']['phi_l']:.4f} / {y['est_rmse']['phi_l']:.4f} | {de:.1e} |")
+    st = {}
+    for c in cases:
+        for comp in ("kf", "mpc", "planner"):
+            for k, v in B[c]["solvers"][comp]["status_counts"].items():
+                st.setdefault(comp, {}).setdefault(k, 0)
+                st[comp][k] += v
+    L += ["", f"- {len(cases)} runs in both precisions; largest |Delta_RMSE difference| {worst_d[0]:.3f} pp "
+          f"({worst_d[1]}); largest swing estimation RMSE difference {worst_e[0]:.1e} rad ({worst_e[1]})",
+          f"- {b} runs: statuses (code: count) filter {st.get('kf', {})}, MPC {st.get('mpc', {})}, "
+          f"planner {st.get('planner', {})}; every run finite: {all(B[c]['finite'] for c in cases)}", ""]
+    return "\n".join(L)
+
+
+def side_by_side(results: dict, plants: tuple, precision: str = "double") -> str:
     def key(pl, k):
-        return k if pl == "rigid" else f"{pl}:{k}"
-    L = ["# Both plants side by side", "",
+        return run_key(pl, precision, k)
+    L = [f"# Both plants side by side ({precision} build)", "",
          "| run | " + " | ".join(f"{pl}: Delta est / gt [%]" for pl in plants) + " | "
          + " | ".join(f"{pl}: est. RMSE theta_l, phi_l [rad]" for pl in plants) + " |",
          "|---" * (1 + 2 * len(plants)) + "|"]
@@ -362,13 +439,16 @@ PLANT_TEXT = {
 }
 
 
-def report(results: dict, cfg, wall: float, jobs: int, plant: str = "rigid", fig_prefix: str = "") -> str:
-    L = [f"# Evaluation on the {plant} plant (config `{cfg.name}`)", "",
-         f"{len(results)} closed-loop runs ({wall:.0f} s for the whole evaluation on {jobs} processes). Plant: "
+def report(results: dict, cfg, wall: float, jobs: int, plant: str = "rigid", fig_prefix: str = "",
+           precision: str = "double", total: int | None = None) -> str:
+    total = len(results) if total is None else total
+    L = [f"# Evaluation on the {plant} plant (config `{cfg.name}`, {precision} build)", "",
+         f"{len(results)} closed-loop runs of the {precision} build on this plant ({total} runs in the whole evaluation, "
+         f"{wall:.0f} s on {jobs} processes). Plant: "
          f"{PLANT_TEXT[plant]}; sensors at 100 Hz (RTK 7 mm / 14 mm, attitude 3 mrad). "
          f"RMSE: {next(iter(results.values()))['rmse_sampling']}. The paper's figures (Gazebo, 10-link cable) "
          "are the anchors in parentheses.", "",
-         "## Table I: square trajectory (l = 2 m, m_l = 1.5 kg)", "",
+         f"## Table I: square trajectory (l = {cfg.model.cable_length:g} m, m_l = {cfg.model.payload_mass:g} kg)", "",
          "| dt [s] | RMSE(x_OL) [m] | RMSE(x_exec) gt / est [m] | Delta_gt [%] | Delta [%] | est - gt [pp] |",
          "|---|---|---|---|---|---|"]
     for dt in (1.5, 2.0, 2.5):
@@ -443,7 +523,8 @@ def report(results: dict, cfg, wall: float, jobs: int, plant: str = "rigid", fig
 
 def evaluate_main(cfg, args) -> int:
     plants = ("rigid", "mujoco") if args.plant == "both" else (args.plant,)
-    summary = evaluate(cfg, args.out, jobs=args.jobs, plants=plants)
+    precisions = ("double", "float") if args.precision == "both" else (args.precision,)
+    summary = evaluate(cfg, args.out, jobs=args.jobs, plants=plants, precisions=precisions)
     print((args.out / "report.md").read_text())
     print(f"wrote {args.out}/report.md, results.json and figures ({summary['wall_time_s']:.0f} s)")
     return 0
