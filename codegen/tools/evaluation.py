@@ -313,8 +313,12 @@ def precision_table(results: dict, plant: str, precisions: tuple = ("double", "f
          f"controller runs) on the same plant, seed and sensor noise; the open-loop baseline (RMSE_OL) is the "
          f"double build's in both. Differences: {b} - {a}.", "",
          f"| run | Delta_RMSE {a} / {b} [%] | diff [pp] | est. RMSE theta_l {a} / {b} [rad] | "
-         f"est. RMSE phi_l {a} / {b} [rad] | max est. diff [rad] |",
-         "|---|---|---|---|---|---|"]
+         f"est. RMSE phi_l {a} / {b} [rad] | max est. diff [rad] | planner solves not OPTIMAL {a} / {b} |",
+         "|---|---|---|---|---|---|---|"]
+
+    def not_optimal(r):
+        return sum(v for k, v in r["solvers"]["planner"]["status_counts"].items() if k != "0")
+
     worst_d, worst_e = (0.0, None), (0.0, None)
     for c in cases:
         x, y = A[c], B[c]
@@ -322,19 +326,21 @@ def precision_table(results: dict, plant: str, precisions: tuple = ("double", "f
         de = max(abs(y["est_rmse"][k] - x["est_rmse"][k]) for k in ("theta_l", "phi_l"))
         worst_d = max(worst_d, (abs(dd), c), key=lambda v: v[0])
         worst_e = max(worst_e, (de, c), key=lambda v: v[0])
-        L.append(f"| {c} | {x['delta_rmse_pct']:+.3f} / {y['delta_rmse_pct']:+.3f} | {dd:+.3f} | "
+        L.append(f"| {c} | {x['delta_rmse_pct']:+.3f} / {y['delta_rmse_pct']:+.3f} | {dd:+.1e} | "
                  f"{x['est_rmse']['theta_l']:.4f} / {y['est_rmse']['theta_l']:.4f} | "
-                 f"{x['est_rmse']['phi_l']:.4f} / {y['est_rmse']['phi_l']:.4f} | {de:.1e} |")
+                 f"{x['est_rmse']['phi_l']:.4f} / {y['est_rmse']['phi_l']:.4f} | {de:.1e} | "
+                 f"{not_optimal(x)} / {not_optimal(y)} |")
     st = {}
     for c in cases:
         for comp in ("kf", "mpc", "planner"):
             for k, v in B[c]["solvers"][comp]["status_counts"].items():
                 st.setdefault(comp, {}).setdefault(k, 0)
                 st[comp][k] += v
-    L += ["", f"- {len(cases)} runs in both precisions; largest |Delta_RMSE difference| {worst_d[0]:.3f} pp "
+    L += ["", f"- {len(cases)} runs in both precisions; largest |Delta_RMSE difference| {worst_d[0]:.1e} pp "
           f"({worst_d[1]}); largest swing estimation RMSE difference {worst_e[0]:.1e} rad ({worst_e[1]})",
-          f"- {b} runs: statuses (code: count) filter {st.get('kf', {})}, MPC {st.get('mpc', {})}, "
-          f"planner {st.get('planner', {})}; every run finite: {all(B[c]['finite'] for c in cases)}", ""]
+          f"- {b} runs: statuses (code: count; the enums of sp_kf.h, sp_mpc.h, sp_plan.h) filter {st.get('kf', {})}, "
+          f"MPC {st.get('mpc', {})}, planner {st.get('planner', {})}; every run finite: "
+          f"{all(B[c]['finite'] for c in cases)}", ""]
     return "\n".join(L)
 
 
