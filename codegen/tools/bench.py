@@ -48,7 +48,6 @@ class _MpcBench(Mpc):
     """The generated MPC linked with the C timing helper (codegen/tools/csrc/mpc_bench.c)."""
 
     def __init__(self, gen_dir: Path, opt: str):
-        import cffi
         from ..host import build as cbuild
         super().__init__(gen_dir, build_dir=cbuild.BUILD_CACHE / ("bench" + opt.replace(" ", "_")), opt=opt)
         lib_path = self._c.path.with_name(self._c.path.stem + "_timer.so")
@@ -187,15 +186,18 @@ def print_mpc(res: dict):
 
 
 def main(args) -> int:
+    """`python -m codegen bench mpc|planner|soak`; cli.py has refused the options a component does
+    not use; None means the component's default (mpc: 15 reps, planner: 7, -O2; soak: 3600 s)."""
     cfg = cfgmod.load(args.config)
+    opt = "-O2" if args.opt is None else args.opt
     if args.component == "mpc":
-        res = bench_mpc(cfg, reps=args.reps, opt=args.opt)
+        res = bench_mpc(cfg, reps=15 if args.reps is None else args.reps, opt=opt)
         print_mpc(res)
     elif args.component == "planner":
-        res = bench_planner(cfg, reps=min(args.reps, 7), opt=args.opt)
+        res = bench_planner(cfg, reps=7 if args.reps is None else args.reps, opt=opt)
         print_planner(res)
     elif args.component == "soak":
-        res = bench_soak(cfg, duration=args.duration)
+        res = bench_soak(cfg, duration=3600.0 if args.duration is None else args.duration)
         for k, v in res.items():
             print(f"  {k}: {v}")
     else:
