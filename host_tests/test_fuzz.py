@@ -31,8 +31,12 @@ Invariants (a violation prints "FUZZ VIOLATION" and traps; details in each harne
 FIXED_FINDINGS lists what the fuzzers found in the generated code (a planner workspace that kept a
 failed solve's directions, MPC overflow on huge finite inputs, float planner stalls from a few
 metres away), fixed in the generator; test_fixed_finding replays each minimal reproducer against
-the strict harness and it must pass.  KNOWN_FINDINGS (none open) would relax the fuzz run for an
-open finding (a compile-time define of the harness) and xfail its reproducer while it reproduces.
+the strict harness: it must pass, and the status histogram of the replay must show the fixed
+behaviour (so a harness that ignored its input would fail).  KNOWN_FINDINGS (none open) would relax
+the fuzz run for an open finding (a compile-time define of the harness);
+test_open_findings_still_reproduce replays every open reproducer and xfails while any reproduces,
+or passes and prints that none is open; test_findings_are_well_formed checks that every finding has
+what its replay needs.
 
 Budget: the three fuzzers of a precision run concurrently (2 cores) for SP_FUZZ_SECONDS each
 (default 60 s for double, 20 s for float: 80 s of fuzzing; the module takes 105-115 s here with the
@@ -85,6 +89,9 @@ class Finding:
     reproducer: dict[str, bytes]              # precision -> input that violates the strict harness
     expect: str                               # regex of the strict harness's violation message
     replay_flags: list[str] = field(default_factory=list)   # extra -D flags of the strict replay build
+    # FIXED_FINDINGS: precision -> the replay's status histogram once fixed ({status name: count}; every
+    # status not named must count 0)
+    fixed_stats: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 # ---- encoders of the harness input format (host_tests/fuzz/fuzz_common.h) ----
@@ -186,7 +193,8 @@ FIXED_FINDINGS = [
         relax={"double": ["-DFZ_MPC_MAX_INPUT=1e290"], "float": ["-DFZ_MPC_MAX_INPUT=1e30"]},
         reproducer={"float": b"\x00" + val(0.0) * 2 + raw(1e36, "float"),      # x[2] = z, rest hover
                     "double": b"\x00" + val(0.0) * 2 + raw(1e306, "double")},
-        expect=r"FUZZ VIOLATION \[sp_mpc \w+\]: solve 0: status \d, (u_cmd not finite|traj\[)"),
+        expect=r"FUZZ VIOLATION \[sp_mpc \w+\]: solve 0: status \d, (u_cmd not finite|traj\[)",
+        fixed_stats={"double": {"ERR_INPUT": 1}, "float": {"ERR_INPUT": 1}}),   # rejected, nothing non-finite
     Finding(
         id="plan-stale-workspace",
         harness="plan",
@@ -203,7 +211,9 @@ FIXED_FINDINGS = [
                                   ctl=0x80) + plan_solve(0, wps=[(0.0,) * 4]) for p in ("double", "float")},
         expect=(r"FUZZ VIOLATION \[sp_plan \w+\]: solve 1: ERR_NUMERIC depends on the workspace contents "
                 r"\(zeroed: status 0\)"),
-        replay_flags=["-DFZ_WS_FILL=-1"]),
+        replay_flags=["-DFZ_WS_FILL=-1"],
+        # the huge xi0 still fails, the next solve from hover with the same workspace converges
+        fixed_stats={p: {"ERR_NUMERIC": 1, "OPTIMAL": 1} for p in ("double", "float")}),
     Finding(
         id="plan-float-err-numeric",
         harness="plan",
@@ -217,12 +227,13 @@ FIXED_FINDINGS = [
         relax={},
         reproducer={"float": plan_solve(5, xi0={0: 5.0})[:5]},                      # n = 6, xi0 x = 5 m
         expect=r"FUZZ VIOLATION \[sp_plan float\]: solve 0: plausible input \(n 6\) gave ERR_NUMERIC",
-        replay_flags=["-DFZ_PLAN_REQUIRE_CONVERGENCE=1"]),
+        replay_flags=["-DFZ_PLAN_REQUIRE_CONVERGENCE=1"],
+        fixed_stats={"float": {"OPTIMAL": 1}}),
 ]
 
 
 #: Open findings: the fuzz run is relaxed for each (a compile-time define of the harness) and its
-#: reproducer xfails in test_known_finding while it reproduces.  None open.
+#: reproducer must still reproduce (test_open_findings_still_reproduce, which xfails while any is open).  None open.
 KNOWN_FINDINGS: list[Finding] = []
 
 
@@ -351,6 +362,7 @@ def test_fuzz(gen_dirs, precision, tmp_path, capsys):
 def _replay(gen_dirs, finding, precision, tmp_path):
     """Build the strict harness of a finding (with its replay flags) and run its reproducer:
     (completed process, stdout + stderr)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     clang = _toolchain_or_skip(tmp_path)
     exe = tmp_path / f"strict_{finding.harness}"
     _wait_builds({finding.harness: _build(clang, gen_dirs[precision], finding.harness, exe, finding.replay_flags)})
@@ -360,16 +372,43 @@ def _replay(gen_dirs, finding, precision, tmp_path):
     return r, r.stdout + r.stderr
 
 
-@pytest.mark.parametrize("finding,precision", [(f, p) for f in KNOWN_FINDINGS for p in f.reproducer],
-                         ids=[f"{f.id}-{p}" for f in KNOWN_FINDINGS for p in f.reproducer])
-def test_known_finding(gen_dirs, finding, precision, tmp_path):
-    """The reproducer of a known finding against the strict harness: xfail while it reproduces."""
-    r, out = _replay(gen_dirs, finding, precision, tmp_path)
-    if r.returncode == 0 and "FUZZ VIOLATION" not in out:
-        pytest.fail(f"known finding {finding.id} ({precision}) no longer reproduces: drop its relaxation "
-                    f"{finding.relax.get(precision)} from KNOWN_FINDINGS")
-    assert re.search(finding.expect, out), f"the reproducer of {finding.id} fails differently:\n{out[-3000:]}"
-    pytest.xfail(f"{finding.id}: {finding.what}")
+def test_open_findings_still_reproduce(gen_dirs, tmp_path, capsys):
+    """Every reproducer of every open finding (KNOWN_FINDINGS), replayed against the strict harness:
+    each must still violate it with the finding's message, else the finding is fixed and its
+    relaxation must go.  While any is open the test xfails, naming them; with none open it passes
+    and says so (one test, not an empty parametrization that shows as a skip)."""
+    cases = [(f, p) for f in KNOWN_FINDINGS for p in f.reproducer]
+    if not cases:
+        with capsys.disabled():
+            print("\nfuzz: no open finding (KNOWN_FINDINGS is empty), nothing to replay; "
+                  f"{len(FIXED_FINDINGS)} fixed findings replay in test_fixed_finding")
+        return
+    problems = []
+    for finding, precision in cases:
+        r, out = _replay(gen_dirs, finding, precision, tmp_path / f"{finding.id}-{precision}")
+        if r.returncode == 0 and "FUZZ VIOLATION" not in out:
+            problems.append(f"known finding {finding.id} ({precision}) no longer reproduces: drop its relaxation "
+                            f"{finding.relax.get(precision)} from KNOWN_FINDINGS")
+        elif not re.search(finding.expect, out):
+            problems.append(f"the reproducer of {finding.id} ({precision}) fails differently:\n{out[-3000:]}")
+    assert not problems, "\n\n".join(problems)
+    pytest.xfail("open fuzz findings: " + "; ".join(f"{f.id} ({p}): {f.what}" for f, p in cases))
+
+
+def test_findings_are_well_formed():
+    """Every finding, open or fixed, is replayed: a unique id, a known harness, a reproducer for each
+    precision it names (its relaxation and its fixed-status pattern too), and an open finding relaxes
+    the fuzz run (else the fuzzers would fail on it) while a fixed one relaxes nothing."""
+    ids = [f.id for f in KNOWN_FINDINGS + FIXED_FINDINGS]
+    assert len(ids) == len(set(ids)), ids
+    for f in KNOWN_FINDINGS + FIXED_FINDINGS:
+        assert f.harness in HARNESSES and f.reproducer, f.id
+        assert set(f.reproducer) <= {"double", "float"} and all(f.reproducer.values()), f.id
+        re.compile(f.expect)
+    for f in KNOWN_FINDINGS:
+        assert f.relax and set(f.relax) <= set(f.reproducer), f.id
+    for f in FIXED_FINDINGS:
+        assert set(f.fixed_stats) == set(f.reproducer), f.id
 
 
 @pytest.mark.parametrize("finding,precision", [(f, p) for f in FIXED_FINDINGS for p in f.reproducer],
@@ -380,3 +419,8 @@ def test_fixed_finding(gen_dirs, finding, precision, tmp_path):
     r, out = _replay(gen_dirs, finding, precision, tmp_path)
     assert r.returncode == 0 and not any(m in out for m in FAILURE_MARKERS), \
         f"fixed finding {finding.id} ({precision}) reproduces again:\n{out[-3000:]}"
+    # the reproducer was run, and the calls it makes end as the fix makes them end
+    stats = re.search(r"^fuzz-stats .*$", out, re.M)
+    assert stats, out[-2000:]
+    counts = {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", stats.group(0))}
+    assert {k: v for k, v in counts.items() if v} == finding.fixed_stats[precision], (finding.id, precision, stats.group(0))
