@@ -83,16 +83,31 @@ def test_zoh_matches_scipy_cont2discrete(problem):
 def test_augmented_model_structure(problem):
     a = problem.augmented
     assert a.Aa.shape == (16, 16) and a.Ba.shape == (16, 3)
+    np.testing.assert_array_equal(a.Aa[:13, :13], a.Ad)       # Ad, Bd: checked against scipy above
+    np.testing.assert_array_equal(a.Aa[:13, 13:], a.Bd)
     np.testing.assert_array_equal(a.Aa[13:, :13], 0.0)
     np.testing.assert_array_equal(a.Aa[13:, 13:], np.eye(3))
+    np.testing.assert_array_equal(a.Ba[:13], a.Bd)
     np.testing.assert_array_equal(a.Ba[13:], np.eye(3))
-    np.testing.assert_array_equal(a.Aa[:13, 13:], a.Bd)
-    # the output map reproduces the linearized payload position of the nonlinear model
-    x = problem.model.x_hover.copy()
-    x[[0, 1, 2, 3, 4]] = [1.0, -2.0, 3.0, 1e-4, -2e-4]
-    xi = np.concatenate([x, problem.model.u_hover])
-    s_l = np.array(problem.model.payload_position(x)).ravel()
-    np.testing.assert_allclose((a.Cy @ xi + a.cy)[:3], s_l, atol=1e-7)  # O(angle^2 l) = 1e-7 m
+    # the output map is the linearization of the nonlinear payload position at hover (central
+    # differences, h = 1e-6: truncation ~ h^2 l ~ 1e-12 m, round-off ~ eps / h ~ 1e-10) in every
+    # state, inputs excluded, and passes the inputs through
+    model = problem.model
+    pos = lambda x: np.array(model.payload_position(x)).ravel()   # noqa: E731
+    x0, h = model.x_hover, 1e-6
+    J = np.column_stack([(pos(x0 + h * e) - pos(x0 - h * e)) / (2 * h) for e in np.eye(13)])
+    np.testing.assert_allclose(a.Cy[:3, :13], J, rtol=0, atol=1e-8)
+    np.testing.assert_array_equal(a.Cy[:3, 13:], 0.0)
+    np.testing.assert_allclose(a.Cy[:3, :13] @ x0 + a.cy[:3], pos(x0), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(a.Cy[3:6, :13], 0.0)
+    np.testing.assert_array_equal(a.Cy[3:6, 13:], np.eye(3))
+    np.testing.assert_array_equal(a.cy[3:6], 0.0)
+    # a random state with small swing: the affine map agrees with the nonlinear position to O(angle^2 l)
+    rng = np.random.default_rng(3)
+    x = x0 + np.r_[rng.normal(0, 3, 3), rng.normal(0, 1e-4, 2), rng.normal(0, 1, 8)]
+    xi = np.concatenate([x, model.u_hover + rng.normal(0, 0.1, 3)])
+    np.testing.assert_allclose((a.Cy @ xi + a.cy)[:3], pos(x), atol=1e-7)  # angles 1e-4: l angle^2 ~ 1e-8 m
+    np.testing.assert_array_equal((a.Cy @ xi + a.cy)[3:], xi[13:])
 
 
 def test_passivity_energy_never_increases(default_cfg):
