@@ -55,7 +55,7 @@ F32 = 1e-6
 def test_mpc_cap_path_on_the_worst_loop_instances(problem, stress, tmp_path):
     seq, its = stress
     worst = int(its.max())
-    assert worst >= 8, "the stress loop should make the active-set solver iterate"   # measured 17
+    assert worst >= 8, "the stress loop should make the active-set solver iterate"   # measured 18
     cap = max(1, worst // 3)
     capped_p = generator.derive(cfg_with("mpc", max_iterations=cap))
     capped = Mpc(render_to_dir(capped_p, "float", tmp_path / "capped"))
@@ -65,7 +65,10 @@ def test_mpc_cap_path_on_the_worst_loop_instances(problem, stress, tmp_path):
         assert st in (capped.lib.SP_MPC_OPTIMAL, capped.lib.SP_MPC_ITER_LIMIT) and it <= cap
         assert usable(capped_p, u_cmd, traj, F32)
         statuses.append(st)
-    assert statuses.count(capped.lib.SP_MPC_ITER_LIMIT) >= 1
+    # the cap binds: measured 108 ITER_LIMIT of 1200 solves at cap 6, where the default build needs more
+    # than 6 iterations on 66 (the capped build carries unfinished working sets, so more solves hit
+    # the cap); a cap that was not applied, or applied to one solve only, gives 0 or 1
+    assert statuses.count(capped.lib.SP_MPC_ITER_LIMIT) >= np.count_nonzero(its > cap) / 2
     # the five hardest instances cold: ITER_LIMIT at exactly the cap, a usable command equal to
     # the first stage of the returned trajectory, and the default build solves the same
     # instance from that (capped) warm start
@@ -101,9 +104,10 @@ def test_loop_keeps_flying_with_the_mpc_capped_at_one_iteration(default_cfg, gen
 def test_planner_cap_path_on_the_hardest_mission_solve(default_cfg, problem, gen_dirs, mission, tmp_path):
     """The planner solve of the mission that needs the most interior-point iterations, with the
     cap at half of that (7 of 14, measured): ITER_LIMIT, a finite plan whose tilt commands exceed
-    the hard bound by at most 1e-3 rad (measured: < 1e-4, the interior point approaches the bound
-    from inside), whose payload path is within 0.05 m of the converged plan's (measured 0.005 m),
-    and which the MPC tracks to a usable command."""
+    the hard bound by at most 1e-4 rad (measured: 1.2e-6 rad inside it; caps 1 and 2 exceed it by
+    0.22 / 0.16 rad, caps from 3 on stay inside), whose payload path is within 0.015 m of the
+    converged plan's (measured 0.0054 m at cap 7; 0.020 m at cap 6, 0.066 m at cap 5), and which the
+    MPC tracks to a usable command."""
     full = Planner(gen_dirs["float"])
     its = [full.solve(xi0, wp)[1] for xi0, wp in mission["plan"]]
     k = int(np.argmax(its))
@@ -121,8 +125,8 @@ def test_planner_cap_path_on_the_hardest_mission_solve(default_cfg, problem, gen
     dist = np.linalg.norm(capped.payload - best, axis=1).max()
     print(f"planner capped at {cap} of {its[k]} iterations: tilt {tilt:.4f} rad "
           f"(bound {default_cfg.planner.tilt_bound}), path {dist:.3f} m from the converged plan")
-    assert tilt <= default_cfg.planner.tilt_bound + 1e-3
-    assert dist < 0.05
+    assert tilt <= default_cfg.planner.tilt_bound + 1e-4
+    assert dist < 0.015
     plan = cl.Plan(0.0, default_cfg.planner.sampling_time, capped.payload.copy(), capped.traj[:, 13:16].copy())
     ts = default_cfg.mpc.sampling_time
     ref = plan.reference(ts * np.arange(1, default_cfg.mpc.horizon + 1))
