@@ -50,6 +50,7 @@ def test_frames_round_trip_and_convention(ad):
     # heading north: model x = north, y = west (left), z = up
     lib.sp_ad_ned_to_model(0.0, f3(ffi, [1.0, 2.0, 3.0]), out)
     np.testing.assert_allclose(arr(ffi, out, 3), [1.0, -2.0, -3.0])
+    # (the reference itself: T is a proper rotation and its own inverse)
     assert np.linalg.det(T_of(0.7)) == pytest.approx(1.0) and np.allclose(T_of(0.7) @ T_of(0.7), np.eye(3))
 
 
@@ -94,7 +95,16 @@ def test_thrust_mapping(ad):
     q, tb = ffi.new("float[4]"), ffi.new("float[3]")
     assert lib.sp_ad_setpoint(0.3, m, f3(ffi, [0.1, float("inf"), 50.0]), q, tb) == 0
     np.testing.assert_allclose(arr(ffi, tb, 3), [0.0, 0.0, -0.5])
-    assert np.all(np.isfinite(arr(ffi, q, 4)))
+    # the fallback is the level attitude at the held heading (independent: R_NED_FRD = T(psi) D)
+    qv = arr(ffi, q, 4)
+    R_q = Rotation.from_quat([qv[1], qv[2], qv[3], qv[0]]).as_matrix()
+    np.testing.assert_allclose(R_q, T_of(0.3) @ np.diag([1.0, -1.0, -1.0]), atol=2e-7)
+    # a finite command: the set point's tilt and throttle are the command's
+    assert lib.sp_ad_setpoint(0.3, m, f3(ffi, [0.1, -0.2, 60.0]), q, tb) == 1
+    th, ph = ffi.new("float *"), ffi.new("float *")
+    assert lib.sp_ad_quat_to_tilt(0.3, q, th, ph, ffi.NULL) == 1
+    assert th[0] == pytest.approx(0.1, abs=2e-6) and ph[0] == pytest.approx(-0.2, abs=2e-6)
+    np.testing.assert_allclose(arr(ffi, tb, 3), [0.0, 0.0, -60.0 / 49.05 * 0.5], rtol=1e-6)
 
 
 def fill_plan(ffi, lib, buf, t_start, payload, u, ts=0.05):
@@ -175,5 +185,9 @@ def test_replay_of_a_flight_through_the_px4_boundary(ad, default_cfg, problem, g
         lib.sp_ad_quat_to_tilt(psi, q, th, ph, ffi.NULL)
         worst_cmd = max(worst_cmd, abs(th[0] - u[0]), abs(ph[0] - u[1]))
         worst_f = max(worst_f, abs(lib.sp_ad_throttle_to_newton(m, -tb[2]) - u[2]))
-    # float32 resolution: positions up to ~6 m (1e-6 relative), angles ~1e-7 rad, thrust ~50 N
-    assert worst_pos < 2e-5 and worst_att < 2e-6 and worst_cmd < 2e-6 and worst_f < 2e-5
+    # float32 resolution (eps 1.19e-7).  Measured: positions and velocities (up to 5.1 m, 2.2 m/s)
+    # 6.9e-7 (1.5 ulp of the largest), attitude through the quaternion 2.4e-7 rad, commands 6.5e-8 rad,
+    # thrust (about 50 N) 5.7e-6 N (1.5 ulp); the bounds are 3.5-5x that
+    eps = float(np.finfo(np.float32).eps)
+    assert worst_pos < 4 * eps * np.abs(rec.x_true[:, [0, 1, 2, 5, 6, 7]]).max(), worst_pos
+    assert worst_att < 1e-6 and worst_cmd < 3e-7 and worst_f < 2e-5, (worst_att, worst_cmd, worst_f)
