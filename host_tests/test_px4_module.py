@@ -28,12 +28,56 @@ def test_module_compiles_with_px4_flags(gen_dirs, precision, tmp_path):
     assert "malloc" not in nm and "operator new[]" not in nm
 
 
-def test_parameters_match_module_yaml():
-    yaml = (MODULE / "module.yaml").read_text()
-    declared = set(re.findall(r"^      (PMPC_[A-Z_]+):", yaml, flags=re.M))
+def module_parameters() -> dict[str, dict]:
+    """The parameter definitions of module.yaml ({name: {field: text}}), read by indentation (the file's
+    layout: names at 6 spaces, fields at 8, description fields at 10)."""
+    params, cur, sub = {}, None, None
+    for line in (MODULE / "module.yaml").read_text().splitlines():
+        m = re.match(r"^( *)([A-Za-z_0-9]+):\s*(.*)$", line)
+        if not m:
+            continue
+        indent, key, value = len(m.group(1)), m.group(2), m.group(3).strip()
+        if indent == 6:
+            cur = params.setdefault(key, {})
+        elif indent == 8 and cur is not None:
+            cur[key], sub = value, key
+        elif indent == 10 and cur is not None and sub == "description":
+            cur[f"description.{key}"] = value
+    return params
+
+
+def test_parameters_match_module_yaml(default_cfg):
+    """Every parameter the class reads is declared and no other (names <= 16 characters, PX4's
+    limit); each declaration is well formed (a known type, a short description of at most 70
+    characters, a float default inside [min, max]); the mass and length the module checks against
+    the generated code default to the default configuration's (else the module refuses to start
+    with its defaults on the committed code)."""
+    params = module_parameters()
+    declared = set(params)
     used = set(re.findall(r"px4::params::(PMPC_[A-Z_]+)", (MODULE / "PayloadMpc.hpp").read_text()))
-    assert declared == used and declared
+    assert declared == used and len(declared) >= 8, (declared, used)
     assert all(len(n) <= 16 for n in declared)
-    assert "EXTERNAL" in (MODULE / "CMakeLists.txt").read_text()
-    assert "modules/payload_mpc" in (FW / "src" / "CMakeLists.txt").read_text()
-    assert "menuconfig MODULES_PAYLOAD_MPC" in (MODULE / "Kconfig").read_text()
+    for name, p in params.items():
+        assert p.get("type") in {"boolean", "float", "int32", "enum", "bitmask"}, (name, p)
+        short = p.get("description.short", "")
+        assert 0 < len(short) <= 70, (name, short)
+        assert "default" in p, name
+        if p["type"] == "float":
+            d, lo, hi = float(p["default"]), float(p["min"]), float(p["max"])
+            assert lo <= d <= hi, (name, lo, d, hi)
+    assert float(params["PMPC_MASS"]["default"]) == default_cfg.model.payload_mass
+    assert float(params["PMPC_LEN"]["default"]) == default_cfg.model.cable_length
+
+
+def test_build_files_list_every_generated_source(gen_dirs):
+    """The module's CMakeLists compiles every C file the generator writes (the PX4 build links
+    them; the compile check above does not), and the out-of-tree wiring PX4 needs is there:
+    EXTERNAL in px4_add_module, the module in config_module_list_external, its Kconfig menu."""
+    cmake = (MODULE / "CMakeLists.txt").read_text()
+    listed = set(re.findall(r"\$\{SP_GEN\}/(\w+\.c)\b", cmake))
+    generated = {f.name for f in gen_dirs["float"].glob("*.c")}
+    assert generated and listed == generated, (listed, generated)
+    assert re.search(r"px4_add_module\((?:[^)]*\n)*\s*EXTERNAL\s*\n\)", cmake)
+    assert re.search(r"set\(config_module_list_external\s+modules/payload_mpc\s+PARENT_SCOPE\s*\)",
+                     (FW / "src" / "CMakeLists.txt").read_text())
+    assert re.search(r"^menuconfig MODULES_PAYLOAD_MPC\n\s+bool ", (MODULE / "Kconfig").read_text(), re.M)
