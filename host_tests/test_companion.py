@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from codegen.generator.names import GROUP_ATTITUDE
 from codegen.host.handles import KalmanFilter, Mpc
 from codegen.sim.plant import Plant
 from codegen.sim.sensors import SensorModel
@@ -31,13 +32,17 @@ def installed(gen_dirs, tmp_path_factory):
     return base
 
 
-def test_find_package_after_install(installed):
+def test_find_package_after_install(installed, problem):
+    """A downstream CMake project finds the installed package, links it and runs: the filter starts
+    at the configuration's hover thrust, one MPC solve at hover is OPTIMAL and commands hover thrust
+    (0.5 throttle in the consumer's map, whose hover thrust is 49.05 N)."""
     prefix = installed / "prefix"
-    assert (prefix / "lib" / "cmake" / "sp_payload" / "sp_payloadConfig.cmake").exists()
     run(["cmake", "-S", ROOT / "host_tests" / "consumer", "-B", installed / "consumer", f"-DCMAKE_PREFIX_PATH={prefix}"])
     run(["cmake", "--build", installed / "consumer"])
     out = run([installed / "consumer" / "consumer"])
-    assert out.strip() == "hover_thrust=49.050000 status=0 throttle=0.5000"
+    F0 = problem.model.u_hover[2]
+    throttle = min(0.9, max(0.1, 0.5 * float(np.float32(F0)) / float(np.float32(49.05))))
+    assert out.strip() == f"hover_thrust={F0:.6f} status=0 throttle={throttle:.4f}"
 
 
 def test_replay_example_reproduces_the_handles(installed, gen_dirs, problem, tmp_path):
@@ -70,4 +75,8 @@ def test_replay_example_reproduces_the_handles(installed, gen_dirs, problem, tmp
     assert got.shape == expect.shape
     np.testing.assert_array_equal(got[:, 3:], expect[:, 3:])
     np.testing.assert_allclose(got[:, :3], expect[:, :3], rtol=0, atol=1e-9)
-    assert np.abs(np.diff(got[:, 0])).max() > 0     # the commands actually move
+    # the log exercises what the replay must reproduce: position dropouts (the attitude-only mask,
+    # about 20 % of the rows) and commands that reach the hard tilt bound (the active-set path)
+    masks = [int(r[6]) for r in rows]
+    assert 0.1 * len(rows) < masks.count(GROUP_ATTITUDE) < 0.3 * len(rows)
+    assert np.abs(got[:, 0:2]).max() == problem.cfg.mpc.tilt_bound
