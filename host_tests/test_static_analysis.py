@@ -33,27 +33,60 @@ def c_sources(gen):
     return [gen / "sp_kf.c", gen / "sp_mpc.c", gen / "sp_plan.c", FW / "adapter" / "sp_adapter.c"]
 
 
+def cppcheck(files, *includes, cxx=False):
+    lang = ["--std=c++17", "--language=c++"] if cxx else ["--std=c99"]
+    return subprocess.run([tool("cppcheck"), "--enable=warning,performance,portability", *lang, "--error-exitcode=1",
+                           "--quiet", *(a for i in includes for a in ("-I", str(i))), *map(str, files)],
+                          capture_output=True, text=True)
+
+
+def clang_tidy(files, *includes, cxx=False):
+    return subprocess.run([tool("clang-tidy"), "--quiet", f"-checks={TIDY_CHECKS}", "-warnings-as-errors=*",
+                           *map(str, files), "--", "-std=c++17" if cxx else "-std=c99",
+                           *(a for i in includes for a in ("-I", str(i)))], capture_output=True, text=True)
+
+
 def test_cppcheck_clean(gen_dirs):
     gen = gen_dirs["float"]
-    res = subprocess.run([tool("cppcheck"), "--enable=warning,performance,portability", "--std=c99", "--error-exitcode=1",
-                          "--quiet", "-I", str(gen), "-I", str(FW / "adapter"), *map(str, c_sources(gen))],
-                         capture_output=True, text=True)
+    res = cppcheck(c_sources(gen), gen, FW / "adapter")
     assert res.returncode == 0, res.stdout + res.stderr
-    res = subprocess.run([tool("cppcheck"), "--enable=warning,performance,portability", "--std=c++17", "--language=c++",
-                          "--error-exitcode=1", "--quiet", "-I", str(FW / "px4_stub"), "-I", str(FW / "adapter"),
-                          "-I", str(gen), str(FW / "src" / "modules" / "payload_mpc" / "PayloadMpc.cpp")],
-                         capture_output=True, text=True)
+    res = cppcheck([FW / "src" / "modules" / "payload_mpc" / "PayloadMpc.cpp"], FW / "px4_stub", FW / "adapter", gen,
+                   cxx=True)
     assert res.returncode == 0, res.stdout + res.stderr
 
 
 def test_clang_tidy_clean(gen_dirs):
     gen = gen_dirs["float"]
-    res = subprocess.run([tool("clang-tidy"), "--quiet", f"-checks={TIDY_CHECKS}", "-warnings-as-errors=*",
-                          *map(str, c_sources(gen)), "--", "-std=c99", "-I", str(gen), "-I", str(FW / "adapter")],
-                         capture_output=True, text=True)
+    res = clang_tidy(c_sources(gen), gen, FW / "adapter")
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-2000:]
-    res = subprocess.run([tool("clang-tidy"), "--quiet", f"-checks={TIDY_CHECKS}", "-warnings-as-errors=*",
-                          str(FW / "src" / "modules" / "payload_mpc" / "PayloadMpc.cpp"), "--", "-std=c++17",
-                          "-I", str(FW / "px4_stub"), "-I", str(FW / "adapter"), "-I", str(gen)],
-                         capture_output=True, text=True)
+    res = clang_tidy([FW / "src" / "modules" / "payload_mpc" / "PayloadMpc.cpp"], FW / "px4_stub", FW / "adapter", gen,
+                     cxx=True)
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-2000:]
+
+
+# A file with the kinds of bug the checks are there for: a NULL dereference on a path (analyzer) and a
+# read past an array (cppcheck); the same invocations must reject it, so a check list or flag that
+# silently enables nothing fails here instead of passing above.
+CANARY = """
+#include <stddef.h>
+int sp_canary(int n);
+int sp_canary(int n)
+{
+    int a[4] = {1, 2, 3, 4};
+    int *p = NULL;
+    if (n > 2) {
+        p = &a[0];
+    }
+    return *p + a[4];
+}
+"""
+
+
+@pytest.mark.parametrize("analyzer, finding", [(cppcheck, "arrayIndexOutOfBounds"),
+                                               (clang_tidy, "clang-analyzer-core.NullDereference")])
+def test_the_checks_catch_a_planted_bug(tmp_path, analyzer, finding):
+    for ext, cxx in ((".c", False), (".cpp", True)):
+        f = tmp_path / f"canary{ext}"
+        f.write_text(CANARY)
+        res = analyzer([f], tmp_path, cxx=cxx)
+        assert res.returncode != 0 and finding in res.stdout + res.stderr, (ext, res.stdout[-2000:] + res.stderr[-2000:])
