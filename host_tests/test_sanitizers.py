@@ -2,7 +2,8 @@
 (host_tests/sanitize/driver.c): 2000 filter steps and 200 MPC solves with random and bad input
 (NaN, Inf, dt <= 0 and too large, unknown mask bits, commands outside their bounds, NaN in the
 reference), planner solves with valid and malformed waypoints, the adapter's NaN path.  Any
-sanitizer report aborts the run (-fno-sanitize-recover=all); a NaN output fails it."""
+sanitizer report aborts the run (-fno-sanitize-recover=all); a NaN output fails it; the status of
+every filter step and MPC solve must be the one the bad-input contract gives for its input."""
 import shutil
 import subprocess
 from pathlib import Path
@@ -26,7 +27,40 @@ def test_asan_ubsan_clean(gen_dirs, precision, tmp_path):
     run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
     assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr
-    assert run.stdout.strip() == "sanitized run ok"
+    lines = run.stdout.strip().splitlines()
+    assert lines[-1] == "sanitized run ok" and len(lines) == 3, run.stdout[-2000:]
+    kf_st = [int(c) for c in lines[0].removeprefix("kf-status ")]
+    mpc_st = [int(c) for c in lines[1].removeprefix("mpc-status ")]
+    assert kf_st == expected_kf_statuses()
+    # MPC: ERR_INPUT (5) exactly where the reference holds a NaN (solves at k = 0 and 1010); the other
+    # solves (references +-5 m apart from stage to stage, last commands often outside their bounds)
+    # OPTIMAL or at the work cap (ITER_LIMIT): measured 25 / 18 of 200 (double / float), no CYCLING,
+    # WORKSET_FULL or ERR_NUMERIC
+    nan_solves = [k // 10 for k in range(0, 2000, 10) if k % 101 == 0]
+    assert [i for i, st in enumerate(mpc_st) if st == 5] == nan_solves == [0, 101]
+    assert set(mpc_st) <= {0, 1, 5} and mpc_st.count(1) <= 0.25 * len(mpc_st), mpc_st
+
+
+def expected_kf_statuses():
+    """The filter's status for each of the driver's 2000 steps, from its schedule of bad input and the
+    contract's order of checks (dt, then u, then the mask's unknown bits and NaN in a present group):
+    dt NaN/Inf/-1/1e9 every 97th step (ERR_DT 2), NaN/Inf in u every 83rd (ERR_INPUT 3), the mask k % 5
+    (4: an unknown bit) and NaN/Inf in row k % 5 of y every 89th step (ERR_MEAS 4 when that row's group
+    is in the mask: rows 0-2 position = bit 1, rows 3-4 attitude = bit 2); everything else OK (gated
+    samples are OK too)."""
+    out = []
+    for k in range(2000):
+        mask = k % 5
+        row_bit = 1 if k % 5 < 3 else 2
+        if k % 97 == 0:
+            out.append(2)
+        elif k % 83 == 0:
+            out.append(3)
+        elif mask == 4 or (k % 89 == 0 and mask & row_bit):
+            out.append(4)
+        else:
+            out.append(0)
+    return out
 
 
 BUG_C = """

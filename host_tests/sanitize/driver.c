@@ -2,7 +2,9 @@
  * Sanitizer driver: every generated entry point (and the adapter) under AddressSanitizer and
  * UndefinedBehaviorSanitizer, on valid and on bad input (NaN, Inf, dt <= 0 or too large, unknown
  * mask bits, commands outside their bounds, 5 m reference jumps, malformed waypoints).  Any
- * sanitizer report aborts (-fno-sanitize-recover=all); a NaN output exits 1.
+ * sanitizer report aborts (-fno-sanitize-recover=all); a NaN output exits 1.  The status of every
+ * filter step and MPC solve is printed (one digit per call), for the test to check against the
+ * bad-input contract.
  */
 #include <math.h>
 #include <stdio.h>
@@ -21,6 +23,7 @@ static sp_mpc_output mo;
 static sp_plan_workspace pw;
 static sp_plan_output po;
 static sp_mpc_real ref[SP_MPC_N * SP_MPC_NYT];
+static char kf_status[2001], mpc_status[201];
 
 static unsigned int lcg = 12345U;
 static double rnd(void) /* uniform in [-1, 1) */
@@ -68,7 +71,7 @@ int main(void)
         if (k % 83 == 0) {
             u[k % 3] = (sp_kf_real)bad[(k / 83) % 2];
         }
-        (void)sp_kf_step(&kf, &kfw, (sp_kf_real)dt, u, y, mask);
+        kf_status[k] = (char)('0' + sp_kf_step(&kf, &kfw, (sp_kf_real)dt, u, y, mask));
         for (i = 0; i < SP_MPC_NX; ++i) {
             x[i] = (sp_mpc_real)kf.x[i];
         }
@@ -82,7 +85,7 @@ int main(void)
             ref[k % (SP_MPC_N * SP_MPC_NYT)] = (sp_mpc_real)NAN;
         }
         if (k % 10 == 0) {
-            (void)sp_mpc_solve(&mem, &mw, x, ul, ref, &mo);
+            mpc_status[k / 10] = (char)('0' + sp_mpc_solve(&mem, &mw, x, ul, ref, &mo));
             if (!finite_all(mo.u_cmd, 3) || !finite_all(mo.traj, (SP_MPC_N + 1) * SP_MPC_NXA)) {
                 fprintf(stderr, "NaN output of sp_mpc_solve at step %d\n", k);
                 return 1;
@@ -113,6 +116,7 @@ int main(void)
             return 1;
         }
     }
+    printf("kf-status %s\nmpc-status %s\n", kf_status, mpc_status);
     printf("sanitized run ok\n");
     return 0;
 }
