@@ -24,6 +24,8 @@ import time
 import numpy as np
 import pytest
 
+from codegen.generator.constants import PLAN_TOL
+from codegen.host.handles import KalmanFilter, Mpc, Planner
 from codegen.tools import target
 
 pytestmark = pytest.mark.skipif(target.toolchain_missing() is not None,
@@ -120,18 +122,28 @@ def test_static_stack_bound(elfs):
             assert r["chain_bytes"] >= max(r["frames"].values())
 
 
+def compared_values(gen, inputs):
+    """How many output values replay() must compare: per filter step x and P, per MPC solve u_cmd and
+    the trajectory, per planner solve traj, du, payload, ref and weight (sizes from the host handles)."""
+    kf, mpc, plan = KalmanFilter(gen), Mpc(gen), Planner(gen)
+    per = {"kf": kf.x.size + kf.P.size, "mpc": mpc.u_cmd.size + mpc.traj.size,
+           "plan": sum(getattr(plan, a).size for a in ("traj", "du", "payload", "ref", "weight"))}
+    return {c: per[c] * len(v) for c, v in inputs.items()}
+
+
 def test_m7_float_emulation_equals_host(elfs, mission, problem):
     elf = elfs["m7_float"]
+    inputs = {"kf": mission["kf"], "mpc": mission["mpc"] + _jump_instances(mission, problem), "plan": mission["plan"][:1]}
     t0 = time.perf_counter()
-    res = target.replay(elf, {"kf": mission["kf"], "mpc": mission["mpc"] + _jump_instances(mission, problem),
-                              "plan": mission["plan"][:1]})
+    res = target.replay(elf, inputs)
     elapsed = time.perf_counter() - t0
     assert res["cpu_model"] == "UC_CPU_ARM_CORTEX_M7"
     assert "C callback" in res["counter"], "the planner solve needs the C counting callback to stay fast"
+    n = compared_values(target.build_info(elf).gen_dir, inputs)
     for comp in ("kf", "mpc", "plan"):
         d = res[comp]["diff"]
         assert d["bit_identical"], (comp, d)
-        assert d["values"] > 0
+        assert d["values"] == n[comp], (comp, d["values"], n[comp])    # every output of every call compared
     assert len(res["kf"]["instructions"]) == len(mission["kf"]) >= 30
     assert max(res["mpc"]["iterations"]) > 0, "the jump instances should exercise the active-set iterations"
     assert res["plan"]["statuses"] == [0]
@@ -152,18 +164,22 @@ def test_m7_float_emulation_equals_host(elfs, mission, problem):
 
 
 def test_m7_double_emulation_equals_host(elfs, mission, problem):
-    res = target.replay(elfs["m7_double"], {"kf": mission["kf"][:10],
-                                            "mpc": mission["mpc"][:5] + _jump_instances(mission, problem, 3),
-                                            "plan": mission["plan"][:1]})
+    inputs = {"kf": mission["kf"][:10], "mpc": mission["mpc"][:5] + _jump_instances(mission, problem, 3),
+              "plan": mission["plan"][:1]}
+    res = target.replay(elfs["m7_double"], inputs)
+    n = compared_values(target.build_info(elfs["m7_double"]).gen_dir, inputs)
     for comp in ("kf", "mpc", "plan"):
         assert res[comp]["diff"]["bit_identical"], (comp, res[comp]["diff"])
+        assert res[comp]["diff"]["values"] == n[comp], comp
+    assert max(res["mpc"]["iterations"]) > 0 and res["plan"]["statuses"] == [0]
 
 
 def test_m4_float_emulation(elfs, mission, problem):
     """Filter and MPC bit-identical; the planner's expf (newlib's fallback without a double FPU) is
     within 1 ulp of glibc's on every time weight, and the float interior point, which then takes
-    a different path (other iteration counts), ends within 1e-4 of the host's plan relative to its
-    magnitude (observed: 9e-5 m absolute on positions of metres, about 1e-5 relative)."""
+    a different path (another iteration count), ends within its termination tolerance (PLAN_TOL,
+    2e-5 in float) of the host's plan relative to its magnitude: both are solutions to that
+    tolerance, so a larger difference is a real mismatch (measured: 1.1e-6 relative, 2.5e-6 m)."""
     res = target.replay(elfs["m4_float"], {"kf": mission["kf"][:10],
                                            "mpc": mission["mpc"][:5] + _jump_instances(mission, problem, 3),
                                            "plan": mission["plan"][:1]})
@@ -172,7 +188,8 @@ def test_m4_float_emulation(elfs, mission, problem):
     d = res["plan"]["diff"]
     assert res["plan"]["statuses"] == [0]
     assert d["weight_ulp_max"] <= 1
-    assert d["max_rel"] <= 1e-4, d
+    assert d["max_rel"] <= PLAN_TOL["float"], d
+    assert d["values"] == compared_values(target.build_info(elfs["m4_float"]).gen_dir, {"plan": [0]})["plan"]
 
 
 def test_instruction_counters_agree(elfs, mission):
