@@ -140,6 +140,7 @@ SCHEMA = {
     "estimator": {
         "rate": positive, "q_nominal_dt": positive,
         "Q": covariance(NX), "R": covariance(NY), "P0": covariance(NX), "dt_max": positive,
+        "max_gap": positive,
         "gate_position": positive, "gate_attitude": positive, "gate_timeout": positive,
     },
     "mpc": {
@@ -180,6 +181,7 @@ class EstimatorParams:
     R: tuple
     P0: tuple
     dt_max: float
+    max_gap: float
     gate_position: float
     gate_attitude: float
     gate_timeout: float
@@ -285,6 +287,8 @@ def _cross_checks(cfg: Config):
     e, m, p = cfg.estimator, cfg.mpc, cfg.planner
     if e.dt_max < 1.0 / e.rate:
         raise ConfigError(f"estimator.dt_max: must be >= the nominal interval 1/rate = {1.0 / e.rate:g} s, got {e.dt_max:g}")
+    if e.max_gap < e.dt_max:
+        raise ConfigError(f"estimator.max_gap: must be >= estimator.dt_max = {e.dt_max:g} s, got {e.max_gap:g}")
     if m.working_set_capacity > 6 * m.horizon:
         raise ConfigError(f"mpc.working_set_capacity: must be <= 6 x mpc.horizon = {6 * m.horizon} (the number of "
                           f"constraint rows), got {m.working_set_capacity}")

@@ -1,18 +1,78 @@
-"""Kalman filter component: the data its templates need, and its static memory."""
+"""Kalman filter component: the data its templates need, and its static memory.
+
+The prediction is the exact zero-order hold of the linearized model for the measured interval h:
+
+    x- = x + D(h) (x - x_hover) + Bd(h) (u - u_hover),   D = Ad - I,  Ad = expm(A h),
+    Bd(h) = int_0^h expm(A s) ds B,
+    P- = Ad P Ad' + Qd(h),   Qd(h) = int_0^h expm(A s) Qc expm(A s)' ds,   Qc = Q / q_nominal_dt
+
+(the configured Q is the covariance a continuous white process noise of spectral density Qc
+produces over one nominal step, to first order; Qd is its exact integral, Van Loan).  D(h)/h,
+Bd(h)/h and Qd(h)/h are entire functions of h; each structurally nonzero entry is tabulated as a
+Chebyshev series in t = 2 h / dt_max - 1 on [0, dt_max], with as many terms as that entry needs
+for the truncation error, checked here on a dense grid against scipy's expm, to stay below
+FIT_TOL (relative to the largest entry of its block over the interval).  Dividing by h makes the
+tabulated change accurate relative to its own size however small h is.
+
+The structure comes from exact zeros: the state blocks are the connected components of A's
+graph (codegen.generator.blocks.components; at hover the x, y and z axes), an entry of D can be
+nonzero only if its row reaches its column in that graph, an entry of Bd only if its row reaches
+a state the input drives, an entry of Qd only if its row and column reach two states Q couples
+(with a full Q, Qd couples the blocks; its Van Loan integral is then taken over the blocks of
+A joined by Q's off-diagonal entries).
+"""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from . import model as mdl
-from .config import Config
+from .blocks import components
+from .config import Config, ConfigError
 from .literals import literal
-from .names import MEAS_GROUP_BITS, MEAS_GROUPS, MEAS_ROW_GROUP
+from .names import MEAS_GROUP_BITS, MEAS_GROUPS, MEAS_ROW_GROUP, STATE_NAMES
 
 PREFIX = "sp_kf"
-TEMPLATES = (("sp_kf.h.j2", "sp_kf.h"), ("sp_kf.c.j2", "sp_kf.c"))
+#: rendered templates (template, output)
+TEMPLATES = (("sp_kf.h.j2", "sp_kf.h"), ("sp_kf_tables.h.j2", "sp_kf_tables.h"))
+#: plain C sources copied verbatim into the output (sp_kf.c includes sp_kf.h, sp_kf_tables.h, sp_linalg.h)
+VERBATIM = ("sp_kf.c", "sp_linalg.h")
 
+#: truncation tolerance of each tabulated entry over (0, dt_max], relative to the largest entry of
+#: its block (D/h, Bd/h or Qd/h of one block) over the interval.  double 4e-15: evaluating the
+#: series in double rounds at ~2e-15 of that (measured: a fit of exact long-double samples of the
+#: default z block, evaluated in double, is off by 1.95e-15 at best; scipy's expm, the reference of
+#: the check, is off by 3.5e-16), so 4e-15 is twice the floor.  float 1e-8, below float32's
+#: resolution (6e-8): the rounding of the coefficients to float dominates.
+FIT_TOL = {"double": 4e-15, "float": 1e-8}
+#: Chebyshev nodes of the fit (the interpolant has FIT_NODES terms; entries use the first few)
+FIT_NODES = 40
+#: most terms an entry may use: a configuration whose prediction needs more is refused
+FIT_MAX_TERMS = 32
+#: points of the dense check grid: uniform on (0, dt_max], plus h / dt_max = 1e-8 .. 1e-2
+CHECK_POINTS = 500
+#: most sub-steps of one call (estimator.max_gap / estimator.dt_max, rounded up)
+MAX_SPLIT = 100
+
+
+@dataclass(frozen=True)
+class Tabulated:
+    """The tabulated prediction of one precision: entry e of kind D (e < nd), Bd (nd <= e < nd +
+    nbd) or Qd (the rest, upper triangle) is h * sum_k coef[start[e] + k] T_k(2 h / dt_max - 1),
+    k < length[e]."""
+    rows: np.ndarray      # row index of each entry (state; for Qd the row <= the column)
+    cols: np.ndarray      # column index (state for D and Qd, input for Bd)
+    start: np.ndarray     # first coefficient of each entry in coef
+    length: np.ndarray    # number of coefficients of each entry
+    coef: np.ndarray      # all coefficients, entry after entry
+    nd: int               # entries of D = Ad - I
+    nbd: int              # entries of Bd
+    nqd: int              # entries of Qd (row <= column)
+    n_cheb: int           # Chebyshev polynomials evaluated per step (the longest entry)
+    fit_error: dict       # {"D"|"Bd"|"Qd": largest error on the check grid, relative to its block}
 
 
 @dataclass(frozen=True)
@@ -26,45 +86,281 @@ class KfData:
     P0: np.ndarray
     q_nominal_dt: float
     dt_max: float
+    max_gap: float       # [s] longest accepted interval (predicted in sub-steps of at most dt_max)
+    max_split: int       # sub-steps of the longest accepted interval
     payload_mass: float
     cable_length: float
-    gate: tuple          # chi-square thresholds (position group, attitude group)
+    gate: tuple          # chi-square threshold of each measurement group (MEAS_GROUPS order)
     gate_timeout: float  # [s] a group gated this long in a row is used again
+    blocks: list         # state blocks of A (connected components)
+    noise_blocks: list   # blocks of A joined by Q's off-diagonal entries (those of Qd)
+    tables: dict         # precision -> Tabulated
+
+
+# ---- structure -----------------------------------------------------------------------------------
+
+def _edges(M: np.ndarray):
+    return [(int(i), int(j)) for i, j in zip(*np.nonzero(M)) if i != j]
+
+
+def state_blocks(A: np.ndarray) -> list[list[int]]:
+    """The blocks of A: connected components of its graph, from its exact zeros."""
+    return components(A.shape[0], _edges(A))
+
+
+def noise_blocks(A: np.ndarray, Q: np.ndarray) -> list[list[int]]:
+    """The blocks of A joined by Q's off-diagonal entries (the blocks Qd couples)."""
+    return components(A.shape[0], _edges(A) + _edges(Q))
+
+
+def reach(A: np.ndarray) -> np.ndarray:
+    """R[i, j]: x_j influences x_i' through a path of length >= 1 in A's graph (A[i, k] != 0 is
+    the edge i <- k); boolean, by repeated squaring of the adjacency."""
+    n = A.shape[0]
+    R = A != 0
+    for _ in range(max(1, math.ceil(math.log2(n)) + 1)):
+        R = R | ((R.astype(int) @ R.astype(int)) > 0)
+    return R
+
+
+def patterns(A: np.ndarray, B: np.ndarray, Qc: np.ndarray):
+    """Structural nonzeros of D = Ad - I (paths of length >= 1), Bd (a reachable state is driven)
+    and Qd (both ends reach a coupled pair of states), as boolean matrices."""
+    R = reach(A)
+    Rs = R | np.eye(A.shape[0], dtype=bool)           # paths of length >= 0
+    pd = R
+    pb = (Rs.astype(int) @ (B != 0).astype(int)) > 0
+    pq = (Rs.astype(int) @ (Qc != 0).astype(int) @ Rs.T.astype(int)) > 0
+    return pd, pb, pq
+
+
+# ---- exact functions (scipy expm, batched over h) ----------------------------------------------
+
+def phi_functions(Ab: np.ndarray, Bb: np.ndarray, hs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """D(h)/h and Bd(h)/h for every h of hs, from expm([[A, I], [0, 0]] h) = [[Ad, Phi1], [0, I]]
+    (Phi1 = int_0^h expm(A s) ds, D = A Phi1, Bd = Phi1 B: exact to rounding however small h)."""
+    n = Ab.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = Ab
+    M[:n, n:] = np.eye(n)
+    F = scipy.linalg.expm(M[None] * hs[:, None, None])
+    phi1 = F[:, :n, n:] / hs[:, None, None]
+    return Ab @ phi1, phi1 @ Bb
+
+
+def qd_function(Ab: np.ndarray, Qb: np.ndarray, hs: np.ndarray) -> np.ndarray:
+    """Qd(h)/h (Van Loan: expm([[-A, Qc], [0, A']] h) = [[., F12], [0, F22]], Qd = F22' F12)."""
+    n = Ab.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -Ab
+    M[:n, n:] = Qb
+    M[n:, n:] = Ab.T
+    F = scipy.linalg.expm(M[None] * hs[:, None, None])
+    Qd = np.swapaxes(F[:, n:, n:], 1, 2) @ F[:, :n, n:]
+    return 0.5 * (Qd + np.swapaxes(Qd, 1, 2)) / hs[:, None, None]
+
+
+# ---- Chebyshev fit ---------------------------------------------------------------------------------
+
+def chebyshev_T(t: np.ndarray, n: int) -> np.ndarray:
+    """T_0..T_{n-1} at t (three-term recurrence, as the C evaluates them), shape (t.size, n)."""
+    T = np.empty((t.size, n))
+    T[:, 0] = 1.0
+    if n > 1:
+        T[:, 1] = t
+    for k in range(2, n):
+        T[:, k] = 2.0 * t * T[:, k - 1] - T[:, k - 2]
+    return T
+
+
+def _nodes(dt_max: float) -> tuple[np.ndarray, np.ndarray]:
+    theta = np.pi * (np.arange(FIT_NODES) + 0.5) / FIT_NODES
+    return theta, 0.5 * dt_max * (np.cos(theta) + 1.0)
+
+
+def _check_grid(dt_max: float) -> np.ndarray:
+    tiny = dt_max * np.array([1e-8, 1e-6, 1e-4, 1e-2])
+    return np.concatenate([tiny, dt_max * np.arange(1, CHECK_POINTS + 1) / CHECK_POINTS])
+
+
+def _interpolate(theta: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """Chebyshev coefficients (FIT_NODES x m) of the interpolant through samples at the nodes;
+    each sum exactly rounded (math.fsum): a plain dot product leaves ~1e-15 of noise."""
+    n, m = samples.shape
+    cosm = np.cos(np.outer(np.arange(n), theta))
+    c = np.array([[math.fsum(samples[:, e] * cosm[j]) for e in range(m)] for j in range(n)]) * (2.0 / n)
+    c[0] *= 0.5
+    return c
+
+
+def _fit_group(theta, node_vals, grid_T, grid_vals, entries, group: str, tols: dict):
+    """Per entry of the group (flat indices into the sampled matrices): coefficients and, per
+    precision, the number of terms that meets the tolerance on the check grid."""
+    S = float(np.abs(grid_vals).max())
+    c = _interpolate(theta, node_vals[:, entries])
+    partial = np.cumsum(grid_T[:, :, None] * c[None, :, :], axis=1)      # (grid, terms, entries)
+    err = np.abs(partial - grid_vals[:, None, entries]).max(axis=0) / (S if S > 0 else 1.0)
+    lengths, errors = {}, {}
+    for prec, tol in tols.items():
+        ok = err[:FIT_MAX_TERMS] <= tol
+        if not ok.any(axis=0).all():
+            worst = float(err[:FIT_MAX_TERMS].min(axis=0).max())
+            raise ConfigError(
+                f"estimator.dt_max: the exact prediction cannot be tabulated over (0, dt_max] to {tol:g} "
+                f"({prec}) with {FIT_MAX_TERMS} Chebyshev terms ({group}: best {worst:.2g}); the model's "
+                f"fastest rate times dt_max is too large: reduce estimator.dt_max")
+        lengths[prec] = ok.argmax(axis=0) + 1
+        errors[prec] = float(err[lengths[prec] - 1, np.arange(len(entries))].max())
+    return c, lengths, errors
+
+
+def tabulate(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, dt_max: float) -> dict:
+    """The prediction tables of both precisions (see the module docstring)."""
+    n = A.shape[0]
+    pd, pb, pq = patterns(A, B, Qc)
+    theta, nodes = _nodes(dt_max)
+    grid = _check_grid(dt_max)
+    grid_T = chebyshev_T(2.0 * grid / dt_max - 1.0, FIT_NODES)
+    parts = {"D": [], "Bd": [], "Qd": []}        # (row, col, coef column, lengths per precision)
+    errors = {p: {"D": 0.0, "Bd": 0.0, "Qd": 0.0} for p in FIT_TOL}
+
+    def add(kind, idx_rows, idx_cols, mask, node_vals, grid_vals, width):
+        ent = [(a, b) for a in range(len(idx_rows)) for b in range(len(idx_cols)) if mask[a, b]]
+        if not ent:
+            return
+        flat = [a * width + b for a, b in ent]
+        c, lengths, errs = _fit_group(theta, node_vals, grid_T, grid_vals, flat, kind, FIT_TOL)
+        for p in FIT_TOL:
+            errors[p][kind] = max(errors[p][kind], errs[p])
+        for k, (a, b) in enumerate(ent):
+            parts[kind].append((idx_rows[a], idx_cols[b], c[:, k], {p: int(lengths[p][k]) for p in FIT_TOL}))
+
+    for I in state_blocks(A):
+        Ab, Bb = A[np.ix_(I, I)], B[I, :]
+        Dn, Gn = phi_functions(Ab, Bb, nodes)
+        Dg, Gg = phi_functions(Ab, Bb, grid)
+        m = len(I)
+        add("D", I, I, pd[np.ix_(I, I)], Dn.reshape(FIT_NODES, -1), Dg.reshape(grid.size, -1), m)
+        cols = list(range(B.shape[1]))
+        add("Bd", I, cols, pb[I, :], Gn.reshape(FIT_NODES, -1), Gg.reshape(grid.size, -1), len(cols))
+    for J in noise_blocks(A, Qc):
+        Ab, Qb = A[np.ix_(J, J)], Qc[np.ix_(J, J)]
+        Qn, Qg = qd_function(Ab, Qb, nodes), qd_function(Ab, Qb, grid)
+        m = len(J)
+        upper = pq[np.ix_(J, J)] & np.triu(np.ones((m, m), dtype=bool))
+        add("Qd", J, J, upper, Qn.reshape(FIT_NODES, -1), Qg.reshape(grid.size, -1), m)
+
+    out = {}
+    for p in FIT_TOL:
+        rows, cols, start, length, coef = [], [], [], [], []
+        for kind in ("D", "Bd", "Qd"):
+            for r, cidx, c, ln in sorted(parts[kind], key=lambda e: (e[0], e[1])):
+                rows.append(r)
+                cols.append(cidx)
+                start.append(len(coef))
+                length.append(ln[p])
+                coef.extend(c[:ln[p]])
+        out[p] = Tabulated(rows=np.array(rows), cols=np.array(cols), start=np.array(start),
+                           length=np.array(length), coef=np.array(coef), nd=len(parts["D"]),
+                           nbd=len(parts["Bd"]), nqd=len(parts["Qd"]), n_cheb=int(max(length)),
+                           fit_error=dict(errors[p]))
+    assert n == mdl.NX
+    return out
+
+
+# ---- the component ---------------------------------------------------------------------------
+
+def group_gates(cfg: Config) -> tuple:
+    """The gate threshold of each measurement group, in MEAS_GROUPS order."""
+    e = cfg.estimator
+    by_name = {"position": e.gate_position, "attitude": e.gate_attitude}
+    names = [name for name, _ in MEAS_GROUPS]
+    if sorted(names) != sorted(by_name):
+        raise ValueError(f"measurement groups {names} have no gate thresholds in the configuration")
+    return tuple(by_name[n] for n in names)
+
+
+def split_count(dt_max: float, max_gap: float) -> int:
+    """Sub-steps of the longest accepted interval: the smallest n with n dt_max >= max_gap, in
+    either precision (the C finds n for a dt by the same comparison)."""
+    n = max(1, math.ceil(max_gap / dt_max))
+    while n * dt_max < max_gap or np.float32(n) * np.float32(dt_max) < np.float32(max_gap):
+        n += 1
+    return n
 
 
 def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) -> KfData:
     e = cfg.estimator
+    Q = np.array(e.Q)
+    nsplit = split_count(e.dt_max, e.max_gap)
+    if nsplit > MAX_SPLIT:
+        raise ConfigError(f"estimator.max_gap: at most {MAX_SPLIT} x estimator.dt_max = {MAX_SPLIT * e.dt_max:g} s "
+                          f"(sub-steps of one call, a bound on its time), got {e.max_gap:g}")
     return KfData(A=A, B=B, x_hover=model.x_hover, u_hover=model.u_hover,
-                  Q=np.array(e.Q), R=np.array(e.R), P0=np.array(e.P0),
-                  q_nominal_dt=e.q_nominal_dt, dt_max=e.dt_max, payload_mass=cfg.model.payload_mass,
-                  cable_length=cfg.model.cable_length, gate=(e.gate_position, e.gate_attitude),
-                  gate_timeout=e.gate_timeout)
+                  Q=Q, R=np.array(e.R), P0=np.array(e.P0),
+                  q_nominal_dt=e.q_nominal_dt, dt_max=e.dt_max, max_gap=e.max_gap, max_split=nsplit,
+                  payload_mass=cfg.model.payload_mass, cable_length=cfg.model.cable_length,
+                  gate=group_gates(cfg), gate_timeout=e.gate_timeout,
+                  blocks=state_blocks(A), noise_blocks=noise_blocks(A, Q),
+                  tables=tabulate(A, B, Q / e.q_nominal_dt, e.dt_max))
 
 
 def context(d: KfData, precision: str) -> dict:
+    t = d.tables[precision]
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(),
-        "nx": mdl.NX, "nu": mdl.NU, "ny": mdl.NY,
-        "A": d.A, "B": d.B, "x_hover": d.x_hover, "u_hover": d.u_hover,
-        "Q": d.Q, "R": d.R, "P0": d.P0,
+        "nx": mdl.NX, "nu": mdl.NU, "ny": mdl.NY, "ng": len(MEAS_GROUPS),
+        "x_hover": d.x_hover, "u_hover": d.u_hover, "R": d.R, "P0": d.P0,
         "q_nominal_dt": repr(d.q_nominal_dt),
-        "q_per_second_literal": literal(1.0 / d.q_nominal_dt, precision),
-        "dt_max_literal": literal(d.dt_max, precision),
+        "dt_max": repr(d.dt_max), "dt_max_literal": literal(d.dt_max, precision),
+        "cheb_scale_literal": literal(2.0 / d.dt_max, precision),
+        "max_gap": repr(d.max_gap), "max_gap_literal": literal(d.max_gap, precision),
+        "max_split": d.max_split,
         "meas_index": list(mdl.MEASUREMENT_INDEX),
         "meas_group": list(MEAS_ROW_GROUP), "group_bits": list(MEAS_GROUP_BITS),
-        "group_names": [name for name, _ in MEAS_GROUPS],
+        "groups": [{"name": name, "NAME": name.upper(), "bit": bit,
+                    "rows": [mdl.MEASUREMENT_NAMES.index(r) for r in rows], "names": " ".join(rows)}
+                   for (name, rows), bit in zip(MEAS_GROUPS, MEAS_GROUP_BITS)],
+        "meas_all": sum(MEAS_GROUP_BITS),
         "payload_mass": literal(d.payload_mass, precision), "cable_length": literal(d.cable_length, precision),
         "gate": list(d.gate),
         "gate_timeout_literal": literal(d.gate_timeout, precision), "gate_timeout": repr(d.gate_timeout),
+        "blocks": [" ".join(STATE_NAMES[i] for i in b) for b in d.blocks],
+        "noise_blocks": [" ".join(STATE_NAMES[i] for i in b) for b in d.noise_blocks],
+        "fit_tol": repr(FIT_TOL[precision]),
+        "fit_error": {k: f"{v:.1e}" for k, v in t.fit_error.items()},
+        "tab": t, "n_entries": t.nd + t.nbd + t.nqd, "n_coef": int(t.coef.size),
+        "entry_kinds": ["D"] * t.nd + ["Bd"] * t.nbd + ["Qd"] * t.nqd,
     }
 
 
-def memory(precision: str) -> dict:
-    """Static memory in bytes: const tables, the caller's state and workspace structs."""
+def memory(d: KfData, precision: str) -> dict:
+    """Static memory in bytes: const tables, the caller's state and workspace structs (checked
+    against sizeof and sp_kf_const_bytes() by the tests)."""
+    t = d.tables[precision]
     r = 8 if precision == "double" else 4
-    nx, nu, ny = mdl.NX, mdl.NU, mdl.NY
-    const = r * (nx * nx + nx * nu + nx + nu + nx * nx + ny * ny + nx * nx + 5 + 2 + 1) + 2 * ny
-    state = r * (nx + nx * nx + 2) + 4 * 6   # + gated_for (2 reals), the gate counters (6 x unsigned int)
-    work = r * (nx + 3 * nx * nx + nx * ny + ny * ny + ny)
+    nx, nu, ny, ng = mdl.NX, mdl.NU, mdl.NY, len(MEAS_GROUPS)
+    nf = t.nd + t.nbd + t.nqd
+    const = (r * (nx + nu                    # x_hover, u_hover
+                  + ny * ny + nx * nx        # R, P0
+                  + t.coef.size              # the prediction's coefficients
+                  + ng                       # GATE
+                  + 4)                       # CHEB_SCALE, MAX_GAP, DT_MAX, GATE_TIMEOUT
+             + 2 * ny                        # MEAS_STATE, MEAS_GROUP (unsigned char)
+             + 4 * ng                        # GROUP_BIT (unsigned int)
+             + nf * (1 + 1 + 2 + 1))         # ENTRY_ROW, ENTRY_COL (uchar), ENTRY_START (ushort), ENTRY_LEN (uchar)
+    state = r * (nx + nx * nx + ng) + 4 * (3 * ng + 1)   # x, P, gated_for; n_used/n_gated/n_forced, n_split
+    work = r * (nx + 3 * nx * nx + nx * ny + ny * ny + ny + nf + t.n_cheb)
     return {"const_bytes": const, "state_bytes": state, "workspace_bytes": work,
             "total_bytes": const + state + work}
+
+
+def manifest_entry(d: KfData, precision: str) -> dict:
+    """The prediction's structure and accuracy, for the manifest."""
+    t = d.tables[precision]
+    return {"dt_max": d.dt_max, "max_gap": d.max_gap, "max_split": d.max_split,
+            "blocks": [[STATE_NAMES[i] for i in b] for b in d.blocks],
+            "noise_blocks": [[STATE_NAMES[i] for i in b] for b in d.noise_blocks],
+            "entries": {"D": t.nd, "Bd": t.nbd, "Qd": t.nqd}, "coefficients": int(t.coef.size),
+            "chebyshev_terms_max": t.n_cheb, "fit_tolerance": FIT_TOL[precision],
+            "fit_error": t.fit_error}

@@ -79,18 +79,25 @@ def common_context(precision: str) -> dict:
 COMPONENTS = (kf, mpc, planner)
 
 
+def verbatim_names() -> list[str]:
+    """Plain sources the components copy verbatim into the output (a component lists them in
+    VERBATIM; a file several list, e.g. sp_linalg.h, is copied once)."""
+    return sorted({src for comp in COMPONENTS for src in getattr(comp, "VERBATIM", ())})
+
+
 def template_names() -> list[str]:
-    return [tpl for comp in COMPONENTS for tpl, _ in comp.TEMPLATES]
+    """Every file of templates/ an output depends on: the Jinja templates and the verbatim sources."""
+    return sorted({tpl for comp in COMPONENTS for tpl, _ in comp.TEMPLATES} | set(verbatim_names()))
 
 
 def stamp(cfg: Config, precision: str) -> str:
     """What identifies an output: SHA-256 over the generator version, the precision, the
-    configuration's values and the bytes of every template (the first 16 hex digits in each
-    file's header, in full in the manifest)."""
+    configuration's values and the bytes of every template and verbatim source (the first 16 hex
+    digits in each generated file's header, in full in the manifest)."""
     h = hashlib.sha256()
     h.update(f"codegen {__version__} {precision}\n".encode())
     h.update(cfg.digest().encode())
-    for name in sorted(template_names()):
+    for name in template_names():
         h.update(name.encode() + b"\0" + (template_dir() / name).read_bytes())
     return h.hexdigest()
 
@@ -115,6 +122,8 @@ def render_all(p: Problem, precision: str) -> dict[str, str]:
     for comp, ctx in contexts(p, precision).items():
         for tpl, out in comp.TEMPLATES:
             files[out] = render(env, tpl, dict(base, **ctx))
+    for src in verbatim_names():
+        files[src] = (template_dir() / src).read_text()
     man = manifest(p, precision, sorted(files))
     man["stamp"] = st
     files["manifest.json"] = json.dumps(man, indent=1, sort_keys=False) + "\n"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -58,6 +59,23 @@ def cdef_of(header: Path) -> str:
     return res.stdout
 
 
+_LOCAL_INCLUDE = re.compile(r'^\s*#\s*include\s*"([^"]+)"', re.M)
+
+
+def local_sources(source: Path) -> list[Path]:
+    """source and every file it includes with #include "..." from its own directory, recursively
+    (the generated headers and verbatim helpers a component's .c pulls in), each once, in order."""
+    seen: list[Path] = []
+    todo = [Path(source)]
+    while todo:
+        f = todo.pop(0)
+        if f in seen or not f.is_file():
+            continue
+        seen.append(f)
+        todo.extend(f.parent / name for name in _LOCAL_INCLUDE.findall(f.read_text()))
+    return seen
+
+
 class Loaded:
     """A generated component compiled and loaded: .ffi and .lib."""
 
@@ -66,7 +84,9 @@ class Loaded:
         header = gen_dir / f"{component}.h"
         sources = [gen_dir / f"{component}.c"]
         flags = " ".join([opt, *sanitize_flags()])
-        digest = hashlib.sha256(b"".join(s.read_bytes() for s in [header, *sources]) + flags.encode()).hexdigest()[:16]
+        # the hash covers every file the .c includes from gen_dir, not only the .c and its header
+        hashed = [header, *[f for src in sources for f in local_sources(src) if f != header]]
+        digest = hashlib.sha256(b"".join(f.read_bytes() for f in hashed) + flags.encode()).hexdigest()[:16]
         build_dir = Path(build_dir) if build_dir else BUILD_CACHE
         lib_path = build_dir / f"lib{component}_{digest}.so"
         if not lib_path.exists():

@@ -1,39 +1,110 @@
-"""Independent numpy implementation of the filter, written from the equations in the manifest
-(not from the C): forward-Euler predict, innovation gate per group with its timeout, block update,
-Joseph form."""
+"""Independent numpy implementation of the filter, built from the configuration and the model,
+never from the generator's tables: its own CasADi Jacobians of the model's f at the hover point
+computed here from the masses, the exact zero-order hold per step by scipy's expm (Van Loan
+for the process noise), the innovation gate per group with its timeout, block update, Joseph
+form.  A loop interval longer than estimator.dt_max is one exact hold over the whole interval
+(what the C's sub-steps compose to); one longer than estimator.max_gap is rejected."""
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
+import scipy.linalg
+
+from ..generator import config as config_mod
+from ..generator.config import Config
+from ..generator.model import derive_from_config
+
+# the filter's interface (sp_kf.h): state and measurement order, the two groups and their bits
+STATE = ("x", "y", "z", "theta_l", "phi_l", "vx", "vy", "vz", "dtheta_l", "dphi_l", "theta", "phi", "F")
+MEASURED = ("x", "y", "z", "theta", "phi")
+GROUP_OF = {"x": 1, "y": 1, "z": 1, "theta": 2, "phi": 2}   # SP_KF_MEAS_POSITION = 1, _ATTITUDE = 2
+
+
+def _config(source) -> Config:
+    """A Config from a Config or a manifest (its "config" entry: the configuration's values)."""
+    if isinstance(source, Config):
+        return source
+    return config_mod.from_dict(source["config"])
+
+
+def hover(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """Hover with the payload at rest: every state 0 but the thrust F = (m_u + m_l) g, held by
+    the command F_cmd = F / K_F (the flight controller's lag has unit gain K_F on F)."""
+    m = cfg.model
+    F0 = (m.uav_mass + m.payload_mass) * m.gravity
+    x = np.zeros(len(STATE))
+    x[STATE.index("F")] = F0
+    return x, np.array([0.0, 0.0, F0 / cfg.fcu.gain[2]])
+
+
+def jacobians(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """A = df/dx, B = df/du of the model's f at hover, by CasADi's automatic differentiation."""
+    f = derive_from_config(cfg).f
+    x, u = ca.SX.sym("x", len(STATE)), ca.SX.sym("u", 3)
+    jac = ca.Function("ref_jacobians", [x, u], [ca.jacobian(f(x, u), x), ca.jacobian(f(x, u), u)])
+    xh, uh = hover(cfg)
+    A, B = jac(xh, uh)
+    return np.array(A, dtype=float), np.array(B, dtype=float)
+
+
+def exact_hold(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, h: float):
+    """(D, Bd, Qd) of the exact zero-order hold over h: D = expm(A h) - I, computed as A Phi1
+    with Phi1 = int_0^h expm(A s) ds from expm([[A, I, B], [0, 0, 0]] h) (accurate relative to
+    its size for tiny h), Bd = Phi1 B, and Qd = int_0^h expm(A s) Qc expm(A s)' ds by Van Loan,
+    expm([[-A, Qc], [0, A']] h) = [[., F12], [0, F22]], Qd = F22' F12."""
+    n, m = B.shape
+    M = np.zeros((2 * n + m, 2 * n + m))
+    M[:n, :n] = A
+    M[:n, n:2 * n] = np.eye(n)
+    M[:n, 2 * n:] = B
+    E = scipy.linalg.expm(M * h)
+    phi1, Bd = E[:n, n:2 * n], E[:n, 2 * n:]
+    V = np.zeros((2 * n, 2 * n))
+    V[:n, :n] = -A
+    V[:n, n:] = Qc
+    V[n:, n:] = A.T
+    F = scipy.linalg.expm(V * h)
+    Qd = F[n:, n:].T @ F[:n, n:]
+    return A @ phi1, Bd, 0.5 * (Qd + Qd.T)
 
 
 class NumpyKF:
-    def __init__(self, man: dict):
-        self.A = np.array(man["A"])
-        self.B = np.array(man["B"])
-        self.xh = np.array(man["x_hover"])
-        self.uh = np.array(man["u_hover"])
-        est = man["config"]["estimator"]
-        self.Q = np.array(est["Q"])
-        self.R = np.array(est["R"])
-        self.P0 = np.array(est["P0"])
-        self.qdt = est["q_nominal_dt"]
-        names = man["state_names"]
-        self.meas_idx = np.array([names.index(n) for n in man["measurement_names"]])
-        # position rows form group 1, attitude rows group 2
-        self.groups = np.array([1 if n in ("x", "y", "z") else 2 for n in man["measurement_names"]])
-        self.gate = {1: est["gate_position"], 2: est["gate_attitude"]}
-        self.gate_timeout = est["gate_timeout"]
+    """The filter in numpy (double).  step() returns "OK" or "ERR_DT" (then nothing changed)."""
+
+    def __init__(self, source):
+        cfg = _config(source)
+        est = cfg.estimator
+        self.cfg = cfg
+        self.A, self.B = jacobians(cfg)
+        self.xh, self.uh = hover(cfg)
+        self.Q = np.array(est.Q)
+        self.Qc = self.Q / est.q_nominal_dt
+        self.R = np.array(est.R)
+        self.P0 = np.array(est.P0)
+        self.dt_max, self.max_gap = est.dt_max, est.max_gap
+        self.meas_idx = np.array([STATE.index(n) for n in MEASURED])
+        self.groups = np.array([GROUP_OF[n] for n in MEASURED])
+        self.gate = {1: est.gate_position, 2: est.gate_attitude}
+        self.gate_timeout = est.gate_timeout
         self.gated_for = {1: 0.0, 2: 0.0}      # [s] since each group was first gated and not used
         self.n_used, self.n_gated, self.n_forced = [0, 0], [0, 0], [0, 0]
+        self.n_split = 0                        # steps longer than dt_max
         self.x = self.xh.copy()
         self.P = self.P0.copy()
 
-    def step(self, dt, u, y, mask):
+    def predict(self, dt: float, u) -> tuple[np.ndarray, np.ndarray]:
+        """x- and P- over dt (one exact hold), without changing the filter."""
+        D, Bd, Qd = exact_hold(self.A, self.B, self.Qc, dt)
+        x = self.x + (D @ (self.x - self.xh) + Bd @ (np.asarray(u, dtype=float) - self.uh))
+        Ad = np.eye(len(self.x)) + D
+        return x, Ad @ self.P @ Ad.T + Qd
+
+    def step(self, dt, u, y, mask) -> str:
+        if not (np.isfinite(dt) and 0.0 < dt <= self.max_gap):
+            return "ERR_DT"
         n = self.A.shape[0]
-        Ad = np.eye(n) + dt * self.A
-        x = self.x + dt * (self.A @ (self.x - self.xh) + self.B @ (np.asarray(u) - self.uh))
-        P = Ad @ self.P @ Ad.T + self.Q * (dt / self.qdt)
-        y = np.asarray(y, dtype=float)
+        x, P = self.predict(dt, u)
+        y = np.asarray(y, dtype=float) if y is not None else np.zeros(len(MEASURED))
         keep = []
         for g in (1, 2):
             gr = np.flatnonzero((self.groups == g) & (mask & g != 0))
@@ -61,23 +132,32 @@ class NumpyKF:
             Rh = self.R[np.ix_(rows, rows)]
             S = H @ P @ H.T + Rh
             K = np.linalg.solve(S, H @ P).T
-            x = x + K @ (np.asarray(y)[rows] - H @ x)
+            x = x + K @ (y[rows] - H @ x)
             IKH = np.eye(n) - K @ H
             P = IKH @ P @ IKH.T + K @ Rh @ K.T
-            P = 0.5 * (P + P.T)
-        self.x, self.P = x, P
+        self.x, self.P = x, 0.5 * (P + P.T)
+        if dt > self.dt_max:
+            self.n_split += 1
+        return "OK"
 
 
-def random_sequence(man: dict, steps: int, seed: int, dt_range=(0.002, 0.05), scale: float = 1.0):
+def random_sequence(source, steps: int, seed: int, dt_range=(0.002, 0.05), scale: float = 1.0,
+                    gap_fraction: float = 0.0):
     """Inputs for a long filter run: varying dt, commands near hover, measurements of a slowly
     moving truth with noise, and about 20 % of steps with a group dropped (all four masks occur).
     At scale 1 the truth (0.05 per step) moves far faster than the default Q admits, so the gate
-    drops and, after its timeout, forces groups often; scale ~ sqrt(R / 10) makes it gate-free."""
+    drops and, after its timeout, forces groups often; scale ~ sqrt(R / 10) makes it gate-free.
+    gap_fraction of the steps get a loop gap instead, dt uniform in (dt_max, max_gap]."""
+    cfg = _config(source)
     rng = np.random.default_rng(seed)
-    uh = np.array(man["u_hover"])
+    _, uh = hover(cfg)
     dts = rng.uniform(*dt_range, steps)
     us = uh + rng.normal(0.0, 1.0, (steps, 3)) * np.array([0.1, 0.1, 2.0]) * scale
     truth = np.cumsum(rng.normal(0.0, 0.05 * scale, (steps, 5)), axis=0)
     ys = truth + rng.normal(0.0, 0.02 * scale, (steps, 5))
     masks = rng.choice([3, 3, 3, 3, 3, 3, 3, 1, 2, 0], steps)
+    if gap_fraction > 0.0:
+        gaps = rng.random(steps) < gap_fraction
+        e = cfg.estimator
+        dts[gaps] = rng.uniform(e.dt_max, e.max_gap, int(gaps.sum()))
     return dts, us, ys, masks
