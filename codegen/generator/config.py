@@ -23,6 +23,10 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "default.toml"
 
 
+#: estimator.max_gap is at most this many estimator.dt_max (the filter's sub-steps per call)
+MAX_GAP_STEPS = 100
+
+
 class ConfigError(ValueError):
     """An invalid configuration; the message names the field."""
 
@@ -289,6 +293,10 @@ def _cross_checks(cfg: Config):
         raise ConfigError(f"estimator.dt_max: must be >= the nominal interval 1/rate = {1.0 / e.rate:g} s, got {e.dt_max:g}")
     if e.max_gap < e.dt_max:
         raise ConfigError(f"estimator.max_gap: must be >= estimator.dt_max = {e.dt_max:g} s, got {e.max_gap:g}")
+    if e.max_gap > MAX_GAP_STEPS * e.dt_max:
+        raise ConfigError(f"estimator.max_gap: must be <= {MAX_GAP_STEPS} x estimator.dt_max = "
+                          f"{MAX_GAP_STEPS * e.dt_max:g} s (prediction sub-steps of one call, a bound on its time), "
+                          f"got {e.max_gap:g}")
     if m.working_set_capacity > 6 * m.horizon:
         raise ConfigError(f"mpc.working_set_capacity: must be <= 6 x mpc.horizon = {6 * m.horizon} (the number of "
                           f"constraint rows), got {m.working_set_capacity}")

@@ -31,7 +31,7 @@ import scipy.linalg
 
 from . import model as mdl
 from .blocks import components
-from .config import Config, ConfigError
+from .config import MAX_GAP_STEPS, Config, ConfigError
 from .literals import literal
 from .names import MEAS_GROUP_BITS, MEAS_GROUPS, MEAS_ROW_GROUP, STATE_NAMES
 
@@ -54,8 +54,9 @@ FIT_NODES = 40
 FIT_MAX_TERMS = 32
 #: points of the dense check grid: uniform on (0, dt_max], plus h / dt_max = 1e-8 .. 1e-2
 CHECK_POINTS = 500
-#: most sub-steps of one call (estimator.max_gap / estimator.dt_max, rounded up)
-MAX_SPLIT = 100
+#: most sub-steps of one call (estimator.max_gap / estimator.dt_max, rounded up; the
+#: configuration keeps the ratio <= MAX_GAP_STEPS, rounding may add one)
+MAX_SPLIT = MAX_GAP_STEPS + 1
 
 
 @dataclass(frozen=True)
@@ -350,6 +351,7 @@ def memory(d: KfData, precision: str) -> dict:
              + 4 * ng                        # GROUP_BIT (unsigned int)
              + nf * (1 + 1 + 2 + 1))         # ENTRY_ROW, ENTRY_COL (uchar), ENTRY_START (ushort), ENTRY_LEN (uchar)
     state = r * (nx + nx * nx + ng) + 4 * (3 * ng + 1)   # x, P, gated_for; n_used/n_gated/n_forced, n_split
+    state = -(-state // r) * r                            # padded to the struct's alignment (its real)
     work = r * (nx + 3 * nx * nx + nx * ny + ny * ny + ny + nf + t.n_cheb)
     return {"const_bytes": const, "state_bytes": state, "workspace_bytes": work,
             "total_bytes": const + state + work}
