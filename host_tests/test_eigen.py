@@ -1,5 +1,8 @@
 """Second independent filter: a C++17/Eigen implementation (host_tests/eigen), built with CMake,
-runs beside the generated C filter over the same long random sequence."""
+runs beside the generated C filter over the same long random sequence.  It predicts with the
+exact zero-order hold (Eigen's matrix exponential, Van Loan for Qd) from the continuous A, B this
+test writes: those of the numpy reference's own CasADi linearization of the configuration
+(codegen.references.kf.jacobians), not the generator's matrices or tables."""
 import shutil
 import subprocess
 from pathlib import Path
@@ -11,27 +14,31 @@ from codegen.references.kf import NumpyKF, random_sequence
 
 EIGEN_DIR = Path(__file__).resolve().parent / "eigen"
 
-# Tolerances (x relative to max(1, |x|_inf), P to its largest entry), as for the numpy comparison: double measured
-# 1.3e-15, float 1.2e-6 (float32 rounding, not accumulating; see test_kf.py).
+# Tolerances (x relative to max(1, |x|_inf), P to its largest entry), as for the numpy comparison
+# (test_kf.py): the C's tabulated exact hold against Eigen's expm at every dt.  Measured over
+# 20000 steps with 2 % gaps: double 9.6e-16 (x) / 1.2e-13 (P), float 1.2e-7 / 1.9e-6; the bounds
+# are ~8x (double P) and ~5x (float P) those.
 TOL = {"double": (1e-12, 1e-12), "float": (1e-5, 1e-5)}
 
 
-def write_vectors(path: Path, man: dict, steps: int, seed: int):
-    est = man["config"]["estimator"]
-    names = man["state_names"]
-    idx = [names.index(n) for n in man["measurement_names"]]
-    groups = [1 if n in ("x", "y", "z") else 2 for n in man["measurement_names"]]
+def write_vectors(path: Path, man: dict, steps: int, seed: int, gap_fraction: float = 0.02):
+    """The vector file: the reference's own A, B (CasADi, from the configuration) and hover, the
+    configured Q, R, P0, and a gate-free random sequence with 2 % loop gaps (dt_max, max_gap]."""
+    ref = NumpyKF(man)
+    est = ref.cfg.estimator
+    idx = list(ref.meas_idx)
+    groups = list(ref.groups)
     # the Eigen filter implements the linear filter without the gate: the sequence is scaled to
     # the configured R so that no group is gated (checked on the numpy reference, which has it)
-    scale = float(np.sqrt(np.array(est["R"]).max() / 10.0))
-    dts, us, ys, masks = random_sequence(man, steps, seed, scale=scale)
-    ref = NumpyKF(man)
+    scale = float(np.sqrt(ref.R.max() / 10.0))
+    dts, us, ys, masks = random_sequence(ref.cfg, steps, seed, scale=scale, gap_fraction=gap_fraction)
     for k in range(steps):
         ref.step(dts[k], us[k], ys[k], int(masks[k]))
     assert ref.n_gated == [0, 0], ref.n_gated
+    assert gap_fraction == 0 or ref.n_split > 0
     g = lambda a: " ".join(f"{v:.17g}" for v in np.asarray(a, dtype=float).ravel())  # noqa: E731
-    lines = [f"13 3 5 {steps}", g(man["A"]), g(man["B"]), g(man["x_hover"]), g(man["u_hover"]),
-             g(est["Q"]), g(est["R"]), g(est["P0"]), f"{est['q_nominal_dt']:.17g}",
+    lines = [f"13 3 5 {steps}", g(ref.A), g(ref.B), g(ref.xh), g(ref.uh),
+             g(ref.Q), g(ref.R), g(ref.P0), f"{est.q_nominal_dt:.17g}",
              " ".join(map(str, idx)), " ".join(map(str, groups))]
     for k in range(steps):
         lines.append(f"{dts[k]:.17g} {g(us[k])} {g(ys[k])} {int(masks[k])}")

@@ -53,10 +53,11 @@ def test_double_matches_numpy_over_long_random_sequence(kf_factory, manifest):
     kf, ref = kf_factory("double"), NumpyKF(manifest)
     ex, ep, same = run_pair(kf, ref, 20000, seed=1)
     # double: both predict with the exact hold (the C from its tables, the reference from expm at
-    # each dt), which agree to ~4e-15 per step (test_prediction_is_the_exact_zero_order_hold);
-    # the filter's error dynamics are contractive, so this does not accumulate: measured 3.7e-14
-    # (x) and 2.3e-14 (P) over 20000 steps.  Bound 3e-13, ~10x that.
-    assert ex <= 3e-13 and ep <= 3e-13, (ex, ep)
+    # each dt), which agree to ~1e-14 of the change per step (test_prediction_is_the_exact_zero_
+    # order_hold); the filter's error dynamics are contractive, so this does not accumulate:
+    # measured 1.7e-13 (x, relative to |x| ~ 10 m after the random walk) and 3.7e-14 (P) over
+    # 20000 steps.  Bound 1e-12, ~6x that (and as before the exact prediction).
+    assert ex <= 1e-12 and ep <= 1e-12, (ex, ep)
     assert same, (counters(kf), ref_counters(ref))
     # and the run was not trivial: P converged to a non-trivial value, and the truth moves faster
     # than Q admits, so every gate path occurs, with the counters equal to the reference's
@@ -70,7 +71,7 @@ def test_float_matches_numpy_within_float_tolerance(kf_factory, manifest):
     # float32 eps is 1.2e-7 (6e-8 unit roundoff); the tabulated prediction is accurate to float
     # resolution (its coefficients are rounded to float) and the update amplifies by the gain;
     # the closed error dynamics settle such errors within a few steps instead of accumulating
-    # them.  Measured 1.0e-6 (x) and 3.4e-6 (P, relative to its largest entry) over 20000 steps
+    # them.  Measured 1.5e-6 (x) and 2.2e-6 (P, relative to its largest entry) over 20000 steps
     # with every gate path taken (the gate decisions all agree); the bound 1e-5 is ~3x that, and
     # any wrong term in the filter gives >= 1e-3 (test_reference_catches_wrong_generator_variants).
     assert ex <= 1e-5 and ep <= 1e-5, (ex, ep)
@@ -84,8 +85,8 @@ def test_jitter_extremes_and_loop_gaps(kf_factory, manifest, precision):
     kf, ref = kf_factory(precision), NumpyKF(manifest)
     est = ref.cfg.estimator
     ex, ep, same = run_pair(kf, ref, 3000, seed=3, dt_range=(1e-4, est.dt_max), gap_fraction=0.05)
-    # measured: double 8e-14 / 6e-14, float 9e-7 / 2.2e-6; bounds as in the long runs above
-    tol = 3e-13 if precision == "double" else 1e-5
+    # measured: double 7.5e-14 (x) / 6.8e-14 (P), float 4.2e-7 / 1.8e-6; bounds as in the long runs
+    tol = 1e-12 if precision == "double" else 1e-5
     assert ex <= tol and ep <= tol, (ex, ep)
     assert same and ref.n_split > 100, (counters(kf), ref_counters(ref))
 
@@ -552,7 +553,7 @@ VARIANTS = ("Q scaled by 1.01", "sign of A[vx, theta]", "dt_max moved to 0.08", 
 def test_reference_catches_wrong_generator_variants(problem, manifest, what, tmp_path):
     """Each variant, rendered and compiled (double), against the unchanged reference (which reads
     the true configuration) over 1000 gate-free steps with dt up to 0.1 s and 2 % loop gaps: the
-    x or P difference is >= 1e-6 (over 3000x the 3e-13 the true generator passes with), or a
+    x or P difference is >= 1e-6 (1e6 x the 1e-12 the true generator passes with), or a
     counter (gate decisions, split steps) differs.  Measured: Q x1.01: P 9.9e-3 (x 1.4e-6); sign
     of A[vx, theta]: x 1.2e-3, P 2.3e-2; dt_max 0.08: x, P agree (1.9e-14: the exact hold
     composes) but n_split is 183 against 15; Qd = Qc h instead of Van Loan: P 0.29 (x 9.6e-5)."""

@@ -13,10 +13,15 @@
 //   Q (nx*nx)  R (ny*ny)  P0 (nx*nx)  q_nominal_dt  meas_index (ny ints)  meas_group (ny ints)
 //   T records: dt [s]  u (nu)  y (ny)  mask (int, OR of measurement group bits; 0 = predict only)
 //
-// The Eigen filter works in double from the matrices in the file; the C filter uses its own
-// compiled-in tables and its own sp_kf_real type (double or float).
+// The Eigen filter works in double from the matrices in the file (host_tests/test_eigen.py writes
+// the continuous A, B of its own CasADi linearization, not the generator's) and predicts with the
+// exact zero-order hold over each dt, by Eigen's matrix exponential (unsupported/Eigen/
+// MatrixFunctions) of Van Loan block matrices; a dt beyond the C's DT_MAX is one exact hold here
+// (the C's sub-steps compose to it).  The C filter uses its own compiled-in tables and its own
+// sp_kf_real type (double or float).
 
 #include <Eigen/Dense>
+#include <unsupported/Eigen/MatrixFunctions>
 
 #include <algorithm>
 #include <cerrno>
@@ -113,7 +118,7 @@ struct Model {
     MatrixXd B;                 // nx x nu, input matrix
     VectorXd x_hover;           // nx, linearization state
     VectorXd u_hover;           // nu, linearization command
-    MatrixXd Q;                 // nx x nx, process noise per nominal step q_nominal_dt
+    MatrixXd Q;                 // nx x nx, process noise per nominal step q_nominal_dt (Qc = Q / q_nominal_dt)
     MatrixXd R;                 // ny x ny, measurement noise
     MatrixXd P0;                // nx x nx, initial covariance
     double q_nominal_dt = 0.0;  // [s]
@@ -140,12 +145,31 @@ class EigenKf {
         const int nx = m_.nx;
         const MatrixXd I = MatrixXd::Identity(nx, nx);
 
-        // Predict (forward Euler over dt).
+        // Predict: exact zero-order hold over dt.
+        //   exp([[A, I, B], [0, 0, 0], [0, 0, 0]] dt) = [[Ad, Phi1, Phi1 B], [0, I, 0], [0, 0, I]],
+        //   Phi1 = int_0^dt exp(A s) ds, Ad - I = A Phi1 (accurate for small dt);
+        //   exp([[-A, Qc], [0, A^T]] dt) = [[., F12], [0, F22]], Qd = F22^T F12 (Van Loan),
+        //   Qc = Q / q_nominal_dt.
+        const int nu = m_.nu;
+        MatrixXd M = MatrixXd::Zero(2 * nx + nu, 2 * nx + nu);
+        M.topLeftCorner(nx, nx) = m_.A;
+        M.block(0, nx, nx, nx) = I;
+        M.block(0, 2 * nx, nx, nu) = m_.B;
+        const MatrixXd E = (M * s.dt).exp();
+        const MatrixXd D = m_.A * E.block(0, nx, nx, nx);
+        const MatrixXd Bd = E.block(0, 2 * nx, nx, nu);
+        MatrixXd V = MatrixXd::Zero(2 * nx, 2 * nx);
+        V.topLeftCorner(nx, nx) = -m_.A;
+        V.topRightCorner(nx, nx) = m_.Q / m_.q_nominal_dt;
+        V.bottomRightCorner(nx, nx) = m_.A.transpose();
+        const MatrixXd F = (V * s.dt).exp();
+        const MatrixXd Qd = F.bottomRightCorner(nx, nx).transpose() * F.topRightCorner(nx, nx);
         const VectorXd dx = x_ - m_.x_hover;
         const VectorXd du = s.u - m_.u_hover;
-        const VectorXd xp = x_ + s.dt * (m_.A * dx + m_.B * du);
-        const MatrixXd Ad = I + s.dt * m_.A;
-        const MatrixXd Pp = Ad * P_ * Ad.transpose() + m_.Q * (s.dt / m_.q_nominal_dt);
+        const VectorXd xp = x_ + (D * dx + Bd * du);
+        const MatrixXd Ad = I + D;
+        MatrixXd Pp = Ad * P_ * Ad.transpose() + 0.5 * (Qd + Qd.transpose());
+        Pp = 0.5 * (Pp + Pp.transpose()).eval();
 
         // Rows of y present in this step.
         std::vector<int> rows;
