@@ -7,15 +7,16 @@
  *   byte 0       bit 0: init from a decoded x0 (13 values around hover) instead of NULL
  *   per step     ctl byte: (ctl & 0x1f) == 0x1f passes a NULL pointer (s, w, u or y by ctl >> 5);
  *                dt: one byte d, d < 0xe0: then fz_value(0.01, 0.005), else one of 32 special dt values
- *                (0, -0, negative, DT_MAX, just above DT_MAX, denormal, NaN, Inf, ...);
+ *                (0, -0, negative, DT_MAX, just above DT_MAX, MAX_GAP, just above MAX_GAP,
+ *                denormal, NaN, Inf, gaps up to 1.2 MAX_GAP, ...);
  *                u: 3 fz_values around u_hover; mask byte (low 2 bits, or unknown bits when the
  *                high nibble is 0xf); y: 5 fz_values around the current estimate's x y z theta phi
  *                (scale 0.02 m, 0.01 rad: near the gate of estimator.R, outliers up to 10^31 times that).
  *
  * Invariants checked after every call (violation: message "FUZZ VIOLATION" and a trap):
  *   - the status is one of the enum, and the one the bad-input contract names for the input
- *     (ERR_NULL, ERR_DT, ERR_INPUT, ERR_MEAS; with several faults one of them; valid input:
- *     OK or ERR_NUMERIC);
+ *     (ERR_NULL, ERR_DT, ERR_INPUT, ERR_MEAS; with several faults one of them; valid input, dt in
+ *     (0, MAX_GAP]: OK or ERR_NUMERIC);
  *   - any status but OK: the state is byte-identical to the copy taken before the call;
  *   - OK: x and P finite, P exactly symmetric (the code symmetrizes by assigning one value to
  *     both entries), diagonal of P > 0; every counter is non-decreasing and, per group named in
@@ -23,7 +24,8 @@
  *     timeout: a gated group's gated_for grows by dt (held at estimator.gate_timeout), a use past
  *     the gate (n_forced) happens only once gated_for >= the timeout and keeps it, a normal use
  *     resets it to 0, an absent group's nonzero gated_for grows by dt too (held at the timeout),
- *     a zero one stays 0; n_forced <= n_used;
+ *     a zero one stays 0; n_forced <= n_used; n_split grows by one exactly when dt > DT_MAX (the
+ *     step was predicted in sub-steps), else stays;
  *   - ERR_NUMERIC: the same status with a zeroed instead of a NaN-filled workspace (fuzz_common.h);
  *   - OK, differential: the same step with NaN in every absent group of y (y = NULL for mask 0)
  *     gives a byte-identical state ("an absent group may hold anything"); a group counted as
@@ -94,7 +96,11 @@ static real decode_dt(fz_reader *r)
     case 13: return (real)(2.0 * SP_KF_DT_MAX);
     case 14: return (real)-1e30;
     case 15: return (real)1e30;
-    default: return (real)(0.0005 + 0.1 * (double)((d & 15) + 1) / 16.0); /* 0.0067 .. 0.1005 */
+    case 16: return (real)SP_KF_MAX_GAP;
+    case 17: return next_toward((real)SP_KF_MAX_GAP, (real)1e30);
+    case 18: return next_toward((real)SP_KF_MAX_GAP, (real)0.0);
+    case 19: return (real)(1.5 * SP_KF_DT_MAX);
+    default: return (real)(0.0005 + 1.2 * SP_KF_MAX_GAP * (double)((d & 15) + 1) / 16.0); /* .. 1.2 MAX_GAP */
     }
 }
 
@@ -121,7 +127,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         FZ_CHECK(memcmp(&s.x[i], &sp_kf_x_hover[i], sizeof(real)) == 0, "init: x[%d] is not x_hover", i);
     }
     FZ_CHECK(s.n_used[0] == 0U && s.n_used[1] == 0U && s.n_gated[0] == 0U && s.n_gated[1] == 0U
-                 && s.n_forced[0] == 0U && s.n_forced[1] == 0U && s.gated_for[0] == (real)0 && s.gated_for[1] == (real)0,
+                 && s.n_forced[0] == 0U && s.n_forced[1] == 0U && s.gated_for[0] == (real)0 && s.gated_for[1] == (real)0
+                 && s.n_split == 0U,
              "init: counters not zero");
     if (mode & 1U) {
         real x0[SP_KF_NX];
@@ -162,7 +169,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             y[i] = fz_value(&r, (double)s.x[MEAS_IDX[i]], i < 3 ? 0.02 : 0.01); /* R: (14 mm)^2 */
         }
 
-        bad_dt = !isfinite(dt) || !(dt > (real)0) || dt > (real)SP_KF_DT_MAX;
+        bad_dt = !isfinite(dt) || !(dt > (real)0) || dt > (real)SP_KF_MAX_GAP;
         bad_u = !finite_n(u, SP_KF_NU);
         bad_meas = (mask & ~3U) != 0U;
         for (i = 0; i < SP_KF_NY; ++i) {
@@ -215,8 +222,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                          k, i, j, (double)s.P[i * SP_KF_NX + j], (double)s.P[j * SP_KF_NX + i]);
             }
         }
-        for (i = 0; i < 2; ++i) {
-            const unsigned int bit = (unsigned int)(i + 1);
+        FZ_CHECK(s.n_split == before.n_split + (dt > (real)SP_KF_DT_MAX ? 1U : 0U),
+                 "step %d: dt %a, n_split %u -> %u", k, (double)dt, before.n_split, s.n_split);
+        for (i = 0; i < SP_KF_NG; ++i) {
+            const unsigned int bit = 1U << i;
             const unsigned int du = s.n_used[i] - before.n_used[i], dg = s.n_gated[i] - before.n_gated[i];
             const unsigned int df = s.n_forced[i] - before.n_forced[i];
             FZ_CHECK(s.n_used[i] >= before.n_used[i] && s.n_gated[i] >= before.n_gated[i]
@@ -258,8 +267,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                      "step %d: NaN in an absent group (mask 0x%x) changed the result (status %d)", k, mask, st2);
         }
         /* differential 2: a gated group acts exactly as if it were absent */
-        for (i = 0; i < 2; ++i) {
-            const unsigned int bit = (unsigned int)(i + 1);
+        for (i = 0; i < SP_KF_NG; ++i) {
+            const unsigned int bit = 1U << i;
             if (s.n_gated[i] != before.n_gated[i]) {
                 fz_count(6, STATUS_NAMES, 8);
                 const int st2 = step_from(&before, dt, u, null_which == 4 ? 0 : y, mask & ~bit);

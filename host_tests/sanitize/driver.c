@@ -1,6 +1,7 @@
 /*
  * Sanitizer driver: every generated entry point (and the adapter) under AddressSanitizer and
- * UndefinedBehaviorSanitizer, on valid and on bad input (NaN, Inf, dt <= 0 or too large, unknown
+ * UndefinedBehaviorSanitizer, on valid and on bad input (NaN, Inf, dt <= 0 or too large, loop gaps
+ * predicted in sub-steps, unknown
  * mask bits, commands outside their bounds, 5 m reference jumps, malformed waypoints).  Any
  * sanitizer report aborts (-fno-sanitize-recover=all); a NaN output exits 1.
  */
@@ -59,6 +60,9 @@ int main(void)
         for (i = 0; i < 5; ++i) {
             y[i] = (sp_kf_real)(0.1 * rnd());
         }
+        if (k % 53 == 0) {
+            dt = 0.5 * SP_KF_MAX_GAP;                /* a loop gap: predicted through in sub-steps */
+        }
         if (k % 97 == 0) {
             dt = bad[(k / 97) % 4];
         }
@@ -88,6 +92,10 @@ int main(void)
                 return 1;
             }
         }
+    }
+    if (kf.n_split == 0U) {
+        fprintf(stderr, "no loop gap was predicted through\n");
+        return 1;
     }
     for (i = 0; i < SP_PLAN_NXA; ++i) {
         xi0[i] = (sp_plan_real)(i < SP_MPC_NX ? sp_kf_x_hover[i] : sp_kf_u_hover[i - SP_MPC_NX]);
