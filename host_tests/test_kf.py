@@ -250,6 +250,38 @@ def test_covariance_stays_spd_and_bounded_at_dt_max(kf_factory, manifest, precis
     assert kf.state.n_split == 0
 
 
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_covariance_stays_spd_and_bounded_over_a_million_steps(kf_factory, manifest, precision):
+    """10^6 steps (2.8 h at 100 Hz) with varying dt, dropouts and outliers: P stays symmetric
+    positive definite and bounded (its largest eigenvalue stays below 10x its largest value in
+    the first 10^4 steps) in both precisions."""
+    kf = kf_factory(precision)
+    lib, ffi = kf.lib, kf.ffi
+    rng = np.random.default_rng(9)
+    u = ffi.new("sp_kf_real[3]", manifest["u_hover"])
+    dts = [float(v) for v in rng.uniform(0.005, 0.02, 1000)]
+    masks = [int(v) for v in rng.choice([3, 3, 3, 3, 2, 1, 0], 1000)]
+    masks[500] = 3
+    ys = []
+    for j, row in enumerate(rng.normal(0, 0.01, (1000, 5))):
+        if j == 500:
+            row[0] += 30.0                       # one 30 m outlier per 1000 steps
+        ys.append(ffi.new("sp_kf_real[5]", [float(v) for v in row]))
+    step, state, work = lib.sp_kf_step, kf.state, kf.work
+    first_max = None
+    for k in range(1_000_000):
+        j = k % 1000
+        assert step(state, work, dts[j], u, ys[j], masks[j]) == 0
+        if k % 10_000 == 9_999:
+            P = kf.P
+            lam = np.linalg.eigvalsh(0.5 * (P + P.T))
+            assert np.abs(P - P.T).max() == 0.0        # symmetrized every step
+            assert lam.min() > 0.0
+            first_max = first_max or lam.max()
+            assert lam.max() < 10 * first_max
+    assert kf.state.n_gated[0] > 0
+
+
 # ---- loop gaps ------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("precision", ["double", "float"])
