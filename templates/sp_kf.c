@@ -119,8 +119,7 @@ static void tabulate(sp_kf_workspace *w, real h)
  */
 static void predict(real *x, real *P, sp_kf_workspace *w, const real du[NU])
 {
-    real dx[NX], change[NX];
-    real *T = w->T;
+    real *dx = w->dx, *change = w->change, *T = w->T;
     int i, j, e;
 
     for (i = 0; i < NX; ++i) {
@@ -202,7 +201,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
     int i, j, k, m, g, n_sub;
     int rows[NY];
     unsigned int gated, forced;
-    real du[NU];
+    real *du = w->du;
 
     if (s == 0 || w == 0 || u == 0 || (meas_mask != 0U && y == 0)) {
         return SP_KF_ERR_NULL;

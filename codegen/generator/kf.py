@@ -352,7 +352,7 @@ def memory(d: KfData, precision: str) -> dict:
              + nf * (1 + 1 + 2 + 1))         # ENTRY_ROW, ENTRY_COL (uchar), ENTRY_START (ushort), ENTRY_LEN (uchar)
     state = r * (nx + nx * nx + ng) + 4 * (3 * ng + 1)   # x, P, gated_for; n_used/n_gated/n_forced, n_split
     state = -(-state // r) * r                            # padded to the struct's alignment (its real)
-    work = r * (nx + 3 * nx * nx + nx * ny + ny * ny + ny + nf + t.n_cheb)
+    work = r * (nx + 3 * nx * nx + nx * ny + ny * ny + ny + nf + t.n_cheb + 2 * nx + nu)
     return {"const_bytes": const, "state_bytes": state, "workspace_bytes": work,
             "total_bytes": const + state + work}
 
