@@ -379,6 +379,65 @@ def test_null_pointers_and_init(kf_factory):
     np.testing.assert_array_equal(kf.x, x0)
 
 
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_innovation_gate_drops_an_outlier_group(kf_factory, manifest, precision):
+    """A 60 m position jump is rejected by the gate (e' S^-1 e ~ 360 against 16.27): the step equals
+    the same step with the position group left out of the mask, and the counter says so."""
+    kf, ref = kf_factory(precision), kf_factory(precision)
+    uh = manifest["u_hover"]
+    for k in range(50):
+        y = [0.01 * k, 0.0, 0.0, 0.0, 0.0]
+        kf.step(0.01, uh, y, 3)
+        ref.step(0.01, uh, y, 3)
+    assert kf.state.n_used[0] == 50 and kf.state.n_gated[0] == 0
+    assert kf.step(0.01, uh, [60.0, 0.0, 0.0, 0.0, 0.0], 3) == kf.lib.SP_KF_OK
+    assert ref.step(0.01, uh, [60.0, 0.0, 0.0, 0.0, 0.0], 2) == ref.lib.SP_KF_OK
+    np.testing.assert_array_equal(kf.x, ref.x)
+    np.testing.assert_array_equal(kf.P, ref.P)
+    assert kf.state.n_gated[0] == 1 and kf.state.n_used[0] == 50 and kf.state.n_used[1] == 51
+    # a plausible sample is used again, and the reset entry point clears the counters
+    assert kf.step(0.01, uh, [0.5, 0.0, 0.0, 0.0, 0.0], 3) == kf.lib.SP_KF_OK and kf.state.n_used[0] == 51
+    kf.reset()
+    assert kf.state.n_used[0] == 0 and kf.state.n_gated[0] == 0
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_gate_timeout_prevents_lock_out(kf_factory, manifest, precision):
+    """A true 1 m jump of the measured position (an RTK fix change) is first gated (distance
+    ~5000 with R = (14 mm)^2), for gate_timeout; then the group is used again (counted in
+    n_forced) until the estimate has followed and the distance is back inside the threshold,
+    after which the gate is closed again: a 5 m outlier (the `outliers` fault) is dropped."""
+    timeout = manifest["config"]["estimator"]["gate_timeout"]
+    kf, ref = kf_factory(precision), kf_factory(precision)
+    uh = manifest["u_hover"]
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 1.0, (700, 5)) * np.array([0.007, 0.007, 0.014, 0.003, 0.003])
+    for k in range(100):
+        assert kf.step(0.01, uh, noise[k], 3) == kf.lib.SP_KF_OK
+    assert list(kf.state.n_gated) == [0, 0]
+    gated, forced = [], []
+    for k in range(100, 600):
+        assert kf.step(0.01, uh, noise[k] + [1.0, 0, 0, 0, 0], 3) == kf.lib.SP_KF_OK
+        gated.append(kf.state.n_gated[0])
+        forced.append(kf.state.n_forced[0])
+        if k == 140:
+            assert abs(kf.x[0]) < 0.05              # still gated: the jump is not in the estimate
+    n_gate_steps = round(timeout / 0.01)
+    # gated_for accumulates dt in the filter's precision: the 50th or 51st step reaches 0.5 s
+    assert n_gate_steps <= gated[-1] <= n_gate_steps + 1, gated[-1]
+    assert 0 < forced[-1] < 200 and forced[-1] == forced[-300]    # the gate closed again
+    assert abs(kf.x[0] - 1.0) < 0.03 and kf.state.gated_for[0] == 0.0
+    # closed again: a 5 m outlier is dropped, exactly as a step without the position group
+    ref.state.x = kf.state.x
+    for i in range(13 * 13):
+        ref.state.P[i] = kf.state.P[i]
+    y = noise[600] + [6.0, 0, 0, 0, 0]
+    n0 = kf.state.n_gated[0]
+    assert kf.step(0.01, uh, y, 3) == kf.lib.SP_KF_OK and ref.step(0.01, uh, y, 2) == ref.lib.SP_KF_OK
+    assert kf.state.n_gated[0] == n0 + 1
+    np.testing.assert_array_equal(kf.x, ref.x)
+
+
 # ---- tables, build, memory, manifest --------------------------------------------------------------
 
 @pytest.mark.parametrize("precision", ["double", "float"])
