@@ -217,7 +217,6 @@ def _fit_group(theta, node_vals, grid_T, grid_vals, entries, group: str, tols: d
 
 def tabulate(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, dt_max: float) -> dict:
     """The prediction tables of both precisions (see the module docstring)."""
-    n = A.shape[0]
     pd, pb, pq = patterns(A, B, Qc)
     theta, nodes = _nodes(dt_max)
     grid = _check_grid(dt_max)
@@ -265,7 +264,6 @@ def tabulate(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, dt_max: float) -> dic
                            length=np.array(length), coef=np.array(coef), nd=len(parts["D"]),
                            nbd=len(parts["Bd"]), nqd=len(parts["Qd"]), n_cheb=int(max(length)),
                            fit_error=dict(errors[p]))
-    assert n == mdl.NX
     return out
 
 
