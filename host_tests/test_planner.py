@@ -227,13 +227,13 @@ def test_comparison_rejects_generator_errors(small_cfg, dense_refs, variant, mon
 #: Interior-point iterations measured on representative problems (host build -O2; the C reports
 #: the largest count over its blocks): the first 15 s of the committed missions planned from hover
 #: at the default N = 300, and the CASES at N = 40.  Each may need at most ITER_MARGIN more: the
-#: step fraction 0.95 instead of 0.995 gives 12-13 (double) on the missions, 13 / 25 (float) on
-#: complex_dt2 / dt3, 15 and 19 on the first and third CASES (double).
+#: step fraction 0.95 instead of 0.995 gives 12-13 (double) on the missions, 15 and 19 on the
+#: first and third CASES (double).
 ITERATIONS = {
     "double": {"square_dt1.5": 9, "square_dt2": 7, "square_dt2.5": 7, "complex_dt2": 8, "complex_dt3": 7,
                "square from hover": 13, "moving, swinging start": 20, "soft velocity row active": 17,
                "start beyond the tilt bound": 18},
-    "float": {"square_dt1.5": 9, "square_dt2": 16, "square_dt2.5": 14, "complex_dt2": 7, "complex_dt3": 10,
+    "float": {"square_dt1.5": 6, "square_dt2": 5, "square_dt2.5": 4, "complex_dt2": 5, "complex_dt3": 5,
               "square from hover": 10, "moving, swinging start": 13, "soft velocity row active": 10,
               "start beyond the tilt bound": 11},
 }

@@ -17,8 +17,12 @@ MPC_INPUT_MAX = 1e8
 MPC_MAX_ADDS = 8
 
 # ---- planner (primal-dual interior point) ---------------------------------------------------
-#: relative termination tolerance of the residuals
+#: relative termination tolerance of the residuals, at least PLAN_ROUNDOFF_FACTOR x N x the unit
+#: roundoff: the dual residual is a recursion over the N stages and cannot get below about N u
+#: (float at N = 300: 1.8e-4; below that floor the float planner took up to 59 iterations)
 PLAN_TOL = {"double": 1e-10, "float": 2e-5}
+PLAN_ROUNDOFF_FACTOR = 10
+UNIT_ROUNDOFF = {"double": 2.0 ** -53, "float": 2.0 ** -24}
 #: absolute tolerance on the average complementarity
 PLAN_MU_TOL = {"double": 1e-13, "float": 1e-6}
 #: fraction to the boundary of each step

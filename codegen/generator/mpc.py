@@ -39,7 +39,7 @@ from .literals import literal
 
 PREFIX = "sp_mpc"
 TEMPLATES = (("sp_mpc.h.j2", "sp_mpc.h"), ("sp_mpc_tables.h.j2", "sp_mpc_tables.h"))
-SOURCES = ("sp_mpc.c", "sp_linalg.h")   # plain C, copied as they are
+VERBATIM = ("sp_mpc.c", "sp_linalg.h")   # plain C, copied as they are
 
 NXA, NU, NYT = discrete.NXA, mdl.NU, discrete.NYT
 RCOLS_PAD = 4   # the C's zu product runs four reference columns per pass (checked there by #error)

@@ -23,13 +23,13 @@ from . import discrete
 from . import model as mdl
 from .blocks import components
 from .config import Config
-from .constants import PLAN_MU_TOL, PLAN_STEP_FRACTION, PLAN_TOL
+from .constants import PLAN_MU_TOL, PLAN_ROUNDOFF_FACTOR, PLAN_STEP_FRACTION, PLAN_TOL, UNIT_ROUNDOFF
 from .names import VEL_IDX
 from .literals import literal
 
 PREFIX = "sp_plan"
 TEMPLATES = (("sp_plan.h.j2", "sp_plan.h"), ("sp_plan_tables.h.j2", "sp_plan_tables.h"))
-SOURCES = ("sp_plan.c", "sp_linalg.h")   # plain C, copied as they are
+VERBATIM = ("sp_plan.c", "sp_linalg.h")   # plain C, copied as they are
 NP = 3   # tracked payload-position components (x_l, y_l, z_l)
 NXA, NU = discrete.NXA, mdl.NU
 CMD_IDX = discrete.CMD_IDX
@@ -149,6 +149,12 @@ def memory(pp: PlannerProblem, precision: str) -> dict:
     return {"const_bytes": const, "workspace_bytes": work, "output_bytes": out, "total_bytes": const + work + out}
 
 
+def termination_tol(N: int, precision: str) -> float:
+    """Relative tolerance of the residuals: PLAN_TOL, raised to the round-off floor of an N-stage
+    recursion where that is larger (float at long horizons)."""
+    return max(PLAN_TOL[precision], PLAN_ROUNDOFF_FACTOR * N * UNIT_ROUNDOFF[precision])
+
+
 def context(pp: PlannerProblem, precision: str) -> dict:
     lit = lambda v: literal(v, precision)  # noqa: E731
     blocks = []
@@ -167,6 +173,6 @@ def context(pp: PlannerProblem, precision: str) -> dict:
         "t_plan": lit(pp.t_plan), "period": lit(pp.period),
         "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "rho": lit(pp.rho), "sigma_repr": repr(pp.sigma),
         "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
-        "tol": lit(PLAN_TOL[precision]), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION), "exp": "exp" if precision == "double" else "expf",
+        "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
     }

@@ -11,6 +11,7 @@ from .. import __version__
 from . import discrete, kf, mpc, planner
 from . import model as mdl
 from .config import Config
+from .numerics import single_threaded_blas
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,13 @@ class Problem:
 
 
 def derive(cfg: Config) -> Problem:
+    """Everything derived from cfg, computed with single-threaded BLAS (numerics.py: the bytes of
+    the tables must not depend on the thread count)."""
+    with single_threaded_blas():
+        return _derive(cfg)
+
+
+def _derive(cfg: Config) -> Problem:
     model = mdl.derive_from_config(cfg)
     A, B = mdl.linearize(model)
     aug = discrete.augmented(A, B, cfg.mpc.sampling_time, cfg.model.cable_length)
@@ -75,7 +83,8 @@ def manifest(p: Problem, precision: str, files: list[str]) -> dict:
                             "velocity_bound": float(p.mpc_qp.hi[-1]), "slack_weight": p.mpc_qp.rho,
                             "blocks": [{"channels": [mdl.INPUT_NAMES[k] for k in b.channels],
                                         "variables": b.nz, "rows": b.nc} for b in p.mpc_blocks]},
-        "memory": {"kf": kf.memory(precision),
+        "kf_prediction": kf.manifest_entry(p.kf, precision),
+        "memory": {"kf": kf.memory(p.kf, precision),
                    "mpc": mpc.memory(p.mpc_qp, p.mpc_blocks, cfg.mpc.working_set_capacity, precision),
                    "planner": planner.memory(p.planner, precision)},
         "planner_blocks": [{"states": [discrete.STATE_NAMES[s] for s in b.states],

@@ -79,18 +79,21 @@ def common_context(precision: str) -> dict:
 COMPONENTS = (kf, mpc, planner)
 
 
+def verbatim_names() -> list[str]:
+    """Plain sources the components copy verbatim into the output (a component lists them in
+    VERBATIM; a file several list, e.g. sp_linalg.h, is copied once)."""
+    return sorted({src for comp in COMPONENTS for src in comp.VERBATIM})
+
+
 def template_names() -> list[str]:
-    """Every file of templates/ that goes into an output: the Jinja2 templates and the plain C
-    sources each component copies as they are (getattr: a component may have none)."""
-    names = [tpl for comp in COMPONENTS for tpl, _ in comp.TEMPLATES]
-    names += [src for comp in COMPONENTS for src in getattr(comp, "SOURCES", ())]
-    return sorted(set(names))
+    """Every file of templates/ an output depends on: the Jinja templates and the verbatim sources."""
+    return sorted({tpl for comp in COMPONENTS for tpl, _ in comp.TEMPLATES} | set(verbatim_names()))
 
 
 def stamp(cfg: Config, precision: str) -> str:
     """What identifies an output: SHA-256 over the generator version, the precision, the
-    configuration's values and the bytes of every template (the first 16 hex digits in each
-    file's header, in full in the manifest)."""
+    configuration's values and the bytes of every template and verbatim source (the first 16 hex
+    digits in each generated file's header, in full in the manifest)."""
     h = hashlib.sha256()
     h.update(f"codegen {__version__} {precision}\n".encode())
     h.update(cfg.digest().encode())
@@ -119,8 +122,8 @@ def render_all(p: Problem, precision: str) -> dict[str, str]:
     for comp, ctx in contexts(p, precision).items():
         for tpl, out in comp.TEMPLATES:
             files[out] = render(env, tpl, dict(base, **ctx))
-        for src in getattr(comp, "SOURCES", ()):
-            files[src] = (template_dir() / src).read_text()
+    for src in verbatim_names():
+        files[src] = (template_dir() / src).read_text()
     man = manifest(p, precision, sorted(files))
     man["stamp"] = st
     files["manifest.json"] = json.dumps(man, indent=1, sort_keys=False) + "\n"

@@ -59,16 +59,20 @@ def cdef_of(header: Path) -> str:
     return res.stdout
 
 
-def local_includes(source: Path) -> list[Path]:
-    """The source and every file it includes with `#include "..."` from its own directory,
-    recursively, in a fixed order (what a build of it depends on)."""
-    seen, todo = [], [Path(source)]
+_LOCAL_INCLUDE = re.compile(r'^\s*#\s*include\s*"([^"]+)"', re.M)
+
+
+def local_sources(source: Path) -> list[Path]:
+    """source and every file it includes with #include "..." from its own directory, recursively
+    (the generated headers and verbatim helpers a component's .c pulls in), each once, in order."""
+    seen: list[Path] = []
+    todo = [Path(source)]
     while todo:
         f = todo.pop(0)
-        if f in seen or not f.exists():
+        if f in seen or not f.is_file():
             continue
         seen.append(f)
-        todo += [f.parent / m for m in re.findall(r'^\s*#\s*include\s+"([^"]+)"', f.read_text(), re.M)]
+        todo.extend(f.parent / name for name in _LOCAL_INCLUDE.findall(f.read_text()))
     return seen
 
 
@@ -80,7 +84,9 @@ class Loaded:
         header = gen_dir / f"{component}.h"
         sources = [gen_dir / f"{component}.c"]
         flags = " ".join([opt, *sanitize_flags()])
-        digest = hashlib.sha256(b"".join(f.read_bytes() for f in local_includes(sources[0])) + flags.encode()).hexdigest()[:16]
+        # the hash covers every file the .c includes from gen_dir, not only the .c and its header
+        hashed = [header, *[f for src in sources for f in local_sources(src) if f != header]]
+        digest = hashlib.sha256(b"".join(f.read_bytes() for f in hashed) + flags.encode()).hexdigest()[:16]
         build_dir = Path(build_dir) if build_dir else BUILD_CACHE
         lib_path = build_dir / f"lib{component}_{digest}.so"
         if not lib_path.exists():

@@ -1,19 +1,29 @@
 /*
- * sp_linalg.h -- small dense helpers shared by the generated components (plain C, included by
- * their .c files only).  The including file defines the typedef `real` (float or double) and the
- * constant ZERO first; every function here is static, so no symbol is exported.
+ * sp_linalg.h -- small linear-algebra helpers shared by the generated components.
+ * Plain C99, copied verbatim into the output by codegen.
  *
- * sp_ldl_factor and sp_ldl_solve are compiled only where SP_LINALG_LDL is defined before the include
- * (a static function that is not used would be a warning).  Their factor layout: an m x m matrix in row-major storage with row
- * stride `stride`; L strictly lower (unit diagonal implied), D on the diagonal.
+ * Every function is `static`: each including .c gets its own copy, on its own `real`, which it
+ * must define before including this header, e.g.
+ *     typedef sp_kf_real real;
+ *     #include "sp_linalg.h"
+ * (a file including it for two precisions is not supported).  Functions a file does not call
+ * are marked unused for GCC and Clang, so -Wall -Werror stays clean.
+ *
+ * No heap, no recursion; every loop is bounded by its size arguments.
  */
 #ifndef SP_LINALG_H
 #define SP_LINALG_H
 
 #include <math.h> /* isfinite (a macro; no libm call) */
 
-/* 1 when every one of v[0..n-1] is finite, else 0. */
-static int sp_all_finite(const real *v, int n)
+#if defined(__GNUC__) || defined(__clang__)
+#define SP_LINALG_MAYBE_UNUSED __attribute__((unused))
+#else
+#define SP_LINALG_MAYBE_UNUSED
+#endif
+
+/* 1 when all n entries of v are finite, else 0. */
+static SP_LINALG_MAYBE_UNUSED int sp_all_finite(const real *v, int n)
 {
     int i;
     for (i = 0; i < n; ++i) {
@@ -24,12 +34,13 @@ static int sp_all_finite(const real *v, int n)
     return 1;
 }
 
-#ifdef SP_LINALG_LDL
 /*
- * In-place L D L' factorization of the symmetric m x m matrix S (lower triangle read).  Returns 0
- * unless every pivot is positive and finite (S symmetric positive definite).
+ * In-place LDL^T factorization of the symmetric m x m matrix S (row-major, row stride `stride`,
+ * only the lower triangle read): on return the strict lower triangle holds L (unit diagonal
+ * implied) and the diagonal holds D.  Returns 1 when every pivot is positive and finite (S
+ * positive definite), else 0 (S is then partly overwritten).
  */
-static int sp_ldl_factor(real *S, int m, int stride)
+static SP_LINALG_MAYBE_UNUSED int sp_ldl_factor(real *S, int m, int stride)
 {
     int i, j, k;
     for (j = 0; j < m; ++j) {
@@ -37,7 +48,7 @@ static int sp_ldl_factor(real *S, int m, int stride)
         for (k = 0; k < j; ++k) {
             d -= S[j * stride + k] * S[j * stride + k] * S[k * stride + k];
         }
-        if (!(d > ZERO) || !isfinite(d)) {
+        if (!(d > (real)0) || !isfinite(d)) {
             return 0;
         }
         S[j * stride + j] = d;
@@ -52,8 +63,8 @@ static int sp_ldl_factor(real *S, int m, int stride)
     return 1;
 }
 
-/* Solve (L D L') z = b in place (b has m entries) with the factor of sp_ldl_factor. */
-static void sp_ldl_solve(const real *S, int m, int stride, real *b)
+/* Solve (L D L^T) z = b in place (b has m entries), S as left by sp_ldl_factor. */
+static SP_LINALG_MAYBE_UNUSED void sp_ldl_solve(const real *S, int m, int stride, real *b)
 {
     int i, k;
     for (i = 0; i < m; ++i) {
@@ -70,6 +81,5 @@ static void sp_ldl_solve(const real *S, int m, int stride, real *b)
         }
     }
 }
-#endif /* SP_LINALG_LDL */
 
 #endif /* SP_LINALG_H */

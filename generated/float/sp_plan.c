@@ -14,8 +14,9 @@
  */
 #include "sp_plan.h"
 #include "sp_plan_tables.h"
-#define SP_LINALG_LDL
 #include "sp_linalg.h"
+
+#define MU_FLOOR (MU_TOL / (real)10)
 
 #include <math.h> /* isfinite; EXP_REAL (exp or expf) for the time weights, the only libm call */
 
@@ -498,7 +499,9 @@ static int solve_block(const block_t *B, sp_plan_block_work *bw, sp_plan_workspa
         mu_aff = complementarity(B, bw, alpha, &m);
         sigma = mu > ZERO ? mu_aff / mu : ZERO;
         sigma = sigma * sigma * sigma;
-        newton_direction(B, bw, w, sigma * mu, 1);
+        /* centre no lower than a tenth of MU_TOL: below it the rows' lam / t grow without bound and
+         * the Riccati factorization loses the accuracy the dual residual needs (float) */
+        newton_direction(B, bw, w, sigma * mu > MU_FLOOR ? sigma * mu : MU_FLOOR, 1);
         alpha = max_step(B, bw, TAU);
         for (i = 0; i <= N; ++i) {
             for (a = 0; a < nx; ++a) {
