@@ -1,6 +1,12 @@
-"""The generated MPC and its dual active-set solver, against independent solvers and by
-construction.  The reference problem is the exact soft-constrained QP with one explicit slack
-per velocity row (Condensed.slack_qp), which the C solves without forming the slacks."""
+"""The generated MPC's dual active-set solver, against independent solvers and by construction.
+
+Most comparisons here solve the generator's own condensed QP (problem.mpc_qp, in its exact
+soft-constrained form with one explicit slack per velocity row, Condensed.slack_qp, which the C
+solves without forming the slacks) with DAQP, qpOASES or OSQP: they check that the C *solves the
+QP the generator built*, not that the generator built the right QP (a wrong weight or bound in
+codegen/generator/mpc.py would change both sides alike).  The generator is checked against the
+independent sparse reference, written from the configuration and the model alone, in
+test_mpc_reference.py."""
 import json
 import tomllib
 
@@ -14,6 +20,7 @@ from codegen import generator
 from codegen.generator import config
 from codegen.host import build as cbuild
 from codegen.host.handles import Mpc
+from codegen.references.mpc import MpcReference
 from codegen.generator import render_to_dir
 from codegen.sim import closedloop as cl
 from conftest import casadi_plugins
@@ -82,6 +89,8 @@ def reference_solution(qp, inst):
 
 
 def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
+    """Solver test (the generator's condensed QP on both sides): the C's solution, active set and
+    multipliers against DAQP's on 1,050 instances."""
     mpc = Mpc(uncapped)
     insts = random_instances(problem, 500, seed=1) + loop_instances[::2]
     assert len(insts) >= 1000
@@ -94,46 +103,51 @@ def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
         worst = max(worst, np.abs(mpc.z - z_ref).max())
         act = mpc.active_set()
         lam = dict(zip(act, mpc.lam))
-        # The same active set, up to weakly active rows: a row whose multiplier is below 1e-6 of
+        # The same active set, up to weakly active rows: a row whose multiplier is below 2e-7 of
         # the largest in one solution may be absent from the other (the reference then pins the
-        # row exactly, the C accepts it within its primal tolerance of 1e-9 relative).
+        # row exactly, the C accepts it within its primal tolerance of 1e-9 relative; measured:
+        # at most 5.0e-8 of the largest multiplier).
         scale = max([1.0] + [abs(v) for v in mult_ref.values()])
         for i in set(act) ^ set(act_ref):
-            weak = abs(lam.get(i, 0.0)) <= 1e-6 * scale and abs(mult_ref.get(i, 0.0)) <= 1e-6 * scale
+            weak = abs(lam.get(i, 0.0)) <= 2e-7 * scale and abs(mult_ref.get(i, 0.0)) <= 2e-7 * scale
             assert weak, (i, lam.get(i), mult_ref.get(i))
             n_weak += 1
         for i in set(act) & set(act_ref):
             assert act[i] == act_ref[i]
             worst_lam = max(worst_lam, abs(lam[i] - mult_ref[i]) / scale)
         n_soft += any(i >= NH for i in act)
-    # double: the reference is solved to 1e-12; both solvers' round-off on a QP with cond(H) ~ 7.5e4
-    # is ~1e-11 in du.  The issue's bound 1e-6 is the acceptance figure; measured ~1e-9.
-    assert worst <= 1e-6, worst
-    assert worst_lam <= 1e-6, worst_lam
+    # double: DAQP is solved to 1e-12; the C stops when every row is within 1e-9 (1 + |bound|), and
+    # a weakly active row accepted at that tolerance moves du by ~1e-10 on a QP with cond(H) ~ 7.5e4.
+    # Measured: 2.8e-10 in du, 5.0e-8 of the largest multiplier (the multipliers of rows in both
+    # sets absorb a weakly active row's); the bounds are ~4x the measurements.
+    assert worst <= 1e-9, worst
+    assert worst_lam <= 2e-7, worst_lam
     assert n_soft > 0, "some instances must activate the soft velocity rows"
-    assert n_weak <= 0.01 * len(insts)   # measured: 2 weakly active rows in 1050 instances
+    assert n_weak <= 0.01 * len(insts)   # measured: 7 weakly active rows in 1050 instances
 
 
 @casadi_plugins
 @pytest.mark.parametrize("solver", ["qpoases", "osqp"])
 def test_against_casadi_solvers(problem, uncapped, loop_instances, solver):
+    """Solver test (the generator's condensed QP on both sides), with qpOASES and OSQP."""
     mpc = Mpc(uncapped)
     opts = {"printLevel": "none", "error_on_fail": True} if solver == "qpoases" else {
         "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 400000, "polish": True, "verbose": False},
         "error_on_fail": True}
     insts = random_instances(problem, 10, seed=2) + loop_instances[::100]
-    Hs, *_ = problem.mpc_qp.slack_qp(*insts[0])
-    _, _, As, _, _ = problem.mpc_qp.slack_qp(*insts[0])
+    Hs, _, As, _, _ = problem.mpc_qp.slack_qp(*insts[0])
     S = ca.conic("s", solver, {"h": ca.DM(Hs).sparsity(), "a": ca.DM(As).sparsity()}, opts)
+    worst = 0.0
     for inst in insts:
         mpc.reset()
-        mpc.step(*inst)
+        assert mpc.step(*inst)[2] == 0
         Hs, fs, As, ls, us = problem.mpc_qp.slack_qp(*inst)
         z = np.array(S(h=Hs, g=fs, a=As, lba=ls, uba=us)["x"]).ravel()[:NH]
-        # qpOASES is an exact active-set method (1e-8 covers its round-off); OSQP's polished
-        # ADMM solution at eps 1e-10 agrees to ~1e-6 on this conditioning
-        tol = 1e-8 if solver == "qpoases" else 1e-5
-        assert np.abs(mpc.z - z).max() <= tol
+        worst = max(worst, np.abs(mpc.z - z).max())
+    # qpOASES is an exact active-set method: measured 8.5e-11 (round-off of both solvers on
+    # cond(H) ~ 7.5e4), bound 5e-10.  OSQP's polished ADMM solution at eps 1e-10: measured 2.1e-6
+    # (polishing does not run when OSQP's iterate has no active set), bound 1e-5.
+    assert worst <= (5e-10 if solver == "qpoases" else 1e-5), worst
 
 
 def test_float_build_against_double(problem, gen_dirs, loop_instances):
@@ -143,9 +157,9 @@ def test_float_build_against_double(problem, gen_dirs, loop_instances):
     for inst in insts:
         md.reset()
         mf.reset()
-        ud, *_ = md.step(*inst)
+        ud, _, st_d, _ = md.step(*inst)
         uf, _, st, _ = mf.step(*inst)
-        assert st == 0
+        assert st_d == 0 and st == 0
         worst_u = max(worst_u, np.abs(ud - uf).max())
         worst_z = max(worst_z, np.abs(md.z - mf.z).max())
         a, b = md.active_set(), mf.active_set()
@@ -156,7 +170,7 @@ def test_float_build_against_double(problem, gen_dirs, loop_instances):
         # 64 of 250 instances differ, all in rows below 1e-3 of the largest multiplier)
         for i in set(a) ^ set(b):
             assert abs(lam.get(i, 0.0)) <= 1e-2 * scale
-    # measured: 3.8e-7 rad on the tilt commands, 1.6e-5 N on thrust, 1.6e-5 on du; the bound
+    # measured: 3.8e-7 rad on the tilt commands, 1.3e-5 N on thrust, 1.5e-5 on du; the bound
     # 1e-4 (in rad and N) is 6x the worst seen and far below what the flight controller resolves
     assert worst_z <= 1e-4, worst_z
     assert worst_u <= 1e-4, worst_u
@@ -182,17 +196,24 @@ def kkt_residuals(problem, inst, mpc):
 
 
 def test_kkt_residuals(problem, uncapped, loop_instances):
+    """Solver test: the KKT conditions of the generator's condensed QP at the C's solution."""
     mpc = Mpc(uncapped)
+    worst = np.zeros(4)
     for inst in random_instances(problem, 50, seed=4) + loop_instances[::50]:
         mpc.reset()
-        mpc.step(*inst)
+        assert mpc.step(*inst)[2] == 0
         stat, prim, dual, gap = kkt_residuals(problem, inst, mpc)
-        # |f| ~ 1e5 here (weights 1e4 on z_l); 1e-6 relative of that for stationarity
-        assert stat <= 1e-6 * max(1.0, np.abs(problem.mpc_qp.qp(*inst)[1]).max())
-        assert prim <= 1e-7 and dual == 0.0 and gap <= 1e-7
+        # stationarity relative to |f| (~1e5 here: weights 1e4 on z_l)
+        worst = np.maximum(worst, [stat / max(1.0, np.abs(problem.mpc_qp.qp(*inst)[1]).max()), prim, dual, gap])
+    # measured: stationarity 6.6e-10 relative, primal excess 7e-15 and complementarity 1.0e-12 in
+    # physical units (rad, N, m/s), no multiplier of the wrong sign.  Bounds ~5-10x above; the
+    # C's own acceptance (1e-9 (1 + |bound|) per row) is the ceiling a failure would approach.
+    assert worst[0] <= 3e-9, worst
+    assert worst[1] <= 1e-11 and worst[2] == 0.0 and worst[3] <= 1e-11, worst
 
 
 def test_unconstrained_case_is_closed_form(problem, gen_dirs):
+    """Solver test: with no row active, the C's du is the generator's condensed QP's closed form."""
     mpc = Mpc(gen_dirs["double"])
     x, u = problem.model.x_hover.copy(), problem.model.u_hover.copy()
     x[0] = 0.05
@@ -200,28 +221,39 @@ def test_unconstrained_case_is_closed_form(problem, gen_dirs):
     mpc.step(x, u, ref)
     assert mpc.out.n_active == 0
     H, f, *_ = problem.mpc_qp.qp(x, u, ref)
-    np.testing.assert_allclose(mpc.z, np.linalg.solve(H, -f), rtol=0, atol=1e-10)
-    # and the predicted trajectory is the model's
-    np.testing.assert_allclose(mpc.traj, problem.mpc_qp.predict(x, u, np.linalg.solve(H, -f)), atol=1e-9)
+    # measured 9.1e-12 in du (the C's tables H^-1 F against numpy's solve, cond(H) ~ 7.5e4) and
+    # 1.3e-11 in the trajectory; bounds ~3-4x above
+    np.testing.assert_allclose(mpc.z, np.linalg.solve(H, -f), rtol=0, atol=3e-11)
+    # and the predicted trajectory is the (generator's) model's
+    np.testing.assert_allclose(mpc.traj, problem.mpc_qp.predict(x, u, np.linalg.solve(H, -f)), rtol=0, atol=5e-11)
 
 
 def test_known_optimum_by_construction(problem, gen_dirs):
     """Choose z*, an active set (a hard row on each side and a soft row) and multipliers, build
-    f (through the reference) so that (z*, lambda*) is the KKT point, check the C finds exactly it.
+    f (through the reference) so that (z*, lambda*) is the KKT point, check the C finds exactly it,
+    for several constructions (8 distinct ones with margin, of up to 40 tried; at least 5 required).
 
-    Design: pitch command a triangle reaching -0.75 rad (its lower bound) at stage n_p, roll a
-    triangle reaching +0.75 rad at stage n_r, hover thrust; the initial vx is chosen so that the
+    Design: pitch command a triangle reaching the lower tilt bound at stage n_p, roll a triangle
+    reaching the upper tilt bound at stage n_r, hover thrust; the initial vx is chosen so that the
     stage-1 velocity row sits at v_max + lambda/rho (soft, active); every other row keeps a margin."""
     qp, mpc = problem.mpc_qp, Mpc(gen_dirs["double"])
     rng = np.random.default_rng(7)
     xh, uh = problem.model.x_hover, problem.model.u_hover
-    N = 50
-    for trial in range(10):
+    N, tilt = qp.N, qp.hi[0]
+    # f = -H z - A_W' lam must lie in the range of F_r (the reference's reach; the last stage's
+    # tilt increments are outside it since their output weight is 0): z is corrected in the left
+    # null space of F_r
+    Uf, sf, Vtf = np.linalg.svd(qp.F_r, full_matrices=False)
+    keep = sf > sf[0] * max(qp.F_r.shape) * np.finfo(float).eps     # the rank cut of null_space / lstsq
+    U = Uf[:, ~keep]                                                   # left null space of F_r
+    Lh = scipy.linalg.cho_factor(qp.H)
+    done = set()
+    for trial in range(40):
         n_p, n_r = int(rng.integers(10, 40)), int(rng.integers(10, 40))
-        tri = lambda peak, n: 1.0 - np.abs(np.arange(1, N + 1) - n) / max(n, N - n + 1)  # noqa: E731
+        tri = lambda n: 1.0 - np.abs(np.arange(1, N + 1) - n) / max(n, N - n + 1)  # noqa: E731
         u_seq = np.zeros((N, 3))
-        u_seq[:, 0] = -0.75 * tri(-0.75, n_p)
-        u_seq[:, 1] = 0.75 * tri(0.75, n_r)
+        u_seq[:, 0] = -tilt * tri(n_p)
+        u_seq[:, 1] = tilt * tri(n_r)
         u_seq[:, 2] = uh[2]
         du = np.diff(np.vstack([uh, u_seq]), axis=0).ravel()
         hard_p, hard_r, soft = 3 * (n_p - 1), 3 * (n_r - 1) + 1, NH
@@ -238,10 +270,6 @@ def test_known_optimum_by_construction(problem, gen_dirs):
         Aw = qp.A[W]
         target = np.array([bnd[i] - c[i] for i in W])
         z = du + Aw.T @ np.linalg.solve(Aw @ Aw.T, target - Aw @ du)
-        # f = -H z - A_W' lam must lie in the range of F_r (the reference's reach; the last
-        # stage's tilt increments are outside it since their output weight is 0): correct z in
-        # the left null space of F_r, keeping A_W z fixed
-        U = scipy.linalg.null_space(qp.F_r.T)
         lam_w = np.array([lam[i] for i in W])
         res = U.T @ (qp.H @ z + Aw.T @ lam_w + qp.F_xi @ qp.xi0(x, uh) + qp.f_0)
         dz, *_ = np.linalg.lstsq(np.vstack([U.T @ qp.H, Aw]), np.concatenate([-res, np.zeros(len(W))]), rcond=None)
@@ -250,34 +278,45 @@ def test_known_optimum_by_construction(problem, gen_dirs):
         rest = [i for i in range(qp.nc) if i not in sides]
         if np.minimum(qp.hi[rest] - v[rest], v[rest] - qp.lo[rest]).min() < 1e-4:
             continue
-        f = -qp.H @ z - Aw.T @ np.array([lam[i] for i in W])
+        f = -qp.H @ z - Aw.T @ lam_w
         rhs = f - qp.F_xi @ qp.xi0(x, uh) - qp.f_0          # realize f through the reference
-        r, *_ = np.linalg.lstsq(qp.F_r, rhs, rcond=None)
+        r = Vtf[keep].T @ ((Uf[:, keep].T @ rhs) / sf[keep])   # minimum-norm least squares
         assert np.abs(qp.F_r @ r - rhs).max() < 1e-8 * max(1.0, np.abs(rhs).max())
         # the realized f differs from the designed one by the least-squares residual (F_r is
         # ill-conditioned in the last stage's directions): the exact optimum for the realized f
         # is the equality-constrained KKT point on W, within ~1e-4 of the design (measured 5e-5)
+        # (range-space solve of H z + f + A_W' lam = 0, A_W z - D lam = b: through the Cholesky
+        # factor of H, cond ~7.5e4, and the 3 x 3 Schur complement, rather than the full KKT
+        # matrix, cond ~2.5e7)
         f_real = qp.linear_term(x, uh, r.reshape(N, 6))
         D = np.diag([1.0 / qp.rho if qp.soft[i] else 0.0 for i in W])
-        K = np.block([[qp.H, Aw.T], [Aw, -D]])
-        sol = np.linalg.solve(K, np.concatenate([-f_real, [qp.hi[i] - c[i] if sides[i] > 0 else qp.lo[i] - c[i]
-                                                            for i in W]]))
-        z_kkt, lam_kkt = sol[:qp.nz], sol[qp.nz:]
+        b = np.array([qp.hi[i] - c[i] if sides[i] > 0 else qp.lo[i] - c[i] for i in W])
+        Hinv_f, Hinv_A = scipy.linalg.cho_solve(Lh, f_real), scipy.linalg.cho_solve(Lh, Aw.T)
+        lam_kkt = np.linalg.solve(Aw @ Hinv_A + D, -Aw @ Hinv_f - b)
+        z_kkt = -Hinv_f - Hinv_A @ lam_kkt
         assert np.abs(z_kkt - z).max() < 1e-3 and np.allclose(lam_kkt, lam_w, rtol=1e-2)
         mpc.reset()
         _, _, st, _ = mpc.step(x, uh, r.reshape(N, 6))
         assert st == 0
         assert mpc.active_set() == sides
-        np.testing.assert_allclose(mpc.z, z_kkt, rtol=0, atol=1e-9)
+        # measured over 31 constructions (all 40 trials run): 1.4e-9 in z, 1.2e-10 of the largest multiplier.  The
+        # realized references reach 2.6e6 (the minimum-norm least-squares realization through
+        # the ill-conditioned F_r), so both the C's and numpy's linear terms sum products of ~1e10
+        # that cancel; bounds ~4x and ~8x above the measurements.
+        np.testing.assert_allclose(mpc.z, z_kkt, rtol=0, atol=5e-9)
         got = dict(zip(mpc.active_set(), mpc.lam))
         scale = np.abs(lam_kkt).max()   # round-off of lambda scales with the largest multiplier
         for i, l in zip(W, lam_kkt):
             assert abs(got[i] - l) <= 1e-9 * scale
-        return
-    pytest.fail("no construction with margin found")
+        done.add((n_p, n_r))
+        if len(done) == 8:
+            break
+    assert len(done) >= 5, f"only {len(done)} constructions with margin: {sorted(done)}"
 
 
 def test_warm_start_reaches_the_cold_optimum(problem, gen_dirs, loop_instances):
+    """Through the closed loop's 1,000 solves, the warm-started C reaches the cold C's optimum and
+    saves most of its iterations."""
     warm, cold = Mpc(gen_dirs["double"]), Mpc(gen_dirs["double"])
     it_w, it_c = [], []
     for inst in loop_instances:
@@ -285,16 +324,19 @@ def test_warm_start_reaches_the_cold_optimum(problem, gen_dirs, loop_instances):
         cold.reset()
         cold.step(*inst)
         assert warm.out.status == 0 and cold.out.status == 0
-        # both are KKT points within the primal tolerance (1e-9 relative on the bounds): they
-        # may differ by weakly active rows, which moves du by ~1e-9 (measured 1.5e-9)
-        np.testing.assert_allclose(warm.z, cold.z, atol=1e-8)
+        # both are KKT points within the primal tolerance (1e-9 relative on the bounds) and may
+        # differ by weakly active rows (measured: 11 rows in 1,000 solves, multipliers at most
+        # 5.7e-8 of the largest; bound 2e-7); du differs by round-off only (measured 6.7e-15,
+        # bound 1e-13)
+        np.testing.assert_allclose(warm.z, cold.z, rtol=0, atol=1e-13)
         lam = dict(zip(warm.active_set(), warm.lam)) | dict(zip(cold.active_set(), cold.lam))
         scale = max([1.0] + [abs(v) for v in lam.values()])
         for i in set(warm.active_set()) ^ set(cold.active_set()):
-            assert abs(lam[i]) <= 1e-6 * scale
+            assert abs(lam[i]) <= 2e-7 * scale
         it_w.append(warm.out.iterations)
         it_c.append(cold.out.iterations)
-    assert np.sum(it_w) < 0.5 * np.sum(it_c), "warm start should save most iterations"
+    # measured: 712 iterations warm against 7,974 cold (8.9 %)
+    assert np.sum(it_w) < 0.15 * np.sum(it_c), (np.sum(it_w), np.sum(it_c))
 
 
 def small_config(**mpc):
@@ -303,22 +345,70 @@ def small_config(**mpc):
     return config.from_dict(raw)
 
 
-def test_iteration_cap_returns_usable_command(tmp_path):
+def test_iteration_cap_returns_usable_command(tmp_path, gen_dirs):
+    """A solve stopped by the iteration cap returns a usable command, and a solve that continues
+    from the warm start it left reaches the optimum.  The cap is a compile-time constant: a build
+    with max_iterations = 3 and the default build (200) differ only in it, so their memory structs
+    have the same layout; the capped build's memory (working set and factor) is loaded into the
+    default build, which must then reach the cold optimum from it."""
     cfg = small_config(max_iterations=3)
     p = generator.derive(cfg)
-    mpc = Mpc(render_to_dir(p, "double", tmp_path))
+    capped = Mpc(render_to_dir(p, "double", tmp_path))
     x, u = p.model.x_hover.copy(), p.model.u_hover.copy()
     ref = np.tile(np.r_[5.0, -5.0, -2.0, 0.0, 0.0, u[2]], (50, 1))
-    u_cmd, traj, st, it = mpc.step(x, u, ref)
-    assert st == 1 and it == 3          # SP_MPC_ITER_LIMIT after exactly the cap
+    u_cmd, traj, st, it = capped.step(x, u, ref)
+    assert st == capped.lib.SP_MPC_ITER_LIMIT and it == 3     # after exactly the cap
     assert np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(traj))
     lo, hi = p.mpc_qp.lo[:3], p.mpc_qp.hi[:3]
     assert np.all(traj[1:, 13:] >= lo - 1e-12) and np.all(traj[1:, 13:] <= hi + 1e-12)
     np.testing.assert_array_equal(u_cmd, traj[1, 13:])
-    # and the next, uncapped solve from that warm start still works
-    mpc2 = Mpc(render_to_dir(generator.derive(config.load_default()), "double", tmp_path / "full"))
-    mpc2.step(x, u, ref)
-    assert mpc2.out.status == 0
+    left = capped.active_set()
+    assert 0 < len(left) <= 3
+    # continue in the default build from the capped build's warm start
+    full, cold = Mpc(gen_dirs["double"]), Mpc(gen_dirs["double"])
+    snap = capped.memory_snapshot()
+    assert full.ffi.sizeof("sp_mpc_memory") == len(snap)
+    full.ffi.memmove(full.mem, snap, len(snap))
+    assert full.active_set() == left                 # the same rows and sides, read by the other build
+    _, traj_w, st_w, it_w = full.step(x, u, ref)
+    _, traj_c, st_c, it_c = cold.step(x, u, ref)
+    assert st_w == 0 and st_c == 0
+    assert full.active_set() == cold.active_set()
+    # the same KKT point; measured: identical to the last bit (the continued solve repeats the
+    # cold solve's path after its first 3 iterations: 25 + 3 = 28 iterations).  The bounds allow
+    # round-off of a different path (the multipliers of a warm start restart at 0)
+    np.testing.assert_allclose(full.z, cold.z, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(traj_w, traj_c, rtol=0, atol=1e-10)
+    assert it_w < it_c, (it_w, it_c)                  # it started from the capped solve's rows
+
+
+def test_work_cap_then_warm_start_reaches_the_optimum(problem, gen_dirs, uncapped):
+    """The default build on a cold 10 m reference jump along x: the x block needs 134,000
+    multiply-adds (uncapped, measured), more than its share of the default work cap (150,000 less
+    a reserve of 50,000 for the two later blocks), so the first solve stops at the cap
+    (ITER_LIMIT, a usable command); the next solve of the same instance continues from the warm
+    start it left and reaches the optimum of an uncapped cold solve."""
+    mpc, free = Mpc(gen_dirs["double"]), Mpc(uncapped)
+    x, u = problem.model.x_hover.copy(), problem.model.u_hover.copy()
+    ref = np.tile(np.r_[10.0, 0.0, -2.0, 0.0, 0.0, u[2]], (50, 1))
+    _, traj_free, st, _ = free.step(x, u, ref)
+    assert st == 0
+    u_cmd, traj, st, _ = mpc.step(x, u, ref)
+    assert st == mpc.lib.SP_MPC_ITER_LIMIT and mpc.out.work <= problem.cfg.mpc.max_work
+    lo, hi = problem.mpc_qp.lo[:3], problem.mpc_qp.hi[:3]
+    assert np.all(traj[1:, 13:] >= lo) and np.all(traj[1:, 13:] <= hi)
+    for k in range(5):
+        _, traj, st, _ = mpc.step(x, u, ref)
+        if st == 0:
+            break
+    assert st == 0, st
+    # one more call suffices, with 5 iterations against the cold solve's 44 (measured): it
+    # continued from the capped solve's working set, it did not restart
+    assert k == 0 and mpc.out.iterations < free.out.iterations / 2, (k, mpc.out.iterations, free.out.iterations)
+    assert mpc.active_set() == free.active_set()
+    # the same KKT point; measured: identical to the last bit (the same path as the cold solve)
+    np.testing.assert_allclose(mpc.z, free.z, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(traj, traj_free, rtol=0, atol=1e-10)
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
@@ -335,9 +425,12 @@ def test_bad_input_keeps_warm_start_and_returns_last_command(problem, gen_dirs, 
     u_cmd, traj, st, _ = mpc.step(x, u, r)
     assert st == mpc.lib.SP_MPC_ERR_INPUT
     assert mpc.memory_snapshot() == before
+    # the last command as it is (it lies inside the bounds), or hover when it is not acceptable,
+    # exactly in the build's precision; the trajectory is the hover point at every stage
     expect = problem.model.u_hover if where == "u_last" else u
-    np.testing.assert_allclose(u_cmd, expect, rtol=1e-6)
-    assert np.all(np.isfinite(traj))
+    np.testing.assert_array_equal(u_cmd, expect.astype(mpc.dtype))
+    xi_h = np.r_[problem.model.x_hover, problem.model.u_hover].astype(mpc.dtype)
+    np.testing.assert_array_equal(traj, np.tile(xi_h, (mpc.N + 1, 1)))
 
 
 def test_infinite_input_and_null_pointers(problem, gen_dirs, loop_instances):
@@ -385,8 +478,14 @@ def test_never_infeasible_for_extreme_inputs(problem, gen_dirs, tmp_path):
     u_cmd, traj, st, it = mpc.step(*inst)
     assert st == 0, (st, it)
     z_ref, act_ref, _ = reference_solution(full.mpc_qp, inst)
-    assert np.abs(mpc.z - z_ref).max() <= 1e-6
+    # measured 6.8e-11 (251 rows active: round-off of both solvers), bound 5e-10
+    assert np.abs(mpc.z - z_ref).max() <= 5e-10
     assert mpc.nw > 150 and usable(u_cmd, traj)
+    # and against the independent sparse reference (test_mpc_reference.py): measured 2.1e-15 in
+    # the command and 5.5e-12 in the trajectory, relative to 1 + |value|; bound 5e-11 as there
+    sol = MpcReference(full.cfg).solve(*inst)
+    assert np.max(np.abs(u_cmd - sol.u_cmd) / (1 + np.abs(sol.u_cmd))) <= 5e-11
+    assert np.max(np.abs(traj - sol.traj) / (1 + np.abs(sol.traj))) <= 5e-11
     small = generator.derive(small_config(max_iterations=1000, max_work=2**31 - 1, working_set_capacity=20))
     mpc = Mpc(render_to_dir(small, "double", tmp_path / "small"))
     u_cmd, traj, st, it = mpc.step(*inst)

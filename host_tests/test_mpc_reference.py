@@ -19,17 +19,18 @@ from test_mpc import loop_instances, random_instances, small_config  # noqa: F40
 
 UNCAPPED = 2**31 - 1
 
-#: Tolerances on |C - reference| / (1 + |reference|), over the command u_cmd and over every entry
-#: of the predicted trajectory xi_0..xi_N (positions m, angles rad, rates, thrust N).
-#: double: measured on the 1,000 instances below, at most 1.6e-12 (command) and 4.2e-12
-#: (trajectory; the thrust F and F_cmd of the late stages, ~4e-10 N on ~100 N): the condensed
-#: solve and the sparse one round differently on a Hessian with cond(H) ~ 7.5e4.  The bound 5e-11
-#: is ~10x the worst seen and still 20x below the C's primal tolerance (a row counts as satisfied
-#: within 1e-9 (1 + |bound|), the largest difference an accepted KKT point may legitimately show).
-#: float: measured at most 1.7e-5 (command) and 5.1e-5 (trajectory: 5e-3 N on the thrust
-#: prediction of a random state): float32 eps 6e-8 x cond(G) ~ 1.3e5 is ~1e-2 relative in the
-#: multipliers and ~1e-5..1e-4 in the solution; the bound is 3x the worst seen.
-TOL = {"double": {"u": 5e-11, "traj": 5e-11}, "float": {"u": 5e-5, "traj": 1.5e-4}}
+#: Tolerances (see Comparison: relative to 1 + |value| per command channel, and per state
+#: against its range over the horizon), measured on the 1,000 instances of
+#: test_generated_mpc_matches_the_reference:
+#: double: at most 2.7e-12 on the command (9e-11 N on the thrust of a random state) and 1.0e-11 on
+#: the trajectory: the condensed solve (the C's tables H^-1, G = A H^-1 A') and the sparse one
+#: (DAQP on the stage-wise problem) round differently on a Hessian with cond(H) ~ 7.5e4.  The
+#: bounds are ~4-5x the worst seen; the C's primal tolerance (a row counts as satisfied within
+#: 1e-9 (1 + |bound|)) is the ceiling of what an accepted KKT point may legitimately differ by.
+#: float: at most 1.6e-5 on the command (2.2e-4 N on the thrust of a cold jump) and 5.5e-5 on the
+#: trajectory: float32 eps 6e-8 x cond(G) ~ 1.3e5 is ~1e-2 relative in the multipliers and
+#: ~1e-5..1e-4 in the solution; the bounds are ~3x the worst seen.
+TOL = {"double": {"u": 1e-11, "traj": 5e-11}, "float": {"u": 5e-5, "traj": 1.5e-4}}
 
 N_LOOP, N_JUMP, N_RANDOM = 500, 200, 300
 
