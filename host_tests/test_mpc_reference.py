@@ -42,11 +42,13 @@ def reference(default_cfg):
 
 @pytest.fixture(scope="module")
 def uncapped_dirs(tmp_path_factory):
-    """The default configuration with the work cap lifted, both precisions: a cold start from a
-    random state needs up to 292,000 multiply-adds and a cold 10 m jump 162,000 (measured), over
-    the default cap of 150,000 (sized for the warm-started loop, at most 30,000); at the cap the
-    C returns ITER_LIMIT with a clipped iterate, which is not the optimum the reference computes.
-    The closed-loop instances run on the default (capped) build, warm-started as in flight."""
+    """The default configuration with the work cap lifted, both precisions: cold starts from the
+    random states below need up to 355,000 multiply-adds and the cold jumps 164,000 (measured),
+    over the default cap of 150,000 (sized for the warm-started loop, at most 30,000; a block may
+    use only the cap less a reserve for the later blocks).  The default build returns ITER_LIMIT,
+    a clipped iterate and not the optimum the reference computes, on 115 of the 300 random states
+    and 15 of the 200 jumps.  The closed-loop instances run on the default (capped) build,
+    warm-started as in flight."""
     p = generator.derive(small_config(max_work=UNCAPPED))
     return {prec: render_to_dir(p, prec, tmp_path_factory.mktemp(f"uncapped_{prec}")) for prec in ("double", "float")}
 
@@ -128,7 +130,8 @@ def instance_sets(reference, problem, loop_instances):  # noqa: F811
 def test_reference_model_is_the_nonlinear_models_linearization(reference, default_cfg):
     """The reference's own discrete model against the nonlinear model integrated over one step:
     small deviations from hover (1e-4 in every state and command) must move like Aa, Ba predict
-    (central differences; the residual is the O(eps^2) curvature, measured 2e-9)."""
+    (central differences).  Measured 3.1e-8 at most: the integrator's tolerance (1e-12 on states up
+    to the 49 N thrust) over the difference step 2e-4, plus the O(eps^2) curvature; bound 1e-7."""
     from codegen.generator.model import derive_from_config
     f = derive_from_config(default_cfg).f
     xh, uh, ts = reference.x_hover, reference.u_hover, reference.ts
