@@ -205,11 +205,12 @@ def test_kkt_residuals(problem, uncapped, loop_instances):
         stat, prim, dual, gap = kkt_residuals(problem, inst, mpc)
         # stationarity relative to |f| (~1e5 here: weights 1e4 on z_l)
         worst = np.maximum(worst, [stat / max(1.0, np.abs(problem.mpc_qp.qp(*inst)[1]).max()), prim, dual, gap])
-    # measured: stationarity 6.6e-10 relative, primal excess 7e-15 and complementarity 1.0e-12 in
-    # physical units (rad, N, m/s), no multiplier of the wrong sign.  Bounds ~5-10x above; the
-    # C's own acceptance (1e-9 (1 + |bound|) per row) is the ceiling a failure would approach.
+    # measured: stationarity 6.6e-10 relative, primal excess 7e-15 (round-off: an ulp of the
+    # thrust values near 49 N) and complementarity 1.0e-12 in physical units (rad, N, m/s), no
+    # multiplier of the wrong sign.  Bounds: 5x, ~50 ulp of the 98 N thrust bound, 10x; the C's
+    # own acceptance (1e-9 (1 + |bound|) per row) is the ceiling a failure would approach.
     assert worst[0] <= 3e-9, worst
-    assert worst[1] <= 1e-11 and worst[2] == 0.0 and worst[3] <= 1e-11, worst
+    assert worst[1] <= 1e-12 and worst[2] == 0.0 and worst[3] <= 1e-11, worst
 
 
 def test_unconstrained_case_is_closed_form(problem, gen_dirs):
