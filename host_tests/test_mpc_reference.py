@@ -247,13 +247,18 @@ VARIANTS = {
 }
 
 
-def variant_subset(instance_sets, per_kind=20):
-    """A few dozen instances of each kind (cold), with the reference's solutions."""
+def variant_subset(instance_sets, per_kind=20, soft=5):
+    """A few dozen instances of each kind (cold), with the reference's solutions: per kind the
+    `soft` instances whose velocity slacks are largest (so that a moved velocity bound shows; the
+    loop's instances alone may never reach it) and the rest spread evenly over the kind."""
     insts, sols = [], []
     for kind, (all_insts, every, _, all_sols) in instance_sets.items():
-        pick = np.linspace(0, len(all_sols) - 1, per_kind).astype(int)
+        by_slack = np.argsort([-float(np.abs(sol.slack).max()) for sol in all_sols], kind="stable")
+        pick = list(by_slack[:soft])
+        pick += [i for i in np.linspace(0, len(all_sols) - 1, per_kind).astype(int) if i not in pick][:per_kind - soft]
         insts += [all_insts[i * every] for i in pick]
         sols += [all_sols[i] for i in pick]
+    assert sum(np.abs(sol.slack).max() > 1e-3 for sol in sols) >= 5, "no instance uses the soft velocity rows"
     return insts, sols
 
 
