@@ -12,6 +12,9 @@ import pytest
 
 from codegen.references.kf import NumpyKF, random_sequence
 
+#: not in the quick tier (python -m pytest -m 'not slow'): CMake build of the Eigen cross-check and 20,000 steps with Eigen's matrix exponential
+pytestmark = pytest.mark.slow
+
 EIGEN_DIR = Path(__file__).resolve().parent / "eigen"
 
 # Tolerances (x relative to max(1, |x|_inf), P to its largest entry), as for the numpy comparison

@@ -61,6 +61,9 @@ from pathlib import Path
 
 import pytest
 
+#: not in the quick tier (python -m pytest -m 'not slow'): libFuzzer campaigns of 60 + 20 s and clang builds of the finding replays
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 FUZZ = ROOT / "host_tests" / "fuzz"
 HARNESSES = ("kf", "mpc", "plan")

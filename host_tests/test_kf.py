@@ -49,6 +49,7 @@ def run_pair(kf, ref, steps, seed, dt_range=(0.002, 0.05), scale=1.0, gap_fracti
     return ex, ep, counters(kf) == ref_counters(ref)
 
 
+@pytest.mark.slow   # not in the quick tier: 20,000 steps against numpy
 def test_double_matches_numpy_over_long_random_sequence(kf_factory, manifest):
     kf, ref = kf_factory("double"), NumpyKF(manifest)
     ex, ep, same = run_pair(kf, ref, 20000, seed=1)
@@ -65,6 +66,7 @@ def test_double_matches_numpy_over_long_random_sequence(kf_factory, manifest):
     assert min(ref.n_gated) > 100 and min(ref.n_forced) > 100 and min(ref.n_used) > min(ref.n_forced)
 
 
+@pytest.mark.slow   # not in the quick tier: 20,000 steps against numpy
 def test_float_matches_numpy_within_float_tolerance(kf_factory, manifest):
     kf, ref = kf_factory("float"), NumpyKF(manifest)
     ex, ep, same = run_pair(kf, ref, 20000, seed=2)
@@ -250,6 +252,7 @@ def test_covariance_stays_spd_and_bounded_at_dt_max(kf_factory, manifest, precis
     assert kf.state.n_split == 0
 
 
+@pytest.mark.slow   # not in the quick tier: 10^6 steps
 @pytest.mark.parametrize("precision", ["double", "float"])
 def test_covariance_stays_spd_and_bounded_over_a_million_steps(kf_factory, manifest, precision):
     """10^6 steps (2.8 h at 100 Hz) with varying dt, dropouts and outliers: P stays symmetric

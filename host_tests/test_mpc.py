@@ -88,6 +88,7 @@ def reference_solution(qp, inst):
     return z[:NH], act, mult
 
 
+@pytest.mark.slow   # not in the quick tier: 1,050 DAQP solves
 def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
     """Solver test (the generator's condensed QP on both sides): the C's solution, active set and
     multipliers against DAQP's on 1,050 instances."""
@@ -126,6 +127,7 @@ def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
     assert n_weak <= 0.01 * len(insts)   # measured: 7 weakly active rows in 1050 instances
 
 
+@pytest.mark.slow   # not in the quick tier: OSQP at eps 1e-10
 @casadi_plugins
 @pytest.mark.parametrize("solver", ["qpoases", "osqp"])
 def test_against_casadi_solvers(problem, uncapped, loop_instances, solver):

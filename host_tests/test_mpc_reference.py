@@ -17,6 +17,9 @@ from codegen.host.handles import Mpc
 from codegen.references.mpc import MpcReference
 from test_mpc import loop_instances, random_instances, small_config  # noqa: F401 (a fixture)
 
+#: not in the quick tier (python -m pytest -m 'not slow'): 1,000 reference solves (DAQP on the sparse problem, about 30 s)
+pytestmark = pytest.mark.slow
+
 UNCAPPED = 2**31 - 1
 
 #: Tolerances (see Comparison: relative to 1 + |value| per command channel, and per state

@@ -19,6 +19,9 @@ import pytest
 from codegen import _extras, cli
 from codegen.generator.render import template_names
 
+#: not in the quick tier (python -m pytest -m 'not slow'): builds a wheel
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 
 CORE = {"casadi", "numpy", "scipy", "jinja2", "cffi"}

@@ -10,6 +10,9 @@ from pathlib import Path
 
 import pytest
 
+#: not in the quick tier (python -m pytest -m 'not slow'): ASan + UBSan builds of every entry point
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

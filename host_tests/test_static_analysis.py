@@ -15,6 +15,9 @@ from pathlib import Path
 
 import pytest
 
+#: not in the quick tier (python -m pytest -m 'not slow'): cppcheck and clang-tidy over the generated code, the adapter and the module
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 FW = ROOT / "firmware_module"
 TIDY_CHECKS = ("-*,clang-analyzer-*,bugprone-*,-bugprone-easily-swappable-parameters,"

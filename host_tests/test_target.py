@@ -28,8 +28,10 @@ from codegen.generator.constants import PLAN_TOL
 from codegen.host.handles import KalmanFilter, Mpc, Planner
 from codegen.tools import target
 
-pytestmark = pytest.mark.skipif(target.toolchain_missing() is not None,
-                                reason=f"cross toolchain: {target.toolchain_missing()}")
+#: not in the quick tier (python -m pytest -m 'not slow'): Cortex-M cross builds and emulated replays
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(target.toolchain_missing() is not None,
+                                 reason=f"cross toolchain: {target.toolchain_missing()}")]
 
 BUILDS = (("float", "m7"), ("double", "m7"), ("float", "m4"))
 ALLOWED_LIBRARY_CALLS = {"memcpy", "memset", "memmove", "expf", "exp"}
