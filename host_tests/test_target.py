@@ -24,7 +24,7 @@ import time
 import numpy as np
 import pytest
 
-from codegen.generator.constants import PLAN_TOL
+from codegen.generator.planner import termination_tol
 from codegen.host.handles import KalmanFilter, Mpc, Planner
 from codegen.tools import target
 
@@ -179,9 +179,10 @@ def test_m7_double_emulation_equals_host(elfs, mission, problem):
 def test_m4_float_emulation(elfs, mission, problem):
     """Filter and MPC bit-identical; the planner's expf (newlib's fallback without a double FPU) is
     within 1 ulp of glibc's on every time weight, and the float interior point, which then takes
-    a different path (another iteration count), ends within its termination tolerance (PLAN_TOL,
-    2e-5 in float) of the host's plan relative to its magnitude: both are solutions to that
-    tolerance, so a larger difference is a real mismatch (measured: 1.1e-6 relative, 2.5e-6 m)."""
+    a different path (another iteration count), ends within its termination tolerance (1.8e-4 in
+    float at N = 300: planner.termination_tol) of the host's plan relative to its magnitude: both
+    are solutions to that tolerance, so a larger difference is a real mismatch (measured 3.4e-5
+    relative over the seven plans of `python -m codegen bench target`)."""
     res = target.replay(elfs["m4_float"], {"kf": mission["kf"][:10],
                                            "mpc": mission["mpc"][:5] + _jump_instances(mission, problem, 3),
                                            "plan": mission["plan"][:1]})
@@ -190,7 +191,7 @@ def test_m4_float_emulation(elfs, mission, problem):
     d = res["plan"]["diff"]
     assert res["plan"]["statuses"] == [0]
     assert d["weight_ulp_max"] <= 1
-    assert d["max_rel"] <= PLAN_TOL["float"], d
+    assert d["max_rel"] <= termination_tol(problem.planner.N, "float"), d
     assert d["values"] == compared_values(target.build_info(elfs["m4_float"]).gen_dir, {"plan": [0]})["plan"]
 
 
