@@ -263,7 +263,7 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
         "max_iter": max_iter, "max_work": int(max_work), "max_adds": MPC_MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
-        "vel_idx": list(VEL_IDX), "nv": len(VEL_IDX), "rcols_pad": RCOLS_PAD, "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
+        "vel_idx": list(VEL_IDX), "nv": len(VEL_IDX), "hover_nz": [int(i) for i in np.flatnonzero(c.xi_hover)], "rcols_pad": RCOLS_PAD, "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
         "u_lo_tol": c.lo[:NU] - MPC_GUARD_TOL[precision] * (1.0 + np.abs(c.lo[:NU])),
         "u_hi_tol": c.hi[:NU] + MPC_GUARD_TOL[precision] * (1.0 + np.abs(c.hi[:NU])),
         "guard_tol": repr(MPC_GUARD_TOL[precision]), "input_max_literal": lit(MPC_INPUT_MAX),
@@ -287,7 +287,7 @@ def memory(c: Condensed, blocks: list[Block], nw_cap: int, precision: str) -> di
     for b in blocks:
         const += r * (b.nz * b.nz + NXA * b.nz + b.r_cols.size * b.nz + b.nz + b.nc * b.nc + 5 * b.nc)
         const += 2 * (b.r_cols.size + b.nz + b.nc)
-    const += r * (NXA + 4 * NU + 4) + len(VEL_IDX)   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars, VEL_IDX
+    const += r * (NXA + 4 * NU + 4) + len(VEL_IDX) + int(np.count_nonzero(c.xi_hover))   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars, VEL_IDX, HOVER_NZ
     block_mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + 1 + nw)
     mem = NB * block_mem
     work = align(r * (NXA + 3 * c.nz + c.nc + nzb + 2 * ncb + NB * nw + 2 * nw + NXA) + 2 * ncb, r)

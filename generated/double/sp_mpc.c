@@ -66,7 +66,10 @@ static void simulate(const real *xi0, real *z, int clip, real *traj)
         model_step(xi, du, nxt);
         /* absolute state: the deviation plus the hover point's nonzero entries */
         for (i = 0; i < NXA; ++i) {
-            row[i] = nxt[i] + XI_HOVER[i];
+            row[i] = nxt[i];
+        }
+        for (k = 0; k < NHOVER; ++k) {
+            row[HOVER_NZ[k]] += XI_HOVER[HOVER_NZ[k]];
         }
         t = xi;
         xi = nxt;
