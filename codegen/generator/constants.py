@@ -28,6 +28,21 @@ PLAN_MU_TOL = {"double": 1e-13, "float": 1e-6}
 #: fraction to the boundary of each step
 PLAN_STEP_FRACTION = 0.995
 
+# ---- filter (the exact prediction's tables, fitted at generation time) -------------------------
+#: truncation tolerance of each tabulated entry over (0, dt_max], relative to the largest entry of
+#: its block (D/h, Bd/h or Qd/h of one block) over the interval.  double 4e-15: evaluating the
+#: series in double rounds at ~2e-15 of that (measured: a fit of exact long-double samples of the
+#: default z block, evaluated in double, is off by 1.95e-15 at best; scipy's expm, the reference of
+#: the check, is off by 3.5e-16), so 4e-15 is twice the floor.  float 1e-8, below float32's
+#: resolution (6e-8): the rounding of the coefficients to float dominates.
+FIT_TOL = {"double": 4e-15, "float": 1e-8}
+#: Chebyshev nodes of the fit (the interpolant has FIT_NODES terms; entries use the first few)
+FIT_NODES = 40
+#: most terms an entry may use: a configuration whose prediction needs more is refused
+FIT_MAX_TERMS = 32
+#: points of the dense check grid: uniform on (0, dt_max], plus h / dt_max = 1e-8 .. 1e-2
+CHECK_POINTS = 500
+
 # ---- model ------------------------------------------------------------------------------------
 #: Jacobian entries below this fraction of the largest are CasADi round-off of exact zeros
 JACOBIAN_ZERO = 1e-13

@@ -32,6 +32,7 @@ import scipy.linalg
 from . import model as mdl
 from .blocks import components
 from .config import MAX_GAP_STEPS, Config, ConfigError
+from .constants import CHECK_POINTS, FIT_MAX_TERMS, FIT_NODES, FIT_TOL
 from .literals import literal
 from .names import MEAS_GROUP_BITS, MEAS_GROUPS, MEAS_ROW_GROUP, STATE_NAMES
 
@@ -41,19 +42,6 @@ TEMPLATES = (("sp_kf.h.j2", "sp_kf.h"), ("sp_kf_tables.h.j2", "sp_kf_tables.h"))
 #: plain C sources copied verbatim into the output (sp_kf.c includes sp_kf.h, sp_kf_tables.h, sp_linalg.h)
 VERBATIM = ("sp_kf.c", "sp_linalg.h")
 
-#: truncation tolerance of each tabulated entry over (0, dt_max], relative to the largest entry of
-#: its block (D/h, Bd/h or Qd/h of one block) over the interval.  double 4e-15: evaluating the
-#: series in double rounds at ~2e-15 of that (measured: a fit of exact long-double samples of the
-#: default z block, evaluated in double, is off by 1.95e-15 at best; scipy's expm, the reference of
-#: the check, is off by 3.5e-16), so 4e-15 is twice the floor.  float 1e-8, below float32's
-#: resolution (6e-8): the rounding of the coefficients to float dominates.
-FIT_TOL = {"double": 4e-15, "float": 1e-8}
-#: Chebyshev nodes of the fit (the interpolant has FIT_NODES terms; entries use the first few)
-FIT_NODES = 40
-#: most terms an entry may use: a configuration whose prediction needs more is refused
-FIT_MAX_TERMS = 32
-#: points of the dense check grid: uniform on (0, dt_max], plus h / dt_max = 1e-8 .. 1e-2
-CHECK_POINTS = 500
 #: most sub-steps of one call (estimator.max_gap / estimator.dt_max, rounded up; the
 #: configuration keeps the ratio <= MAX_GAP_STEPS, rounding may add one)
 MAX_SPLIT = MAX_GAP_STEPS + 1
