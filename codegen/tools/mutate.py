@@ -28,6 +28,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -98,7 +99,7 @@ def object_digest(text: str, name: str, gen_dir: Path, work: Path) -> str:
     """SHA-256 of the object code of text compiled as gen_dir/name (strict flags, -O2); "" if it
     does not compile.  Compiled under the component's own file name so that the object files of
     equivalent sources are byte-identical."""
-    d = work / f"tce_{os.getpid()}"
+    d = work / f"tce_{os.getpid()}_{threading.get_ident()}"   # one directory per compiling thread
     d.mkdir(parents=True, exist_ok=True)
     for f in gen_dir.iterdir():
         if f.suffix in (".h",) and not (d / f.name).exists():
@@ -162,12 +163,14 @@ def mutate_component(comp: str, out: Path, sample: int | None, seed: int, jobs: 
     ref = object_digest(original, source_name, gen, work)
     groups: dict[str, list[Mutant]] = {}
     texts = {}
-    it = mutants
-    if progress:
-        from tqdm import tqdm
-        it = tqdm(mutants, desc=f"{comp}: compile {len(mutants)} mutants", unit="mutant")
-    for m, text in it:
-        m.digest = object_digest(text, source_name, gen, work)
+    with cf.ThreadPoolExecutor(max_workers=jobs) as ex:     # the compiler runs in subprocesses
+        it = ex.map(lambda mt: object_digest(mt[1], source_name, gen, work), mutants)
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(it, total=len(mutants), desc=f"{comp}: compile {len(mutants)} mutants", unit="mutant")
+        digests = list(it)
+    for (m, text), digest in zip(mutants, digests):
+        m.digest = digest
         if not m.digest:
             m.verdict, m.killer = "invalid", "does not compile"
         elif m.digest == ref:
