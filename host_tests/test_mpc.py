@@ -493,6 +493,14 @@ def test_never_infeasible_for_extreme_inputs(problem, gen_dirs, tmp_path):
     mpc = Mpc(render_to_dir(small, "double", tmp_path / "small"))
     u_cmd, traj, st, it = mpc.step(*inst)
     assert st == mpc.lib.SP_MPC_WORKSET_FULL and usable(u_cmd, traj)
+    # the full working set is the warm start of the next solve, which therefore stops at once
+    # (a mutant that restarted cold after WORKSET_FULL survived the suite before): measured
+    # 66 iterations on the first call, 0 on each repeat, with the same command
+    first = it
+    for _ in range(3):
+        u2, _, st2, it2 = mpc.step(*inst)
+        assert st2 == mpc.lib.SP_MPC_WORKSET_FULL and it2 < first // 4, (first, it2)
+        np.testing.assert_array_equal(u2, u_cmd)
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
