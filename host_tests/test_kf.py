@@ -37,16 +37,21 @@ def ref_counters(ref) -> dict:
 def run_pair(kf, ref, steps, seed, dt_range=(0.002, 0.05), scale=1.0, gap_fraction=0.0):
     """C filter and the numpy reference side by side; the largest difference of x (relative to
     max(1, |x|)) and of P (relative to its largest entry: P's scale is set by Q and R), and
-    whether the counters (every gate decision, every split step) agree."""
+    whether the counters (every gate decision, every split step) and the gate clocks agree.  The
+    clocks `gated_for` [s] sum dt in the filter's precision and are held at gate_timeout (a
+    mutant that let them run past it survived before): equal to the reference's to 1e-12 s in
+    double and 1e-5 s in float (float32 sums of up to 50 steps of 10 ms: ~1e-6 s)."""
     dts, us, ys, masks = random_sequence(ref.cfg, steps, seed, dt_range, scale, gap_fraction)
-    ex = ep = 0.0
+    ex = ep = eg = 0.0
     for k in range(steps):
         st = kf.step(dts[k], us[k], ys[k], int(masks[k]))
         assert st == kf.lib.SP_KF_OK, f"step {k}: status {kf.status_names.get(st, st)}"
         assert ref.step(dts[k], us[k], ys[k], int(masks[k])) == "OK"
         ex = max(ex, np.abs(kf.x - ref.x).max() / max(1.0, np.abs(ref.x).max()))
         ep = max(ep, np.abs(kf.P - ref.P).max() / np.abs(ref.P).max())
-    return ex, ep, counters(kf) == ref_counters(ref)
+        eg = max(eg, max(abs(float(kf.state.gated_for[g - 1]) - ref.gated_for[g]) for g in (1, 2)))
+    clock_tol = 1e-12 if kf.real == "double" else 1e-5
+    return ex, ep, counters(kf) == ref_counters(ref) and eg <= clock_tol
 
 
 @pytest.mark.slow   # not in the quick tier: 20,000 steps against numpy

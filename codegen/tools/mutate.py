@@ -37,13 +37,16 @@ from ..host import build as cbuild
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: component -> (plain C source in templates/, the tests that exercise it, fastest first)
+#: component -> (plain C source in templates/, the tests that exercise it, fastest first; the
+#: sanitizer driver last, for the mutants whose only effect is an out-of-bounds access)
 TESTS = {
-    "kf": ("sp_kf.c", ["host_tests/test_kf.py", "host_tests/test_eigen.py", "host_tests/test_sim.py"]),
-    "mpc": ("sp_mpc.c", ["host_tests/test_mpc.py", "host_tests/test_mpc_reference.py",
-                         "host_tests/test_bounded_time.py", "host_tests/test_closedloop.py"]),
-    "plan": ("sp_plan.c", ["host_tests/test_planner.py", "host_tests/test_bounded_time.py",
-                           "host_tests/test_closedloop.py"]),
+    "kf": ("sp_kf.c", ["host_tests/test_kf.py", "host_tests/test_workspace.py", "host_tests/test_eigen.py",
+                       "host_tests/test_sim.py", "host_tests/test_sanitizers.py"]),
+    "mpc": ("sp_mpc.c", ["host_tests/test_mpc.py", "host_tests/test_workspace.py", "host_tests/test_mpc_reference.py",
+                         "host_tests/test_bounded_time.py", "host_tests/test_closedloop.py",
+                         "host_tests/test_sanitizers.py"]),
+    "plan": ("sp_plan.c", ["host_tests/test_planner.py", "host_tests/test_workspace.py", "host_tests/test_bounded_time.py",
+                           "host_tests/test_closedloop.py", "host_tests/test_sanitizers.py"]),
 }
 #: tests that compare with the committed generated/ or the packaged files: any change of a
 #: template fails them, so they would kill every mutant without telling anything
