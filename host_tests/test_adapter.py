@@ -142,19 +142,122 @@ def test_watchdog_transitions(ad):
     w = ffi.new("sp_ad_watchdog *")
     c = ffi.new("sp_ad_watchdog_cfg *", {"pos_timeout": 0.1, "att_timeout": 0.05, "max_solver_failures": 3,
                                           "hold_time": 1.0, "recover_time": 0.5})
-    lib.sp_ad_watchdog_init(w, 7)
-    step = lambda t, pa=0.01, aa=0.01, ok=1, rc=7: lib.sp_ad_watchdog_update(w, c, t, pa, aa, ok, rc)  # noqa: E731
-    assert step(0.0) == lib.SP_AD_NORMAL
-    assert step(0.01, pa=0.5) == lib.SP_AD_HOLD_PLAN and w.flags == lib.SP_AD_FLAG_POS_STALE
-    assert step(0.5, pa=0.5) == lib.SP_AD_HOLD_PLAN
-    assert step(1.2, pa=float("nan")) == lib.SP_AD_HOVER                      # stale for longer than hold_time
-    # recover_time (0.5 s) counts from the last faulty update (1.2 s)
-    assert step(1.3) == lib.SP_AD_HOVER and step(1.69) == lib.SP_AD_HOVER
-    assert step(1.71) == lib.SP_AD_NORMAL
-    assert step(2.0, ok=0) == lib.SP_AD_NORMAL and step(2.01, ok=0) == lib.SP_AD_NORMAL
-    assert step(2.02, ok=0) == lib.SP_AD_HOLD_PLAN and w.flags == lib.SP_AD_FLAG_SOLVER
-    lib.sp_ad_watchdog_init(w, 7)
-    assert step(3.0, rc=8) == lib.SP_AD_HOLD_PLAN and w.flags == lib.SP_AD_FLAG_EST_RESET
+    for t0 in (0, 36 * 3600 * 10**6):  # at start-up and after 36 h of flight (hrt microseconds)
+        lib.sp_ad_watchdog_init(w, 7)
+        step = lambda t, pa=0.01, aa=0.01, ok=1, rc=7: lib.sp_ad_watchdog_update(  # noqa: E731
+            w, c, t0 + round(t * 1e6), pa, aa, ok, rc)
+        assert step(0.0) == lib.SP_AD_NORMAL
+        assert step(0.01, pa=0.5) == lib.SP_AD_HOLD_PLAN and w.flags == lib.SP_AD_FLAG_POS_STALE
+        assert step(0.5, pa=0.5) == lib.SP_AD_HOLD_PLAN
+        assert step(1.0099, pa=0.5) == lib.SP_AD_HOLD_PLAN                    # 0.9999 s of 1.0 s
+        assert step(1.011, pa=float("nan")) == lib.SP_AD_HOVER                # stale for longer than hold_time
+        # recover_time (0.5 s) counts from the last faulty update (1.011 s), to the microsecond
+        assert step(1.3) == lib.SP_AD_HOVER and step(1.510999) == lib.SP_AD_HOVER
+        assert step(1.511) == lib.SP_AD_NORMAL
+        assert step(2.0, ok=0) == lib.SP_AD_NORMAL and step(2.01, ok=0) == lib.SP_AD_NORMAL
+        assert step(2.02, ok=0) == lib.SP_AD_HOLD_PLAN and w.flags == lib.SP_AD_FLAG_SOLVER
+        lib.sp_ad_watchdog_init(w, 7)
+        assert step(3.0, rc=8) == lib.SP_AD_HOLD_PLAN and w.flags == lib.SP_AD_FLAG_EST_RESET
+
+
+def rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def quat_R(q):
+    """FRD -> NED rotation of a Hamilton quaternion (w x y z), written independently of the adapter."""
+    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def test_frame_apart_from_heading(ad):
+    """The model frame psi_f and the held heading psi_h apart (an estimator heading reset moves
+    psi_h, not the frame): q_d's thrust direction is the model's, expressed in NED through psi_f,
+    and its heading is psi_h; the tilt read back is the commanded one; with psi_f = psi_h the set
+    point is the one of sp_ad_tilt_to_quat."""
+    ffi, lib = ad
+    rng = np.random.default_rng(11)
+    q, q0 = ffi.new("float[4]"), ffi.new("float[4]")
+    th, ph = ffi.new("float *"), ffi.new("float *")
+    worst_dir = worst_yaw = worst_tilt = worst_same = 0.0
+    for _ in range(300):
+        psi_f, psi_h = rng.uniform(-np.pi, np.pi, 2)
+        theta, phi = rng.uniform(-0.6, 0.6, 2)
+        lib.sp_ad_thrust_attitude(psi_f, psi_h, theta, phi, q)
+        R = quat_R(arr(ffi, q, 4))
+        t_model = np.array([np.cos(phi) * np.sin(theta), -np.sin(phi), np.cos(phi) * np.cos(theta)])  # z up
+        T = np.array([[np.cos(psi_f), np.sin(psi_f), 0], [np.sin(psi_f), -np.cos(psi_f), 0], [0, 0, -1]])
+        worst_dir = max(worst_dir, np.abs(-R[:, 2] - T @ t_model).max())   # thrust along -z_FRD
+        # heading: body x lies in the vertical plane of psi_h (PX4's bodyzToAttitude), pointing forward
+        x_b = R[:, 0]
+        worst_yaw = max(worst_yaw, abs(np.arctan2(np.sin(np.arctan2(x_b[1], x_b[0]) - psi_h),
+                                                  np.cos(np.arctan2(x_b[1], x_b[0]) - psi_h))))
+        assert lib.sp_ad_thrust_tilt(psi_f, q, th, ph) == 1
+        worst_tilt = max(worst_tilt, abs(th[0] - theta), abs(ph[0] - phi))
+        lib.sp_ad_thrust_attitude(psi_h, psi_h, theta, phi, q)
+        lib.sp_ad_tilt_to_quat(psi_h, theta, phi, q0)
+        worst_same = max(worst_same, np.abs(arr(ffi, q, 4) - arr(ffi, q0, 4)).max())
+    # float32: measured direction 1.3e-7, heading 2.4e-7 rad, tilt 1.9e-7 rad, same-frame quaternion
+    # 1.2e-7 (1 ulp); bounds about 3x (a sign or axis error is O(0.1))
+    assert worst_dir < 4e-7 and worst_yaw < 7e-7 and worst_tilt < 6e-7 and worst_same < 4e-7, \
+        (worst_dir, worst_yaw, worst_tilt, worst_same)
+    assert lib.sp_ad_thrust_tilt(0.0, ffi.new("float[4]", [float("nan"), 0, 0, 0]), th, ph) == 0
+    assert lib.sp_ad_thrust_tilt(0.0, ffi.new("float[4]", [0, 0, 0, 0]), th, ph) == 0
+
+
+def test_command_of_a_px4_setpoint(ad):
+    """The command another controller flew, read back from its attitude set point (what the filter
+    is fed before the module flies): the inverse of sp_ad_setpoint_frame, at any heading."""
+    ffi, lib = ad
+    rng = np.random.default_rng(5)
+    m = ffi.new("sp_ad_thrust_map *", {"hover_thrust_n": 49.05, "hover_throttle": 0.42, "throttle_min": 0.05,
+                                       "throttle_max": 1.0})
+    q, tb, u = ffi.new("float[4]"), ffi.new("float[3]"), ffi.new("float[3]")
+    worst = np.zeros(3)
+    for _ in range(200):
+        psi_f, psi_h = rng.uniform(-np.pi, np.pi, 2)
+        cmd = [rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(30.0, 90.0)]
+        assert lib.sp_ad_setpoint_frame(psi_f, psi_h, m, f3(ffi, cmd), q, tb) == 1
+        assert lib.sp_ad_command_of_setpoint(psi_f, m, q, tb, u) == 1
+        worst = np.maximum(worst, np.abs(arr(ffi, u, 3) - cmd))
+    # float32: measured 1.2e-7 rad, 1.5e-7 rad, 1.1e-5 N (thrust up to 90 N: 1.5 ulp); bounds ~3x
+    assert worst[0] < 4e-7 and worst[1] < 5e-7 and worst[2] < 3.5e-5, worst
+    tb_bad = ffi.new("float[3]", [0.0, 0.0, float("nan")])
+    assert lib.sp_ad_command_of_setpoint(0.0, m, q, tb_bad, u) == 0 and list(u) == [0.0, 0.0, np.float32(49.05)]
+
+
+def test_hover_throttle_source(ad):
+    """PMPC_THR_HOV > 0 wins; < 0 takes a valid, finite hover thrust estimate, else MPC_THR_HOVER."""
+    _, lib = ad
+    f32 = lambda v: float(np.float32(v))  # noqa: E731
+    assert lib.sp_ad_hover_throttle(0.55, 1, 0.4, 0.5) == f32(0.55)
+    assert lib.sp_ad_hover_throttle(-1.0, 1, 0.4, 0.5) == f32(0.4)
+    assert lib.sp_ad_hover_throttle(-1.0, 0, 0.4, 0.5) == f32(0.5)
+    assert lib.sp_ad_hover_throttle(-1.0, 1, float("nan"), 0.5) == f32(0.5)
+    assert lib.sp_ad_hover_throttle(0.0, 1, 0.4, 0.5) == f32(0.5)
+
+
+def test_plan_shift_and_clear(ad):
+    """An estimator position reset moves the readable plan with the frame; clearing forgets it."""
+    ffi, lib = ad
+    buf = ffi.new("sp_ad_plan_buffer *")
+    lib.sp_ad_plan_buffer_init(buf)
+    rng = np.random.default_rng(3)
+    payload, u = rng.normal(0, 3, (301, 3)), rng.normal(0, 1, (301, 3))
+    fill_plan(ffi, lib, buf, 0.0, payload, u)
+    ref0, ref1 = ffi.new("float[300]"), ffi.new("float[300]")
+    assert lib.sp_ad_plan_reference(buf, 1.0, 0.05, 50, ref0) == 1
+    d = [1.0, -0.5, 0.25]
+    lib.sp_ad_plan_shift(buf, f3(ffi, d))
+    assert lib.sp_ad_plan_reference(buf, 1.0, 0.05, 50, ref1) == 1
+    a, b = arr(ffi, ref0, 300).reshape(50, 6), arr(ffi, ref1, 300).reshape(50, 6)
+    np.testing.assert_allclose(b[:, :3] - a[:, :3], np.tile(d, (50, 1)), atol=2e-6)   # float32 of |p| ~ 10
+    np.testing.assert_array_equal(b[:, 3:], a[:, 3:])                                 # commands are frame-free
+    lib.sp_ad_plan_clear(buf)
+    assert lib.sp_ad_plan_reference(buf, 1.0, 0.05, 50, ref1) == 0
 
 
 def test_replay_of_a_flight_through_the_px4_boundary(ad, default_cfg, problem, gen_dirs):

@@ -195,6 +195,20 @@ int sp_kf_init(sp_kf_state *s, const real *x0)
     return SP_KF_OK;
 }
 
+int sp_kf_translate(sp_kf_state *s, const real d[3])
+{
+    if (s == 0 || d == 0) {
+        return SP_KF_ERR_NULL;
+    }
+    if (!sp_all_finite(d, 3)) {
+        return SP_KF_ERR_INPUT;
+    }
+    s->x[IX_X] += d[0];
+    s->x[IX_Y] += d[1];
+    s->x[IX_Z] += d[2];
+    return SP_KF_OK;
+}
+
 int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], const real *y,
                unsigned int meas_mask)
 {

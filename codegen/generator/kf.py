@@ -79,6 +79,8 @@ class KfData:
     max_split: int       # sub-steps of the longest accepted interval
     payload_mass: float
     cable_length: float
+    hover_thrust: float   # [N] (m_uav + m_payload) g
+    gravity: float        # [m/s^2]
     gate: tuple          # chi-square threshold of each measurement group (MEAS_GROUPS order)
     gate_timeout: float  # [s] a group gated this long in a row is used again
     blocks: list         # state blocks of A (connected components)
@@ -287,6 +289,7 @@ def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) ->
                   Q=Q, R=np.array(e.R), P0=np.array(e.P0),
                   q_nominal_dt=e.q_nominal_dt, dt_max=e.dt_max, max_gap=e.max_gap, max_split=nsplit,
                   payload_mass=cfg.model.payload_mass, cable_length=cfg.model.cable_length,
+                  hover_thrust=cfg.hover_thrust, gravity=cfg.model.gravity,
                   gate=group_gates(cfg), gate_timeout=e.gate_timeout,
                   blocks=state_blocks(A), noise_blocks=noise_blocks(A, Q),
                   tables=tabulate(A, B, Q / e.q_nominal_dt, e.dt_max))
@@ -310,6 +313,8 @@ def context(d: KfData, precision: str) -> dict:
                    for (name, rows), bit in zip(MEAS_GROUPS, MEAS_GROUP_BITS)],
         "meas_all": sum(MEAS_GROUP_BITS),
         "payload_mass": literal(d.payload_mass, precision), "cable_length": literal(d.cable_length, precision),
+        "hover_thrust": literal(d.hover_thrust, precision), "gravity": literal(d.gravity, precision),
+        "pos_idx": [STATE_NAMES.index(n) for n in ("x", "y", "z")],
         "gate": list(d.gate),
         "gate_timeout_literal": literal(d.gate_timeout, precision), "gate_timeout": repr(d.gate_timeout),
         "blocks": [" ".join(STATE_NAMES[i] for i in b) for b in d.blocks],

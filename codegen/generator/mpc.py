@@ -261,6 +261,7 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
         "nz": c.nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nb": len(blocks),
         "nzb_max": max(b.nz for b in blocks), "ncb_max": ncb_max, "nwb": min(nw_cap, ncb_max),
         "max_iter": max_iter, "max_work": int(max_work), "max_adds": MPC_MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
+        "cy_x": [f"{r} + {lit(v)}" if v != 0.0 else r for r, v in zip(sparse_products(c.aug.Cy, "xi", lit), c.aug.cy)],
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
         "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
         "vel_idx": list(VEL_IDX), "nv": len(VEL_IDX), "hover_nz": [int(i) for i in np.flatnonzero(c.xi_hover)], "rcols_pad": RCOLS_PAD, "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],

@@ -166,7 +166,7 @@ def context(pp: PlannerProblem, precision: str) -> dict:
                        "names": ", ".join(discrete.STATE_NAMES[s] for s in b.states)})
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(), "N": pp.N, "ts": lit(pp.ts), "ts_repr": repr(pp.ts),
-        "nxa": NXA, "nu": NU, "nb": len(blocks), "blocks": blocks, "np": NP,
+        "nxa": NXA, "nx": mdl.NX, "nu": NU, "nb": len(blocks), "blocks": blocks, "np": NP,
         "nxb": max(b.nx for b in pp.blocks), "nub": max(b.nu for b in pp.blocks),
         "ncb": 2 * max(b.bnd_idx.size for b in pp.blocks),
         "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,

@@ -142,6 +142,69 @@ void sp_ad_tilt_to_quat(float psi_h, float theta, float phi, float q[4])
     mat_to_quat(R, q);
 }
 
+/* q normalized into qn; 0 if q is not finite or (near) zero. */
+static int normalized(const float q[4], float qn[4])
+{
+    const float n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    float n;
+    int i;
+    if (!isfinite(n2) || !(n2 > 1e-12f)) {
+        return 0;
+    }
+    n = sqrtf(n2);
+    for (i = 0; i < 4; ++i) {
+        qn[i] = q[i] / n;
+    }
+    return 1;
+}
+
+int sp_ad_thrust_tilt(float psi_f, const float q[4], float *theta, float *phi)
+{
+    float qn[4], R[9], t_ned[3], t_m[3], s;
+    if (theta == 0 || phi == 0 || !normalized(q, qn)) {
+        return 0;
+    }
+    quat_to_mat(qn, R);
+    t_ned[0] = -R[2]; /* thrust along -z of the FRD body: -R e3 */
+    t_ned[1] = -R[5];
+    t_ned[2] = -R[8];
+    sp_ad_ned_to_model(psi_f, t_ned, t_m);
+    s = -t_m[1];
+    s = s > 1.0f ? 1.0f : (s < -1.0f ? -1.0f : s);
+    *phi = asinf(s);
+    *theta = atan2f(t_m[0], t_m[2]);
+    return 1;
+}
+
+void sp_ad_thrust_attitude(float psi_f, float psi_h, float theta, float phi, float q[4])
+{
+    const float ct = cosf(theta), st = sinf(theta), cp = cosf(phi), sp = sinf(phi);
+    const float t_m[3] = {cp * st, -sp, cp * ct};
+    float t_ned[3], zb[3], xb[3], yb[3], R[9], n;
+    const float yc[3] = {-sinf(psi_h), cosf(psi_h), 0.0f}; /* NED: the heading's right-hand horizontal axis */
+    int i;
+    sp_ad_model_to_ned(psi_f, t_m, t_ned);
+    for (i = 0; i < 3; ++i) {
+        zb[i] = -t_ned[i]; /* FRD body z points against the thrust */
+    }
+    xb[0] = yc[1] * zb[2] - yc[2] * zb[1]; /* x_b = y_c x z_b */
+    xb[1] = yc[2] * zb[0] - yc[0] * zb[2];
+    xb[2] = yc[0] * zb[1] - yc[1] * zb[0];
+    n = sqrtf(xb[0] * xb[0] + xb[1] * xb[1] + xb[2] * xb[2]); /* > 0 for tilts below 90 deg */
+    for (i = 0; i < 3; ++i) {
+        xb[i] /= n;
+    }
+    yb[0] = zb[1] * xb[2] - zb[2] * xb[1]; /* y_b = z_b x x_b */
+    yb[1] = zb[2] * xb[0] - zb[0] * xb[2];
+    yb[2] = zb[0] * xb[1] - zb[1] * xb[0];
+    for (i = 0; i < 3; ++i) { /* columns: the body axes in NED */
+        R[3 * i] = xb[i];
+        R[3 * i + 1] = yb[i];
+        R[3 * i + 2] = zb[i];
+    }
+    mat_to_quat(R, q);
+}
+
 float sp_ad_newton_to_throttle(const sp_ad_thrust_map *m, float f_n)
 {
     float thr;
@@ -165,7 +228,7 @@ float sp_ad_throttle_to_newton(const sp_ad_thrust_map *m, float throttle)
 
 void sp_ad_plan_buffer_init(sp_ad_plan_buffer *b)
 {
-    b->seq = 0U;
+    b->read = 0;
     b->has_plan = 0;
     b->slot[0].n = 0;
     b->slot[1].n = 0;
@@ -173,53 +236,61 @@ void sp_ad_plan_buffer_init(sp_ad_plan_buffer *b)
 
 sp_ad_plan *sp_ad_plan_write_slot(sp_ad_plan_buffer *b)
 {
-    return &b->slot[((b->seq / 2U) + 1U) & 1U];
+    return &b->slot[1 - b->read];
 }
 
 void sp_ad_plan_commit(sp_ad_plan_buffer *b)
 {
-    b->seq = b->seq + 1U; /* odd: switching */
-    b->seq = b->seq + 1U; /* even: the written slot is now the readable one */
+    b->read = 1 - b->read;
     b->has_plan = 1;
+}
+
+void sp_ad_plan_clear(sp_ad_plan_buffer *b)
+{
+    b->has_plan = 0;
+}
+
+void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3])
+{
+    sp_ad_plan *p = &b->slot[b->read];
+    int i, j;
+    if (!b->has_plan || p->n < 1 || p->n > SP_AD_PLAN_MAX) {
+        return;
+    }
+    for (i = 0; i < p->n; ++i) {
+        for (j = 0; j < 3; ++j) {
+            p->payload[3 * i + j] += d[j];
+        }
+    }
 }
 
 int sp_ad_plan_reference(const sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref)
 {
-    int k, j, tries;
-    for (tries = 0; tries < 3; ++tries) {
-        const unsigned int s0 = b->seq;
-        const sp_ad_plan *p;
-        if (!b->has_plan || (s0 & 1U) != 0U) {
-            continue;
+    const sp_ad_plan *p = &b->slot[b->read];
+    int k, j;
+    if (!b->has_plan || p->n < 1 || p->n > SP_AD_PLAN_MAX) {
+        return 0;
+    }
+    for (k = 0; k < n_stages; ++k) {
+        /* stage position and interpolation weight in double (float32 would lose 1e-5 at s ~ 300) */
+        double s = (t - p->t_start + (double)ts_mpc * (double)(k + 1)) / (double)p->ts;
+        int i0, i1;
+        float a;
+        if (!(s > 0.0)) {
+            s = 0.0;
         }
-        p = &b->slot[(s0 / 2U) & 1U];
-        if (p->n < 1 || p->n > SP_AD_PLAN_MAX) {
-            return 0;
+        if (s > (double)(p->n - 1)) {
+            s = (double)(p->n - 1);
         }
-        for (k = 0; k < n_stages; ++k) {
-            /* stage position and interpolation weight in double (float32 would lose 1e-5 at s ~ 300) */
-            double s = (t - p->t_start + (double)ts_mpc * (double)(k + 1)) / (double)p->ts;
-            int i0, i1;
-            float a;
-            if (!(s > 0.0)) {
-                s = 0.0;
-            }
-            if (s > (double)(p->n - 1)) {
-                s = (double)(p->n - 1);
-            }
-            i0 = (int)s;
-            i1 = i0 + 1 < p->n ? i0 + 1 : i0;
-            a = (float)(s - (double)i0);
-            for (j = 0; j < 3; ++j) {
-                ref[6 * k + j] = (1.0f - a) * p->payload[3 * i0 + j] + a * p->payload[3 * i1 + j];
-                ref[6 * k + 3 + j] = (1.0f - a) * p->u[3 * i0 + j] + a * p->u[3 * i1 + j];
-            }
-        }
-        if (b->seq == s0) {
-            return 1;
+        i0 = (int)s;
+        i1 = i0 + 1 < p->n ? i0 + 1 : i0;
+        a = (float)(s - (double)i0);
+        for (j = 0; j < 3; ++j) {
+            ref[6 * k + j] = (1.0f - a) * p->payload[3 * i0 + j] + a * p->payload[3 * i1 + j];
+            ref[6 * k + 3 + j] = (1.0f - a) * p->u[3 * i0 + j] + a * p->u[3 * i1 + j];
         }
     }
-    return 0;
+    return 1;
 }
 
 void sp_ad_watchdog_init(sp_ad_watchdog *w, unsigned int reset_counter)
@@ -228,12 +299,19 @@ void sp_ad_watchdog_init(sp_ad_watchdog *w, unsigned int reset_counter)
     w->flags = 0;
     w->solver_failures = 0;
     w->reset_counter = reset_counter;
-    w->fault_since = 0.0f;
-    w->ok_since = 0.0f;
+    w->fault_since = 0U;
+    w->ok_since = 0U;
 }
 
-int sp_ad_watchdog_update(sp_ad_watchdog *w, const sp_ad_watchdog_cfg *c, float now, float pos_age, float att_age,
-                          int solver_ok, unsigned int reset_counter)
+/* us -> s of an interval (an interval of hours still has us resolution in float: 1e4 s -> 1 ms ulp is
+ * reached only by faults lasting hours) */
+static float seconds_between(unsigned long long t0, unsigned long long t1)
+{
+    return t1 >= t0 ? (float)(t1 - t0) * 1e-6f : 0.0f;
+}
+
+int sp_ad_watchdog_update(sp_ad_watchdog *w, const sp_ad_watchdog_cfg *c, unsigned long long now_us, float pos_age,
+                          float att_age, int solver_ok, unsigned int reset_counter)
 {
     int flags = 0;
     if (!(pos_age <= c->pos_timeout)) { /* NaN counts as stale */
@@ -254,12 +332,12 @@ int sp_ad_watchdog_update(sp_ad_watchdog *w, const sp_ad_watchdog_cfg *c, float 
     if (flags != 0) {
         if (w->mode == SP_AD_NORMAL) {
             w->mode = SP_AD_HOLD_PLAN;
-            w->fault_since = now;
-        } else if (w->mode == SP_AD_HOLD_PLAN && now - w->fault_since > c->hold_time) {
+            w->fault_since = now_us;
+        } else if (w->mode == SP_AD_HOLD_PLAN && seconds_between(w->fault_since, now_us) > c->hold_time) {
             w->mode = SP_AD_HOVER;
         }
-        w->ok_since = now;
-    } else if (w->mode != SP_AD_NORMAL && now - w->ok_since >= c->recover_time) {
+        w->ok_since = now_us;
+    } else if (w->mode != SP_AD_NORMAL && seconds_between(w->ok_since, now_us) >= c->recover_time) {
         w->mode = SP_AD_NORMAL;
     }
     return w->mode;
@@ -275,4 +353,46 @@ int sp_ad_setpoint(float psi_h, const sp_ad_thrust_map *m, const float u_cmd[3],
     thrust_body[1] = 0.0f;
     thrust_body[2] = -sp_ad_newton_to_throttle(m, f);
     return ok;
+}
+
+int sp_ad_setpoint_frame(float psi_f, float psi_h, const sp_ad_thrust_map *m, const float u_cmd[3], float q_d[4],
+                         float thrust_body[3])
+{
+    const int ok = isfinite(u_cmd[0]) && isfinite(u_cmd[1]) && isfinite(u_cmd[2]);
+    const float theta = ok ? u_cmd[0] : 0.0f, phi = ok ? u_cmd[1] : 0.0f;
+    const float f = ok ? u_cmd[2] : m->hover_thrust_n;
+    sp_ad_thrust_attitude(psi_f, psi_h, theta, phi, q_d);
+    thrust_body[0] = 0.0f;
+    thrust_body[1] = 0.0f;
+    thrust_body[2] = -sp_ad_newton_to_throttle(m, f);
+    return ok;
+}
+
+int sp_ad_command_of_setpoint(float psi_f, const sp_ad_thrust_map *m, const float q_d[4], const float thrust_body[3],
+                              float u[3])
+{
+    float theta, phi;
+    const float thr = sqrtf(thrust_body[0] * thrust_body[0] + thrust_body[1] * thrust_body[1] +
+                            thrust_body[2] * thrust_body[2]);
+    if (!isfinite(thr) || !(m->hover_throttle > 0.0f) || !sp_ad_thrust_tilt(psi_f, q_d, &theta, &phi)) {
+        u[0] = 0.0f;
+        u[1] = 0.0f;
+        u[2] = m->hover_thrust_n;
+        return 0;
+    }
+    u[0] = theta;
+    u[1] = phi;
+    u[2] = sp_ad_throttle_to_newton(m, thr);
+    return 1;
+}
+
+float sp_ad_hover_throttle(float param_override, int estimate_valid, float estimate, float mpc_thr_hover)
+{
+    if (param_override > 0.0f) {
+        return param_override;
+    }
+    if (param_override < 0.0f && estimate_valid && isfinite(estimate) && estimate > 0.0f) {
+        return estimate;
+    }
+    return mpc_thr_hover;
 }

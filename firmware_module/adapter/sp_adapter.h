@@ -35,6 +35,24 @@ int sp_ad_quat_to_tilt(float psi_h, const float q[4], float *theta, float *phi, 
 /** The PX4 attitude set point q_d (w x y z) for the model's theta, phi at the held heading psi_h. */
 void sp_ad_tilt_to_quat(float psi_h, float theta, float phi, float q[4]);
 
+/*
+ * The model frame and the held heading apart.  psi_f [rad] is the NED yaw of the model frame M
+ * (fixed while the module runs: the filter's state lives in it); psi_h [rad] is the heading the
+ * vehicle holds (it moves by delta_heading on an estimator heading reset, as PX4's position
+ * controller moves its yaw set point, while M and the positions in it stay).  The model's
+ * (theta, phi) describe the thrust direction in M: t_M = (cos phi sin theta, -sin phi, cos phi cos theta)
+ * (z up), i.e. the third column of Ry(theta) Rx(phi).  With psi_f = psi_h these functions agree
+ * with sp_ad_quat_to_tilt / sp_ad_tilt_to_quat at zero yaw error.
+ */
+/** Model tilt (theta, phi) [rad] of the thrust direction of a PX4 attitude q (FRD -> NED) in frame psi_f. 0 if q is unusable. */
+int sp_ad_thrust_tilt(float psi_f, const float q[4], float *theta, float *phi);
+/**
+ * q_d (w x y z, w >= 0) whose thrust direction has model tilt (theta, phi) in frame psi_f and whose
+ * heading is psi_h: PX4's construction of an attitude from a body z axis and a yaw (body x in the
+ * vertical plane of the heading, as ControlMath::bodyzToAttitude in mc_pos_control).
+ */
+void sp_ad_thrust_attitude(float psi_f, float psi_h, float theta, float phi, float q[4]);
+
 /* ---- thrust: newtons <-> normalized throttle, linear through the hover point ---- */
 
 typedef struct sp_ad_thrust_map {
@@ -49,7 +67,13 @@ float sp_ad_newton_to_throttle(const sp_ad_thrust_map *m, float f_n);
 /** F = throttle / hover_throttle * F_hover. */
 float sp_ad_throttle_to_newton(const sp_ad_thrust_map *m, float throttle);
 
-/* ---- plan hand-over: a double buffer with a sequence counter (one writer, one reader) ---- */
+/*
+ * ---- plan hand-over: a double buffer (one writer thread, one reader thread) ----
+ * Not synchronized by itself: the caller holds one lock around sp_ad_plan_commit (an index flip),
+ * sp_ad_plan_reference (50 interpolated stages) and sp_ad_plan_shift.  The writer fills the slot
+ * sp_ad_plan_write_slot returns without the lock: the reader reads only the other slot, and only
+ * the writer's commit swaps them.
+ */
 
 typedef struct sp_ad_plan {
     double t_start;                      /* [s] time of stage 0 on the controller's clock (double: hours of flight at us resolution) */
@@ -61,8 +85,8 @@ typedef struct sp_ad_plan {
 
 typedef struct sp_ad_plan_buffer {
     sp_ad_plan slot[2];
-    volatile unsigned int seq;  /* even: slot[(seq / 2) & 1] is readable; odd: a commit is under way */
-    volatile int has_plan;
+    int read;      /* the slot the reader reads (0 or 1) */
+    int has_plan;  /* a plan was committed */
 } sp_ad_plan_buffer;
 
 void sp_ad_plan_buffer_init(sp_ad_plan_buffer *b);
@@ -76,6 +100,10 @@ void sp_ad_plan_commit(sp_ad_plan_buffer *b);
  * position, command.  Returns 0 (and writes nothing) when no plan was committed yet.
  */
 int sp_ad_plan_reference(const sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref);
+/** Move the readable plan's payload positions by d (model frame [m]) after an estimator position reset. */
+void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3]);
+/** Forget the plan (the reference falls back to hover until the next commit). */
+void sp_ad_plan_clear(sp_ad_plan_buffer *b);
 
 /* ---- watchdog and fallback ---- */
 
@@ -102,18 +130,27 @@ typedef struct sp_ad_watchdog {
     int flags;                /* enum sp_ad_flag bits of the last update */
     int solver_failures;
     unsigned int reset_counter;
-    float fault_since;        /* [s] */
-    float ok_since;           /* [s] */
+    unsigned long long fault_since; /* [us] (C99: at least 64 bits, like PX4's hrt_abstime) */
+    unsigned long long ok_since;    /* [us] */
 } sp_ad_watchdog;
 
 void sp_ad_watchdog_init(sp_ad_watchdog *w, unsigned int reset_counter);
 /**
- * One update at time now [s]: ages of the inputs [s], whether the MPC solve succeeded, and the
- * estimator's position reset counter (a change is a reset: the caller must re-initialize the filter).
- * Returns the mode.
+ * One update at time now_us [us] (PX4's hrt clock: integer, so a hold of 2 s is 2 s after days of
+ * flight): ages of the inputs [s], whether the MPC solve succeeded, and the estimator's reset counter
+ * (a change is a reset: the caller moves its state into the new frame).  Returns the mode.
  */
-int sp_ad_watchdog_update(sp_ad_watchdog *w, const sp_ad_watchdog_cfg *c, float now, float pos_age, float att_age,
-                          int solver_ok, unsigned int reset_counter);
+int sp_ad_watchdog_update(sp_ad_watchdog *w, const sp_ad_watchdog_cfg *c, unsigned long long now_us, float pos_age,
+                          float att_age, int solver_ok, unsigned int reset_counter);
+
+/* ---- hover throttle: which source PX4's users expect ---- */
+
+/**
+ * The hover throttle of the thrust map: param_override > 0 (the module's PMPC_THR_HOV) wins; a
+ * negative override takes the hover thrust estimate when it is valid and finite, else PX4's
+ * MPC_THR_HOVER (mpc_thr_hover); zero takes MPC_THR_HOVER.
+ */
+float sp_ad_hover_throttle(float param_override, int estimate_valid, float estimate, float mpc_thr_hover);
 
 /**
  * The attitude and thrust set point for PX4 from a command (theta, phi [rad], F [N]): q_d and
@@ -121,6 +158,16 @@ int sp_ad_watchdog_update(sp_ad_watchdog *w, const sp_ad_watchdog_cfg *c, float 
  * hover command and reported by the return value 0.
  */
 int sp_ad_setpoint(float psi_h, const sp_ad_thrust_map *m, const float u_cmd[3], float q_d[4], float thrust_body[3]);
+/** As sp_ad_setpoint, with the model frame psi_f apart from the held heading psi_h (sp_ad_thrust_attitude). */
+int sp_ad_setpoint_frame(float psi_f, float psi_h, const sp_ad_thrust_map *m, const float u_cmd[3], float q_d[4],
+                         float thrust_body[3]);
+/**
+ * The command (theta, phi [rad], F [N]) a PX4 attitude set point asks for, in frame psi_f: its
+ * thrust direction's model tilt and |thrust_body| through the thrust map (what the filter is fed
+ * while another controller flies).  Returns 0 (and the hover command) if the set point is unusable.
+ */
+int sp_ad_command_of_setpoint(float psi_f, const sp_ad_thrust_map *m, const float q_d[4], const float thrust_body[3],
+                              float u[3]);
 
 #ifdef __cplusplus
 }

@@ -576,6 +576,19 @@ int sp_mpc_active_set(const sp_mpc_memory *mem, const sp_mpc_workspace *w, unsig
     return n;
 }
 
+void sp_mpc_tracked_output(const real x[NX], const real u[NU], real y[NYT])
+{
+    real xi[NXA];
+    int i;
+    for (i = 0; i < NX; ++i) {
+        xi[i] = x[i];
+    }
+    for (i = 0; i < NU; ++i) {
+        xi[NX + i] = u[i];
+    }
+    output_map(xi, y);
+}
+
 /* The tables; the NB-entry descriptor BLOCKS (pointers, size depends on the target) is not counted. */
 unsigned long sp_mpc_const_bytes(void)
 {
