@@ -1,4 +1,4 @@
-"""Command line: python -m codegen {generate, simulate} ..."""
+"""Command line: python -m codegen {generate, simulate, evaluate, bench, mutate, px4-build} ..."""
 from __future__ import annotations
 
 import argparse
@@ -176,7 +176,19 @@ def build_parser() -> argparse.ArgumentParser:
     from .tools import mutate
     mutate.add_arguments(m)
     m.set_defaults(func=cmd_mutate)
+
+    x = sub.add_parser("px4-build", help="compile the PX4 module, adapter and generated code with PX4's flags "
+                       "(NuttX Cortex-M7 with -Wframe-larger-than=STACK_MAX, px4_sitl); report frames and sizes")
+    _add_config_args(x)
+    from .tools import px4_build
+    px4_build.add_arguments(x)
+    x.set_defaults(func=cmd_px4_build)
     return ap
+
+
+def cmd_px4_build(args) -> int:
+    from .tools import px4_build
+    return px4_build.main(args, lambda: _load(args))
 
 
 def cmd_mutate(args) -> int:
