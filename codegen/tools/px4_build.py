@@ -199,7 +199,12 @@ def parse_su(text: str) -> list[Frame]:
     for line in text.splitlines():
         m = _SU.match(line)
         if m:
-            frames.append(Frame(m.group(4), int(m.group(5)), m.group(6), m.group(1), int(m.group(2))))
+            name = m.group(4)
+            if name.endswith(")") and "(" not in name:
+                # gcc 12 writes the unit's static initializer "(static initializers for X.cpp)" cut
+                # after the last '.', e.g. "cpp)"
+                name = "(static initializers)"
+            frames.append(Frame(name, int(m.group(5)), m.group(6), m.group(1), int(m.group(2))))
     return frames
 
 
@@ -368,8 +373,9 @@ def build(platform: str, precision: str, gen_dir: Path, out_dir: Path, *, extra_
     spec = parse_module_cmake(Path(module_cmake).read_text())
     gen_dir, out_dir = Path(gen_dir).resolve(), Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
-    units = module_units(spec, gen_dir) + [(Path(s).resolve(), "extra") for s in extra_sources]
-    includes = module_includes(spec, gen_dir)
+    module_dir = Path(module_cmake).resolve().parent
+    units = module_units(spec, gen_dir, module_dir) + [(Path(s).resolve(), "extra") for s in extra_sources]
+    includes = module_includes(spec, gen_dir, module_dir)
     results = [compile_unit(platform, src, out_dir / f"{i:02d}_{src.stem}.o", includes, spec.stack_max, kind)
                for i, (src, kind) in enumerate(units)]
     size = sizeof_module(platform, out_dir, includes, spec.stack_max)
