@@ -182,11 +182,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(x)
     from .tools import px4_build
     px4_build.add_arguments(x)
-    x.set_defaults(func=cmd_px4_build)
+    x.set_defaults(func=cmd_px4_build, parser=x)
     return ap
 
 
 def cmd_px4_build(args) -> int:
+    if args.gen is not None:
+        for opt in ("--config", "--payload-mass", "--cable-length"):
+            if getattr(args, opt[2:].replace("-", "_")) is not None:
+                args.parser.error(f"{opt}: --gen builds code generated already; give the configuration or --gen")
     from .tools import px4_build
     return px4_build.main(args, lambda: _load(args))
 

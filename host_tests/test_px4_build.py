@@ -159,3 +159,11 @@ def test_command_exits_nonzero_naming_the_function(tmp_path, gen_dirs, capsys):
     planted = [v for v in b["violations"] if v["function"] == "sp_test_big_frame"]
     assert len(planted) == 1 and planted[0]["bytes"] >= 2048
     assert report["flags"]["nuttx"]["groups"] and all("@" in g["source"] for g in report["flags"]["nuttx"]["groups"])
+
+
+def test_gen_refuses_a_configuration(tmp_path):
+    """--gen builds code generated already: a configuration option beside it would take no effect,
+    so it is refused (exit status 2, as every CLI option that cannot apply)."""
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["px4-build", "--gen", str(tmp_path), "--cable-length", "3"])
+    assert exc.value.code == 2

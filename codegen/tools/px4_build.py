@@ -416,6 +416,9 @@ def _gen_dirs(args, out: Path, precisions, cfg_loader) -> dict:
 
 
 def run(args, cfg_loader) -> dict:
+    if not MODULE_CMAKE.exists() or not VISIBILITY_H.exists():
+        raise Px4BuildError(f"{MODULE_CMAKE} not found: px4-build needs a source checkout of the repository "
+                            "(firmware_module/ next to codegen/); an installed wheel does not ship it")
     platforms = px4_flags.PLATFORMS if args.platform == "both" else (args.platform,)
     precisions = PRECISIONS if args.precision == "both" else (args.precision,)
     for plat in platforms:
