@@ -130,7 +130,7 @@ def run_tests(repo: Path, source_name: str, text: str, tests: list[str], timeout
     t0 = time.monotonic()
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests,
            *[f"--deselect={d}" for d in DESELECT]]
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    env = _env(repo)
     try:
         res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=timeout, env=env)
         verdict = "survived" if res.returncode == 0 else "killed"
@@ -145,10 +145,17 @@ def run_tests(repo: Path, source_name: str, text: str, tests: list[str], timeout
     return verdict, killer, time.monotonic() - t0
 
 
+def _env(repo: Path) -> dict:
+    """The tests' environment in a scratch copy: its own package first on the path (tests that start
+    a Python of their own, e.g. the sanitizer checks, import codegen from there, not the checkout's)."""
+    return dict(os.environ, PYTHONDONTWRITEBYTECODE="1",
+                PYTHONPATH=os.pathsep.join([str(repo), *filter(None, [os.environ.get("PYTHONPATH")])]))
+
+
 def _baseline_seconds(repo: Path, tests: list[str]) -> float:
     t0 = time.monotonic()
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests, *[f"--deselect={d}" for d in DESELECT]]
-    res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True)
+    res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, env=_env(repo))
     if res.returncode != 0:
         raise SystemExit(f"error: the unmutated tests fail in the scratch copy:\n{res.stdout[-3000:]}")
     return time.monotonic() - t0
@@ -162,6 +169,8 @@ def mutate_component(comp: str, out: Path, sample: int | None, seed: int, jobs: 
     work = Path(tempfile.mkdtemp(prefix=f"sp_mutate_{comp}_"))
     from ..generator import derive, load_default, render_to_dir
     gen = render_to_dir(derive(load_default()), "double", work / "gen")
+    repos = [_scratch_repo(work, k) for k in range(jobs)]
+    base = _baseline_seconds(repos[0], tests)   # before the long compile: a broken selection fails at once
     original, mutants = generate_mutants(source, work / "um")
     ref = object_digest(original, source_name, gen, work)
     groups: dict[str, list[Mutant]] = {}
@@ -184,8 +193,6 @@ def mutate_component(comp: str, out: Path, sample: int | None, seed: int, jobs: 
     keys = sorted(groups)
     rng = random.Random(seed)
     chosen = keys if sample is None or sample >= len(keys) else sorted(rng.sample(keys, sample))
-    repos = [_scratch_repo(work, k) for k in range(jobs)]
-    base = _baseline_seconds(repos[0], tests)
     timeout = max(120.0, 5.0 * base)
     results = {}
     with cf.ThreadPoolExecutor(max_workers=jobs) as ex:
