@@ -72,7 +72,9 @@ def test_parameters_match_module_yaml(default_cfg):
 def test_build_files_list_every_generated_source(gen_dirs):
     """The module's CMakeLists compiles every C file the generator writes (the PX4 build links
     them; the compile check above does not), and the out-of-tree wiring PX4 needs is there:
-    EXTERNAL in px4_add_module, the module in config_module_list_external, its Kconfig menu."""
+    EXTERNAL in px4_add_module, the module in config_module_list_external, and a start-up line
+    (an external module has no Kconfig entry: kconfig maps CONFIG_MODULES_x to src/modules/x of the
+    PX4 tree only; it is started from etc/extras.txt)."""
     cmake = (MODULE / "CMakeLists.txt").read_text()
     listed = set(re.findall(r"\$\{SP_GEN\}/(\w+\.c)\b", cmake))
     generated = {f.name for f in gen_dirs["float"].glob("*.c")}
@@ -80,4 +82,5 @@ def test_build_files_list_every_generated_source(gen_dirs):
     assert re.search(r"px4_add_module\((?:[^)]*\n)*\s*EXTERNAL\s*\n\)", cmake)
     assert re.search(r"set\(config_module_list_external\s+modules/payload_mpc\s+PARENT_SCOPE\s*\)",
                      (FW / "src" / "CMakeLists.txt").read_text())
-    assert re.search(r"^menuconfig MODULES_PAYLOAD_MPC\n\s+bool ", (MODULE / "Kconfig").read_text(), re.M)
+    assert not (MODULE / "Kconfig").exists()
+    assert re.search(r"^payload_mpc start$", (FW / "etc" / "extras.txt").read_text(), re.M)

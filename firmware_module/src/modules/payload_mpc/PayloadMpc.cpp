@@ -1,28 +1,53 @@
 /**
  * @file PayloadMpc.cpp
- * Wiring only: topics <-> adapter <-> generated code.  See PayloadMpc.hpp.
+ * Wiring only: topics <-> adapter <-> generated code, and the external-mode protocol.  See PayloadMpc.hpp.
  */
 #include "PayloadMpc.hpp"
 
 #include <math.h>
+#include <string.h>
 
 ModuleBase::Descriptor PayloadMpc::desc{task_spawn, custom_command, print_usage};
 
 namespace
 {
-/* planner workspace and output in static storage (not on any stack) */
+/* the planner's workspace and output in static storage (216 KB float: not on any stack, not in the object) */
 sp_plan_workspace g_plan_work;
 sp_plan_output g_plan_out;
 PayloadMpc *g_instance = nullptr;
 
-constexpr float kGravity = 9.81f;     // [m/s^2], as in the default configuration
+constexpr char kModeName[] = "Payload MPC";
 constexpr float kRadDeg = 57.29578f;
+constexpr hrt_abstime kRegisterRetry = 1_s;     ///< re-send the registration until Commander replies
+constexpr hrt_abstime kSetpointConfigRetry = 200_ms;
+constexpr hrt_abstime kPlannerSlice = 20_ms;    ///< the planner task sleeps in slices: `stop` waits at most this (plus a solve)
+
+class Lock
+{
+public:
+	explicit Lock(pthread_mutex_t &m) : _m(m) { pthread_mutex_lock(&_m); }
+	~Lock() { pthread_mutex_unlock(&_m); }
+	Lock(const Lock &) = delete;
+	Lock &operator=(const Lock &) = delete;
+private:
+	pthread_mutex_t &_m;
+};
+
+float wrapPi(float a)
+{
+	while (a > 3.14159265f) { a -= 6.2831853f; }
+
+	while (a < -3.14159265f) { a += 6.2831853f; }
+
+	return a;
+}
 } // namespace
 
 PayloadMpc::PayloadMpc() :
 	ModuleParams(nullptr),
 	ScheduledWorkItem(MODULE_NAME, px4::wq_configurations::nav_and_controllers)
 {
+	pthread_mutex_init(&_lock, nullptr);
 	sp_ad_plan_buffer_init(&_plans);
 	sp_ad_watchdog_init(&_watchdog, 0U);
 	sp_kf_init(&_kf, nullptr);
@@ -39,6 +64,7 @@ PayloadMpc::~PayloadMpc()
 	perf_free(_mpc_perf);
 	perf_free(_plan_perf);
 	perf_free(_fallback_perf);
+	pthread_mutex_destroy(&_lock);
 }
 
 bool PayloadMpc::configurationMatches() const
@@ -65,15 +91,230 @@ bool PayloadMpc::init()
 	}
 
 	g_instance = this;
-	_planner_task = px4_task_spawn_cmd("payload_planner", SCHED_DEFAULT, SCHED_PRIORITY_DEFAULT - 10, 4096,
+	_planner_running.store(true);
+	_planner_task = px4_task_spawn_cmd("payload_planner", SCHED_DEFAULT, SCHED_PRIORITY_DEFAULT - 10, PLANNER_STACK,
 					   &PayloadMpc::plannerMain, nullptr);
-	return _planner_task >= 0;
+
+	if (_planner_task < 0) {
+		_planner_running.store(false);
+		_local_pos_sub.unregisterCallback();
+		g_instance = nullptr;
+		return false;
+	}
+
+	return true;
+}
+
+/* ---------------------------------------------------------------- mode protocol */
+
+void PayloadMpc::updateRegistration(hrt_abstime now)
+{
+	register_ext_component_reply_s reply;
+
+	while (_reg_reply_sub.update(&reply)) {
+		if (!_registered && reply.request_id == _reg_request_id && strncmp(reply.name, kModeName, sizeof(reply.name)) == 0) {
+			if (reply.success) {
+				_registered = true;
+				_mode_id = reply.mode_id;
+				_arming_check_id = reply.arming_check_id;
+				PX4_INFO("registered as external mode %d", static_cast<int>(_mode_id));
+
+			} else {
+				PX4_WARN("mode registration refused");
+			}
+		}
+	}
+
+	if (!_registered && (_reg_request_time == 0 || now - _reg_request_time >= kRegisterRetry)) {
+		register_ext_component_request_s req{};
+		_reg_request_id = (static_cast<uint64_t>(now) << 16) ^ 0x5041594cULL; /* any value Commander echoes back */
+		req.request_id = _reg_request_id;
+		strncpy(req.name, kModeName, sizeof(req.name) - 1);
+		req.px4_ros2_api_version = register_ext_component_request_s::LATEST_PX4_ROS2_API_VERSION;
+		req.register_arming_check = true;
+		req.register_mode = true;
+		req.timestamp = hrt_absolute_time();
+		_reg_request_pub.publish(req);
+		_reg_request_time = now;
+	}
+}
+
+void PayloadMpc::replyToArmingCheck(bool healthy)
+{
+	arming_check_request_s request;
+
+	if (!_registered || !_arming_request_sub.update(&request)) {
+		return;
+	}
+
+	arming_check_reply_s reply{};
+	reply.request_id = request.request_id;
+	reply.registration_id = static_cast<uint8_t>(_arming_check_id);
+	reply.health_component_index = arming_check_reply_s::HEALTH_COMPONENT_INDEX_NONE;
+	reply.can_arm_and_run = healthy;
+	reply.num_events = 0;
+	reply.mode_req_angular_velocity = true;
+	reply.mode_req_attitude = true;
+	reply.mode_req_local_alt = true;
+	reply.mode_req_local_position = true;
+	/* the mode flies the payload in the air; take off in Takeoff or Position mode, then switch */
+	reply.mode_req_prevent_arming = true;
+	reply.timestamp = hrt_absolute_time();
+	_arming_reply_pub.publish(reply);
+}
+
+void PayloadMpc::updateEngagement(const vehicle_status_s &status, hrt_abstime now)
+{
+	const bool active = _registered && status.nav_state == static_cast<uint8_t>(_mode_id)
+			    && status.arming_state == vehicle_status_s::ARMING_STATE_ARMED && _kf_running;
+
+	if (active && !_engaged) {
+		/* engage: hold the heading flown now, start from the command flown now (bumpless), hover
+		 * over the payload until the planner's first plan from here arrives */
+		vehicle_attitude_s att{};
+		_attitude_sub.copy(&att);
+		const float yaw = atan2f(2.f * (att.q[0] * att.q[3] + att.q[1] * att.q[2]),
+					 1.f - 2.f * (att.q[2] * att.q[2] + att.q[3] * att.q[3]));
+		_psi_h = isfinite(yaw) ? yaw : _psi_f;
+		sp_mpc_init(&_mpc_mem);
+		sp_ad_watchdog_init(&_watchdog, 0U);
+		sp_mpc_real y[SP_MPC_NYT];
+		sp_mpc_tracked_output(_kf.x, _u_sent, y);
+
+		for (int j = 0; j < 3; ++j) { _hover_pos[j] = static_cast<float>(y[j]); }
+
+		{
+			Lock lock(_lock);
+			sp_ad_plan_clear(&_plans);
+			_planner_in.valid = false;
+		}
+
+		_sp_config_acked = false;
+		_sp_config_time = 0;
+		_engaged = true;
+
+	} else if (!active && _engaged) {
+		_engaged = false; /* the user or a failsafe switched away: stop publishing at once */
+		_mpc_status = -1;
+		Lock lock(_lock);
+		_planner_in.valid = false;
+	}
+
+	if (_engaged) {
+		setpoint_config_reply_s reply;
+
+		while (_sp_config_reply_sub.update(&reply)) {
+			if (reply.source_id == static_cast<uint8_t>(_mode_id) && reply.type == setpoint_config_s::TYPE_ATTITUDE
+			    && reply.result == setpoint_config_reply_s::RESULT_SUCCESS) {
+				_sp_config_acked = true;
+			}
+		}
+
+		if (!_sp_config_acked && (_sp_config_time == 0 || now - _sp_config_time >= kSetpointConfigRetry)) {
+			setpoint_config_s cfg{};
+			cfg.type = setpoint_config_s::TYPE_ATTITUDE;
+			cfg.source_id = static_cast<uint8_t>(_mode_id);
+			cfg.should_apply = true;
+			cfg.timeout_ms = SETPOINT_TIMEOUT_MS;
+			cfg.timestamp = hrt_absolute_time();
+			_sp_config_pub.publish(cfg);
+			_sp_config_time = now;
+		}
+	}
+}
+
+/* ---------------------------------------------------------------- estimator resets */
+
+void PayloadMpc::handleResets(const vehicle_local_position_s &lpos)
+{
+	if (!_reset_counters_set) {
+		_xy_reset_counter = lpos.xy_reset_counter;
+		_z_reset_counter = lpos.z_reset_counter;
+		_heading_reset_counter = lpos.heading_reset_counter;
+		_reset_counters_set = true;
+		return;
+	}
+
+	float d_ned[3] = {0.f, 0.f, 0.f};
+	bool moved = false;
+
+	if (lpos.xy_reset_counter != _xy_reset_counter) {
+		d_ned[0] = lpos.delta_xy[0];
+		d_ned[1] = lpos.delta_xy[1];
+		_xy_reset_counter = lpos.xy_reset_counter;
+		moved = true;
+	}
+
+	if (lpos.z_reset_counter != _z_reset_counter) {
+		d_ned[2] = lpos.delta_z;
+		_z_reset_counter = lpos.z_reset_counter;
+		moved = true;
+	}
+
+	if (lpos.heading_reset_counter != _heading_reset_counter) {
+		/* the estimate of the heading jumped, the vehicle did not turn: hold the same physical heading */
+		_psi_h = wrapPi(_psi_h + lpos.delta_heading);
+		_heading_reset_counter = lpos.heading_reset_counter;
+		++_resets_handled;
+	}
+
+	if (!moved || !isfinite(d_ned[0]) || !isfinite(d_ned[1]) || !isfinite(d_ned[2])) {
+		return;
+	}
+
+	float d[3];
+	sp_ad_ned_to_model(_psi_f, d_ned, d);
+	const sp_kf_real dk[3] = {d[0], d[1], d[2]};
+	sp_kf_translate(&_kf, dk);
+
+	for (int j = 0; j < 3; ++j) { _hover_pos[j] += d[j]; }
+
+	Lock lock(_lock);
+	sp_ad_plan_shift(&_plans, d);
+	++_planner_in.frame_epoch;   /* a plan being computed now is in the old frame: dropped */
+
+	for (int j = 0; j < 3; ++j) { _planner_in.wp_shift_ned[j] += d_ned[j]; }
+
+	++_resets_handled;
+}
+
+/* ---------------------------------------------------------------- control step */
+
+void PayloadMpc::updateThrustMap(bool flying)
+{
+	hover_thrust_estimate_s hte{};
+	const bool have_hte = _hover_thrust_sub.copy(&hte);
+	/* as mc_pos_control: the estimate only while flying and valid, MPC_THR_MIN only in the air */
+	const float hover = sp_ad_hover_throttle(_param_hover_throttle.get(), have_hte && hte.valid && flying,
+			    hte.hover_thrust, _param_mpc_thr_hover.get());
+	_thrust_map.hover_thrust_n = static_cast<float>(SP_KF_HOVER_THRUST);
+	_thrust_map.hover_throttle = hover;
+	_thrust_map.throttle_min = flying ? _param_mpc_thr_min.get() : 0.f;
+	_thrust_map.throttle_max = _param_mpc_thr_max.get();
 }
 
 void PayloadMpc::Run()
 {
 	if (should_exit()) {
 		_local_pos_sub.unregisterCallback();
+
+		if (_registered) {
+			unregister_ext_component_s unreg{};
+			strncpy(unreg.name, kModeName, sizeof(unreg.name) - 1);
+			unreg.arming_check_id = _arming_check_id;
+			unreg.mode_id = _mode_id;
+			unreg.mode_executor_id = -1;
+			unreg.timestamp = hrt_absolute_time();
+			_unregister_pub.publish(unreg);
+			_registered = false;
+		}
+
+		if (_planner_running.load()) {
+			ScheduleDelayed(kPlannerSlice); /* the planner task still runs: free nothing yet */
+			return;
+		}
+
+		g_instance = nullptr;
 		exit_and_cleanup(desc);
 		return;
 	}
@@ -90,127 +331,206 @@ void PayloadMpc::Run()
 		return;
 	}
 
+	const hrt_abstime now = hrt_absolute_time();
 	vehicle_attitude_s att{};
 	_attitude_sub.copy(&att);
-	vehicle_control_mode_s mode{};
-	_control_mode_sub.copy(&mode);
-	const hrt_abstime now = hrt_absolute_time();
+	vehicle_status_s status{};
+	_status_sub.copy(&status);
+	vehicle_land_detected_s land{};
+	const bool have_land = _land_detected_sub.copy(&land);
+	const bool flying = status.arming_state == vehicle_status_s::ARMING_STATE_ARMED && !(have_land && land.landed);
 
-	_thrust_map.hover_thrust_n = static_cast<float>(sp_kf_x_hover[12]);
-	_thrust_map.hover_throttle = _param_hover_throttle.get() > 0.f ? _param_hover_throttle.get() : 0.5f;
-	_thrust_map.throttle_min = 0.05f;
-	_thrust_map.throttle_max = 0.95f;
+	updateRegistration(now);
 
-	/* measurements in the model frame at the held heading */
+	if (!_frame_set && isfinite(lpos.heading)) {
+		Lock lock(_lock);
+		_psi_f = lpos.heading;
+		_psi_h = lpos.heading;
+		_frame_set = true;
+	}
+
+	if (!_frame_set) {
+		return;
+	}
+
+	handleResets(lpos);
+	updateThrustMap(flying);
+
+	/* measurements in the model frame */
 	const float pos_ned[3] = {lpos.x, lpos.y, lpos.z};
 	float pos[3];
 	float tilt[2] = {0.f, 0.f};
-	sp_ad_ned_to_model(_heading, pos_ned, pos);
-	const int att_ok = sp_ad_quat_to_tilt(_heading, att.q, &tilt[0], &tilt[1], nullptr);
+	sp_ad_ned_to_model(_psi_f, pos_ned, pos);
+	_att_ok = sp_ad_thrust_tilt(_psi_f, att.q, &tilt[0], &tilt[1]) != 0;
 	const sp_kf_real y[SP_KF_NY] = {pos[0], pos[1], pos[2], tilt[0], tilt[1]};
-	const unsigned mask = (lpos.xy_valid && lpos.z_valid ? static_cast<unsigned>(SP_KF_MEAS_POSITION) : 0U)
-			      | (att_ok ? static_cast<unsigned>(SP_KF_MEAS_ATTITUDE) : 0U);
-	const float dt = (_last_sample > 0) ? 1e-6f * static_cast<float>(lpos.timestamp_sample - _last_sample) : 0.01f;
-	_last_sample = lpos.timestamp_sample;
+	const bool pos_ok = lpos.xy_valid && lpos.z_valid && isfinite(pos[0]) && isfinite(pos[1]) && isfinite(pos[2]);
+	const unsigned mask = (pos_ok ? static_cast<unsigned>(SP_KF_MEAS_POSITION) : 0U)
+			      | (_att_ok ? static_cast<unsigned>(SP_KF_MEAS_ATTITUDE) : 0U);
+	const hrt_abstime sample = lpos.timestamp_sample;
+	const float dt = (_last_sample > 0 && sample > _last_sample) ? 1e-6f * static_cast<float>(sample - _last_sample) : 0.01f;
+	_last_sample = sample;
 
-	/* watchdog: ages, solver health, estimator resets */
-	const unsigned resets = static_cast<unsigned>(lpos.xy_reset_counter) + static_cast<unsigned>(lpos.z_reset_counter);
-	const float t = 1e-6f * static_cast<float>(now);
-	const sp_ad_watchdog_cfg wd_cfg{_param_pos_timeout.get(), _param_att_timeout.get(), 5, _param_hold_time.get(), 1.0f};
-	const int solver_ok = _mpc_status < SP_MPC_ERR_NULL; /* suboptimal statuses still give a clipped, usable command */
-	const int wd = sp_ad_watchdog_update(&_watchdog, &wd_cfg, t, 1e-6f * static_cast<float>(now - lpos.timestamp_sample),
-					     1e-6f * static_cast<float>(now - att.timestamp_sample), solver_ok, resets);
+	/* the command flown: ours while engaged, else what the controller in charge asks for */
+	if (!_engaged) {
+		vehicle_attitude_setpoint_s other{};
+		float u_other[3];
 
-	if ((_watchdog.flags & SP_AD_FLAG_EST_RESET) != 0) {
-		sp_kf_init(&_kf, nullptr); /* restart from hover at the new origin */
-	}
+		if (_att_sp_sub.copy(&other) && sp_ad_command_of_setpoint(_psi_f, &_thrust_map, other.q_d, other.thrust_body, u_other)) {
+			for (int i = 0; i < SP_MPC_NU; ++i) { _u_sent[i] = static_cast<sp_mpc_real>(u_other[i]); }
 
-	perf_begin(_kf_perf);
-	sp_kf_real u_applied[SP_KF_NU];
-
-	for (int i = 0; i < SP_KF_NU; ++i) {
-		u_applied[i] = static_cast<sp_kf_real>(_u_sent[i]);
-	}
-
-	_kf_status = sp_kf_step(&_kf, &_kf_work, static_cast<sp_kf_real>(dt), u_applied, y, mask);
-	perf_end(_kf_perf);
-
-	/* reference: the current plan, or hover over the payload's last position */
-	const double t_now = 1e-6 * static_cast<double>(now);
-
-	const bool have_plan = sp_ad_plan_reference(&_plans, t_now, SP_MPC_TS, SP_MPC_N, _ref_f) != 0;
-
-	for (int i = 0; i < SP_MPC_N * SP_MPC_NYT; ++i) {
-		_ref[i] = static_cast<sp_mpc_real>(_ref_f[i]); /* the adapter is float32; the MPC may be double */
-	}
-
-	if (wd == SP_AD_HOVER || !have_plan) {
-		perf_count(_fallback_perf);
-
-		for (int k = 0; k < SP_MPC_N; ++k) {
-			for (int j = 0; j < 3; ++j) {
-				_ref[k * SP_MPC_NYT + j] = _hover_pos[j];
-				_ref[k * SP_MPC_NYT + 3 + j] = static_cast<sp_mpc_real>(sp_kf_u_hover[j]);
-			}
+		} else {
+			for (int i = 0; i < SP_MPC_NU; ++i) { _u_sent[i] = static_cast<sp_mpc_real>(sp_kf_u_hover[i]); }
 		}
 	}
 
-	sp_mpc_real x[SP_MPC_NX];
+	/* the filter runs in the air; on the ground (cable slack, model invalid) it waits at the measured position */
+	perf_begin(_kf_perf);
 
-	for (int i = 0; i < SP_MPC_NX; ++i) {
-		x[i] = static_cast<sp_mpc_real>(_kf.x[i]);
+	if (!flying || !pos_ok) {
+		if (!flying && pos_ok) {
+			sp_kf_real x0[SP_KF_NX];
+
+			for (int i = 0; i < SP_KF_NX; ++i) { x0[i] = sp_kf_x_hover[i]; }
+
+			x0[0] = pos[0];
+			x0[1] = pos[1];
+			x0[2] = pos[2];
+			sp_kf_init(&_kf, x0);
+			_kf_running = false;
+		}
 	}
 
-	perf_begin(_mpc_perf);
-	_mpc_status = sp_mpc_solve(&_mpc_mem, &_mpc_work, x, _u_sent, _ref, &_mpc_out);
-	perf_end(_mpc_perf);
+	if (flying) {
+		sp_kf_real u_applied[SP_KF_NU];
 
-	if (wd == SP_AD_NORMAL) { /* the payload position a fallback would hold (linearized, as the MPC sees it) */
-		_hover_pos[0] = static_cast<float>(_kf.x[0]) - static_cast<float>(SP_KF_CABLE_LENGTH) * static_cast<float>(_kf.x[3]);
-		_hover_pos[1] = static_cast<float>(_kf.x[1]) + static_cast<float>(SP_KF_CABLE_LENGTH) * static_cast<float>(_kf.x[4]);
-		_hover_pos[2] = static_cast<float>(_kf.x[2]) - static_cast<float>(SP_KF_CABLE_LENGTH);
+		for (int i = 0; i < SP_KF_NU; ++i) { u_applied[i] = static_cast<sp_kf_real>(_u_sent[i]); }
+
+		_kf_status = sp_kf_step(&_kf, &_kf_work, static_cast<sp_kf_real>(dt), u_applied, y, mask);
+		_kf_running = _kf_running || pos_ok;
 	}
 
-	/* hand the prediction at t + t_plan to the planner (stage T_PLAN / TS of the MPC's trajectory) */
-	const int stage = static_cast<int>(lroundf(static_cast<float>(SP_PLAN_T_PLAN) / static_cast<float>(SP_MPC_TS)));
-	_planner_in.seq = _planner_in.seq + 1U;
-	_planner_in.t_start = t_now + static_cast<double>(SP_PLAN_T_PLAN);
+	perf_end(_kf_perf);
 
-	for (int i = 0; i < SP_PLAN_NXA; ++i) {
-		_planner_in.xi0[i] = static_cast<float>(_mpc_out.traj[stage * SP_MPC_NXA + i]);
-	}
+	updateEngagement(status, now);
 
-	_planner_in.seq = _planner_in.seq + 1U;
+	/* watchdog: ages and solver health (estimator resets are moved into the frame, not faults) */
+	const sp_ad_watchdog_cfg wd_cfg{_param_pos_timeout.get(), _param_att_timeout.get(), 5, _param_hold_time.get(), 1.0f};
+	const int solver_ok = _mpc_status < SP_MPC_ERR_NULL; /* suboptimal statuses still give a clipped, usable command */
+	const float pos_age = now >= lpos.timestamp_sample ? 1e-6f * static_cast<float>(now - lpos.timestamp_sample) : 0.f;
+	const float att_age = now >= att.timestamp_sample ? 1e-6f * static_cast<float>(now - att.timestamp_sample) : 0.f;
+	const int wd = sp_ad_watchdog_update(&_watchdog, &wd_cfg, now, pos_ok ? pos_age : INFINITY, _att_ok ? att_age : INFINITY,
+					     solver_ok, 0U);
+	replyToArmingCheck(_configured && _param_enable.get() && _watchdog.mode != SP_AD_HOVER);
 
-	for (int i = 0; i < SP_MPC_NU; ++i) {
-		_u_sent[i] = _mpc_out.u_cmd[i];
-	}
+	if (_engaged) {
+		/* reference: the current plan, or hover over the payload's last position */
+		const double t_now = 1e-6 * static_cast<double>(now);
+		bool have_plan = false;
+		{
+			Lock lock(_lock);
+			have_plan = _param_wp_source.get() == 0 && sp_ad_plan_reference(&_plans, t_now, SP_MPC_TS, SP_MPC_N, _ref_f) != 0;
+		}
 
-	/* set point: q_d at the held heading, normalized thrust; never NaN */
-	if (_param_enable.get() && mode.flag_control_offboard_enabled) {
+		for (int i = 0; i < SP_MPC_N * SP_MPC_NYT; ++i) {
+			_ref[i] = static_cast<sp_mpc_real>(_ref_f[i]); /* the adapter is float32; the MPC may be double */
+		}
+
+		if (wd == SP_AD_HOVER || !have_plan) {
+			perf_count(_fallback_perf);
+
+			for (int k = 0; k < SP_MPC_N; ++k) {
+				for (int j = 0; j < 3; ++j) {
+					_ref[k * SP_MPC_NYT + j] = _hover_pos[j];
+					_ref[k * SP_MPC_NYT + 3 + j] = static_cast<sp_mpc_real>(sp_kf_u_hover[j]);
+				}
+			}
+		}
+
+		sp_mpc_real x[SP_MPC_NX];
+
+		for (int i = 0; i < SP_MPC_NX; ++i) { x[i] = static_cast<sp_mpc_real>(_kf.x[i]); }
+
+		perf_begin(_mpc_perf);
+		_mpc_status = sp_mpc_solve(&_mpc_mem, &_mpc_work, x, _u_sent, _ref, &_mpc_out);
+		perf_end(_mpc_perf);
+
+		if (wd == SP_AD_NORMAL) { /* the payload position a fallback would hold (linearized, as the MPC sees it) */
+			sp_mpc_real yo[SP_MPC_NYT];
+			sp_mpc_tracked_output(x, _u_sent, yo);
+
+			for (int j = 0; j < 3; ++j) { _hover_pos[j] = static_cast<float>(yo[j]); }
+		}
+
+		/* hand the prediction at t + t_plan to the planner (stage T_PLAN / TS of the MPC's trajectory) */
+		const int stage = static_cast<int>(lroundf(static_cast<float>(SP_PLAN_T_PLAN) / static_cast<float>(SP_MPC_TS)));
+		{
+			Lock lock(_lock);
+			_planner_in.valid = true;
+			_planner_in.t_start = t_now + static_cast<double>(SP_PLAN_T_PLAN);
+
+			for (int i = 0; i < SP_PLAN_NXA; ++i) {
+				_planner_in.xi0[i] = static_cast<float>(_mpc_out.traj[stage * SP_MPC_NXA + i]);
+			}
+		}
+
+		for (int i = 0; i < SP_MPC_NU; ++i) { _u_sent[i] = _mpc_out.u_cmd[i]; }
+
+		/* set point: thrust direction from the model, heading psi_h, normalized thrust; never NaN */
 		vehicle_attitude_setpoint_s sp{};
 		const float u_cmd[3] = {static_cast<float>(_u_sent[0]), static_cast<float>(_u_sent[1]), static_cast<float>(_u_sent[2])};
-		sp_ad_setpoint(_heading, &_thrust_map, u_cmd, sp.q_d, sp.thrust_body);
+		sp_ad_setpoint_frame(_psi_f, _psi_h, &_thrust_map, u_cmd, sp.q_d, sp.thrust_body);
+		sp.yaw_sp_move_rate = 0.f;
 		sp.timestamp = hrt_absolute_time();
 		_att_sp_pub.publish(sp);
-
-		offboard_control_mode_s ocm{};
-		ocm.attitude = true;
-		ocm.timestamp = sp.timestamp;
-		_offboard_pub.publish(ocm);
-
-	} else {
-		_heading = lpos.heading; /* the heading to hold once offboard control starts */
 	}
+
+	publishStatus(now);
 }
+
+void PayloadMpc::publishStatus(hrt_abstime now)
+{
+	payload_mpc_status_s st{};
+	st.engaged = _engaged;
+	st.mode_id = _registered ? _mode_id : static_cast<int8_t>(-1);
+	st.fallback = static_cast<uint8_t>(_watchdog.mode);
+	st.fault_flags = static_cast<uint8_t>(_watchdog.flags);
+	st.kf_status = static_cast<int8_t>(_kf_status);
+	st.mpc_status = static_cast<int8_t>(_engaged ? _mpc_status : -1);
+	st.mpc_iterations = static_cast<uint16_t>(_engaged ? _mpc_out.iterations : 0);
+	{
+		Lock lock(_lock);
+		st.plan_status = static_cast<int8_t>(_plan_status);
+		st.plan_iterations = static_cast<uint16_t>(_plan_iterations);
+		st.plans_committed = _plans_committed;
+		st.plans_discarded = _plans_discarded;
+	}
+	st.resets_handled = _resets_handled;
+	const float ref_m[3] = {static_cast<float>(_ref[0]), static_cast<float>(_ref[1]), static_cast<float>(_ref[2])};
+	sp_ad_model_to_ned(_psi_f, ref_m, st.payload_ref);
+	sp_mpc_real x[SP_MPC_NX];
+
+	for (int i = 0; i < SP_MPC_NX; ++i) { x[i] = static_cast<sp_mpc_real>(_kf.x[i]); }
+
+	sp_mpc_real yo[SP_MPC_NYT];
+	sp_mpc_tracked_output(x, _u_sent, yo);
+	const float est_m[3] = {static_cast<float>(yo[0]), static_cast<float>(yo[1]), static_cast<float>(yo[2])};
+	sp_ad_model_to_ned(_psi_f, est_m, st.payload_est);
+	st.heading_hold = _psi_h;
+	st.timestamp = now;
+	_status_pub.publish(st);
+}
+
+/* ---------------------------------------------------------------- planner task */
 
 int PayloadMpc::plannerMain(int argc, char *argv[])
 {
 	(void)argc;
 	(void)argv;
+	PayloadMpc *self = g_instance;
 
-	if (g_instance != nullptr) {
-		g_instance->plannerLoop();
+	if (self != nullptr) {
+		self->plannerLoop();
+		self->_planner_running.store(false); /* last access to the object from this task */
 	}
 
 	return 0;
@@ -218,73 +538,111 @@ int PayloadMpc::plannerMain(int argc, char *argv[])
 
 void PayloadMpc::plannerLoop()
 {
+	hrt_abstime next = hrt_absolute_time();
+	const hrt_abstime period = static_cast<hrt_abstime>(1e6 * static_cast<double>(SP_PLAN_PERIOD));
+
 	while (!should_exit()) {
-		px4_usleep(static_cast<useconds_t>(1e6f * static_cast<float>(SP_PLAN_PERIOD)));
+		const hrt_abstime now = hrt_absolute_time();
 
-		payload_waypoints_s wps;
-
-		if (_param_wp_source.get() == 0 && _waypoints_sub.update(&wps) && wps.count > 0 && wps.count <= SP_PLAN_MAX_WP) {
-			_planner_in.n_wp = wps.count;
-			_planner_in.wp_t0 = 1e-6 * static_cast<double>(wps.t0);
-
-			for (int k = 0; k < wps.count; ++k) {
-				const float ned[3] = {wps.x[k], wps.y[k], wps.z[k]};
-				sp_ad_ned_to_model(_heading, ned, &_planner_in.wp[4 * k + 1]);
-				_planner_in.wp[4 * k] = wps.t[k];
-			}
-		}
-
-		if (_planner_in.n_wp == 0) {
+		if (now < next) {
+			const hrt_abstime wait = next - now < kPlannerSlice ? next - now : kPlannerSlice;
+			px4_usleep(static_cast<useconds_t>(wait));
 			continue;
 		}
 
-		/* copy the hand-in under its sequence counter (the controller writes it every 10 ms) */
-		sp_plan_real xi0[SP_PLAN_NXA];
-		sp_plan_real wp[SP_PLAN_MAX_WP * 4];
-		double t_start = 0.0;
-		unsigned s0 = 0U;
+		next += period;
 
-		for (int tries = 0; tries < 3; ++tries) {
-			s0 = _planner_in.seq;
-			t_start = _planner_in.t_start;
-
-			for (int i = 0; i < SP_PLAN_NXA; ++i) {
-				xi0[i] = static_cast<sp_plan_real>(_planner_in.xi0[i]);
-			}
-
-			if ((s0 & 1U) == 0U && s0 == _planner_in.seq) {
-				break;
-			}
+		if (next <= now) {
+			next = now + period; /* a solve took longer than the period: no burst of catch-up solves */
 		}
 
-		for (int k = 0; k < _planner_in.n_wp; ++k) {
-			wp[4 * k] = static_cast<sp_plan_real>(_planner_in.wp_t0 + static_cast<double>(_planner_in.wp[4 * k]) - t_start);
-			wp[4 * k + 1] = static_cast<sp_plan_real>(_planner_in.wp[4 * k + 1]);
-			wp[4 * k + 2] = static_cast<sp_plan_real>(_planner_in.wp[4 * k + 2]);
-			wp[4 * k + 3] = static_cast<sp_plan_real>(_planner_in.wp[4 * k + 3]);
-		}
-
-		perf_begin(_plan_perf);
-		_plan_status = sp_plan_solve(&g_plan_work, xi0, wp, _planner_in.n_wp, &g_plan_out);
-		perf_end(_plan_perf);
-
-		if (_plan_status == SP_PLAN_OPTIMAL || _plan_status == SP_PLAN_ITER_LIMIT) {
-			sp_ad_plan *slot = sp_ad_plan_write_slot(&_plans);
-			slot->t_start = t_start;
-			slot->ts = static_cast<float>(SP_PLAN_TS);
-			slot->n = SP_PLAN_N + 1;
-
-			for (int i = 0; i <= SP_PLAN_N; ++i) {
-				for (int j = 0; j < 3; ++j) {
-					slot->payload[3 * i + j] = static_cast<float>(g_plan_out.payload[3 * i + j]);
-					slot->u[3 * i + j] = static_cast<float>(g_plan_out.traj[i * SP_PLAN_NXA + 13 + j]);
-				}
-			}
-
-			sp_ad_plan_commit(&_plans);
-		}
+		plannerSolve();
 	}
 }
+
+void PayloadMpc::plannerSolve()
+{
+	if (_param_wp_source.get() == 0 && _waypoints_sub.update(&_wps) && _wps.count > 0 && _wps.count <= SP_PLAN_MAX_WP) {
+		_n_wp = _wps.count;
+		_wp_t0 = 1e-6 * static_cast<double>(_wps.t0);
+
+		for (int k = 0; k < _n_wp; ++k) {
+			_wp_ned[4 * k] = _wps.t[k];
+			_wp_ned[4 * k + 1] = _wps.x[k];
+			_wp_ned[4 * k + 2] = _wps.y[k];
+			_wp_ned[4 * k + 3] = _wps.z[k];
+		}
+	}
+
+	double t_start = 0.0;
+	uint32_t epoch = 0;
+	float psi_f = 0.f;
+	{
+		Lock lock(_lock);
+
+		for (int k = 0; k < _n_wp; ++k) { /* estimator resets since the waypoints arrived */
+			for (int j = 0; j < 3; ++j) { _wp_ned[4 * k + 1 + j] += _planner_in.wp_shift_ned[j]; }
+		}
+
+		for (int j = 0; j < 3; ++j) { _planner_in.wp_shift_ned[j] = 0.f; }
+
+		if (!_planner_in.valid || _n_wp == 0) {
+			return;
+		}
+
+		t_start = _planner_in.t_start;
+		epoch = _planner_in.frame_epoch;
+		psi_f = _psi_f;
+
+		for (int i = 0; i < SP_PLAN_NXA; ++i) { _plan_xi0[i] = static_cast<sp_plan_real>(_planner_in.xi0[i]); }
+	}
+
+	for (int k = 0; k < _n_wp; ++k) {
+		float m[3];
+		sp_ad_ned_to_model(psi_f, &_wp_ned[4 * k + 1], m);
+		_plan_wp[SP_PLAN_WP_STRIDE * k] = static_cast<sp_plan_real>(_wp_t0 + static_cast<double>(_wp_ned[4 * k]) - t_start);
+
+		for (int j = 0; j < 3; ++j) { _plan_wp[SP_PLAN_WP_STRIDE * k + 1 + j] = static_cast<sp_plan_real>(m[j]); }
+	}
+
+	perf_begin(_plan_perf);
+	const int status = sp_plan_solve(&g_plan_work, _plan_xi0, _plan_wp, _n_wp, &g_plan_out);
+	perf_end(_plan_perf);
+
+	const bool usable = status == SP_PLAN_OPTIMAL || status == SP_PLAN_ITER_LIMIT;
+	sp_ad_plan *slot = sp_ad_plan_write_slot(&_plans); /* the reader never reads this slot; only our commit swaps */
+
+	if (usable) {
+		slot->t_start = t_start;
+		slot->ts = static_cast<float>(SP_PLAN_TS);
+		slot->n = SP_PLAN_N + 1;
+
+		for (int i = 0; i <= SP_PLAN_N; ++i) {
+			for (int j = 0; j < 3; ++j) {
+				slot->payload[3 * i + j] = static_cast<float>(g_plan_out.payload[3 * i + j]);
+				slot->u[3 * i + j] = static_cast<float>(g_plan_out.traj[i * SP_PLAN_NXA + SP_PLAN_NX + j]);
+			}
+		}
+	}
+
+	Lock lock(_lock);
+	_plan_status = status;
+	_plan_iterations = g_plan_out.iterations;
+
+	if (!usable) {
+		return;
+	}
+
+	if (epoch != _planner_in.frame_epoch || !_planner_in.valid) {
+		++_plans_discarded; /* computed across an estimator reset, or the mode was left meanwhile */
+		return;
+	}
+
+	sp_ad_plan_commit(&_plans);
+	++_plans_committed;
+}
+
+/* ---------------------------------------------------------------- ModuleBase */
 
 int PayloadMpc::task_spawn(int argc, char *argv[])
 {
@@ -312,12 +670,14 @@ int PayloadMpc::task_spawn(int argc, char *argv[])
 
 int PayloadMpc::print_status()
 {
-	PX4_INFO("configuration: m_l %.3f kg, l %.3f m; heading %.1f deg; mode %d (flags 0x%x)",
+	PX4_INFO("configuration: m_l %.3f kg, l %.3f m, hover thrust %.2f N (g = %.2f m/s^2)",
 		 static_cast<double>(SP_KF_PAYLOAD_MASS), static_cast<double>(SP_KF_CABLE_LENGTH),
-		 static_cast<double>(_heading * kRadDeg), _watchdog.mode, _watchdog.flags);
+		 static_cast<double>(SP_KF_HOVER_THRUST), static_cast<double>(SP_KF_GRAVITY));
+	PX4_INFO("mode: %s (nav_state %d), %s; frame %.1f deg, heading %.1f deg; fallback %d (flags 0x%x)",
+		 _registered ? "registered" : "not registered", static_cast<int>(_mode_id), _engaged ? "engaged" : "idle",
+		 static_cast<double>(_psi_f * kRadDeg), static_cast<double>(_psi_h * kRadDeg), _watchdog.mode, _watchdog.flags);
 	PX4_INFO("filter status %d; MPC status %d, %d iterations, %d active rows; planner status %d, %d iterations",
-		 _kf_status, _mpc_status, _mpc_out.iterations, _mpc_out.n_active, _plan_status, g_plan_out.iterations);
-	PX4_INFO("hover thrust %.2f N (g = %.2f m/s^2)", static_cast<double>(sp_kf_x_hover[12]), static_cast<double>(kGravity));
+		 _kf_status, _mpc_status, _mpc_out.iterations, _mpc_out.n_active, _plan_status, _plan_iterations);
 	perf_print_counter(_kf_perf);
 	perf_print_counter(_mpc_perf);
 	perf_print_counter(_plan_perf);
@@ -338,7 +698,7 @@ int PayloadMpc::print_usage(const char *reason)
 		PX4_WARN("%s", reason);
 	}
 
-	PRINT_MODULE_DESCRIPTION("Payload-position control (generated filter, MPC and MPCC planner) in offboard attitude mode.");
+	PRINT_MODULE_DESCRIPTION("Payload-position control (generated filter, MPC and MPCC planner) as the external mode \"Payload MPC\".");
 	PRINT_MODULE_USAGE_NAME("payload_mpc", "controller");
 	PRINT_MODULE_USAGE_COMMAND("start");
 	PRINT_MODULE_USAGE_DEFAULT_COMMANDS();

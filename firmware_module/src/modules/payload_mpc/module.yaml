@@ -31,9 +31,9 @@ parameters:
       PMPC_THR_HOV:
         description:
           short: Hover throttle of the newton-to-throttle mapping
-          long: throttle = F / F_hover * PMPC_THR_HOV, F_hover = (m_uav + m_payload) g; negative uses hover_thrust_estimate.
+          long: throttle = F / F_hover * hover throttle, F_hover = (m_uav + m_payload) g, clamped to [MPC_THR_MIN, MPC_THR_MAX]. Positive values set the hover throttle; negative values take hover_thrust_estimate while it is valid and the vehicle flies, else MPC_THR_HOVER; zero takes MPC_THR_HOVER.
         type: float
-        default: 0.5
+        default: -1.0
         min: -1.0
         max: 0.9
         decimal: 3
