@@ -72,7 +72,7 @@ static constexpr param_info_s parameters[] = {
 	},
 	{
 		.name = "PMPC_THR_HOV",
-		.val = { .f = 0.5 },
+		.val = { .f = -1.0 },
 	},
 	{
 		.name = "PMPC_WP_SRC",

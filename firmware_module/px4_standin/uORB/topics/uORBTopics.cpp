@@ -10,6 +10,7 @@
 #include <uORB/topics/mode_completed.h>
 #include <uORB/topics/offboard_control_mode.h>
 #include <uORB/topics/parameter_update.h>
+#include <uORB/topics/payload_mpc_status.h>
 #include <uORB/topics/payload_waypoints.h>
 #include <uORB/topics/register_ext_component_reply.h>
 #include <uORB/topics/register_ext_component_request.h>
@@ -44,6 +45,7 @@ static constexpr const struct orb_metadata *const uorb_topics_list[ORB_TOPICS_CO
 	ORB_ID(mode_completed),
 	ORB_ID(offboard_control_mode),
 	ORB_ID(parameter_update),
+	ORB_ID(payload_mpc_status),
 	ORB_ID(payload_waypoints),
 	ORB_ID(register_ext_component_reply),
 	ORB_ID(register_ext_component_request),

@@ -6,7 +6,7 @@
 
 #include <uORB/uORB.h>
 
-static constexpr size_t ORB_TOPICS_COUNT{35};
+static constexpr size_t ORB_TOPICS_COUNT{36};
 static constexpr size_t orb_topics_count() { return ORB_TOPICS_COUNT; }
 static constexpr size_t ORB_MAX_TOPIC_NAME_LENGTH{34};
 
@@ -33,24 +33,25 @@ enum class ORB_ID : orb_id_size_t {
 	mode_completed = 14,
 	offboard_control_mode = 15,
 	parameter_update = 16,
-	payload_waypoints = 17,
-	register_ext_component_reply = 18,
-	register_ext_component_request = 19,
-	setpoint_config = 20,
-	setpoint_config_reply = 21,
-	trajectory_setpoint = 22,
-	unregister_ext_component = 23,
-	vehicle_attitude = 24,
-	vehicle_attitude_groundtruth = 25,
-	vehicle_attitude_setpoint = 26,
-	vehicle_command = 27,
-	vehicle_command_ack = 28,
-	vehicle_command_mode_executor = 29,
-	vehicle_control_mode = 30,
-	vehicle_land_detected = 31,
-	vehicle_local_position = 32,
-	vehicle_local_position_groundtruth = 33,
-	vehicle_status = 34,
+	payload_mpc_status = 17,
+	payload_waypoints = 18,
+	register_ext_component_reply = 19,
+	register_ext_component_request = 20,
+	setpoint_config = 21,
+	setpoint_config_reply = 22,
+	trajectory_setpoint = 23,
+	unregister_ext_component = 24,
+	vehicle_attitude = 25,
+	vehicle_attitude_groundtruth = 26,
+	vehicle_attitude_setpoint = 27,
+	vehicle_command = 28,
+	vehicle_command_ack = 29,
+	vehicle_command_mode_executor = 30,
+	vehicle_control_mode = 31,
+	vehicle_land_detected = 32,
+	vehicle_local_position = 33,
+	vehicle_local_position_groundtruth = 34,
+	vehicle_status = 35,
 	INVALID
 };
 
