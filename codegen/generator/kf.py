@@ -315,6 +315,7 @@ def context(d: KfData, precision: str) -> dict:
         "payload_mass": literal(d.payload_mass, precision), "cable_length": literal(d.cable_length, precision),
         "hover_thrust": literal(d.hover_thrust, precision), "gravity": literal(d.gravity, precision),
         "pos_idx": [STATE_NAMES.index(n) for n in ("x", "y", "z")],
+        "state_index": [(n.upper(), i) for i, n in enumerate(STATE_NAMES)],
         "gate": list(d.gate),
         "gate_timeout_literal": literal(d.gate_timeout, precision), "gate_timeout": repr(d.gate_timeout),
         "blocks": [" ".join(STATE_NAMES[i] for i in b) for b in d.blocks],

@@ -15,3 +15,4 @@ uint32 resets_handled     # estimator resets of position or heading moved into t
 float32[3] payload_ref    # [m] NED: the payload reference of the MPC's first stage
 float32[3] payload_est    # [m] NED: the estimated (linearized) payload position
 float32 heading_hold      # [rad] NED heading held while engaged
+float32[4] swing_est      # the filter's payload swing: theta_l, phi_l [rad], their rates [rad/s] (model frame)

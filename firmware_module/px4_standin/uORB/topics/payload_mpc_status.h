@@ -19,6 +19,7 @@ struct payload_mpc_status_s {
 	float payload_ref[3];
 	float payload_est[3];
 	float heading_hold;
+	float swing_est[4];
 	uint16_t mpc_iterations;
 	uint16_t plan_iterations;
 	uint8_t engaged;

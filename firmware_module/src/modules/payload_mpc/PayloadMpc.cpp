@@ -392,9 +392,9 @@ void PayloadMpc::Run()
 
 			for (int i = 0; i < SP_KF_NX; ++i) { x0[i] = sp_kf_x_hover[i]; }
 
-			x0[0] = pos[0];
-			x0[1] = pos[1];
-			x0[2] = pos[2];
+			x0[SP_KF_IX_X] = pos[0];
+			x0[SP_KF_IX_Y] = pos[1];
+			x0[SP_KF_IX_Z] = pos[2];
 			sp_kf_init(&_kf, x0);
 			_kf_running = false;
 		}
@@ -516,6 +516,10 @@ void PayloadMpc::publishStatus(hrt_abstime now)
 	const float est_m[3] = {static_cast<float>(yo[0]), static_cast<float>(yo[1]), static_cast<float>(yo[2])};
 	sp_ad_model_to_ned(_psi_f, est_m, st.payload_est);
 	st.heading_hold = _psi_h;
+	st.swing_est[0] = static_cast<float>(_kf.x[SP_KF_IX_THETA_L]);
+	st.swing_est[1] = static_cast<float>(_kf.x[SP_KF_IX_PHI_L]);
+	st.swing_est[2] = static_cast<float>(_kf.x[SP_KF_IX_DTHETA_L]);
+	st.swing_est[3] = static_cast<float>(_kf.x[SP_KF_IX_DPHI_L]);
 	st.timestamp = now;
 	_status_pub.publish(st);
 }
