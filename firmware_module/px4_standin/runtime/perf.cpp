@@ -15,6 +15,7 @@
 #include <px4_platform_common/log.h>
 #include <sim/px4_standin_sim.h>
 
+#include <atomic>
 #include <cstdio>
 #include <cstring>
 #include <mutex>
@@ -23,23 +24,36 @@
 
 #include <time.h>
 
+/* a counter's statistics: relaxed atomics, so that counting takes no lock (a lock shared by all
+ * counters would order the threads that use them and hide races between those threads from
+ * ThreadSanitizer); one thread counts an event at a time, as in PX4 */
 struct perf_ctr_header {
-	px4_standin_perf_info info; // name, type, events, elapsed / interval in [us], cpu in [ns]
-	uint64_t begin_us{0};
-	uint64_t begin_cpu_ns{0};
-	bool begun{false};
-	uint64_t first_us{0};
-	uint64_t last_us{0};
+	char name[64]{};
+	int type{PC_COUNT};
+	std::atomic<uint64_t> events{0};
+	std::atomic<uint64_t> elapsed_total{0}; // [us] PC_ELAPSED: summed; PC_INTERVAL: first to last event
+	std::atomic<uint64_t> elapsed_max{0};   // [us]
+	std::atomic<uint64_t> elapsed_min{UINT64_MAX};
+	std::atomic<uint64_t> cpu_total{0};     // [ns]
+	std::atomic<uint64_t> cpu_max{0};       // [ns]
+	std::atomic<uint64_t> begin_us{0};
+	std::atomic<uint64_t> begin_cpu{0};
+	std::atomic<bool> begun{false};
+	std::atomic<uint64_t> first_us{0};
+	std::atomic<uint64_t> last_us{0};
 };
 
 namespace
 {
+
+constexpr std::memory_order kRelaxed = std::memory_order_relaxed;
 
 struct Record {
 	perf_ctr_header *live; // nullptr once freed
 	px4_standin_perf_info final_info;
 };
 
+/* the list of counters (allocation, freeing, reading) */
 struct Perf {
 	std::mutex mtx;
 	std::vector<Record> records;
@@ -58,32 +72,66 @@ uint64_t thread_cpu_ns()
 	return static_cast<uint64_t>(ts.tv_sec) * 1000000000ULL + static_cast<uint64_t>(ts.tv_nsec);
 }
 
+void store_max(std::atomic<uint64_t> &a, uint64_t v)
+{
+	if (v > a.load(kRelaxed)) {
+		a.store(v, kRelaxed);
+	}
+}
+
+void store_min(std::atomic<uint64_t> &a, uint64_t v)
+{
+	if (v < a.load(kRelaxed)) {
+		a.store(v, kRelaxed);
+	}
+}
+
 void clear_stats(perf_ctr_header *h)
 {
-	const int type = h->info.type;
-	char name[sizeof(h->info.name)];
-	memcpy(name, h->info.name, sizeof(name));
-	*h = perf_ctr_header();
-	memcpy(h->info.name, name, sizeof(name));
-	h->info.type = type;
-	h->info.live = 1;
-	h->info.elapsed_min_us = UINT64_MAX;
+	h->events.store(0, kRelaxed);
+	h->elapsed_total.store(0, kRelaxed);
+	h->elapsed_max.store(0, kRelaxed);
+	h->elapsed_min.store(UINT64_MAX, kRelaxed);
+	h->cpu_total.store(0, kRelaxed);
+	h->cpu_max.store(0, kRelaxed);
+	h->begun.store(false, kRelaxed);
+	h->first_us.store(0, kRelaxed);
+	h->last_us.store(0, kRelaxed);
+}
+
+px4_standin_perf_info info_of(const perf_ctr_header *h)
+{
+	px4_standin_perf_info i{};
+	memcpy(i.name, h->name, sizeof(i.name));
+	i.type = h->type;
+	i.live = 1;
+	i.events = h->events.load(kRelaxed);
+	i.elapsed_total_us = h->elapsed_total.load(kRelaxed);
+	i.elapsed_max_us = h->elapsed_max.load(kRelaxed);
+	i.elapsed_min_us = h->elapsed_min.load(kRelaxed);
+	i.cpu_total_ns = h->cpu_total.load(kRelaxed);
+	i.cpu_max_ns = h->cpu_max.load(kRelaxed);
+
+	if (i.elapsed_min_us == UINT64_MAX) {
+		i.elapsed_min_us = 0;
+	}
+
+	return i;
 }
 
 void record_elapsed(perf_ctr_header *h, uint64_t elapsed_us, uint64_t cpu_ns)
 {
-	h->info.events++;
-	h->info.elapsed_total_us += elapsed_us;
-	h->info.elapsed_max_us = (elapsed_us > h->info.elapsed_max_us) ? elapsed_us : h->info.elapsed_max_us;
-	h->info.elapsed_min_us = (elapsed_us < h->info.elapsed_min_us) ? elapsed_us : h->info.elapsed_min_us;
-	h->info.cpu_total_ns += cpu_ns;
-	h->info.cpu_max_ns = (cpu_ns > h->info.cpu_max_ns) ? cpu_ns : h->info.cpu_max_ns;
+	h->events.fetch_add(1, kRelaxed);
+	h->elapsed_total.fetch_add(elapsed_us, kRelaxed);
+	store_max(h->elapsed_max, elapsed_us);
+	store_min(h->elapsed_min, elapsed_us);
+	h->cpu_total.fetch_add(cpu_ns, kRelaxed);
+	store_max(h->cpu_max, cpu_ns);
 }
 
 int format(char *buffer, int length, const px4_standin_perf_info &i)
 {
 	const double events = static_cast<double>(i.events > 0 ? i.events : 1);
-	const unsigned long long min_us = (i.events > 0) ? static_cast<unsigned long long>(i.elapsed_min_us) : 0ULL;
 
 	switch (i.type) {
 	case PC_COUNT:
@@ -94,7 +142,7 @@ int format(char *buffer, int length, const px4_standin_perf_info &i)
 		return snprintf(buffer, static_cast<size_t>(length),
 				"%s: %llu events, %lluus elapsed, %.2fus avg, min %lluus max %lluus (cpu %.1fus avg, max %.1fus)\n",
 				i.name, static_cast<unsigned long long>(i.events), static_cast<unsigned long long>(i.elapsed_total_us),
-				static_cast<double>(i.elapsed_total_us) / events, min_us,
+				static_cast<double>(i.elapsed_total_us) / events, static_cast<unsigned long long>(i.elapsed_min_us),
 				static_cast<unsigned long long>(i.elapsed_max_us), static_cast<double>(i.cpu_total_ns) / events / 1e3,
 				static_cast<double>(i.cpu_max_ns) / 1e3);
 
@@ -102,7 +150,7 @@ int format(char *buffer, int length, const px4_standin_perf_info &i)
 		return snprintf(buffer, static_cast<size_t>(length), "%s: %llu events, %.2fus avg, min %lluus max %lluus\n",
 				i.name, static_cast<unsigned long long>(i.events),
 				(i.events > 1) ? static_cast<double>(i.elapsed_total_us) / static_cast<double>(i.events - 1) : 0.0,
-				min_us, static_cast<unsigned long long>(i.elapsed_max_us));
+				static_cast<unsigned long long>(i.elapsed_min_us), static_cast<unsigned long long>(i.elapsed_max_us));
 	}
 }
 
@@ -111,9 +159,8 @@ int format(char *buffer, int length, const px4_standin_perf_info &i)
 perf_counter_t perf_alloc(enum perf_counter_type type, const char *name)
 {
 	perf_ctr_header *h = new perf_ctr_header();
-	snprintf(h->info.name, sizeof(h->info.name), "%s", (name != nullptr) ? name : "");
-	h->info.type = static_cast<int>(type);
-	clear_stats(h);
+	snprintf(h->name, sizeof(h->name), "%s", (name != nullptr) ? name : "");
+	h->type = static_cast<int>(type);
 	std::lock_guard<std::mutex> lg(perf().mtx);
 	perf().records.push_back(Record{h, px4_standin_perf_info()});
 	return h;
@@ -125,7 +172,7 @@ perf_counter_t perf_alloc_once(enum perf_counter_type type, const char *name)
 		std::lock_guard<std::mutex> lg(perf().mtx);
 
 		for (Record &r : perf().records) {
-			if (r.live != nullptr && name != nullptr && strcmp(r.live->info.name, name) == 0) {
+			if (r.live != nullptr && name != nullptr && strcmp(r.live->name, name) == 0) {
 				return r.live;
 			}
 		}
@@ -139,17 +186,18 @@ void perf_free(perf_counter_t handle)
 		return;
 	}
 
-	std::lock_guard<std::mutex> lg(perf().mtx);
+	{
+		std::lock_guard<std::mutex> lg(perf().mtx);
 
-	for (Record &r : perf().records) {
-		if (r.live == handle) {
-			r.final_info = handle->info;
-			r.final_info.live = 0;
-			r.live = nullptr;
-			break;
+		for (Record &r : perf().records) {
+			if (r.live == handle) {
+				r.final_info = info_of(handle);
+				r.final_info.live = 0;
+				r.live = nullptr;
+				break;
+			}
 		}
 	}
-
 	delete handle;
 }
 
@@ -159,103 +207,75 @@ void perf_count(perf_counter_t handle)
 		return;
 	}
 
-	const uint64_t now = hrt_absolute_time();
-	std::lock_guard<std::mutex> lg(perf().mtx);
+	if (handle->type == PC_INTERVAL) {
+		const uint64_t now = hrt_absolute_time();
 
-	if (handle->info.type == PC_INTERVAL) {
-		if (handle->info.events == 0) {
-			handle->first_us = now;
+		if (handle->events.load(kRelaxed) == 0) {
+			handle->first_us.store(now, kRelaxed);
 
 		} else {
-			const uint64_t interval = now - handle->last_us;
-			handle->info.elapsed_max_us = (interval > handle->info.elapsed_max_us) ? interval : handle->info.elapsed_max_us;
-			handle->info.elapsed_min_us = (interval < handle->info.elapsed_min_us) ? interval : handle->info.elapsed_min_us;
+			const uint64_t interval = now - handle->last_us.load(kRelaxed);
+			store_max(handle->elapsed_max, interval);
+			store_min(handle->elapsed_min, interval);
 		}
 
-		handle->last_us = now;
-		handle->info.elapsed_total_us = now - handle->first_us;
+		handle->last_us.store(now, kRelaxed);
+		handle->elapsed_total.store(now - handle->first_us.load(kRelaxed), kRelaxed);
 	}
 
-	handle->info.events++;
+	handle->events.fetch_add(1, kRelaxed);
 }
 
 void perf_begin(perf_counter_t handle)
 {
-	if (handle == nullptr) {
+	if (handle == nullptr || handle->type != PC_ELAPSED) {
 		return;
 	}
 
-	const uint64_t now = hrt_absolute_time();
-	const uint64_t cpu = thread_cpu_ns();
-	std::lock_guard<std::mutex> lg(perf().mtx);
-
-	if (handle->info.type == PC_ELAPSED) {
-		handle->begin_us = now;
-		handle->begin_cpu_ns = cpu;
-		handle->begun = true;
-	}
+	handle->begin_us.store(hrt_absolute_time(), kRelaxed);
+	handle->begin_cpu.store(thread_cpu_ns(), kRelaxed);
+	handle->begun.store(true, kRelaxed);
 }
 
 void perf_end(perf_counter_t handle)
 {
-	if (handle == nullptr) {
+	if (handle == nullptr || handle->type != PC_ELAPSED || !handle->begun.load(kRelaxed)) {
 		return;
 	}
 
 	const uint64_t now = hrt_absolute_time();
 	const uint64_t cpu = thread_cpu_ns();
-	std::lock_guard<std::mutex> lg(perf().mtx);
-
-	if (handle->info.type == PC_ELAPSED && handle->begun) {
-		record_elapsed(handle, now - handle->begin_us, (cpu > handle->begin_cpu_ns) ? cpu - handle->begin_cpu_ns : 0);
-		handle->begun = false;
-	}
+	const uint64_t begin_cpu = handle->begin_cpu.load(kRelaxed);
+	record_elapsed(handle, now - handle->begin_us.load(kRelaxed), (cpu > begin_cpu) ? cpu - begin_cpu : 0);
+	handle->begun.store(false, kRelaxed);
 }
 
 void perf_set_elapsed(perf_counter_t handle, int64_t elapsed)
 {
-	if (handle == nullptr) {
-		return;
-	}
-
-	std::lock_guard<std::mutex> lg(perf().mtx);
-
-	if (handle->info.type == PC_ELAPSED && elapsed >= 0) {
+	if (handle != nullptr && handle->type == PC_ELAPSED && elapsed >= 0) {
 		record_elapsed(handle, static_cast<uint64_t>(elapsed), 0);
 	}
 }
 
 void perf_set_count(perf_counter_t handle, uint64_t count)
 {
-	if (handle == nullptr) {
-		return;
-	}
-
-	std::lock_guard<std::mutex> lg(perf().mtx);
-
-	if (handle->info.type == PC_COUNT) {
-		handle->info.events = count;
+	if (handle != nullptr && handle->type == PC_COUNT) {
+		handle->events.store(count, kRelaxed);
 	}
 }
 
 void perf_cancel(perf_counter_t handle)
 {
-	if (handle == nullptr) {
-		return;
+	if (handle != nullptr) {
+		handle->begun.store(false, kRelaxed);
 	}
-
-	std::lock_guard<std::mutex> lg(perf().mtx);
-	handle->begun = false;
 }
 
 void perf_reset(perf_counter_t handle)
 {
-	if (handle == nullptr) {
-		return;
+	if (handle != nullptr) {
+		clear_stats(handle);
 	}
-
-	std::lock_guard<std::mutex> lg(perf().mtx);
-	clear_stats(handle);
 }
 
 int perf_print_counter_buffer(char *buffer, int length, perf_counter_t handle)
@@ -264,12 +284,7 @@ int perf_print_counter_buffer(char *buffer, int length, perf_counter_t handle)
 		return 0;
 	}
 
-	px4_standin_perf_info info;
-	{
-		std::lock_guard<std::mutex> lg(perf().mtx);
-		info = handle->info;
-	}
-	return format(buffer, length, info);
+	return format(buffer, length, info_of(handle));
 }
 
 void perf_print_counter(perf_counter_t handle)
@@ -309,7 +324,7 @@ void perf_print_all(int fd)
 
 		for (Record &r : perf().records) {
 			if (r.live != nullptr) {
-				infos.push_back(r.live->info);
+				infos.push_back(info_of(r.live));
 			}
 		}
 	}
@@ -334,12 +349,7 @@ void perf_reset_all(void)
 
 uint64_t perf_event_count(perf_counter_t handle)
 {
-	if (handle == nullptr) {
-		return 0;
-	}
-
-	std::lock_guard<std::mutex> lg(perf().mtx);
-	return handle->info.events;
+	return (handle != nullptr) ? handle->events.load(kRelaxed) : 0;
 }
 
 float perf_mean(perf_counter_t handle)
@@ -348,15 +358,15 @@ float perf_mean(perf_counter_t handle)
 		return 0.f;
 	}
 
-	std::lock_guard<std::mutex> lg(perf().mtx);
-	const px4_standin_perf_info &i = handle->info;
+	const uint64_t events = handle->events.load(kRelaxed);
+	const double total = static_cast<double>(handle->elapsed_total.load(kRelaxed));
 
-	if (i.type == PC_ELAPSED && i.events > 0) {
-		return static_cast<float>(static_cast<double>(i.elapsed_total_us) / static_cast<double>(i.events));
+	if (handle->type == PC_ELAPSED && events > 0) {
+		return static_cast<float>(total / static_cast<double>(events));
 	}
 
-	if (i.type == PC_INTERVAL && i.events > 1) {
-		return static_cast<float>(static_cast<double>(i.elapsed_total_us) / static_cast<double>(i.events - 1));
+	if (handle->type == PC_INTERVAL && events > 1) {
+		return static_cast<float>(total / static_cast<double>(events - 1));
 	}
 
 	return 0.f;
@@ -377,12 +387,7 @@ int px4_standin_perf_get(int index, px4_standin_perf_info *info)
 	}
 
 	const Record &r = perf().records[static_cast<size_t>(index)];
-	*info = (r.live != nullptr) ? r.live->info : r.final_info;
-
-	if (info->events == 0 || info->type == PC_COUNT) {
-		info->elapsed_min_us = 0;
-	}
-
+	*info = (r.live != nullptr) ? info_of(r.live) : r.final_info;
 	return 0;
 }
 

@@ -145,7 +145,7 @@ std::vector<Runtime::Call>::iterator due_call(Runtime &r, uint64_t now)
 	return best;
 }
 
-void run_until(Runtime &r, std::unique_lock<std::mutex> &lk, uint64_t t_end)
+void run_until(Runtime &r, std::unique_lock<std::mutex> &lk, uint64_t t_end, bool inclusive)
 {
 	uint64_t grants_here = 0;
 	uint64_t instant = r.now.load();
@@ -153,6 +153,10 @@ void run_until(Runtime &r, std::unique_lock<std::mutex> &lk, uint64_t t_end)
 	for (;;) {
 		wait_quiescent(r, lk);
 		const uint64_t now = r.now.load();
+
+		if (!inclusive && now >= t_end) {
+			return; // what is due at t_end stays pending for the next advance
+		}
 
 		if (now != instant) {
 			instant = now;
@@ -714,7 +718,7 @@ const char *px4_get_taskname(void)
 
 /* ---- the simulation's C API (clock) ---------------------------------------------------------- */
 
-int px4_standin_advance_to(uint64_t t_us)
+static int advance(uint64_t t_us, bool inclusive)
 {
 	if (tl_self != nullptr) {
 		return -1;
@@ -728,9 +732,19 @@ int px4_standin_advance_to(uint64_t t_us)
 	}
 
 	r.in_advance = true;
-	run_until(r, lk, t_us);
+	run_until(r, lk, t_us, inclusive);
 	r.in_advance = false;
 	return 0;
+}
+
+int px4_standin_advance_to(uint64_t t_us)
+{
+	return advance(t_us, true);
+}
+
+int px4_standin_advance_before(uint64_t t_us)
+{
+	return advance(t_us, false);
 }
 
 uint64_t px4_standin_now(void)

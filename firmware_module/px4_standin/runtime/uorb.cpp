@@ -7,6 +7,8 @@
  * (write: store at generation % queue, advance the generation, call the registered callbacks inside
  * the publication; get_initial_generation: a new subscriber sees the latest message).
  * The orb_* C API is the one PX4 main's uORB.h declares (handles: node pointers and small ints).
+ * One lock per topic (as PX4's per-node lock), so that two threads using different topics are not
+ * ordered by the broker (ThreadSanitizer then still sees races between them).
  * Not PX4 code.
  */
 #ifndef MODULE_NAME
@@ -32,7 +34,9 @@
 namespace
 {
 
+/* one topic; all fields but the atomics, name and size (fixed at creation) guarded by mtx */
 struct Node {
+	std::recursive_mutex mtx; // per topic, as PX4's DeviceNode lock; recursive: callbacks run inside a publication
 	std::string name;
 	const orb_metadata *meta{nullptr}; // nullptr while only known by name (published from outside)
 	size_t size{0};
@@ -55,11 +59,14 @@ struct CSub {
 	bool used{false};
 };
 
-/* the broker's state, immortal (Subscription objects may outlive a reset); guarded by lock() */
+/* the broker's state, immortal (Subscription objects may outlive a reset). Locks: list_mtx (the
+ * node list, the registered topics) before a node's mtx; csub_mtx (the C API's subscriptions)
+ * before a node's mtx; a node's mtx before the scheduler's (callbacks schedule work items). */
 struct Broker {
-	std::recursive_mutex mtx; // recursive: callbacks run inside a publication and may copy
+	std::mutex list_mtx;
 	std::vector<Node *> nodes;
 	std::vector<const orb_metadata *> registered;
+	std::mutex csub_mtx;
 	std::vector<CSub> csubs;
 };
 
@@ -69,7 +76,8 @@ Broker &broker()
 	return *b;
 }
 
-using Lock = std::lock_guard<std::recursive_mutex>;
+using ListLock = std::lock_guard<std::mutex>;
+using NodeLock = std::lock_guard<std::recursive_mutex>;
 
 unsigned round_pow2(unsigned q)
 {
@@ -82,6 +90,7 @@ unsigned round_pow2(unsigned q)
 	return p;
 }
 
+/* list_mtx held */
 Node *find(const char *name)
 {
 	for (Node *n : broker().nodes) {
@@ -93,6 +102,7 @@ Node *find(const char *name)
 	return nullptr;
 }
 
+/* list_mtx held */
 const orb_metadata *registered_meta(const char *name)
 {
 	for (const orb_metadata *m : broker().registered) {
@@ -104,7 +114,7 @@ const orb_metadata *registered_meta(const char *name)
 	return nullptr;
 }
 
-/* a queue can only grow before the first publication (PX4: update_queue_size) */
+/* node mtx held: a queue can only grow before the first publication (PX4: update_queue_size) */
 void grow_queue(Node *n, unsigned q)
 {
 	const unsigned p = round_pow2(q);
@@ -114,6 +124,7 @@ void grow_queue(Node *n, unsigned q)
 	}
 }
 
+/* node mtx held */
 void adopt_meta(Node *n, const orb_metadata *meta)
 {
 	if (n->meta == nullptr && meta != nullptr && meta->o_size == n->size) {
@@ -122,6 +133,7 @@ void adopt_meta(Node *n, const orb_metadata *meta)
 	}
 }
 
+/* list_mtx held */
 Node *create(const char *name, const orb_metadata *meta, size_t size)
 {
 	Node *n = new Node();
@@ -137,18 +149,28 @@ Node *create(const char *name, const orb_metadata *meta, size_t size)
 	return n;
 }
 
+/* the node of meta, created if needed; nullptr if a node of that name has another size */
 Node *find_or_create(const orb_metadata *meta)
 {
+	ListLock ll(broker().list_mtx);
 	Node *n = find(meta->o_name);
 
 	if (n == nullptr) {
 		return create(meta->o_name, meta, meta->o_size);
 	}
 
+	NodeLock nl(n->mtx);
 	adopt_meta(n, meta);
 	return (n->size == meta->o_size) ? n : nullptr;
 }
 
+Node *find_by_name(const char *name)
+{
+	ListLock ll(broker().list_mtx);
+	return find(name);
+}
+
+/* node mtx held */
 void write(Node *n, const void *data)
 {
 	if (n->data.empty()) {
@@ -175,6 +197,7 @@ bool in_range(unsigned left, unsigned value, unsigned right)
 	return (left <= value) || (value <= right); // wrapped around
 }
 
+/* node mtx held */
 bool copy(Node *n, void *dst, unsigned &generation)
 {
 	if (!n->data_valid) {
@@ -209,6 +232,7 @@ bool copy(Node *n, void *dst, unsigned &generation)
 	return true;
 }
 
+/* node mtx held */
 unsigned initial_generation(const Node *n)
 {
 	return n->generation.load() - (n->data_valid ? 1 : 0);
@@ -219,6 +243,7 @@ bool advertised(const Node *n)
 	return n->publishers.load() > 0 || n->external.load();
 }
 
+/* csub_mtx held */
 CSub *csub(int handle)
 {
 	Broker &b = broker();
@@ -243,13 +268,13 @@ void *Manager::orb_add_internal_subscriber(const struct orb_metadata *meta, uint
 		return nullptr;
 	}
 
-	Lock lg(broker().mtx);
-	Node *n = find(meta->o_name);
+	Node *n = find_by_name(meta->o_name);
 
 	if (n == nullptr) {
 		return nullptr; // the topic does not exist yet (PX4: the subscription stays invalid until then)
 	}
 
+	NodeLock nl(n->mtx);
 	adopt_meta(n, meta);
 
 	if (n->size != meta->o_size) {
@@ -263,20 +288,22 @@ void *Manager::orb_add_internal_subscriber(const struct orb_metadata *meta, uint
 
 void Manager::orb_remove_internal_subscriber(void *node_handle)
 {
-	Lock lg(broker().mtx);
-	static_cast<Node *>(node_handle)->subscribers--;
+	Node *n = static_cast<Node *>(node_handle);
+	NodeLock nl(n->mtx);
+	n->subscribers--;
 }
 
 uint8_t Manager::orb_get_queue_size(const void *node_handle)
 {
-	Lock lg(broker().mtx);
-	return static_cast<uint8_t>(static_cast<const Node *>(node_handle)->queue);
+	Node *n = static_cast<Node *>(const_cast<void *>(node_handle));
+	NodeLock nl(n->mtx);
+	return static_cast<uint8_t>(n->queue);
 }
 
 bool Manager::orb_data_copy(void *node_handle, void *dst, unsigned &generation, bool only_if_updated)
 {
 	Node *n = static_cast<Node *>(node_handle);
-	Lock lg(broker().mtx);
+	NodeLock nl(n->mtx);
 
 	if (only_if_updated && n->generation.load() == generation) {
 		return false;
@@ -292,7 +319,7 @@ bool Manager::register_callback(void *node_handle, SubscriptionCallback *callbac
 	}
 
 	Node *n = static_cast<Node *>(node_handle);
-	Lock lg(broker().mtx);
+	NodeLock nl(n->mtx);
 
 	if (std::find(n->callbacks.begin(), n->callbacks.end(), callback_sub) == n->callbacks.end()) {
 		n->callbacks.push_back(callback_sub);
@@ -304,7 +331,7 @@ bool Manager::register_callback(void *node_handle, SubscriptionCallback *callbac
 void Manager::unregister_callback(void *node_handle, SubscriptionCallback *callback_sub)
 {
 	Node *n = static_cast<Node *>(node_handle);
-	Lock lg(broker().mtx);
+	NodeLock nl(n->mtx);
 	n->callbacks.erase(std::remove(n->callbacks.begin(), n->callbacks.end(), callback_sub), n->callbacks.end());
 }
 
@@ -328,16 +355,11 @@ int Manager::orb_publish(const struct orb_metadata *meta, orb_advert_t handle, c
 {
 	Node *n = static_cast<Node *>(handle);
 
-	if (n == nullptr || meta == nullptr || data == nullptr) {
+	if (n == nullptr || meta == nullptr || data == nullptr || n->name != meta->o_name || n->size != meta->o_size) {
 		return PX4_ERROR;
 	}
 
-	Lock lg(broker().mtx);
-
-	if (n->name != meta->o_name || n->size != meta->o_size) {
-		return PX4_ERROR;
-	}
-
+	NodeLock nl(n->mtx);
 	write(n, data);
 	return PX4_OK;
 }
@@ -350,11 +372,9 @@ int Manager::orb_unadvertise(orb_advert_t handle)
 		return PX4_ERROR;
 	}
 
-	Lock lg(broker().mtx);
+	int p = n->publishers.load();
 
-	if (n->publishers.load() > 0) {
-		n->publishers.fetch_sub(1);
-	}
+	while (p > 0 && !n->publishers.compare_exchange_weak(p, p - 1)) {}
 
 	return PX4_OK;
 }
@@ -365,8 +385,7 @@ int Manager::orb_exists(const struct orb_metadata *meta, int instance)
 		return PX4_ERROR;
 	}
 
-	Lock lg(broker().mtx);
-	const Node *n = find(meta->o_name);
+	const Node *n = find_by_name(meta->o_name);
 	return (n != nullptr && advertised(n)) ? PX4_OK : PX4_ERROR;
 }
 
@@ -473,13 +492,13 @@ orb_advert_t orb_advertise_queue(const struct orb_metadata *meta, const void *da
 		return nullptr;
 	}
 
-	Lock lg(broker().mtx);
 	Node *n = find_or_create(meta);
 
 	if (n == nullptr) {
 		return nullptr;
 	}
 
+	NodeLock nl(n->mtx);
 	grow_queue(n, std::max<unsigned>(queue_size, meta->o_queue));
 	n->publishers.fetch_add(1);
 
@@ -530,19 +549,23 @@ int orb_subscribe(const struct orb_metadata *meta)
 		return PX4_ERROR;
 	}
 
-	Broker &b = broker();
-	Lock lg(b.mtx);
 	Node *n = find_or_create(meta); // subscribing creates the topic (PX4's node_open)
 
 	if (n == nullptr) {
 		return PX4_ERROR;
 	}
 
-	n->subscribers++;
 	CSub s;
 	s.node = n;
-	s.generation = initial_generation(n);
 	s.used = true;
+	{
+		NodeLock nl(n->mtx);
+		n->subscribers++;
+		s.generation = initial_generation(n);
+	}
+
+	Broker &b = broker();
+	std::lock_guard<std::mutex> cl(b.csub_mtx);
 
 	for (size_t i = 0; i < b.csubs.size(); ++i) {
 		if (!b.csubs[i].used) {
@@ -562,26 +585,32 @@ int orb_subscribe_multi(const struct orb_metadata *meta, unsigned instance)
 
 int orb_unsubscribe(int handle)
 {
-	Lock lg(broker().mtx);
+	std::lock_guard<std::mutex> cl(broker().csub_mtx);
 	CSub *s = csub(handle);
 
 	if (s == nullptr) {
 		return PX4_ERROR;
 	}
 
-	s->node->subscribers--;
+	{
+		NodeLock nl(s->node->mtx);
+		s->node->subscribers--;
+	}
+
 	*s = CSub();
 	return PX4_OK;
 }
 
 int orb_copy(const struct orb_metadata *meta, int handle, void *buffer)
 {
-	Lock lg(broker().mtx);
+	std::lock_guard<std::mutex> cl(broker().csub_mtx);
 	CSub *s = csub(handle);
 
 	if (s == nullptr || meta == nullptr || s->node->name != meta->o_name) {
 		return PX4_ERROR;
 	}
+
+	NodeLock nl(s->node->mtx);
 
 	if (!copy(s->node, buffer, s->generation)) {
 		return PX4_ERROR;
@@ -593,7 +622,7 @@ int orb_copy(const struct orb_metadata *meta, int handle, void *buffer)
 
 int orb_check(int handle, bool *updated)
 {
-	Lock lg(broker().mtx);
+	std::lock_guard<std::mutex> cl(broker().csub_mtx);
 	CSub *s = csub(handle);
 
 	if (s == nullptr || updated == nullptr) {
@@ -617,7 +646,7 @@ int orb_group_count(const struct orb_metadata *meta)
 
 int orb_set_interval(int handle, unsigned interval)
 {
-	Lock lg(broker().mtx);
+	std::lock_guard<std::mutex> cl(broker().csub_mtx);
 	CSub *s = csub(handle);
 
 	if (s == nullptr) {
@@ -630,7 +659,7 @@ int orb_set_interval(int handle, unsigned interval)
 
 int orb_get_interval(int handle, unsigned *interval)
 {
-	Lock lg(broker().mtx);
+	std::lock_guard<std::mutex> cl(broker().csub_mtx);
 	CSub *s = csub(handle);
 
 	if (s == nullptr || interval == nullptr) {
@@ -650,7 +679,7 @@ int px4_standin_register_topic(const struct orb_metadata *meta)
 	}
 
 	Broker &b = broker();
-	Lock lg(b.mtx);
+	ListLock ll(b.list_mtx);
 
 	if (registered_meta(meta->o_name) == nullptr) {
 		b.registered.push_back(meta);
@@ -659,6 +688,7 @@ int px4_standin_register_topic(const struct orb_metadata *meta)
 	Node *n = find(meta->o_name);
 
 	if (n != nullptr) {
+		NodeLock nl(n->mtx);
 		adopt_meta(n, meta);
 		return (n->size == meta->o_size) ? 0 : -1;
 	}
@@ -672,17 +702,21 @@ int px4_standin_publish(const char *topic, const void *data, size_t size)
 		return -1;
 	}
 
-	Lock lg(broker().mtx);
-	Node *n = find(topic);
+	Node *n;
+	{
+		ListLock ll(broker().list_mtx);
+		n = find(topic);
 
-	if (n == nullptr) {
-		n = create(topic, registered_meta(topic), size);
+		if (n == nullptr) {
+			n = create(topic, registered_meta(topic), size);
+		}
 	}
 
 	if (n->size != size) {
 		return -1;
 	}
 
+	NodeLock nl(n->mtx);
 	n->external.store(true);
 	write(n, data);
 	return 0;
@@ -694,12 +728,13 @@ long long px4_standin_copy(const char *topic, void *data, size_t size)
 		return -1;
 	}
 
-	Lock lg(broker().mtx);
-	Node *n = find(topic);
+	Node *n = find_by_name(topic);
 
 	if (n == nullptr || n->size != size) {
 		return -1;
 	}
+
+	NodeLock nl(n->mtx);
 
 	if (!n->data_valid) {
 		return 0;
@@ -720,9 +755,14 @@ long long px4_standin_topic_lost(const char *topic)
 		return -1;
 	}
 
-	Lock lg(broker().mtx);
-	const Node *n = find(topic);
-	return (n != nullptr) ? static_cast<long long>(n->lost) : -1;
+	Node *n = find_by_name(topic);
+
+	if (n == nullptr) {
+		return -1;
+	}
+
+	NodeLock nl(n->mtx);
+	return static_cast<long long>(n->lost);
 }
 
 namespace px4_standin
@@ -731,9 +771,14 @@ namespace px4_standin
 void uorb_reset()
 {
 	Broker &b = broker();
-	Lock lg(b.mtx);
+	{
+		std::lock_guard<std::mutex> cl(b.csub_mtx);
+		b.csubs.clear();
+	}
+	ListLock ll(b.list_mtx);
 
 	for (Node *n : b.nodes) {
+		NodeLock nl(n->mtx);
 		n->data.clear();
 		n->data.shrink_to_fit();
 		n->generation.store(0);
@@ -749,8 +794,6 @@ void uorb_reset()
 			grow_queue(n, n->meta->o_queue);
 		}
 	}
-
-	b.csubs.clear();
 }
 
 } // namespace px4_standin

@@ -369,6 +369,7 @@ void work_queues_reset()
 	{
 		std::lock_guard<std::mutex> lg(r.mtx);
 		wqs = r.wqs;
+		r.calls.clear(); // no callout may schedule an item while the queues stop
 	}
 
 	for (px4::WorkQueue *wq : wqs) {

@@ -27,6 +27,12 @@ struct orb_metadata;
  *  managed thread or a callout. */
 int px4_standin_advance_to(uint64_t t_us);
 
+/** Like px4_standin_advance_to, but what is due exactly at t_us (sleeps ending, callouts) is left
+ *  pending: the clock stops at t_us, and the next advance runs those threads together with the
+ *  work the caller triggers at t_us (e.g. by publishing sensor data), in one wave (see
+ *  px4_standin_set_concurrent). */
+int px4_standin_advance_before(uint64_t t_us);
+
 /** the simulated time [us] (hrt_absolute_time()) */
 uint64_t px4_standin_now(void);
 
