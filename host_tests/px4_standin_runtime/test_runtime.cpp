@@ -1086,10 +1086,10 @@ void test_reset()
 	publish_for(200_ms, v);
 	CHECK_EQ(px4_standin_live_tasks(), 2); // the helper and the sleeper
 
-	// the helper would wait in the destructor: reset parks tasks after deleting objects, so let
-	// the destructor not wait
-	g_helper_done.store(true);
+	// reset deletes the module's object first (its destructor waits for the helper task, still
+	// alive), then parks the sleeper
 	px4_standin_reset();
+	CHECK(g_helper_done.load());
 	CHECK_EQ(px4_standin_now(), 0);
 	CHECK_EQ(px4_standin_live_tasks(), 0);
 	CHECK(!ModuleBase::is_running(TestMod::desc));

@@ -37,9 +37,10 @@ int px4_standin_advance_before(uint64_t t_us);
 uint64_t px4_standin_now(void);
 
 /** Stop everything and start over at time 0: running modules' objects are deleted (their
- *  Descriptors marked stopped), tasks still alive are parked (never run again), work queue threads
- *  stop, topics are emptied (nodes stay allocated), callouts cleared, perf counters of freed
- *  objects dropped, reset hooks called. Registered mains and topics stay. */
+ *  Descriptors marked stopped; their tasks are still alive then), then tasks still alive are
+ *  parked (never run again), work queue threads stop, topics are emptied (nodes stay allocated),
+ *  callouts cleared, perf records of freed counters dropped, reset hooks called. Registered mains
+ *  and topics stay. */
 void px4_standin_reset(void);
 
 /** Scheduling of the threads runnable at one simulated instant: 0 (default) one at a time in a
@@ -71,8 +72,9 @@ int px4_standin_register_main(const char *name, int (*main_fn)(int argc, char **
  *  px4_standin_command_start. */
 int px4_standin_command(const char *cmdline);
 
-/** Start a command line in a new shell task and run it as far as it gets at the current time.
- *  Returns a handle >= 0, or -1 if no such command. */
+/** Start a command line in a new shell task and run it (with everything else due at the current
+ *  time) as far as it gets without the clock advancing. Returns a handle >= 0, or -1 if no such
+ *  command. */
 int px4_standin_command_start(const char *cmdline);
 
 /** 1 and *ret = the main's return value once the shell task has returned, 0 while it runs,
