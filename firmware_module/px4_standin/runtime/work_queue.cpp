@@ -71,8 +71,10 @@ void WorkQueue::Detach(WorkItem *item)
 	std::unique_lock<std::mutex> lk(r.mtx);
 	SimThread *me = self();
 
-	// another thread is inside this item's Run(): wait until it has returned
-	while (_impl->current == item && (me == nullptr || me != _impl->thread)) {
+	// another thread is inside this item's Run(): wait until it has returned (unless that thread
+	// was parked by a reset: it never returns)
+	while (_impl->current == item && (me == nullptr || me != _impl->thread)
+	       && _impl->thread != nullptr && _impl->thread->state != ThreadState::Parked) {
 		if (me != nullptr) {
 			me->wait_obj = item;
 			block_self(lk, ThreadState::WaitItem);
