@@ -294,3 +294,21 @@ def test_replay_of_a_flight_through_the_px4_boundary(ad, default_cfg, problem, g
     eps = float(np.finfo(np.float32).eps)
     assert worst_pos < 4 * eps * np.abs(rec.x_true[:, [0, 1, 2, 5, 6, 7]]).max(), worst_pos
     assert worst_att < 1e-6 and worst_cmd < 3e-7 and worst_f < 2e-5, (worst_att, worst_cmd, worst_f)
+
+
+def test_waypoint_window_is_the_simulations(ad):
+    """The module hands the planner the waypoints closedloop._select_waypoints hands it in the
+    simulation, for random waypoint sets, plan starts and caps."""
+    ffi, lib = ad
+    rng = np.random.default_rng(12)
+    first = ffi.new("int *")
+    for _ in range(400):
+        n = int(rng.integers(1, 80))
+        times = np.cumsum(rng.uniform(0.1, 3.0, n)) - rng.uniform(0, 20)
+        wp = np.column_stack([times, rng.normal(0, 1, (n, 3))])
+        t0, cap, horizon = float(rng.uniform(-5, 25)), int(rng.integers(1, 70)), 15.0
+        expect = cl._select_waypoints(wp, t0, horizon, cap)
+        rel = ffi.new("float[]", [float(v) for v in wp[:, 0] - t0])
+        cnt = lib.sp_ad_waypoint_window(rel, n, horizon, 1.0, cap, first)
+        got = wp[first[0]:first[0] + cnt]
+        assert cnt == len(expect) and np.allclose(got[:, 1:], expect[:, 1:]), (n, t0, cap, cnt, len(expect))

@@ -78,16 +78,20 @@ def build(gen_dir: Path, out_dir: Path, sanitize: str | None = None, opt: str = 
     for src in cxx_src:
         obj = out_dir / f"{src.stem}_{h.hexdigest()[:8]}.o"
         name = "payload_mpc" if src.parent == MODULE else src.stem
-        _run([cbuild.cxx(), *CXXFLAGS, *flags, f'-DMODULE_NAME="{name}"', *inc, "-c", str(src), "-o", str(obj)])
+        _run([_cxx(), *CXXFLAGS, *flags, f'-DMODULE_NAME="{name}"', *inc, "-c", str(src), "-o", str(obj)])
         objs.append(obj)
     for src in c_src:
         obj = out_dir / f"{src.stem}_c_{h.hexdigest()[:8]}.o"
         _run([cbuild.cc(), *CFLAGS, *flags, *inc, "-c", str(src), "-o", str(obj)])
         objs.append(obj)
     tmp = lib.with_suffix(".tmp")
-    _run([cbuild.cxx(), "-shared", *flags, "-pthread", *map(str, objs), "-o", str(tmp), "-lm"])
+    _run([_cxx(), "-shared", *flags, "-pthread", *map(str, objs), "-o", str(tmp), "-lm"])
     tmp.replace(lib)
     return lib
+
+
+def _cxx() -> str:
+    return os.environ.get("CXX", "g++")
 
 
 def _run(cmd):
@@ -185,7 +189,7 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     wp_all = with_hold(waypoints, duration + cfg.planner.horizon * ts + 2.0)
     horizon_s = cfg.planner.horizon * ts
     pre_sensors = SensorModel(seed=seed + 1000)
-    sensors = pre_sensors
+    sensors = fresh = pre_sensors
     posctl = PositionController(problem)
     u_applied = model.u_hover.copy()
     yaw_cmd = heading                  # the yaw the attitude loop flies (NED)
@@ -213,7 +217,7 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         if t_engage is None and t >= pre_roll - 1e-9:
             assert lib.msim_request_nav_state(NAV_EXTERNAL1) == 0, "the mode was not ready to be entered"
             t_engage = t
-            sensors = SensorModel(seed=seed)
+            fresh = SensorModel(seed=seed)   # its first sample at mission time dt, as closedloop.fly's
         while pending and t_engage is not None and tm >= pending[0].t - 1e-9:
             ev = pending.pop(0)
             timers.extend(_start_event(h, ev, tm, est))
@@ -222,6 +226,8 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
             item[1]()
         # sensors -> PX4's estimate (NED), with the estimator's own frame offsets
         y, mask = sensors.measure(pl.x, tm)
+        if t_engage is not None and sensors is pre_sensors:
+            sensors = fresh
         pos_ned = T @ y[0:3] + est["pos_offset"]
         vel_ned = T @ pl.x[5:8]
         q_att = h.f(4)
@@ -275,9 +281,9 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
             pstat["iterations"].append(int(st.plan_iterations))
             pstat["solve_ms"].append(float("nan"))
             prev["plans"] = st.plans_committed
-        if tm < 0:
+        if tm < 1e-9:
             continue
-        ref_w = T @ (np.array(st.payload_ref) - est["pos_offset"])   # the module's reference in W
+        ref_w = T @ (np.array(list(st.payload_ref)) - est["pos_offset"])   # the module's reference in W
         if st.engaged and last_ref is not None:
             ref_jumps.append((tm, float(np.linalg.norm(ref_w - last_ref))))
         last_ref = ref_w if st.engaged else None

@@ -43,22 +43,32 @@ def _counts(a) -> dict:
 def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated", seed: int = 0,
              gen_dir: Path | None = None, ol_dir: Path | None = None, plant_cfg=None, jitter=None,
              latency: float = 0.0, keep: bool = False, plant: str = "rigid", precision: str = "double",
-             duration: float | None = None, **fly_extra) -> dict:
+             duration: float | None = None, through: str = "python", events=None, **fly_extra) -> dict:
     """One mission and its metrics (JSON-ready); with keep, also the records for plots.
     precision: the build flown (filter, MPC and planner); the open-loop baseline is always the
     double build (an offline reference, not flown), so rmse_ol is the same for both precisions.
     duration: flown (and scored) time [s]; default the last waypoint + TAIL.
     fly_extra goes to closedloop.fly (sensors, force: the fault scenarios of sim/faults.py)."""
     duration = float(wp[-1, 0]) + TAIL if duration is None else float(duration)
-    rec = cl.fly(cfg, duration, waypoints=wp, feedback=feedback, seed=seed, gen_dir=gen_dir,
-                 plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant, precision=precision,
-                 **fly_extra)
+    module_info = None
+    if through == "module":
+        from ..sim import module_loop
+        if plant_cfg is not None or jitter is not None or latency or fly_extra or feedback != "estimated":
+            raise ValueError("--through module flies the default plant with the module's own filter only")
+        rec, module_info = module_loop.fly(cfg, duration, waypoints=wp, seed=seed, plant=plant, precision=precision,
+                                           gen_dir=gen_dir, events=events)
+    else:
+        rec = cl.fly(cfg, duration, waypoints=wp, feedback=feedback, seed=seed, gen_dir=gen_dir,
+                     plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant, precision=precision,
+                     **fly_extra)
     out_plant = plant
     # the OL plan sees the same waypoints as the closed loop's planner, hold waypoints included
     ol = plan_open_loop(cfg, cl.with_hold(wp, duration + 1.0), gen_dir=ol_dir, precision="double")
     g = metrics.grid(cfg.planner.sampling_time, duration)
     out = metrics.tracking(wp, g, ol.payload[:len(g)], rec.t, rec.payload)
     out["est_rmse"] = {k: metrics.state_rmse(rec.x_true[:, i], rec.x_est[:, i]) for k, i in SWING.items()}
+    if module_info is not None:
+        out["module"] = {k: v for k, v in module_info.items() if k not in ("ref_jumps", "log")}
     out["finite"] = bool(np.all(np.isfinite(rec.x_true)) and np.all(np.isfinite(rec.u)))
     out["solvers"] = {
         "kf": {"status_counts": _counts(rec.kf_status), "time_us": _stats(rec.kf_time_us), **rec.kf_gate},

@@ -396,3 +396,26 @@ float sp_ad_hover_throttle(float param_override, int estimate_valid, float estim
     }
     return mpc_thr_hover;
 }
+
+int sp_ad_waypoint_window(const float *t_rel, int n, float horizon, float margin, int cap, int *first)
+{
+    int k, lo = 0, hi = 0;
+    if (n < 1 || cap < 1) {
+        *first = 0;
+        return 0;
+    }
+    for (k = 0; k < n; ++k) {
+        if (t_rel[k] <= -margin) {
+            lo = k;
+        }
+        if (t_rel[k] <= horizon + margin) {
+            hi = k + 1;
+        }
+    }
+    hi = hi + 1 < n ? hi + 1 : n; /* and the first one beyond */
+    if (hi > lo + cap) {
+        hi = lo + cap;
+    }
+    *first = lo;
+    return hi > lo ? hi - lo : 0;
+}

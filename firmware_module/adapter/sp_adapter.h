@@ -105,6 +105,16 @@ void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3]);
 /** Forget the plan (the reference falls back to hover until the next commit). */
 void sp_ad_plan_clear(sp_ad_plan_buffer *b);
 
+/* ---- waypoints handed to the planner ---- */
+
+/**
+ * The waypoints that matter for a plan over [0, horizon] (t_rel [s]: their times relative to the
+ * plan's start, increasing): from the last one at or before -margin to the first one after
+ * horizon + margin, at most cap.  Writes the index of the first into *first and returns the count
+ * (0 for n < 1).  The simulation's planner hand-over (codegen/sim/closedloop.py) selects the same.
+ */
+int sp_ad_waypoint_window(const float *t_rel, int n, float horizon, float margin, int cap, int *first);
+
 /* ---- watchdog and fallback ---- */
 
 enum sp_ad_mode {

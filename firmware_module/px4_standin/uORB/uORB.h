@@ -15,8 +15,10 @@
  *    Tools/msg/templates/uorb/uORBTopics.hpp.em @ 1e944a5a).
  *  - orb_advert_t is a pointer (Publication.hpp @ 1e944a5a compares it with nullptr), subscriber
  *    handles are ints (uORB.h @ f6cde8bb, uORB.cpp @ 64928b55).
- *  - orb_advertise_queue / orb_advertise_multi_queue are not declared: with PR #22815 the queue
- *    length comes from the topic's metadata only.
+ *  - orb_advertise_queue / orb_advertise_multi_queue: declared as PX4 has them beside
+ *    Publication<T, ORB_QSIZE> (platforms/common/uORB/Publication.hpp @ 04aad0dd, which the issue
+ *    names); the index also holds a later Publication<T> (@ 1e944a5a) where the queue length comes
+ *    from the metadata only.  The runtime takes the larger of the two.
  */
 #pragma once
 
@@ -111,7 +113,12 @@ typedef void 	*orb_advert_t;
 
 extern orb_advert_t orb_advertise(const struct orb_metadata *meta, const void *data) __EXPORT;
 
+extern orb_advert_t orb_advertise_queue(const struct orb_metadata *meta, const void *data, unsigned int queue_size) __EXPORT;
+
 extern orb_advert_t orb_advertise_multi(const struct orb_metadata *meta, const void *data, int *instance) __EXPORT;
+
+extern orb_advert_t orb_advertise_multi_queue(const struct orb_metadata *meta, const void *data, int *instance,
+		unsigned int queue_size) __EXPORT;
 
 extern int orb_unadvertise(orb_advert_t handle) __EXPORT;
 

@@ -20,7 +20,8 @@ constexpr char kModeName[] = "Payload MPC";
 constexpr float kRadDeg = 57.29578f;
 constexpr hrt_abstime kRegisterRetry = 1_s;     ///< re-send the registration until Commander replies
 constexpr hrt_abstime kSetpointConfigRetry = 200_ms;
-constexpr hrt_abstime kPlannerSlice = 20_ms;    ///< the planner task sleeps in slices: `stop` waits at most this (plus a solve)
+constexpr hrt_abstime kPlannerSlice = 20_ms;
+constexpr float kWaypointMargin = 1.0f;         ///< [s] waypoints this far outside the plan's horizon still matter (time weighting)    ///< the planner task sleeps in slices: `stop` waits at most this (plus a solve)
 
 class Lock
 {
@@ -192,6 +193,7 @@ void PayloadMpc::updateEngagement(const vehicle_status_s &status, hrt_abstime no
 		_sp_config_acked = false;
 		_sp_config_time = 0;
 		_engaged = true;
+		_replan_now.store(true);
 
 	} else if (!active && _engaged) {
 		_engaged = false; /* the user or a failsafe switched away: stop publishing at once */
@@ -548,6 +550,20 @@ void PayloadMpc::plannerLoop()
 	while (!should_exit()) {
 		const hrt_abstime now = hrt_absolute_time();
 
+		if (_replan_now.load()) {
+			const hrt_abstime since = hrt_absolute_time();
+			bool planned = false;
+			{
+				Lock lock(_lock);
+				planned = _planner_in.valid;
+			}
+
+			if (planned) { /* the controller has handed in its first prediction since engaging */
+				_replan_now.store(false);
+				next = since;
+			}
+		}
+
 		if (now < next) {
 			const hrt_abstime wait = next - now < kPlannerSlice ? next - now : kPlannerSlice;
 			px4_usleep(static_cast<useconds_t>(wait));
@@ -601,16 +617,29 @@ void PayloadMpc::plannerSolve()
 		for (int i = 0; i < SP_PLAN_NXA; ++i) { _plan_xi0[i] = static_cast<sp_plan_real>(_planner_in.xi0[i]); }
 	}
 
+	/* the waypoints that matter for [t_start, t_start + horizon], as the simulation hands them over */
 	for (int k = 0; k < _n_wp; ++k) {
+		_wp_rel[k] = static_cast<float>(_wp_t0 + static_cast<double>(_wp_ned[4 * k]) - t_start);
+	}
+
+	int first = 0;
+	const int n_sel = sp_ad_waypoint_window(_wp_rel, _n_wp, static_cast<float>(SP_PLAN_N) * static_cast<float>(SP_PLAN_TS),
+						kWaypointMargin, SP_PLAN_MAX_WP, &first);
+
+	if (n_sel == 0) {
+		return;
+	}
+
+	for (int k = 0; k < n_sel; ++k) {
 		float m[3];
-		sp_ad_ned_to_model(psi_f, &_wp_ned[4 * k + 1], m);
-		_plan_wp[SP_PLAN_WP_STRIDE * k] = static_cast<sp_plan_real>(_wp_t0 + static_cast<double>(_wp_ned[4 * k]) - t_start);
+		sp_ad_ned_to_model(psi_f, &_wp_ned[4 * (first + k) + 1], m);
+		_plan_wp[SP_PLAN_WP_STRIDE * k] = static_cast<sp_plan_real>(_wp_rel[first + k]);
 
 		for (int j = 0; j < 3; ++j) { _plan_wp[SP_PLAN_WP_STRIDE * k + 1 + j] = static_cast<sp_plan_real>(m[j]); }
 	}
 
 	perf_begin(_plan_perf);
-	const int status = sp_plan_solve(&g_plan_work, _plan_xi0, _plan_wp, _n_wp, &g_plan_out);
+	const int status = sp_plan_solve(&g_plan_work, _plan_xi0, _plan_wp, n_sel, &g_plan_out);
 	perf_end(_plan_perf);
 
 	const bool usable = status == SP_PLAN_OPTIMAL || status == SP_PLAN_ITER_LIMIT;

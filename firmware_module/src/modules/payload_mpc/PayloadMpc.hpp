@@ -158,6 +158,7 @@ private:
 	/* planner task only */
 	payload_waypoints_s _wps{};
 	float _wp_ned[SP_PLAN_MAX_WP * 4]{}; ///< t [s] after _wp_t0, north east down [m]
+	float _wp_rel[SP_PLAN_MAX_WP]{};    ///< [s] their times relative to the plan's start
 	int _n_wp{0};
 	double _wp_t0{0.0};                  ///< [s] hrt time the waypoint times count from
 	sp_plan_real _plan_xi0[SP_PLAN_NXA]{};
@@ -166,6 +167,7 @@ private:
 	int _plan_iterations{0};
 	int _planner_task{-1};
 	px4::atomic<bool> _planner_running{false};
+	px4::atomic<bool> _replan_now{false};      ///< set on engagement: plan from the new start at once, then every period
 
 	/* mode protocol */
 	uint64_t _reg_request_id{0};
