@@ -1165,11 +1165,14 @@ void test_concurrent()
 /* ---- one wave at an instant: advance_before leaves what is due at t pending ------------------ */
 
 int g_plain = 0; // deliberately unsynchronized: the two writers below race when they run at once
+constexpr int kWaves = 20;
 px4::atomic_int g_seq{0};
-px4::atomic_int g_item_seq{-1};
-px4::atomic_int g_task_seq{-1};
-px4::atomic<hrt_abstime> g_item_at{0};
-px4::atomic<hrt_abstime> g_task_at{0};
+int g_item_seq[kWaves];  // order of the two in each wave (written before the racy access)
+int g_task_seq[kWaves];
+hrt_abstime g_item_at[kWaves];
+hrt_abstime g_task_at[kWaves];
+px4::atomic_int g_item_runs{0};
+px4::atomic_int g_task_runs{0};
 
 class RacyItem : public px4::WorkItem
 {
@@ -1182,9 +1185,10 @@ private:
 	{
 		test_value_s m{};
 
-		if (_sub.update(&m)) {
-			g_item_at.store(hrt_absolute_time());
-			g_item_seq.store(g_seq.fetch_add(1));
+		if (_sub.update(&m) && m.value >= 0 && m.value < kWaves) {
+			g_item_at[m.value] = hrt_absolute_time();
+			g_item_seq[m.value] = g_seq.fetch_add(1);
+			g_item_runs.fetch_add(1);
 			g_plain++;
 		}
 	}
@@ -1196,13 +1200,20 @@ int racy_main(int argc, char *argv[])
 {
 	(void)argc;
 	(void)argv;
-	px4_usleep(100000);
-	g_task_at.store(hrt_absolute_time());
-	g_task_seq.store(g_seq.fetch_add(1));
-	g_plain++;
+
+	for (int k = 0; k < kWaves; ++k) {
+		px4_usleep(100000);
+		g_task_at[k] = hrt_absolute_time();
+		g_task_seq[k] = g_seq.fetch_add(1);
+		g_task_runs.fetch_add(1);
+		g_plain++;
+	}
+
 	return 0;
 }
 
+/* kWaves instants at which a task's sleep ends and the driver publishes: the task and the work
+ * item the publication schedules run in one wave (advance_before) */
 void test_wave(bool concurrent)
 {
 	CHECK_EQ(px4_standin_set_concurrent(concurrent ? 1 : 0), 0);
@@ -1210,21 +1221,28 @@ void test_wave(bool concurrent)
 	RacyItem item;
 	CHECK(item.start());
 	CHECK(px4_task_spawn_cmd("racy", SCHED_DEFAULT, SCHED_PRIORITY_DEFAULT, 2048, racy_main, nullptr) >= 0);
-	CHECK_EQ(px4_standin_advance_before(1100_ms), 0);
-	CHECK_EQ(px4_standin_now(), 1100_ms);
-	CHECK_EQ(g_task_at.load(), 0); // due at 1.1 s: still pending
-	test_value_s m = value_msg(1);
-	CHECK_EQ(px4_standin_publish("test_value", &m, sizeof(m)), 0);
-	CHECK_EQ(px4_standin_advance_to(1100_ms), 0); // the task's wake and the item: one wave
-	CHECK_EQ(g_task_at.load(), 1100_ms);
-	CHECK_EQ(g_item_at.load(), 1100_ms);
 
-	if (!concurrent) { // one at a time, by priority: the work queue (max + -13) before the task (default)
-		CHECK_EQ(g_item_seq.load(), 0);
-		CHECK_EQ(g_task_seq.load(), 1);
+	for (int k = 0; k < kWaves; ++k) {
+		const hrt_abstime t = 1100_ms + static_cast<hrt_abstime>(k) * 100_ms;
+		CHECK_EQ(px4_standin_advance_before(t), 0);
+		CHECK_EQ(px4_standin_now(), t);
+		CHECK_EQ(g_task_runs.load(), k); // due at t: still pending
+		test_value_s m = value_msg(k);
+		CHECK_EQ(px4_standin_publish("test_value", &m, sizeof(m)), 0);
+		CHECK_EQ(px4_standin_advance_to(t), 0); // the task's wake and the item: one wave
+		CHECK_EQ(g_task_runs.load(), k + 1);
+		CHECK_EQ(g_item_runs.load(), k + 1);
+		CHECK_EQ(g_task_at[k], t);
+		CHECK_EQ(g_item_at[k], t);
+
+		if (!concurrent) { // one at a time, by priority: the work queue (max + -13) before the task (default)
+			CHECK_EQ(g_item_seq[k], 2 * k);
+			CHECK_EQ(g_task_seq[k], 2 * k + 1);
+		}
 	}
 
-	CHECK_EQ(g_plain, 2);
+	CHECK_EQ(g_plain, 2 * kWaves);
+	CHECK_EQ(px4_standin_advance_to(4_s), 0);
 	CHECK_EQ(px4_standin_live_tasks(), 0);
 	printf("%s OK\n", concurrent ? "wave_concurrent" : "wave");
 }

@@ -80,6 +80,7 @@ struct Runtime {
 	int running{0};
 	int next_id{0};
 	bool concurrent{false};
+	std::atomic<int> wave_pending{0}; // concurrent: threads of the current wave not yet awake
 	bool in_advance{false};
 	uint64_t digest{1469598103934665603ULL};
 	double stall_timeout_s{300.0};
@@ -112,6 +113,10 @@ void make_runnable(SimThread *t);
 
 /** wake the threads waiting in `state` on `obj` (lk held) */
 void wake_waiters(ThreadState state, const void *obj);
+
+/** concurrent mode: a granted thread, on its way back to its own code (no runtime lock held),
+ *  waits until every thread of its wave is awake; a no-op otherwise */
+void wave_barrier();
 
 /** sleep on the simulated clock (managed thread) or advance the clock (driver) */
 void sim_sleep_us(uint64_t usec);

@@ -41,6 +41,33 @@ SimThread *self()
 	return tl_self;
 }
 
+/* Concurrent mode: the threads of a wave start their work together. Each, once granted, counts
+ * itself in here on its way back to its own code, with no runtime lock held, and waits until all
+ * of the wave have (spinning: no lock taken). Were a thread to take the runtime's lock after
+ * another of its wave had already done its work and blocked, ThreadSanitizer would see their work
+ * as ordered and miss a race between them. A thread that blocks again first just counts itself. */
+static thread_local bool tl_arrival_due = false;
+
+static void arrive(Runtime &r, bool wait)
+{
+	if (!tl_arrival_due) {
+		return;
+	}
+
+	tl_arrival_due = false;
+
+	if (r.wave_pending.fetch_sub(1) > 1 && wait) {
+		while (r.wave_pending.load(std::memory_order_relaxed) > 0) {
+			sched_yield();
+		}
+	}
+}
+
+void wave_barrier()
+{
+	arrive(rt(), true);
+}
+
 namespace
 {
 
@@ -79,6 +106,7 @@ void grant(Runtime &r, SimThread *t)
 
 void release_grant(Runtime &r, SimThread *t)
 {
+	arrive(r, false); // (lock held: count, do not wait)
 	t->granted = false;
 	r.running--;
 	r.driver_cv.notify_all();
@@ -220,6 +248,16 @@ void run_until(Runtime &r, std::unique_lock<std::mutex> &lk, uint64_t t_end, boo
 			granted_any = true;
 		}
 
+		if (r.concurrent && granted_any) {
+			int n = 0;
+
+			for (SimThread *t : r.threads) {
+				n += (t->state == ThreadState::Running && t->granted) ? 1 : 0;
+			}
+
+			r.wave_pending.store(n);
+		}
+
 		if (granted_any) {
 			if (++grants_here > kMaxGrantsPerInstant) {
 				fprintf(stderr, "px4_standin: %llu grants at t = %llu us without the clock advancing (a thread spins):\n",
@@ -264,7 +302,13 @@ void *thread_main(void *arg)
 	Runtime &r = rt();
 	std::unique_lock<std::mutex> lk(r.mtx);
 	t->cv.wait(lk, [t] { return t->granted; }); // the first grant
+	tl_arrival_due = r.concurrent;
 	lk.unlock();
+
+	if (t->kind != ThreadKind::WorkQueue) {
+		wave_barrier(); // (a work queue thread counts itself before running an item)
+	}
+
 
 	int ret = 0;
 
@@ -337,6 +381,7 @@ void block_self(std::unique_lock<std::mutex> &lk, ThreadState state)
 
 	t->state = state;
 	t->cv.wait(lk, [t] { return t->granted; });
+	tl_arrival_due = r.concurrent;
 }
 
 void make_runnable(SimThread *t)
@@ -372,6 +417,8 @@ void sim_sleep_us(uint64_t usec)
 		std::unique_lock<std::mutex> lk(r.mtx);
 		tl_self->wake_at = r.now.load() + usec;
 		block_self(lk, ThreadState::Sleeping);
+		lk.unlock();
+		wave_barrier();
 		return;
 	}
 
@@ -405,6 +452,7 @@ void sim_mutex_lock(pthread_mutex_t *m)
 		}
 
 		if (pthread_mutex_trylock(m) == 0) {
+			wave_barrier();
 			return;
 		}
 

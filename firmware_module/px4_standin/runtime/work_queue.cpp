@@ -78,6 +78,9 @@ void WorkQueue::Detach(WorkItem *item)
 		if (me != nullptr) {
 			me->wait_obj = item;
 			block_self(lk, ThreadState::WaitItem);
+			lk.unlock();
+			wave_barrier();
+			lk.lock();
 
 		} else {
 			lk.unlock(); // the driver: let the simulation go on until the run finishes
@@ -149,6 +152,7 @@ void WorkQueue::Run()
 		work->_run_in_progress.store(true);
 
 		lk.unlock(); // unlocked to run (the item may queue itself again)
+		wave_barrier();
 		work->RunPreamble();
 		work->Run();
 		lk.lock();
