@@ -136,10 +136,12 @@ def test_lockstep_is_deterministic(programs, variant):
 
 def test_thread_sanitizer_sees_races_between_threads_of_one_wave(programs):
     """In concurrent mode (px4_standin_set_concurrent(1)) the threads runnable at one instant run at
-    once, like PX4's lock-step SITL: a task's sleep ending at t and a work item triggered by a
-    publication at t (px4_standin_advance_before) write one unsynchronized int, and
-    ThreadSanitizer reports the race; serialized (the default, in "all" as subtest "wave") the same
-    accesses are ordered and the run is clean. The plain build runs the concurrent case to its end."""
+    once, like PX4's lock-step SITL: at 20 instants a task's sleep ends at t and a work item is
+    triggered by a publication at t (px4_standin_advance_before); both write one unsynchronized
+    int, and ThreadSanitizer reports the race (100 of 100 runs tried; 12 of 20 before the wave's
+    threads were made to start together, with one instant); serialized (the default, in "all" as
+    subtest "wave") the same accesses are ordered and the run is clean. The plain build runs the
+    concurrent case to its end."""
     res = _run(programs, "tsan", "wave_concurrent")
     assert res.returncode != 0 and "WARNING: ThreadSanitizer: data race" in res.stderr, res.stderr[-4000:]
     # the two accesses: the task's and the work item's (on its work queue's thread)
