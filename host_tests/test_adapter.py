@@ -312,3 +312,24 @@ def test_waypoint_window_is_the_simulations(ad):
         cnt = lib.sp_ad_waypoint_window(rel, n, horizon, 1.0, cap, first)
         got = wp[first[0]:first[0] + cnt]
         assert cnt == len(expect) and np.allclose(got[:, 1:], expect[:, 1:]), (n, t0, cap, cnt, len(expect))
+
+
+def test_plan_takes_over_at_its_start(ad):
+    """A committed plan takes over at its t_start; before, the previous one stays in force (as
+    closedloop.fly keeps it pending), and its slot is not handed to the writer meanwhile."""
+    ffi, lib = ad
+    buf = ffi.new("sp_ad_plan_buffer *")
+    lib.sp_ad_plan_buffer_init(buf)
+    rng = np.random.default_rng(9)
+    (p1, u1), (p2, u2) = [(rng.normal(0, 3, (301, 3)), rng.normal(0, 1, (301, 3))) for _ in range(2)]
+    fill_plan(ffi, lib, buf, 0.0, p1, u1)
+    ref = ffi.new("float[300]")
+    ts32 = float(np.float32(0.05))
+    assert lib.sp_ad_plan_reference(buf, 0.9, 0.05, 50, ref) == 1
+    fill_plan(ffi, lib, buf, 1.1, p2, u2)                       # committed at 0.9 + 0.02, starts at 1.1
+    assert lib.sp_ad_plan_write_slot(buf) == ffi.NULL             # the first plan is still in force
+    for t, (p, u, t0) in ((1.0, (p1, u1, 0.0)), (1.09, (p1, u1, 0.0)), (1.1, (p2, u2, 1.1)), (1.5, (p2, u2, 1.1))):
+        assert lib.sp_ad_plan_reference(buf, t, 0.05, 50, ref) == 1
+        expect = cl.Plan(t0, ts32, p, u).reference(t + ts32 * np.arange(1, 51))
+        np.testing.assert_allclose(arr(ffi, ref, 300).reshape(50, 6), expect, rtol=1e-6, atol=1e-6)
+    assert lib.sp_ad_plan_write_slot(buf) != ffi.NULL             # the newest has started: the old slot is free

@@ -152,7 +152,7 @@ class PositionController:
 
 
 def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: str = "mujoco", precision: str = "float",
-        heading: float = 0.7, hover_throttle: float = 0.5, pre_roll: float = 1.0, events: list[Event] | None = None,
+        heading: float = 0.7, hover_throttle: float = 0.5, pre_roll: float = 0.05, events: list[Event] | None = None,
         problem: Problem | None = None, gen_dir: Path | None = None, build_dir: Path | None = None,
         sanitize: str | None = None, mujoco_params=None) -> tuple[LoopRecord, dict]:
     """Fly the mission through the module; returns the record (mission time) and the module's
@@ -214,6 +214,7 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         pl.step(u_applied, dt)
         t += dt
         tm = t - pre_roll              # mission time
+        assert lib.msim_advance_before(us(t)) == 0   # the clock at t: what the data stamped t triggers runs at t
         if t_engage is None and t >= pre_roll - 1e-9:
             assert lib.msim_request_nav_state(NAV_EXTERNAL1) == 0, "the mode was not ready to be entered"
             t_engage = t
@@ -308,6 +309,8 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
             "commander": {k: int(getattr(cs, k)) for k in ("nav_state", "mode_id", "setpoint_type", "setpoint_timeout_ms",
                                                              "registrations", "unregistrations", "arming_requests",
                                                              "arming_replies", "failsafes", "last_failsafe_reason")},
+            "plans_committed": int(st.plans_committed), "plans_discarded": int(st.plans_discarded),
+            "resets_handled": int(st.resets_handled),
             "perf": perf, "ref_jump_max_m": float(jumps.max()),
             "ref_jumps": ref_jumps, "log": log, "heading_rad": heading, "pre_roll_s": pre_roll, "sanitize": sanitize}
     return record, info

@@ -230,17 +230,23 @@ void sp_ad_plan_buffer_init(sp_ad_plan_buffer *b)
 {
     b->read = 0;
     b->has_plan = 0;
+    b->has_prev = 0;
+    b->last_t = 0.0;
     b->slot[0].n = 0;
     b->slot[1].n = 0;
 }
 
 sp_ad_plan *sp_ad_plan_write_slot(sp_ad_plan_buffer *b)
 {
+    if (b->has_plan && b->has_prev && b->slot[b->read].t_start > b->last_t) {
+        return 0; /* the plan before the newest is still in force */
+    }
     return &b->slot[1 - b->read];
 }
 
 void sp_ad_plan_commit(sp_ad_plan_buffer *b)
 {
+    b->has_prev = b->has_plan;
     b->read = 1 - b->read;
     b->has_plan = 1;
 }
@@ -248,13 +254,13 @@ void sp_ad_plan_commit(sp_ad_plan_buffer *b)
 void sp_ad_plan_clear(sp_ad_plan_buffer *b)
 {
     b->has_plan = 0;
+    b->has_prev = 0;
 }
 
-void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3])
+static void shift_plan(sp_ad_plan *p, const float d[3])
 {
-    sp_ad_plan *p = &b->slot[b->read];
     int i, j;
-    if (!b->has_plan || p->n < 1 || p->n > SP_AD_PLAN_MAX) {
+    if (p->n < 1 || p->n > SP_AD_PLAN_MAX) {
         return;
     }
     for (i = 0; i < p->n; ++i) {
@@ -264,11 +270,28 @@ void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3])
     }
 }
 
-int sp_ad_plan_reference(const sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref)
+void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3])
+{
+    if (b->has_plan) {
+        shift_plan(&b->slot[b->read], d);
+    }
+    if (b->has_prev) {
+        shift_plan(&b->slot[1 - b->read], d);
+    }
+}
+
+int sp_ad_plan_reference(sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref)
 {
     const sp_ad_plan *p = &b->slot[b->read];
     int k, j;
-    if (!b->has_plan || p->n < 1 || p->n > SP_AD_PLAN_MAX) {
+    if (!b->has_plan) {
+        return 0;
+    }
+    b->last_t = t;
+    if (p->t_start > t && b->has_prev) {
+        p = &b->slot[1 - b->read];
+    }
+    if (p->n < 1 || p->n > SP_AD_PLAN_MAX) {
         return 0;
     }
     for (k = 0; k < n_stages; ++k) {

@@ -69,10 +69,12 @@ float sp_ad_throttle_to_newton(const sp_ad_thrust_map *m, float throttle);
 
 /*
  * ---- plan hand-over: a double buffer (one writer thread, one reader thread) ----
- * Not synchronized by itself: the caller holds one lock around sp_ad_plan_commit (an index flip),
- * sp_ad_plan_reference (50 interpolated stages) and sp_ad_plan_shift.  The writer fills the slot
- * sp_ad_plan_write_slot returns without the lock: the reader reads only the other slot, and only
- * the writer's commit swaps them.
+ * A plan takes over at its t_start (the planner starts it T_PLAN ahead of the state it plans from);
+ * until then the reader keeps the previous plan, as the simulation's loop does.  Not synchronized
+ * by itself: the caller holds one lock around sp_ad_plan_write_slot, sp_ad_plan_commit,
+ * sp_ad_plan_reference, sp_ad_plan_shift and sp_ad_plan_clear (each a few instructions, the
+ * reference 50 interpolated stages), and fills the slot sp_ad_plan_write_slot returned without the
+ * lock: the reader reads it only after the commit.
  */
 
 typedef struct sp_ad_plan {
@@ -85,22 +87,28 @@ typedef struct sp_ad_plan {
 
 typedef struct sp_ad_plan_buffer {
     sp_ad_plan slot[2];
-    int read;      /* the slot the reader reads (0 or 1) */
-    int has_plan;  /* a plan was committed */
+    int read;        /* the newest committed plan (0 or 1) */
+    int has_plan;    /* slot[read] holds a plan */
+    int has_prev;    /* slot[1 - read] holds the plan before it */
+    double last_t;   /* [s] the reader's latest time */
 } sp_ad_plan_buffer;
 
 void sp_ad_plan_buffer_init(sp_ad_plan_buffer *b);
-/** The slot the writer may fill (never the one the reader reads). */
+/**
+ * The slot the writer may fill, or NULL while the reader may still read it: the newest plan has
+ * not started yet at the reader's latest time, so the plan before it is still in use.
+ */
 sp_ad_plan *sp_ad_plan_write_slot(sp_ad_plan_buffer *b);
-/** Publish the filled slot. */
+/** Publish the filled slot: the newest plan; the one before it stays readable until it starts. */
 void sp_ad_plan_commit(sp_ad_plan_buffer *b);
 /**
  * Reference of the MPC for its stages 1..n_stages at times t + k ts_mpc (k = 1..n_stages) from the
- * current plan, linear between plan stages and held at its ends: ref (n_stages x 6) = payload
- * position, command.  Returns 0 (and writes nothing) when no plan was committed yet.
+ * plan in force at t (the newest once t >= its t_start, else the one before it), linear between
+ * plan stages and held at its ends: ref (n_stages x 6) = payload position, command.  Returns 0
+ * (and writes nothing) when no plan was committed yet.
  */
-int sp_ad_plan_reference(const sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref);
-/** Move the readable plan's payload positions by d (model frame [m]) after an estimator position reset. */
+int sp_ad_plan_reference(sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref);
+/** Move the plans' payload positions by d (model frame [m]) after an estimator position reset. */
 void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3]);
 /** Forget the plan (the reference falls back to hover until the next commit). */
 void sp_ad_plan_clear(sp_ad_plan_buffer *b);

@@ -406,6 +406,11 @@ int msim_advance_to(unsigned long long t_us)
 	return px4_standin_advance_to(t_us);
 }
 
+int msim_advance_before(unsigned long long t_us)
+{
+	return px4_standin_advance_before(t_us);
+}
+
 long long msim_attitude_setpoint(float q_d[4], float thrust_body[3], unsigned long long *timestamp)
 {
 	vehicle_attitude_setpoint_s s{};

@@ -63,6 +63,10 @@ int msim_publish_waypoints(unsigned long long t_us, unsigned long long t0_us, in
 
 /** Lock-step to t_us; -1 if t_us is in the past. */
 int msim_advance_to(unsigned long long t_us);
+/** Run what is due before t_us and set the clock to t_us, leaving what is due at t_us pending: the
+ *  sensor data published next (stamped t_us) then runs in one wave with it at msim_advance_to(t_us),
+ *  with hrt_absolute_time() = t_us, as on a vehicle. */
+int msim_advance_before(unsigned long long t_us);
 
 /** The latest vehicle_attitude_setpoint (whoever published it): its generation (0: none yet). */
 long long msim_attitude_setpoint(float q_d[4], float thrust_body[3], unsigned long long *timestamp);

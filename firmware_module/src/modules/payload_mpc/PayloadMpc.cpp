@@ -193,7 +193,8 @@ void PayloadMpc::updateEngagement(const vehicle_status_s &status, hrt_abstime no
 		_sp_config_acked = false;
 		_sp_config_time = 0;
 		_engaged = true;
-		_replan_now.store(true);
+		_first_plan = true;
+		_next_plan_t = 1e-6 * static_cast<double>(now);
 
 	} else if (!active && _engaged) {
 		_engaged = false; /* the user or a failsafe switched away: stop publishing at once */
@@ -463,16 +464,31 @@ void PayloadMpc::Run()
 			for (int j = 0; j < 3; ++j) { _hover_pos[j] = static_cast<float>(yo[j]); }
 		}
 
-		/* hand the prediction at t + t_plan to the planner (stage T_PLAN / TS of the MPC's trajectory) */
-		const int stage = static_cast<int>(lroundf(static_cast<float>(SP_PLAN_T_PLAN) / static_cast<float>(SP_MPC_TS)));
-		{
+		/* ask for a plan every period from engagement: the first from the state now, the next ones from
+		 * the MPC's prediction at t + t_plan (stage T_PLAN / TS of its trajectory), where they start */
+		if (t_now >= _next_plan_t - 1e-6) {
+			const int stage = static_cast<int>(lroundf(static_cast<float>(SP_PLAN_T_PLAN) / static_cast<float>(SP_MPC_TS)));
 			Lock lock(_lock);
 			_planner_in.valid = true;
-			_planner_in.t_start = t_now + static_cast<double>(SP_PLAN_T_PLAN);
+			++_planner_in.request;
 
-			for (int i = 0; i < SP_PLAN_NXA; ++i) {
-				_planner_in.xi0[i] = static_cast<float>(_mpc_out.traj[stage * SP_MPC_NXA + i]);
+			if (_first_plan) {
+				_planner_in.t_start = t_now;
+
+				for (int i = 0; i < SP_MPC_NX; ++i) { _planner_in.xi0[i] = static_cast<float>(x[i]); }
+
+				for (int i = 0; i < SP_MPC_NU; ++i) { _planner_in.xi0[SP_MPC_NX + i] = static_cast<float>(_u_sent[i]); }
+
+			} else {
+				_planner_in.t_start = t_now + static_cast<double>(SP_PLAN_T_PLAN);
+
+				for (int i = 0; i < SP_PLAN_NXA; ++i) {
+					_planner_in.xi0[i] = static_cast<float>(_mpc_out.traj[stage * SP_MPC_NXA + i]);
+				}
 			}
+
+			_first_plan = false;
+			_next_plan_t += static_cast<double>(SP_PLAN_PERIOD);
 		}
 
 		for (int i = 0; i < SP_MPC_NU; ++i) { _u_sent[i] = _mpc_out.u_cmd[i]; }
@@ -544,36 +560,19 @@ int PayloadMpc::plannerMain(int argc, char *argv[])
 
 void PayloadMpc::plannerLoop()
 {
-	hrt_abstime next = hrt_absolute_time();
-	const hrt_abstime period = static_cast<hrt_abstime>(1e6 * static_cast<double>(SP_PLAN_PERIOD));
+	uint32_t served = 0;
 
 	while (!should_exit()) {
-		const hrt_abstime now = hrt_absolute_time();
-
-		if (_replan_now.load()) {
-			const hrt_abstime since = hrt_absolute_time();
-			bool planned = false;
-			{
-				Lock lock(_lock);
-				planned = _planner_in.valid;
-			}
-
-			if (planned) { /* the controller has handed in its first prediction since engaging */
-				_replan_now.store(false);
-				next = since;
-			}
+		bool pending = false;
+		{
+			Lock lock(_lock);
+			pending = _planner_in.valid && _planner_in.request != served;
+			served = _planner_in.request;
 		}
 
-		if (now < next) {
-			const hrt_abstime wait = next - now < kPlannerSlice ? next - now : kPlannerSlice;
-			px4_usleep(static_cast<useconds_t>(wait));
+		if (!pending) {
+			px4_usleep(static_cast<useconds_t>(kPlannerSlice)); /* `stop` waits at most a slice (plus a solve) */
 			continue;
-		}
-
-		next += period;
-
-		if (next <= now) {
-			next = now + period; /* a solve took longer than the period: no burst of catch-up solves */
 		}
 
 		plannerSolve();
@@ -643,9 +642,19 @@ void PayloadMpc::plannerSolve()
 	perf_end(_plan_perf);
 
 	const bool usable = status == SP_PLAN_OPTIMAL || status == SP_PLAN_ITER_LIMIT;
-	sp_ad_plan *slot = sp_ad_plan_write_slot(&_plans); /* the reader never reads this slot; only our commit swaps */
+	sp_ad_plan *slot = nullptr;
+	{
+		Lock lock(_lock);
+		_plan_status = status;
+		_plan_iterations = g_plan_out.iterations;
+		slot = usable ? sp_ad_plan_write_slot(&_plans) : nullptr;
+	}
 
-	if (usable) {
+	if (!usable) {
+		return;
+	}
+
+	if (slot != nullptr) { /* the reader reads this slot only after the commit */
 		slot->t_start = t_start;
 		slot->ts = static_cast<float>(SP_PLAN_TS);
 		slot->n = SP_PLAN_N + 1;
@@ -659,15 +668,9 @@ void PayloadMpc::plannerSolve()
 	}
 
 	Lock lock(_lock);
-	_plan_status = status;
-	_plan_iterations = g_plan_out.iterations;
 
-	if (!usable) {
-		return;
-	}
-
-	if (epoch != _planner_in.frame_epoch || !_planner_in.valid) {
-		++_plans_discarded; /* computed across an estimator reset, or the mode was left meanwhile */
+	if (slot == nullptr || epoch != _planner_in.frame_epoch || !_planner_in.valid) {
+		++_plans_discarded; /* the plan before the newest still in force, computed across an estimator reset, or the mode was left */
 		return;
 	}
 

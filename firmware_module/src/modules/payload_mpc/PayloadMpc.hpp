@@ -145,6 +145,7 @@ private:
 	sp_ad_plan_buffer _plans{};
 	struct PlannerInput {
 		bool valid{false};
+		uint32_t request{0};             ///< counts the controller's requests (one per planning period)
 		double t_start{0.0};             ///< [s] hrt time of the plan's stage 0
 		float xi0[SP_PLAN_NXA]{};        ///< the MPC's prediction at t_start (model frame)
 		uint32_t frame_epoch{0};         ///< estimator resets so far
@@ -167,7 +168,6 @@ private:
 	int _plan_iterations{0};
 	int _planner_task{-1};
 	px4::atomic<bool> _planner_running{false};
-	px4::atomic<bool> _replan_now{false};      ///< set on engagement: plan from the new start at once, then every period
 
 	/* mode protocol */
 	uint64_t _reg_request_id{0};
@@ -177,6 +177,8 @@ private:
 	int8_t _arming_check_id{-1};
 	bool _engaged{false};
 	bool _sp_config_acked{false};
+	bool _first_plan{false};
+	double _next_plan_t{0.0};           ///< [s] when the controller asks for the next plan
 	hrt_abstime _sp_config_time{0};
 
 	/* controller */
