@@ -111,7 +111,6 @@ def test_nuttx_module_memory_accounts_for_the_generated_state(builds, precision,
 
 
 @needs_arm
-@pytest.mark.xfail(strict=True, reason="plannerLoop frame, fixed by the module rewrite")
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_nuttx_module_within_stack_max(builds, precision):
     """The whole module builds with PX4's NuttX flags: no frame above STACK_MAX (the compiler's

@@ -1,5 +1,5 @@
-"""The PX4 module class compiles with PX4's flags against the compile-only stand-in of the PX4 API
-(firmware_module/px4_standin), for the float and the double generated code, and the module's files
+"""The PX4 module class compiles with PX4's flags against the stand-in of the PX4 API
+(firmware_module/px4_standin; MODULE_NAME defined as px4_add_module does), for the float and the double generated code, and the module's files
 are consistent (parameters of module.yaml are the ones the class reads; names <= 16 characters)."""
 import re
 import shutil
@@ -19,7 +19,7 @@ FLAGS = ["-std=c++17", "-Werror", "-Wall", "-Wextra", "-Wdouble-promotion", "-Ws
 def test_module_compiles_with_px4_flags(gen_dirs, precision, tmp_path):
     cxx = shutil.which("g++") or shutil.which("c++")
     assert cxx, "a C++ compiler is required"
-    res = subprocess.run([cxx, *FLAGS, "-c", str(MODULE / "PayloadMpc.cpp"), "-I", str(FW / "px4_standin"),
+    res = subprocess.run([cxx, *FLAGS, '-DMODULE_NAME="payload_mpc"', "-c", str(MODULE / "PayloadMpc.cpp"), "-I", str(FW / "px4_standin"),
                           "-I", str(FW / "adapter"), "-I", str(gen_dirs[precision]), "-o", str(tmp_path / "m.o")],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr

@@ -247,7 +247,7 @@ MUTATIONS = [
     ("type missing", "        type: float\n        default: 0.05\n", "        default: 0.05\n", "PMPC_ATT_TOUT", "type: required"),
     ("default missing", "        default: 0.05\n", "", "PMPC_ATT_TOUT", "default: required"),
     ("default < min", "        default: 1.5\n", "        default: 0.001\n", "PMPC_MASS", "default < min"),
-    ("default > max", "        default: 0.5\n        min: -1.0\n", "        default: 0.95\n        min: -1.0\n", "PMPC_THR_HOV", "default > max"),
+    ("default > max", "        default: -1.0\n        min: -1.0\n", "        default: 0.95\n        min: -1.0\n", "PMPC_THR_HOV", "default > max"),
     ("min not a number", "        min: 0.01\n", "        min: small\n", "PMPC_MASS", "min: must be a number"),
     ("unit not allowed", "        unit: kg\n", "        unit: kilogram\n", "PMPC_MASS", "unit: 'kilogram' is not an allowed unit"),
     ("unknown key", "        unit: kg\n", "        unit: kg\n        colour: red\n", "PMPC_MASS", "unknown key: 'colour'"),

@@ -98,11 +98,13 @@ def fnv1a(lists, name):
 
 
 def copy_fields(tmp_path, text):
-    """A mutated copy of fields.toml in tmp_path (the project's .msg file named by its absolute path)."""
-    rel = 'msg_file = "../../msg/PayloadWaypoints.msg"'
-    assert rel in text
+    """A mutated copy of fields.toml in tmp_path (the project's .msg files named by their absolute paths)."""
+    for name in ("PayloadWaypoints", "PayloadMpcStatus"):
+        rel = f'msg_file = "../../msg/{name}.msg"'
+        assert rel in text
+        text = text.replace(rel, f'msg_file = "{(FIELDS.parent / f"../../msg/{name}.msg").resolve()}"')
     path = tmp_path / "fields.toml"
-    path.write_text(text.replace(rel, f'msg_file = "{(FIELDS.parent / "../../msg/PayloadWaypoints.msg").resolve()}"'))
+    path.write_text(text)
     return path
 
 

@@ -37,7 +37,10 @@ def c_sources(gen):
 
 
 def cppcheck(files, *includes, cxx=False):
-    lang = ["--std=c++17", "--language=c++"] if cxx else ["--std=c99"]
+    # C++ (the module): MODULE_NAME as px4_add_module defines it; __CPPCHECK__ selects the one
+    # configuration cppcheck can preprocess (px4_standin param.h), inline suppressions on
+    lang = (["--std=c++17", "--language=c++", "--inline-suppr", "-D__CPPCHECK__", '-DMODULE_NAME="payload_mpc"']
+            if cxx else ["--std=c99"])
     return subprocess.run([tool("cppcheck"), "--enable=warning,performance,portability", *lang, "--error-exitcode=1",
                            "--quiet", *(a for i in includes for a in ("-I", str(i))), *map(str, files)],
                           capture_output=True, text=True)
@@ -45,7 +48,7 @@ def cppcheck(files, *includes, cxx=False):
 
 def clang_tidy(files, *includes, cxx=False):
     return subprocess.run([tool("clang-tidy"), "--quiet", f"-checks={TIDY_CHECKS}", "-warnings-as-errors=*",
-                           *map(str, files), "--", "-std=c++17" if cxx else "-std=c99",
+                           *map(str, files), "--", *(["-std=c++17", '-DMODULE_NAME="payload_mpc"'] if cxx else ["-std=c99"]),
                            *(a for i in includes for a in ("-I", str(i)))], capture_output=True, text=True)
 
 

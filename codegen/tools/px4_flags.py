@@ -160,6 +160,18 @@ OMITTED: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
 )
 
 
+#: not PX4's: what the C library standing in for NuttX's needs to declare what NuttX's declares
+LIBC_STANDIN: dict[str, tuple[tuple[str, str], ...]] = {
+    "nuttx": (("-D_POSIX_THREADS",
+               "NuttX's libc declares the POSIX threads API (pthread_mutex_lock, ...: NuttX include/pthread.h); "
+               "newlib's <pthread.h>, here in its place, declares it only with _POSIX_THREADS"),
+              ("-D_POSIX_PRIORITY_SCHEDULING",
+               "likewise sched_get_priority_max/min (NuttX include/sched.h), which the stand-in's tasks.h uses for "
+               "SCHED_PRIORITY_DEFAULT as PX4's POSIX tasks.h does"),),
+    "sitl": (),
+}
+
+
 def _selected(platform: str, lang: str) -> list[FlagGroup]:
     if platform not in PLATFORMS:
         raise ValueError(f"platform: expected one of {PLATFORMS}, got {platform!r}")
@@ -176,6 +188,7 @@ def flags(platform: str, lang: str, *, stack_max: int, visibility: str) -> list[
     for g in _selected(platform, lang):
         for f in g.flags:
             out.append(f.replace(STACK_MAX, str(stack_max)).replace(VISIBILITY, visibility))
+    out.extend(f for f, _ in LIBC_STANDIN[platform])
     return out
 
 

@@ -44,9 +44,19 @@ inline static param_t param_handle(px4::params p)
 
 // DEFINE_PARAMETERS((ParamFloat<px4::params::X>) _param_x, ...): one member per parameter, plus
 // updateParamsImpl().
+#if defined(__CPPCHECK__)
+// cppcheck's preprocessor cannot rescan PX4's STRIP/PAIR trick (a macro name followed by the
+// parenthesized type an argument carries): for its analysis only, the update method alone (the
+// compilers and clang-tidy see the real definition).
+#define DEFINE_PARAMETERS(...) \
+	protected: \
+	void updateParamsImpl() final {} \
+	private:
+#else
 #define DEFINE_PARAMETERS(...) \
 	APPLY_ALL(_DEFINE_SINGLE_PARAMETER, __VA_ARGS__) \
 	_DEFINE_PARAMETER_UPDATE_METHOD(__VA_ARGS__)
+#endif
 
 
 #define _DEFINE_PARAMETER_UPDATE_METHOD_CUSTOM_PARENT(parent_class, ...) \
@@ -116,7 +126,7 @@ public:
 
 	param_t handle() const { return param_handle(p); }
 private:
-	float _val;
+	float _val{0.f};
 };
 
 // external version
@@ -212,7 +222,7 @@ public:
 
 	param_t handle() const { return param_handle(p); }
 private:
-	int32_t _val;
+	int32_t _val{0};
 };
 
 // external version
@@ -271,7 +281,8 @@ public:
 	// the parameter's type in the generated table must match
 	static_assert(px4::parameters_type[(int)p] == PARAM_TYPE_INT32, "parameter type must be int32_t");
 
-	Param()
+	// cppcheck-suppress uninitMemberVar ; cppcheck 2.10 mixes up the specializations' _val (one is a reference)
+	Param() : _val(false)
 	{
 		param_set_used(handle());
 		update();
@@ -327,7 +338,7 @@ public:
 
 	param_t handle() const { return param_handle(p); }
 private:
-	bool _val;
+	bool _val{false};
 };
 
 template <px4::params p>

@@ -7,7 +7,7 @@
 #include <math.h>
 #include <string.h>
 
-ModuleBase::Descriptor PayloadMpc::desc{task_spawn, custom_command, print_usage};
+ModuleBase::Descriptor PayloadMpc::desc{task_spawn, custom_command, print_usage}; // NOLINT(cert-err58-cpp): PX4 builds without exceptions
 
 namespace
 {
