@@ -32,7 +32,11 @@ def cmd_generate(args) -> int:
 
 
 #: mission-only options of `simulate` (refused for the estimation run) and the attribute each sets
-MISSION_ONLY = {"--dt": "dt", "--feedback": "feedback", "--latency": "latency", "--fault": "fault"}
+MISSION_ONLY = {"--dt": "dt", "--feedback": "feedback", "--latency": "latency", "--fault": "fault", "--through": "through"}
+#: what --through module cannot take: the module runs its own filter on PX4's topics, the plant is the
+#: configuration's, and the loop's timing is PX4's (lock-step at the local position's 100 Hz)
+NOT_THROUGH_MODULE = {"--feedback": "feedback", "--latency": "latency", "--fault": "fault", "--jitter": "jitter",
+                      "--plant-payload-mass": "plant_payload_mass", "--plant-cable-length": "plant_cable_length"}
 
 
 def check_simulate(args, error) -> None:
@@ -73,6 +77,12 @@ def check_simulate(args, error) -> None:
             ("--jitter", "jitter", args.jitter is not None)) if given and key in sets]
         if clash:
             error(f"{clash[0]}: cannot be combined with --fault {args.fault}, which sets the same thing")
+    if args.through == "module":
+        for opt, attr in NOT_THROUGH_MODULE.items():
+            if getattr(args, attr) is not None:
+                error(f"{opt}: cannot be combined with --through module (the PX4 module flies its own filter on "
+                      "PX4's topics, on the configuration's plant, at PX4's timing)")
+    args.through = args.through or "python"
     args.dt = 2.0 if args.dt is None and args.trajectory is not None else args.dt
     args.feedback = args.feedback or "estimated"
     args.plant = args.plant or "rigid"
@@ -148,6 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="payload mass of the plant when it differs from the generated code's (mismatch)")
     s.add_argument("--plant-cable-length", type=float, default=None, metavar="M",
                    help="cable length of the plant when it differs from the generated code's (mismatch)")
+    s.add_argument("--through", choices=("python", "module"), default=None,
+                   help="python (default): the components through cffi in the Python loop; module (mission only): the "
+                        "compiled PX4 module on the PX4 stand-in's runtime, as PX4 runs it (external mode, topics, "
+                        "work queue and planner task; the JSON gains 'module')")
     s.set_defaults(func=cmd_simulate, parser=s)
 
     e = sub.add_parser("evaluate", help="reproduce the paper's Tables I-IV on the reference plant")

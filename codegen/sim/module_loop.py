@@ -201,7 +201,7 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     cs = ffi.new("msim_commander *")
     rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks")}
     transitions, fallbacks, ref_jumps = [], [], []
-    pstat = {"status": [], "iterations": [], "solve_ms": []}
+    pstat = {"status": [], "iterations": [], "solve_ms": []}   # solve times: the perf counters (CPU), in `module`
     t_engage = None
     next_wp_pub = 0.0
     pending = list(events)
@@ -280,7 +280,6 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         if st.plans_committed != prev["plans"]:
             pstat["status"].append(int(st.plan_status))
             pstat["iterations"].append(int(st.plan_iterations))
-            pstat["solve_ms"].append(float("nan"))
             prev["plans"] = st.plans_committed
         if tm < 1e-9:
             continue

@@ -172,7 +172,8 @@ def simulate_main(cfg, args, plant_cfg=None) -> int:
     if args.latency is not None:
         extra["latency"] = args.latency
     res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir, keep=args.plot is not None,
-                   plant_cfg=plant_cfg, plant=args.plant, precision=args.precision, duration=args.duration, **extra)
+                   plant_cfg=plant_cfg, plant=args.plant, precision=args.precision, duration=args.duration,
+                   through=args.through, **extra)
     res["fault"] = args.fault
     print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.precision} build, {args.feedback} feedback, "
           f"{args.plant} plant, config {cfg.name} "
@@ -180,13 +181,21 @@ def simulate_main(cfg, args, plant_cfg=None) -> int:
     if plant_cfg is not None:
         print(f"  plant: m_l {plant_cfg.model.payload_mass:g} kg, l {plant_cfg.model.cable_length:g} m (mismatch)")
     print(f"  RMSE OL plan {res['rmse_ol']:.3f} m, executed {res['rmse_exec']:.3f} m, Delta_RMSE {res['delta_rmse_pct']:+.2f} %")
+    if "module" in res:
+        m = res["module"]
+        print(f"  through the PX4 module: mode transitions {m['transitions']}, fallbacks {m['fallback_transitions']}, "
+              f"plans {m['plans_committed']} committed / {m['plans_discarded']} dropped")
+        for p in m["perf"]:
+            print(f"    perf {p['name']}: {p['events']} events, CPU mean {p['cpu_mean_us']:.1f} us, max {p['cpu_max_us']:.1f} us")
     e = res["est_rmse"]
     print(f"  estimation RMSE: theta_l {e['theta_l']:.4f} rad, phi_l {e['phi_l']:.4f} rad, "
           f"dtheta_l {e['dtheta_l']:.4f} rad/s, dphi_l {e['dphi_l']:.4f} rad/s")
     s = res["solvers"]
     print(f"  statuses: kf {s['kf']['status_counts']}, mpc {s['mpc']['status_counts']} (iterations max "
           f"{s['mpc']['iterations']['max']:.0f}), planner {s['planner']['status_counts']} (iterations max "
-          f"{s['planner']['iterations']['max']:.0f}, {s['planner']['time_ms']['max']:.1f} ms max)")
+          f"{s['planner']['iterations']['max']:.0f}, " +
+          (f"{s['planner']['time_ms']['max']:.1f} ms max)" if s['planner']['time_ms']['max'] is not None
+           else "solve times in the module's perf counters)"))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(dict(public(res), trajectory=name), indent=1) + "\n")
