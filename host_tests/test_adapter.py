@@ -107,9 +107,11 @@ def test_thrust_mapping(ad):
     np.testing.assert_allclose(arr(ffi, tb, 3), [0.0, 0.0, -60.0 / 49.05 * 0.5], rtol=1e-6)
 
 
-def fill_plan(ffi, lib, buf, t_start, payload, u, ts=0.05):
+def fill_plan(ffi, lib, buf, t_start, payload, u, ts=0.05, hold_t=float("inf"), hold=(0.0,) * 6):
     slot = lib.sp_ad_plan_write_slot(buf)
-    slot.t_start, slot.ts, slot.n = t_start, ts, len(payload)
+    slot.t_start, slot.ts, slot.n, slot.hold_t = t_start, ts, len(payload), hold_t
+    for j in range(6):
+        slot.hold[j] = hold[j]
     for i in range(len(payload)):
         for j in range(3):
             slot.payload[3 * i + j] = payload[i, j]
@@ -124,15 +126,17 @@ def test_plan_hand_over_matches_the_simulation(ad):
     lib.sp_ad_plan_buffer_init(buf)
     ref = ffi.new("float[300]")
     assert lib.sp_ad_plan_reference(buf, 0.0, 0.05, 50, ref) == 0      # nothing committed yet
-    for t_start, t in ((1.1, 1.13), (2.1, 2.5), (3.1, 17.9)):
+    for t_start, t, hold_t in ((1.1, 1.13, np.inf), (2.1, 2.5, 3.0), (3.1, 17.9, 10.0), (4.1, 4.2, 4.0)):
         payload, u = rng.normal(0, 3, (301, 3)), rng.normal(0, 1, (301, 3))
+        hold = rng.normal(0, 2, 6)
         first = lib.sp_ad_plan_write_slot(buf)
-        fill_plan(ffi, lib, buf, t_start, payload, u)
+        fill_plan(ffi, lib, buf, t_start, payload, u, hold_t=hold_t, hold=hold)
         assert lib.sp_ad_plan_write_slot(buf) != first                 # the next write goes to the other slot
         assert lib.sp_ad_plan_reference(buf, t, 0.05, 50, ref) == 1
         # the adapter's stage lengths are float32 (0.05 -> 0.050000000745): so are the reference's
         ts32 = float(np.float32(0.05))
-        expect = cl.Plan(t_start, ts32, payload, u).reference(t + ts32 * np.arange(1, 51))
+        expect = cl.Plan(t_start, ts32, payload, u, hold_t, np.float32(hold)).reference(t + ts32 * np.arange(1, 51))
+        # the hold from hold_t on (the last waypoint within the horizon reached), as the simulation's
         # float32 storage of the plan and of the result (values up to ~10): 1e-6
         np.testing.assert_allclose(arr(ffi, ref, 300).reshape(50, 6), expect, rtol=1e-6, atol=1e-6)
 

@@ -200,7 +200,7 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     st = ffi.new("msim_status *")
     cs = ffi.new("msim_commander *")
     rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks")}
-    transitions, fallbacks, ref_jumps = [], [], []
+    transitions, fallbacks, ref_jumps, yaw_log = [], [], [], []
     pstat = {"status": [], "iterations": [], "solve_ms": []}   # solve times: the perf counters (CPU), in `module`
     t_engage = None
     next_wp_pub = 0.0
@@ -260,7 +260,7 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
             posctl.hold = None
         prev["nav"] = cs.nav_state
         if tm >= next_wp_pub - 1e-9 and t_engage is not None:
-            _publish_window(h, wp_all, tm, horizon_s, cfg.planner.max_waypoints, T, t_engage, us(t))
+            _publish_window(h, wp_all, tm, horizon_s, cfg.planner.max_waypoints, T, t_engage, us(t), est["pos_offset"])
             next_wp_pub += 1.0
         assert lib.msim_advance_to(us(t)) == 0
         # the plant's attitude loop flies the latest set point (in the true frame)
@@ -287,6 +287,7 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         if st.engaged and last_ref is not None:
             ref_jumps.append((tm, float(np.linalg.norm(ref_w - last_ref))))
         last_ref = ref_w if st.engaged else None
+        yaw_log.append((tm, yaw_cmd))
         x_est = np.full(mdl.NX, np.nan)
         x_est[[3, 4, 8, 9]] = list(st.swing_est)
         for k, v in (("t", tm), ("x_true", pl.x.copy()), ("x_est", x_est), ("u", u_applied.copy()),
@@ -294,6 +295,11 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
                      ("mi", int(st.mpc_iterations)), ("ks", int(st.kf_status))):
             rec[k].append(v)
     lib.msim_commander_state(cs)
+    commands = []
+    ret = ffi.new("int *")
+    for line, handle in est.get("commands", []):
+        done = lib.msim_command_status(handle, ret)
+        commands.append({"command": line, "done": bool(done == 1), "exit": int(ret[0]) if done == 1 else None})
     perf = _perf(h)
     log = _log(h)
     lib.msim_shutdown()
@@ -310,18 +316,19 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
                                                              "arming_replies", "failsafes", "last_failsafe_reason")},
             "plans_committed": int(st.plans_committed), "plans_discarded": int(st.plans_discarded),
             "resets_handled": int(st.resets_handled),
-            "perf": perf, "ref_jump_max_m": float(jumps.max()),
-            "ref_jumps": ref_jumps, "log": log, "heading_rad": heading, "pre_roll_s": pre_roll, "sanitize": sanitize}
+            "commands": commands, "perf": perf, "ref_jump_max_m": float(jumps.max()),
+            "ref_jumps": ref_jumps, "yaw_true": yaw_log, "log": log, "heading_rad": heading, "pre_roll_s": pre_roll, "sanitize": sanitize}
     return record, info
 
 
-def _publish_window(h, wp_all, tm, horizon_s, cap, T, t_engage, t_us):
-    """payload_waypoints: the waypoints of the next planning horizon (at most cap), NED, times
-    after the mode was entered (t0)."""
+def _publish_window(h, wp_all, tm, horizon_s, cap, T, t_engage, t_us, offset):
+    """payload_waypoints: the waypoints of the next planning horizon (at most cap), in the vehicle's
+    local NED frame (the estimator's: `offset` after its resets, as a ground station using the
+    vehicle's local position sends them), times after the mode was entered (t0)."""
     sel = _select_waypoints(wp_all, tm, horizon_s + 1.0, cap)
     sel = sel.copy()
     sel[:, 0] += tm                   # absolute mission times
-    ned = sel[:, 1:4] @ T.T
+    ned = sel[:, 1:4] @ T.T + offset
     n = min(len(sel), cap)
     h.lib.msim_publish_waypoints(t_us, int(round(t_engage * 1e6)), n, h.f(n, sel[:n, 0]), h.f(n, ned[:n, 0]),
                                  h.f(n, ned[:n, 1]), h.f(n, ned[:n, 2]))
@@ -346,10 +353,14 @@ def _start_event(h, ev: Event, tm: float, est: dict) -> list:
         est["stale_until"] = tm + float(ev.value)
         return []
     if ev.kind == "stop_start":
-        assert lib.msim_command(b"payload_mpc stop") == 0
+        stop = lib.msim_command_start(b"payload_mpc stop")
+        assert stop >= 0
+        est.setdefault("commands", []).append(("payload_mpc stop", stop))
 
         def restart():
-            assert lib.msim_command(b"payload_mpc start") == 0
+            start = lib.msim_command_start(b"payload_mpc start")
+            assert start >= 0
+            est["commands"].append(("payload_mpc start", start))
         return [(tm + float(ev.value), restart), (tm + float(ev.value) + 0.5, lambda: lib.msim_request_nav_state(NAV_EXTERNAL1))]
     if ev.kind == "mode_cycle":
         assert lib.msim_request_nav_state(NAV_POSCTL) == 0

@@ -68,7 +68,7 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
     out = metrics.tracking(wp, g, ol.payload[:len(g)], rec.t, rec.payload)
     out["est_rmse"] = {k: metrics.state_rmse(rec.x_true[:, i], rec.x_est[:, i]) for k, i in SWING.items()}
     if module_info is not None:
-        out["module"] = {k: v for k, v in module_info.items() if k not in ("ref_jumps", "log")}
+        out["module"] = {k: v for k, v in module_info.items() if k not in ("ref_jumps", "yaw_true", "log")}
     out["finite"] = bool(np.all(np.isfinite(rec.x_true)) and np.all(np.isfinite(rec.u)))
     out["solvers"] = {
         "kf": {"status_counts": _counts(rec.kf_status), "time_us": _stats(rec.kf_time_us), **rec.kf_gate},

@@ -234,6 +234,8 @@ void sp_ad_plan_buffer_init(sp_ad_plan_buffer *b)
     b->last_t = 0.0;
     b->slot[0].n = 0;
     b->slot[1].n = 0;
+    b->slot[0].hold_t = HUGE_VAL;
+    b->slot[1].hold_t = HUGE_VAL;
 }
 
 sp_ad_plan *sp_ad_plan_write_slot(sp_ad_plan_buffer *b)
@@ -270,13 +272,23 @@ static void shift_plan(sp_ad_plan *p, const float d[3])
     }
 }
 
+static void shift_hold(sp_ad_plan *p, const float d[3])
+{
+    int j;
+    for (j = 0; j < 3; ++j) {
+        p->hold[j] += d[j];
+    }
+}
+
 void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3])
 {
     if (b->has_plan) {
         shift_plan(&b->slot[b->read], d);
+        shift_hold(&b->slot[b->read], d);
     }
     if (b->has_prev) {
         shift_plan(&b->slot[1 - b->read], d);
+        shift_hold(&b->slot[1 - b->read], d);
     }
 }
 
@@ -308,6 +320,12 @@ int sp_ad_plan_reference(sp_ad_plan_buffer *b, double t, float ts_mpc, int n_sta
         i0 = (int)s;
         i1 = i0 + 1 < p->n ? i0 + 1 : i0;
         a = (float)(s - (double)i0);
+        if (t + (double)ts_mpc * (double)(k + 1) >= p->hold_t) {
+            for (j = 0; j < 6; ++j) {
+                ref[6 * k + j] = p->hold[j];
+            }
+            continue;
+        }
         for (j = 0; j < 3; ++j) {
             ref[6 * k + j] = (1.0f - a) * p->payload[3 * i0 + j] + a * p->payload[3 * i1 + j];
             ref[6 * k + 3 + j] = (1.0f - a) * p->u[3 * i0 + j] + a * p->u[3 * i1 + j];

@@ -83,6 +83,10 @@ typedef struct sp_ad_plan {
     int n;                               /* stages (<= SP_AD_PLAN_MAX) */
     float payload[SP_AD_PLAN_MAX * 3];   /* [m] payload position per stage, model frame */
     float u[SP_AD_PLAN_MAX * 3];         /* [rad, rad, N] command per stage */
+    double hold_t;                       /* [s] from this time on the reference is `hold` (the last waypoint within
+                                          * the plan's horizon, reached: the plan beyond it is free of waypoints);
+                                          * +Inf (HUGE_VAL) for none */
+    float hold[6];                       /* payload position [m] (model frame), hover command [rad, rad, N] */
 } sp_ad_plan;
 
 typedef struct sp_ad_plan_buffer {
@@ -104,8 +108,8 @@ void sp_ad_plan_commit(sp_ad_plan_buffer *b);
 /**
  * Reference of the MPC for its stages 1..n_stages at times t + k ts_mpc (k = 1..n_stages) from the
  * plan in force at t (the newest once t >= its t_start, else the one before it), linear between
- * plan stages and held at its ends: ref (n_stages x 6) = payload position, command.  Returns 0
- * (and writes nothing) when no plan was committed yet.
+ * plan stages and held at its ends, and `hold` from the plan's hold_t on: ref (n_stages x 6) =
+ * payload position, command.  Returns 0 (and writes nothing) when no plan was committed yet.
  */
 int sp_ad_plan_reference(sp_ad_plan_buffer *b, double t, float ts_mpc, int n_stages, float *ref);
 /** Move the plans' payload positions by d (model frame [m]) after an estimator position reset. */

@@ -302,6 +302,16 @@ int msim_command(const char *line)
 	return px4_standin_command(line);
 }
 
+int msim_command_start(const char *line)
+{
+	return px4_standin_command_start(line);
+}
+
+int msim_command_status(int handle, int *ret)
+{
+	return px4_standin_command_status(handle, ret);
+}
+
 int msim_param_set_float(const char *name, float v)
 {
 	const param_t p = param_find(name);

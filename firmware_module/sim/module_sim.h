@@ -49,6 +49,11 @@ void msim_shutdown(void);
 /** A shell command ("payload_mpc start", "payload_mpc stop", "payload_mpc status"), run to its end
  *  with the clock advanced only for its own sleeps; returns its exit code. */
 int msim_command(const char *line);
+/** Start a shell command in its own task (it runs on while the simulation flies, as on a vehicle:
+ *  `payload_mpc stop` waits for the module to leave): a handle >= 0, or -1. */
+int msim_command_start(const char *line);
+/** 1 and *ret its exit code once the command has returned, 0 while it runs, -1 for a bad handle. */
+int msim_command_status(int handle, int *ret);
 int msim_param_set_float(const char *name, float v);
 int msim_param_set_int(const char *name, int v);
 

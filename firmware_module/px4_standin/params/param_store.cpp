@@ -23,6 +23,10 @@
 #include <cstring>
 #include <mutex>
 
+/* the stand-in runtime's reset hook (sim/px4_standin_sim.h); weak: the store's own tests link a
+ * uORB stub without the runtime */
+extern "C" int px4_standin_register_reset_hook(void (*hook)(void)) __attribute__((weak));
+
 namespace
 {
 
@@ -50,10 +54,22 @@ struct Store {
 	}
 };
 
+void on_runtime_reset();
+
 Store &store()
 {
 	static Store s; // initialised on first use, thread-safe (C++11)
+	static const bool hooked = px4_standin_register_reset_hook != nullptr && px4_standin_register_reset_hook(on_runtime_reset) == 0;
+	(void)hooked;
 	return s;
+}
+
+/* the runtime's reset empties the topics: advertise parameter_update again at the next notification */
+void on_runtime_reset()
+{
+	Store &s = store();
+	std::lock_guard<std::mutex> publish_guard(s.publish_lock);
+	s.parameter_update_pub = nullptr;
 }
 
 bool valid(param_t param) { return param < kCount; }

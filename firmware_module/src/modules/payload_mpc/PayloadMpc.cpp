@@ -21,6 +21,7 @@ constexpr float kRadDeg = 57.29578f;
 constexpr hrt_abstime kRegisterRetry = 1_s;     ///< re-send the registration until Commander replies
 constexpr hrt_abstime kSetpointConfigRetry = 200_ms;
 constexpr hrt_abstime kPlannerSlice = 20_ms;
+constexpr float kHorizon = static_cast<float>(SP_PLAN_N) * static_cast<float>(SP_PLAN_TS); ///< [s] the plan's horizon
 constexpr float kWaypointMargin = 1.0f;         ///< [s] waypoints this far outside the plan's horizon still matter (time weighting)    ///< the planner task sleeps in slices: `stop` waits at most this (plus a solve)
 
 class Lock
@@ -275,8 +276,12 @@ void PayloadMpc::handleResets(const vehicle_local_position_s &lpos)
 	Lock lock(_lock);
 	sp_ad_plan_shift(&_plans, d);
 	++_planner_in.frame_epoch;   /* a plan being computed now is in the old frame: dropped */
+	_planner_in.reset_time = lpos.timestamp;
 
-	for (int j = 0; j < 3; ++j) { _planner_in.wp_shift_ned[j] += d_ned[j]; }
+	for (int j = 0; j < 3; ++j) {
+		_planner_in.wp_shift_ned[j] += d_ned[j];
+		_planner_in.reset_d_ned[j] = d_ned[j];
+	}
 
 	++_resets_handled;
 }
@@ -581,31 +586,26 @@ void PayloadMpc::plannerLoop()
 
 void PayloadMpc::plannerSolve()
 {
-	if (_param_wp_source.get() == 0 && _waypoints_sub.update(&_wps) && _wps.count > 0 && _wps.count <= SP_PLAN_MAX_WP) {
-		_n_wp = _wps.count;
-		_wp_t0 = 1e-6 * static_cast<double>(_wps.t0);
-
-		for (int k = 0; k < _n_wp; ++k) {
-			_wp_ned[4 * k] = _wps.t[k];
-			_wp_ned[4 * k + 1] = _wps.x[k];
-			_wp_ned[4 * k + 2] = _wps.y[k];
-			_wp_ned[4 * k + 3] = _wps.z[k];
-		}
-	}
-
 	double t_start = 0.0;
 	uint32_t epoch = 0;
 	float psi_f = 0.f;
+	hrt_abstime reset_time = 0;
+	float reset_d[3] = {0.f, 0.f, 0.f};
 	{
 		Lock lock(_lock);
 
-		for (int k = 0; k < _n_wp; ++k) { /* estimator resets since the waypoints arrived */
+		for (int k = 0; k < _n_wp; ++k) { /* estimator resets since the stored waypoints arrived */
 			for (int j = 0; j < 3; ++j) { _wp_ned[4 * k + 1 + j] += _planner_in.wp_shift_ned[j]; }
 		}
 
-		for (int j = 0; j < 3; ++j) { _planner_in.wp_shift_ned[j] = 0.f; }
+		for (int j = 0; j < 3; ++j) {
+			_planner_in.wp_shift_ned[j] = 0.f;
+			reset_d[j] = _planner_in.reset_d_ned[j];
+		}
 
-		if (!_planner_in.valid || _n_wp == 0) {
+		reset_time = _planner_in.reset_time;
+
+		if (!_planner_in.valid) {
 			return;
 		}
 
@@ -616,14 +616,32 @@ void PayloadMpc::plannerSolve()
 		for (int i = 0; i < SP_PLAN_NXA; ++i) { _plan_xi0[i] = static_cast<sp_plan_real>(_planner_in.xi0[i]); }
 	}
 
+	if (_param_wp_source.get() == 0 && _waypoints_sub.update(&_wps) && _wps.count > 0 && _wps.count <= SP_PLAN_MAX_WP) {
+		/* waypoints are in the local frame of their timestamp: one sent before the latest estimator
+		 * reset moves with it (a sender using the vehicle's local position sends in the new frame after) */
+		const bool before_reset = reset_time != 0 && _wps.timestamp < reset_time;
+		_n_wp = _wps.count;
+		_wp_t0 = 1e-6 * static_cast<double>(_wps.t0);
+
+		for (int k = 0; k < _n_wp; ++k) {
+			_wp_ned[4 * k] = _wps.t[k];
+			_wp_ned[4 * k + 1] = _wps.x[k] + (before_reset ? reset_d[0] : 0.f);
+			_wp_ned[4 * k + 2] = _wps.y[k] + (before_reset ? reset_d[1] : 0.f);
+			_wp_ned[4 * k + 3] = _wps.z[k] + (before_reset ? reset_d[2] : 0.f);
+		}
+	}
+
+	if (_n_wp == 0) {
+		return;
+	}
+
 	/* the waypoints that matter for [t_start, t_start + horizon], as the simulation hands them over */
 	for (int k = 0; k < _n_wp; ++k) {
 		_wp_rel[k] = static_cast<float>(_wp_t0 + static_cast<double>(_wp_ned[4 * k]) - t_start);
 	}
 
 	int first = 0;
-	const int n_sel = sp_ad_waypoint_window(_wp_rel, _n_wp, static_cast<float>(SP_PLAN_N) * static_cast<float>(SP_PLAN_TS),
-						kWaypointMargin, SP_PLAN_MAX_WP, &first);
+	const int n_sel = sp_ad_waypoint_window(_wp_rel, _n_wp, kHorizon, kWaypointMargin, SP_PLAN_MAX_WP, &first);
 
 	if (n_sel == 0) {
 		return;
@@ -658,6 +676,22 @@ void PayloadMpc::plannerSolve()
 		slot->t_start = t_start;
 		slot->ts = static_cast<float>(SP_PLAN_TS);
 		slot->n = SP_PLAN_N + 1;
+		slot->hold_t = HUGE_VAL;
+
+		/* once the last waypoint within the horizon is reached, hold it (the plan beyond is free of
+		 * waypoints), as the simulation's loop does */
+		for (int k = n_sel - 1; k >= 0; --k) {
+			if (static_cast<float>(_plan_wp[SP_PLAN_WP_STRIDE * k]) <= kHorizon) {
+				slot->hold_t = t_start + static_cast<double>(_plan_wp[SP_PLAN_WP_STRIDE * k]);
+
+				for (int j = 0; j < 3; ++j) {
+					slot->hold[j] = static_cast<float>(_plan_wp[SP_PLAN_WP_STRIDE * k + 1 + j]);
+					slot->hold[3 + j] = static_cast<float>(sp_kf_u_hover[j]);
+				}
+
+				break;
+			}
+		}
 
 		for (int i = 0; i <= SP_PLAN_N; ++i) {
 			for (int j = 0; j < 3; ++j) {

@@ -150,6 +150,8 @@ private:
 		float xi0[SP_PLAN_NXA]{};        ///< the MPC's prediction at t_start (model frame)
 		uint32_t frame_epoch{0};         ///< estimator resets so far
 		float wp_shift_ned[3]{};         ///< [m] NED moves of the waypoints not yet applied by the planner
+		hrt_abstime reset_time{0};       ///< the latest estimator position reset (vehicle_local_position.timestamp)
+		float reset_d_ned[3]{};          ///< [m] its move
 	} _planner_in{};
 	float _psi_f{0.f};                  ///< [rad] NED yaw of the model frame (set once)
 	bool _frame_set{false};
