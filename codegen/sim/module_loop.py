@@ -61,8 +61,9 @@ def sources(gen_dir: Path) -> tuple[list[Path], list[Path]]:
     return cxx, c
 
 
-def build(gen_dir: Path, out_dir: Path, sanitize: str | None = None, opt: str = "-O2") -> Path:
-    """The harness as a shared library (cached under out_dir by the hash of its inputs)."""
+def _objects(gen_dir: Path, out_dir: Path, sanitize: str | None, opt: str) -> tuple[list[Path], list[str], str]:
+    """Compile the harness's units (cached under out_dir by the hash of every input): (objects,
+    flags, hash)."""
     cxx_src, c_src = sources(gen_dir)
     inc = ["-I", str(STANDIN), "-I", str(FW / "adapter"), "-I", str(gen_dir), "-I", str(FW / "sim")]
     flags = [opt, "-g", *SANITIZERS[sanitize]]
@@ -70,24 +71,47 @@ def build(gen_dir: Path, out_dir: Path, sanitize: str | None = None, opt: str = 
     for p in sorted({*cxx_src, *c_src, *STANDIN.rglob("*.h"), *STANDIN.rglob("*.hpp"), *(FW / "sim").glob("*"),
                      *MODULE.glob("*.hpp"), *(FW / "adapter").glob("*.h"), *gen_dir.glob("*.h")}):
         h.update(p.name.encode() + p.read_bytes())
+    key = h.hexdigest()[:16]
     out_dir.mkdir(parents=True, exist_ok=True)
-    lib = out_dir / f"module_sim_{h.hexdigest()[:16]}.so"
-    if lib.exists():
-        return lib
     objs = []
     for src in cxx_src:
-        obj = out_dir / f"{src.stem}_{h.hexdigest()[:8]}.o"
+        obj = out_dir / f"{src.stem}_{key}.o"
         name = "payload_mpc" if src.parent == MODULE else src.stem
-        _run([_cxx(), *CXXFLAGS, *flags, f'-DMODULE_NAME="{name}"', *inc, "-c", str(src), "-o", str(obj)])
+        if not obj.exists():
+            _run([_cxx(), *CXXFLAGS, *flags, f'-DMODULE_NAME="{name}"', *inc, "-c", str(src), "-o", str(obj)])
         objs.append(obj)
     for src in c_src:
-        obj = out_dir / f"{src.stem}_c_{h.hexdigest()[:8]}.o"
-        _run([cbuild.cc(), *CFLAGS, *flags, *inc, "-c", str(src), "-o", str(obj)])
+        obj = out_dir / f"{src.stem}_c_{key}.o"
+        if not obj.exists():
+            _run([cbuild.cc(), *CFLAGS, *flags, *inc, "-c", str(src), "-o", str(obj)])
         objs.append(obj)
-    tmp = lib.with_suffix(".tmp")
-    _run([_cxx(), "-shared", *flags, "-pthread", *map(str, objs), "-o", str(tmp), "-lm"])
-    tmp.replace(lib)
+    return objs, flags, key
+
+
+def build(gen_dir: Path, out_dir: Path, sanitize: str | None = None, opt: str = "-O2") -> Path:
+    """The harness as a shared library (cached under out_dir by the hash of its inputs)."""
+    objs, flags, key = _objects(gen_dir, out_dir, sanitize, opt)
+    lib = out_dir / f"module_sim_{key}.so"
+    if not lib.exists():
+        tmp = lib.with_suffix(".tmp")
+        _run([_cxx(), "-shared", *flags, "-pthread", *map(str, objs), "-o", str(tmp), "-lm"])
+        tmp.replace(lib)
     return lib
+
+
+def build_driver(gen_dir: Path, out_dir: Path, sanitize: str | None = None, opt: str = "-O1") -> Path:
+    """firmware_module/sim/module_sim_main.cpp linked with the harness: the module's flight without
+    Python, for ThreadSanitizer (which cannot be preloaded into a Python interpreter) and ASan."""
+    objs, flags, key = _objects(gen_dir, out_dir, sanitize, opt)
+    exe = out_dir / f"module_sim_main_{key}"
+    if not exe.exists():
+        main = FW / "sim" / "module_sim_main.cpp"
+        inc = ["-I", str(FW / "sim")]
+        tmp = exe.with_suffix(".tmp")
+        _run([_cxx(), *CXXFLAGS, *flags, '-DMODULE_NAME="module_sim_main"', *inc, str(main), *map(str, objs), "-o",
+              str(tmp), "-lm"])
+        tmp.replace(exe)
+    return exe
 
 
 def _cxx() -> str:
@@ -179,7 +203,7 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     truth_map = ffi.new("sp_ad_thrust_map *", {"hover_thrust_n": F0, "hover_throttle": hover_throttle,
                                               "throttle_min": 0.0, "throttle_max": 1.0})
 
-    lib.msim_init(NAV_POSCTL)
+    assert lib.msim_init(NAV_POSCTL, 1 if sanitize == "thread" else 0) == 0
     for name, v in (("PMPC_MASS", cfg.model.payload_mass), ("PMPC_LEN", cfg.model.cable_length),
                     ("MPC_THR_HOVER", hover_throttle)):
         assert lib.msim_param_set_float(name.encode(), float(v)) == 0, name

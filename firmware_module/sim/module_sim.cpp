@@ -271,9 +271,13 @@ void publish(const char *topic, const T &msg)
 
 extern "C" {
 
-int msim_init(int nav_state)
+int msim_init(int nav_state, int concurrent)
 {
 	msim_shutdown();
+
+	if (px4_standin_set_concurrent(concurrent != 0 ? 1 : 0) != 0) {
+		return -1;
+	}
 
 	if (!g_registered_main) {
 		px4_standin_register_main("payload_mpc", payload_mpc_main);

@@ -42,8 +42,10 @@ typedef struct msim_commander {           /* the Commander stand-in's view */
 } msim_commander;
 
 /** A fresh PX4: the runtime reset to time 0, parameters at their defaults, the Commander stand-in
- *  running with the vehicle armed, in the air, in nav_state (e.g. POSCTL = 2). */
-int msim_init(int nav_state);
+ *  running with the vehicle armed, in the air, in nav_state (e.g. POSCTL = 2).  concurrent: the
+ *  threads runnable at one instant run at once (as on PX4's lock-step SITL; for ThreadSanitizer to
+ *  see races between them; not deterministic), else one after another (deterministic). */
+int msim_init(int nav_state, int concurrent);
 /** Free everything (the runtime reset). */
 void msim_shutdown(void);
 /** A shell command ("payload_mpc start", "payload_mpc stop", "payload_mpc status"), run to its end

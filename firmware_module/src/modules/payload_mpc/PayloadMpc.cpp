@@ -738,6 +738,12 @@ int PayloadMpc::task_spawn(int argc, char *argv[])
 	return PX4_ERROR;
 }
 
+void PayloadMpc::request_stop()
+{
+	ModuleBase::request_stop();
+	ScheduleNow();
+}
+
 int PayloadMpc::print_status()
 {
 	PX4_INFO("configuration: m_l %.3f kg, l %.3f m, hover thrust %.2f N (g = %.2f m/s^2)",

@@ -80,6 +80,8 @@ public:
 
 	bool init();
 	int print_status() override;
+	/** `stop`: run once more at once (not at the next vehicle_local_position, which may never come) */
+	void request_stop() override;
 
 	static constexpr int PLANNER_STACK = 3072;   ///< [B] the planner task's stack (its frames are small: buffers are members)
 	static constexpr uint16_t SETPOINT_TIMEOUT_MS = 100;  ///< Commander's failsafe after this long without a set point
