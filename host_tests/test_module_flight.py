@@ -132,3 +132,42 @@ def test_enable_switched_off_hands_back_to_px4(default_cfg):
     left = [t for t in info["transitions"] if t["nav_state"] == 4]
     assert left and 3.0 < left[0]["t"] <= 3.0 + 1.0 + 0.3 + 0.05   # parameter poll (1 s) + one arming check
     assert max_step(info, after=0.1) <= STILL
+
+
+def test_engagement_after_turning_in_position_mode(default_cfg):
+    """3 s in Position mode while the vehicle turns 0.9 rad, then the mode is entered: the filter was
+    fed the command PX4's controller flew, in a frame that did not turn with the vehicle (the old
+    module fed it a hover command nobody flew and turned its frame with the yaw every step), so the
+    swing is known at engagement, the vehicle keeps its heading and the payload stays near."""
+    rec, info = ml.fly(default_cfg, 6.0, waypoints=HOVER, plant="mujoco", precision="float", seed=0, pre_roll=3.0,
+                       pre_roll_yaw_rate=0.3)
+    est, true = (np.array(v) for v in info["swing_at_engagement"])
+    # measured 0.013 rad / 0.009 rad/s (the filter's noise level: the missions' swing RMSE is 0.04 rad)
+    assert np.abs(est - true).max() <= 0.03, (est, true)
+    yaw = np.array([y for t, y in info["yaw_true"]])
+    assert np.abs(np.diff(yaw)).max() <= 0.3 * 0.01 + 1e-9       # no step beyond the turn rate's
+    err = np.linalg.norm(rec.payload - HOVER[0, 1:4], axis=1)
+    assert err.max() <= 0.12, err.max()                         # measured 0.080 m
+    assert max_step(info, after=0.1) <= STILL
+
+
+def test_hover_throttle_from_the_estimate(default_cfg):
+    """The plant hovers at 0.42 throttle, PX4's MPC_THR_HOVER says 0.5: with PMPC_THR_HOV < 0 (the
+    default) the module flies through hover_thrust_estimate (the old module's fixed 0.5 is the
+    override PMPC_THR_HOV = 0.5: 0.21 m off, measured)."""
+    rec, info = ml.fly(default_cfg, 6.0, waypoints=HOVER, plant="mujoco", precision="float", seed=0,
+                       hover_throttle=0.42, mpc_thr_hover=0.5)
+    assert abs(info["throttle"]["median"] - 0.42) <= 0.01, info["throttle"]   # measured 0.4235
+    err = np.linalg.norm(rec.payload - HOVER[0, 1:4], axis=1)
+    assert err.max() <= 0.05, err.max()                                        # measured 0.023 m
+    rec, info = ml.fly(default_cfg, 6.0, waypoints=HOVER, plant="mujoco", precision="float", seed=0,
+                       hover_throttle=0.42, mpc_thr_hover=0.5, params={"PMPC_THR_HOV": 0.5})
+    assert np.linalg.norm(rec.payload - HOVER[0, 1:4], axis=1).max() > 0.1    # the wrong map shows
+
+
+def test_throttle_limits_are_px4s(default_cfg):
+    """MPC_THR_MAX bounds the set point's throttle (here below the hover throttle: the vehicle sinks,
+    as PX4 would let it), not a literal of the module."""
+    rec, info = ml.fly(default_cfg, 3.0, waypoints=HOVER, plant="mujoco", precision="float", seed=0,
+                       params={"MPC_THR_MAX": 0.47})
+    assert info["throttle"]["max"] <= np.float32(0.47) and info["throttle"]["median"] == pytest.approx(0.47, abs=1e-6)

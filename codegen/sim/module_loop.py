@@ -177,11 +177,17 @@ class PositionController:
 
 def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: str = "mujoco", precision: str = "float",
         heading: float = 0.7, hover_throttle: float = 0.5, pre_roll: float = 0.05, events: list[Event] | None = None,
+        mpc_thr_hover: float | None = None, params: dict | None = None, pre_roll_yaw_rate: float = 0.0,
         problem: Problem | None = None, gen_dir: Path | None = None, build_dir: Path | None = None,
         sanitize: str | None = None, mujoco_params=None) -> tuple[LoopRecord, dict]:
     """Fly the mission through the module; returns the record (mission time) and the module's
     summary: mode and fallback transitions, Commander's view, perf counters, the largest jump of
-    the payload reference between control steps."""
+    the payload reference between control steps.  hover_throttle: the plant's true hover throttle
+    (and the hover thrust estimate's); mpc_thr_hover: PX4's MPC_THR_HOVER (default the same);
+    params: further parameters {name: value}; pre_roll_yaw_rate [rad/s]: the position controller
+    turns the vehicle during the pre-roll (the module must not follow with its frame)."""
+    if sanitize is None and cbuild.sanitize_flags():
+        sanitize = "address"        # the sanitized pass of .ci/run (SP_SANITIZE=1, libasan preloaded)
     problem = problem or derive(cfg)
     gen = render_to_dir(problem, precision, gen_dir)
     lib_path = build(gen, Path(build_dir or (gen.parent / "module_sim_build")), sanitize)
@@ -205,8 +211,10 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
 
     assert lib.msim_init(NAV_POSCTL, 1 if sanitize == "thread" else 0) == 0
     for name, v in (("PMPC_MASS", cfg.model.payload_mass), ("PMPC_LEN", cfg.model.cable_length),
-                    ("MPC_THR_HOVER", hover_throttle)):
-        assert lib.msim_param_set_float(name.encode(), float(v)) == 0, name
+                    ("MPC_THR_HOVER", hover_throttle if mpc_thr_hover is None else mpc_thr_hover),
+                    *(params or {}).items()):
+        set_ = lib.msim_param_set_int if isinstance(v, int) and not isinstance(v, bool) else lib.msim_param_set_float
+        assert set_(name.encode(), v) == 0, name
     assert lib.msim_param_set_int(b"PMPC_EN", 1) == 0
     assert lib.msim_command(b"payload_mpc start") == 0, _log(h)
 
@@ -224,7 +232,8 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     st = ffi.new("msim_status *")
     cs = ffi.new("msim_commander *")
     rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks")}
-    transitions, fallbacks, ref_jumps, yaw_log = [], [], [], []
+    transitions, fallbacks, ref_jumps, yaw_log, throttle = [], [], [], [], []
+    engage_est = None
     pstat = {"status": [], "iterations": [], "solve_ms": []}   # solve times: the perf counters (CPU), in `module`
     t_engage = None
     next_wp_pub = 0.0
@@ -277,6 +286,8 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
             if cs.nav_state != NAV_EXTERNAL1 and posctl.hold is not None and prev["nav"] == NAV_EXTERNAL1:
                 posctl.hold = None      # a fallback: hold where the vehicle is now
             u_pc = posctl.command(pl.x[0:3], pl.x[5:8])
+            if tm < 0 and pre_roll_yaw_rate:
+                yaw_cmd += pre_roll_yaw_rate * dt
             qq, tt = h.f(4), h.f(3)
             lib.sp_ad_setpoint_frame(heading, yaw_cmd, truth_map, h.f(3, u_pc), qq, tt)
             lib.msim_publish_other_setpoint(us(t), qq, tt)
@@ -312,6 +323,10 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
             ref_jumps.append((tm, float(np.linalg.norm(ref_w - last_ref))))
         last_ref = ref_w if st.engaged else None
         yaw_log.append((tm, yaw_cmd))
+        if st.engaged:
+            throttle.append(float(-tb[2]))
+        if st.engaged and engage_est is None:   # the filter's swing estimate at engagement, and the truth
+            engage_est = (list(st.swing_est), pl.x[[3, 4, 8, 9]].tolist())
         x_est = np.full(mdl.NX, np.nan)
         x_est[[3, 4, 8, 9]] = list(st.swing_est)
         for k, v in (("t", tm), ("x_true", pl.x.copy()), ("x_est", x_est), ("u", u_applied.copy()),
@@ -340,7 +355,10 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
                                                              "arming_replies", "failsafes", "last_failsafe_reason")},
             "plans_committed": int(st.plans_committed), "plans_discarded": int(st.plans_discarded),
             "resets_handled": int(st.resets_handled),
-            "commands": commands, "perf": perf, "ref_jump_max_m": float(jumps.max()),
+            "commands": commands, "perf": perf,
+            "throttle": {"median": float(np.median(throttle)) if throttle else None,
+                         "max": float(np.max(throttle)) if throttle else None},
+            "swing_at_engagement": engage_est, "ref_jump_max_m": float(jumps.max()),
             "ref_jumps": ref_jumps, "yaw_true": yaw_log, "log": log, "heading_rad": heading, "pre_roll_s": pre_roll, "sanitize": sanitize}
     return record, info
 
