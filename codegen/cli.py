@@ -108,11 +108,12 @@ def cmd_simulate(args) -> int:
     if args.trajectory is None and args.waypoints is None:
         from .sim import estimation
         return estimation.main(cfg, args, plant_cfg)
+    from .sim.module_loop import ModuleSimError
     from .sim.waypoints import WaypointError
     from .tools import evaluation
     try:
         return evaluation.simulate_main(cfg, args, plant_cfg)
-    except WaypointError as exc:
+    except (WaypointError, ModuleSimError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 

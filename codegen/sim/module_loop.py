@@ -61,9 +61,16 @@ def sources(gen_dir: Path) -> tuple[list[Path], list[Path]]:
     return cxx, c
 
 
+class ModuleSimError(RuntimeError):
+    """The harness cannot be built (no source checkout, or a compile error)."""
+
+
 def _objects(gen_dir: Path, out_dir: Path, sanitize: str | None, opt: str) -> tuple[list[Path], list[str], str]:
     """Compile the harness's units (cached under out_dir by the hash of every input): (objects,
     flags, hash)."""
+    if not (MODULE / "PayloadMpc.cpp").exists():
+        raise ModuleSimError(f"{MODULE / 'PayloadMpc.cpp'} not found: --through module needs a source checkout of the "
+                             "repository (the PX4 module and its stand-in are not part of the wheel)")
     cxx_src, c_src = sources(gen_dir)
     inc = ["-I", str(STANDIN), "-I", str(FW / "adapter"), "-I", str(gen_dir), "-I", str(FW / "sim")]
     flags = [opt, "-g", *SANITIZERS[sanitize]]
@@ -121,7 +128,7 @@ def _cxx() -> str:
 def _run(cmd):
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
-        raise RuntimeError(f"harness build failed: {' '.join(cmd[:3])} ... {cmd[-3]}\n{res.stderr[-4000:]}")
+        raise ModuleSimError(f"harness build failed: {' '.join(cmd[:3])} ... {cmd[-3]}\n{res.stderr[-4000:]}")
 
 
 class Harness:
