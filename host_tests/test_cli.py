@@ -109,6 +109,14 @@ REFUSED = [
     (["simulate", "--trajectory", "square", "--latency", "-0.01"], "--latency"),
     (["simulate", "--jitter", "0.02", "0.01"], "--jitter"),
     (["simulate", "--trajectory", "square", "--duration", "0"], "--duration"),
+    # simulate --through module: the module runs its own filter at PX4's timing on the configuration's plant
+    (["simulate", "--through", "module"], "--through"),
+    (["simulate", "--trajectory", "square", "--through", "module", "--latency", "0.01"], "--latency"),
+    (["simulate", "--trajectory", "square", "--through", "module", "--feedback", "ground-truth"], "--feedback"),
+    (["simulate", "--trajectory", "square", "--through", "module", "--fault", "gusts"], "--fault"),
+    (["simulate", "--trajectory", "square", "--through", "module", "--jitter", "0.01", "0.02"], "--jitter"),
+    (["simulate", "--trajectory", "square", "--through", "module", "--plant-cable-length", "2.5"],
+     "--plant-cable-length"),
     # bench: options a component does not use
     (["bench", "mpc", "--duration", "10"], "--duration"),
     (["bench", "planner", "--duration", "10"], "--duration"),

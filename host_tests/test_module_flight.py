@@ -171,3 +171,20 @@ def test_throttle_limits_are_px4s(default_cfg):
     rec, info = ml.fly(default_cfg, 3.0, waypoints=HOVER, plant="mujoco", precision="float", seed=0,
                        params={"MPC_THR_MAX": 0.47})
     assert info["throttle"]["max"] <= np.float32(0.47) and info["throttle"]["median"] == pytest.approx(0.47, abs=1e-6)
+
+
+def test_cli_through_module_json(tmp_path):
+    """`simulate --through module` flies through the module: the JSON has simulate's keys and `module`."""
+    import json
+    import subprocess
+    import sys
+    out = tmp_path / "r.json"
+    res = subprocess.run([sys.executable, "-m", "codegen", "simulate", "--trajectory", "square", "--plant", "mujoco",
+                          "--precision", "float", "--through", "module", "--duration", "3", "--json", str(out)],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert {"rmse_exec", "delta_rmse_pct", "est_rmse", "solvers", "module"} <= set(r)
+    assert [t["nav_state"] for t in r["module"]["transitions"]] == [2, 23]
+    assert {p["name"] for p in r["module"]["perf"]} >= {"payload_mpc: filter", "payload_mpc: mpc", "payload_mpc: planner"}
+    assert r["precision"] == "float" and r["plant"] == "mujoco"
