@@ -22,8 +22,9 @@ pytestmark = pytest.mark.slow
 HOVER = np.array([[0.0, 0.0, 0.0, -2.0], [30.0, 0.0, 0.0, -2.0]])   # the payload held at the start point
 STILL = 0.05    # [m] the bound on a jump of the payload reference
 #: [m] the reference's largest step between engaged control steps on the hover mission without events:
-#: measured 0.004 m (noise through the plan); every event below stays within STILL of it
-NO_EVENT_MAX_STEP = 0.02
+#: measured 0 (the plans hold the waypoint); the reference is compared in the world frame (the
+#: harness undoes the estimator's frame offsets), so a reset the module did not follow would show
+NO_EVENT_MAX_STEP = 0.005
 
 
 def fly_hover(cfg, events, duration=9.0):
@@ -119,7 +120,7 @@ def test_mode_left_and_reentered(default_cfg):
     assert [(t["t"], t["nav_state"]) for t in info["transitions"]][1:] == [(0.0, 23), (3.0, 2), (5.0, 23)]
     assert info["commander"]["failsafes"] == 0
     # on re-entry the reference starts at the estimated payload and goes to the held waypoint, which
-    # the position controller left 7 cm away: measured 8 cm, the one step above STILL (see the note)
+    # the position controller left 7 cm away: measured 9.0 cm, the one step above STILL (see the note)
     assert max_step(info, after=0.1, skip=[(5.0, 5.1)]) <= STILL
     assert max_step(info, after=5.0) <= 0.1
 

@@ -111,11 +111,13 @@ def test_sanitized_mode_catches_bugs_in_a_cffi_library(tmp_path, fn, report):
     (tmp_path / "bug.c").write_text(BUG_C)
     (tmp_path / "bug.py").write_text(BUG_PY)
     script = [sys.executable, str(tmp_path / "bug.py"), str(tmp_path / "bug.c")]
-    env = dict(os.environ, LD_PRELOAD=asan, ASAN_OPTIONS="detect_leaks=0", SP_SANITIZE="1", CC=cc)
+    root = str(Path(__file__).resolve().parent.parent)    # this checkout's codegen, whatever is installed
+    env = dict(os.environ, LD_PRELOAD=asan, ASAN_OPTIONS="detect_leaks=0", SP_SANITIZE="1", CC=cc,
+               PYTHONPATH=os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])]))
     run = subprocess.run(script + [str(tmp_path / "libbug.so"), fn], capture_output=True, text=True, env=env, timeout=120)
     assert "in range" in run.stdout and "out of range" not in run.stdout
     assert run.returncode != 0 and report in run.stderr, run.stderr[-2000:]
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "SP_SANITIZE")}
+    env = {k: v for k, v in env.items() if k not in ("LD_PRELOAD", "SP_SANITIZE")}
     run = subprocess.run(script + [str(tmp_path / "plain.so"), fn], capture_output=True, text=True, env=env, timeout=120)
     assert run.returncode == 0 and "out of range" in run.stdout
 
