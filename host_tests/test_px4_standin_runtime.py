@@ -7,8 +7,7 @@ reset; and the lock-step clock makes runs deterministic whatever the real-time d
 The behaviour checks live in a C++ test program (host_tests/px4_standin_runtime/test_runtime.cpp:
 each subtest asserts its expectations and prints "<name> OK"), built here with PX4's warning flags
 three times: plain, -fsanitize=thread, and -fsanitize=address,undefined (a sanitizer report fails
-the run). Until firmware_module/px4_standin/uORB/uORB.h declares PX4 main's orb_metadata (o_queue)
-and C API, the test-only header host_tests/px4_standin_runtime/fallback/uORB/uORB.h stands in for it.
+the run).
 """
 import os
 import shutil
@@ -44,11 +43,8 @@ def _env():
 
 
 def _includes():
-    """the stand-in's headers, after the test-only uORB.h while the stand-in's does not yet declare
-    PX4 main's metadata (o_queue) and orb_advertise_queue"""
-    uorb = (STANDIN / "uORB" / "uORB.h").read_text()
-    fallback = [] if ("o_queue" in uorb and "orb_advertise_queue" in uorb) else ["-I", str(TESTDIR / "fallback")]
-    return fallback + ["-I", str(STANDIN), "-I", str(TESTDIR)]
+    """the stand-in's headers and the test's own topics"""
+    return ["-I", str(STANDIN), "-I", str(TESTDIR)]
 
 
 def _sanitizer_missing(cxx, flags, tmp):

@@ -36,7 +36,7 @@ FIRMWARE = ROOT / "firmware_module"
 MODULE_DIR = FIRMWARE / "src" / "modules" / "payload_mpc"
 MODULE_CMAKE = MODULE_DIR / "CMakeLists.txt"
 STANDIN = FIRMWARE / "px4_standin"
-VISIBILITY_H = Path(__file__).resolve().parent / "csrc" / "px4_visibility.h"
+VISIBILITY_H = ROOT / "firmware_module" / "px4_standin" / "visibility.h"
 PRECISIONS = ("float", "double")
 #: the module class whose size the probe measures, and its header
 MODULE_CLASS, MODULE_HEADER = "PayloadMpc", "PayloadMpc.hpp"

@@ -75,7 +75,7 @@ class FlagGroup:
         return SOURCES[self.source].cite()
 
 
-#: the placeholder for the path of the visibility.h stand-in (codegen/tools/csrc/px4_visibility.h)
+#: the placeholder for the path of the visibility.h stand-in (firmware_module/px4_standin/visibility.h)
 VISIBILITY = "<visibility.h>"
 #: the placeholder for the module's STACK_MAX (read from its CMakeLists.txt)
 STACK_MAX = "<STACK_MAX>"
