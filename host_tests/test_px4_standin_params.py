@@ -129,13 +129,20 @@ def expected_defaults_header(path):
                     "static const Expected kExpected[] = {\n" + "\n".join(rows) + "\n};\n")
 
 
+def clean_env():
+    """The environment without the sanitized pass's preloaded libasan (a ThreadSanitizer program
+    cannot run with the ASan runtime loaded)."""
+    import os
+    return {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "ASAN_OPTIONS")}
+
+
 def build_store_check(tmp_path, extra=()):
     expected_defaults_header(tmp_path / "expected_defaults.h")
     exe = tmp_path / "store_check"
     srcs = [PARAMS / "param_store.cpp", TESTDIR / "uorb_stub_for_tests.cpp", TESTDIR / "param_store_check.cpp",
             STANDIN / "uORB" / "topics" / "topics.cpp", STANDIN / "uORB" / "topics" / "uORBTopics.cpp"]
     res = subprocess.run(["g++", *FLAGS, *extra, "-pthread", "-I", str(STANDIN), "-I", str(TESTDIR), "-I", str(tmp_path),
-                          *map(str, srcs), "-o", str(exe)], capture_output=True, text=True)
+                          *map(str, srcs), "-o", str(exe)], capture_output=True, text=True, env=clean_env())
     return res, exe
 
 
@@ -154,7 +161,7 @@ def test_store_under_thread_sanitizer(tmp_path):
     if res.returncode != 0 and "tsan" in res.stderr.lower():
         pytest.skip("ThreadSanitizer runtime not available")
     assert res.returncode == 0, res.stderr[-3000:]
-    run_ = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
+    run_ = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120, env=clean_env())
     assert run_.returncode == 0 and "ALL OK" in run_.stdout and "WARNING: ThreadSanitizer" not in run_.stderr, run_.stderr[-3000:]
 
 
