@@ -161,7 +161,8 @@ def _baseline_seconds(repo: Path, tests: list[str]) -> float:
     return time.monotonic() - t0
 
 
-def mutate_component(comp: str, out: Path, sample: int | None, seed: int, jobs: int, progress: bool = True) -> dict:
+def mutate_component(comp: str, out: Path, sample: int | None, seed: int, jobs: int, progress: bool = True,
+                     max_mutants: int | None = None) -> dict:
     source_name, tests = TESTS[comp]
     source = render.template_dir() / source_name
     if not source.exists():
@@ -172,6 +173,11 @@ def mutate_component(comp: str, out: Path, sample: int | None, seed: int, jobs: 
     repos = [_scratch_repo(work, k) for k in range(jobs)]
     base = _baseline_seconds(repos[0], tests)   # before the long compile: a broken selection fails at once
     original, mutants = generate_mutants(source, work / "um")
+    generated = len(mutants)
+    if max_mutants is not None and max_mutants < len(mutants):
+        # a seeded random sample of the mutants before compiling (the compile of all of them is the
+        # long part); the groups and the kill rate are then those of the sample
+        mutants = sorted(random.Random(seed).sample(mutants, max_mutants), key=lambda mt: mt[0].index)
     ref = object_digest(original, source_name, gen, work)
     groups: dict[str, list[Mutant]] = {}
     texts = {}
@@ -234,7 +240,7 @@ def mutate_component(comp: str, out: Path, sample: int | None, seed: int, jobs: 
     survivors = [m for m in tested if m.verdict == "survived"]
     res = {
         "component": comp, "source": f"templates/{source_name}", "tests": tests, "seed": seed,
-        "mutants": len(all_m), "invalid": sum(m.verdict == "invalid" for m in all_m),
+        "mutants_generated": generated, "mutants": len(all_m), "invalid": sum(m.verdict == "invalid" for m in all_m),
         "equivalent_tce": sum(m.verdict == "equivalent" for m in all_m),
         "groups": len(keys), "tested": len(tested), "killed": killed,
         "kill_rate": killed / len(tested) if tested else None,
@@ -268,6 +274,8 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--component", choices=(*TESTS, "all"), default="all")
     p.add_argument("--sample", type=int, default=None, metavar="N",
                    help="test a seeded random sample of N mutant groups per component (default: all)")
+    p.add_argument("--max-mutants", type=int, default=None, metavar="M",
+                   help="compile only a seeded random sample of M mutants per component (default: all)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=2, help="mutants tested at once (each in its own copy of the repository)")
     p.add_argument("--out", type=Path, required=True, help="directory for report.md and mutants_<component>.json")
@@ -282,7 +290,11 @@ def main(args) -> int:
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     comps = list(TESTS) if args.component == "all" else [args.component]
-    results = [mutate_component(c, args.out, args.sample, args.seed, args.jobs) for c in comps]
+    if args.max_mutants is not None and args.max_mutants < 1:
+        print("error: --max-mutants: must be >= 1", file=sys.stderr)
+        return 2
+    results = [mutate_component(c, args.out, args.sample, args.seed, args.jobs, max_mutants=args.max_mutants)
+               for c in comps]
     text = report(results)
     (args.out / "report.md").write_text(text)
     print(text)
