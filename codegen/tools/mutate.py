@@ -261,7 +261,9 @@ def report(results: list[dict]) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for r in results:
         rate = "-" if r["kill_rate"] is None else f"{100 * r['kill_rate']:.1f} %"
-        lines.append(f"| {r['component']} | {r['mutants']} | {r['invalid']} | {r['equivalent_tce']} | {r['groups']} | "
+        gen = r.get("mutants_generated", r["mutants"])
+        count = f"{gen}" if gen == r["mutants"] else f"{gen} ({r['mutants']} sampled)"
+        lines.append(f"| {r['component']} | {count} | {r['invalid']} | {r['equivalent_tce']} | {r['groups']} | "
                      f"{r['tested']} | {r['killed']} | {rate} |")
     for r in results:
         lines += ["", f"## {r['component']}: survivors ({len(r['survivors'])})", ""]
