@@ -337,3 +337,19 @@ def test_plan_takes_over_at_its_start(ad):
         expect = cl.Plan(t0, ts32, p, u).reference(t + ts32 * np.arange(1, 51))
         np.testing.assert_allclose(arr(ffi, ref, 300).reshape(50, 6), expect, rtol=1e-6, atol=1e-6)
     assert lib.sp_ad_plan_write_slot(buf) != ffi.NULL             # the newest has started: the old slot is free
+
+
+def test_reference_ramp_after_engagement(ad):
+    """The payload reference blends from the payload's position to the plan's over t_ramp (commands
+    unchanged); at t_since >= t_ramp the plan's is untouched."""
+    ffi, lib = ad
+    rng = np.random.default_rng(21)
+    base = rng.normal(0, 1, (50, 6)).astype(np.float32)
+    start = np.array([0.3, -0.2, -2.1], np.float32)
+    for t_since in (0.0, 0.2, 0.5, 0.7):
+        ref = ffi.new("float[300]", [float(v) for v in base.ravel()])
+        lib.sp_ad_reference_ramp(ref, 50, f3(ffi, start), 0.05, t_since, 0.5)
+        a = np.clip((t_since + 0.05 * np.arange(1, 51)) / 0.5, 0, 1)[:, None]
+        expect = base.copy()
+        expect[:, :3] = start + a * (base[:, :3] - start)
+        np.testing.assert_allclose(arr(ffi, ref, 300).reshape(50, 6), expect, atol=1e-6)   # float32 of |v| ~ 3

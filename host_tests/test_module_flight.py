@@ -119,10 +119,10 @@ def test_mode_left_and_reentered(default_cfg):
     rec, info = fly_hover(default_cfg, [ml.Event(3.0, "mode_cycle", 2.0)])
     assert [(t["t"], t["nav_state"]) for t in info["transitions"]][1:] == [(0.0, 23), (3.0, 2), (5.0, 23)]
     assert info["commander"]["failsafes"] == 0
-    # on re-entry the reference starts at the estimated payload and goes to the held waypoint, which
-    # the position controller left 7 cm away: measured 9.0 cm, the one step above STILL (see the note)
-    assert max_step(info, after=0.1, skip=[(5.0, 5.1)]) <= STILL
-    assert max_step(info, after=5.0) <= 0.1
+    # on re-entry the reference moves from the estimated payload to the held waypoint, which the
+    # position controller left 7 cm away, over the engagement ramp (0.5 s): measured 1.3 cm per step
+    # (without the ramp one step of 9.0 cm)
+    assert max_step(info, after=0.1) <= STILL
 
 
 def test_enable_switched_off_hands_back_to_px4(default_cfg):

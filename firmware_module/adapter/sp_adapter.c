@@ -460,3 +460,23 @@ int sp_ad_waypoint_window(const float *t_rel, int n, float horizon, float margin
     *first = lo;
     return hi > lo ? hi - lo : 0;
 }
+
+void sp_ad_reference_ramp(float *ref, int n_stages, const float from[3], float ts_mpc, float t_since, float t_ramp)
+{
+    int k, j;
+    if (!(t_ramp > 0.0f)) {
+        return;
+    }
+    for (k = 0; k < n_stages; ++k) {
+        float a = (t_since + (float)(k + 1) * ts_mpc) / t_ramp;
+        if (!(a < 1.0f)) {
+            return; /* this stage and the later ones are the plan's */
+        }
+        if (a < 0.0f) {
+            a = 0.0f;
+        }
+        for (j = 0; j < 3; ++j) {
+            ref[6 * k + j] = from[j] + a * (ref[6 * k + j] - from[j]);
+        }
+    }
+}

@@ -117,6 +117,14 @@ void sp_ad_plan_shift(sp_ad_plan_buffer *b, const float d[3]);
 /** Forget the plan (the reference falls back to hover until the next commit). */
 void sp_ad_plan_clear(sp_ad_plan_buffer *b);
 
+/**
+ * The reference's first seconds after the controller takes over: stage k's payload position moves
+ * from `from` (the payload where it is, model frame [m]) to the plan's by the weight
+ * a_k = clamp((t_since + (k + 1) ts_mpc) / t_ramp, 0, 1), commands unchanged; a re-entry several
+ * centimetres from the held waypoint then starts without a step.  t_since [s] since engagement.
+ */
+void sp_ad_reference_ramp(float *ref, int n_stages, const float from[3], float ts_mpc, float t_since, float t_ramp);
+
 /* ---- waypoints handed to the planner ---- */
 
 /**

@@ -22,7 +22,8 @@ constexpr hrt_abstime kRegisterRetry = 1_s;     ///< re-send the registration un
 constexpr hrt_abstime kSetpointConfigRetry = 200_ms;
 constexpr hrt_abstime kPlannerSlice = 20_ms;
 constexpr float kHorizon = static_cast<float>(SP_PLAN_N) * static_cast<float>(SP_PLAN_TS); ///< [s] the plan's horizon
-constexpr float kWaypointMargin = 1.0f;         ///< [s] waypoints this far outside the plan's horizon still matter (time weighting)    ///< the planner task sleeps in slices: `stop` waits at most this (plus a solve)
+constexpr float kWaypointMargin = 1.0f;
+constexpr float kEngageRamp = 0.5f;             ///< [s] the reference moves from the payload to the plan's over this after engagement         ///< [s] waypoints this far outside the plan's horizon still matter (time weighting)    ///< the planner task sleeps in slices: `stop` waits at most this (plus a solve)
 
 class Lock
 {
@@ -183,7 +184,12 @@ void PayloadMpc::updateEngagement(const vehicle_status_s &status, hrt_abstime no
 		sp_mpc_real y[SP_MPC_NYT];
 		sp_mpc_tracked_output(_kf.x, _u_sent, y);
 
-		for (int j = 0; j < 3; ++j) { _hover_pos[j] = static_cast<float>(y[j]); }
+		for (int j = 0; j < 3; ++j) {
+			_hover_pos[j] = static_cast<float>(y[j]);
+			_engage_pos[j] = _hover_pos[j];
+		}
+
+		_engage_t = 1e-6 * static_cast<double>(now);
 
 		{
 			Lock lock(_lock);
@@ -438,6 +444,8 @@ void PayloadMpc::Run()
 			Lock lock(_lock);
 			have_plan = _param_wp_source.get() == 0 && sp_ad_plan_reference(&_plans, t_now, SP_MPC_TS, SP_MPC_N, _ref_f) != 0;
 		}
+
+		sp_ad_reference_ramp(_ref_f, SP_MPC_N, _engage_pos, SP_MPC_TS, static_cast<float>(t_now - _engage_t), kEngageRamp);
 
 		for (int i = 0; i < SP_MPC_N * SP_MPC_NYT; ++i) {
 			_ref[i] = static_cast<sp_mpc_real>(_ref_f[i]); /* the adapter is float32; the MPC may be double */

@@ -188,6 +188,8 @@ private:
 	/* controller */
 	float _psi_h{0.f};              ///< [rad] held heading (NED yaw)
 	float _hover_pos[3]{};          ///< [m] payload position held by the fallback (model frame)
+	float _engage_pos[3]{};         ///< [m] the payload's estimated position at engagement (model frame)
+	double _engage_t{0.0};          ///< [s] hrt time of engagement
 	hrt_abstime _last_sample{0};
 	uint8_t _xy_reset_counter{0};
 	uint8_t _z_reset_counter{0};
