@@ -279,3 +279,24 @@ def test_generator_variants_fail_the_comparison(variant, monkeypatch, tmp_path, 
     c = compare(Mpc(render_to_dir(p, "double", tmp_path)), sols, insts, warm=False)
     print(f"{variant}: unmodified {base}; variant {c}")
     assert not c.ok(TOL["double"]), f"the comparison does not see the variant '{variant}': {c}"
+
+
+def test_warm_start_through_reversals_matches_the_reference(reference, uncapped_dirs):
+    """Warm starts that must release constraints: 60 reference jumps of 2-10 m solved in sequence,
+    each reversing the previous one's direction (hover state, the working set of the last solve
+    kept), so members of the warm working set leave it while others enter (the dual method's
+    partial steps and drops, which the cold instances above never take).  Each solve equals the
+    reference's optimum; the uncapped double build, tolerances as above."""
+    jumps = jump_instances(reference, 60, seed=31)
+    hover_payload = np.array([0.0, 0.0, -reference.cfg.model.cable_length])
+    seq = []
+    for k, (x, u, ref) in enumerate(jumps):
+        r = ref.copy()
+        if k % 2:                      # the previous jump mirrored about the hover point: the opposite way
+            r[:, 0:3] = 2 * hover_payload - seq[-1][2][:, 0:3]
+        seq.append((x, u, r))
+    sols = [reference.solve(*i) for i in seq]
+    c = compare(Mpc(uncapped_dirs["double"]), sols, seq, warm=True)
+    assert c.ok(TOL["double"]), c
+    assert sum(bound_active(reference, s) for s in sols) >= 30      # the bounds are active in most
+
