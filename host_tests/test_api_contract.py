@@ -92,3 +92,26 @@ def test_mpc_rejected_input_reports_its_own_bookkeeping(mpc_case):
         assert mpc.out.work == 0 and mpc.out.n_active == n
         checked += n > 0
     assert checked > 0
+
+
+def test_mpc_stopped_before_its_first_row_returns_clipped_commands(default_cfg, problem, tmp_path):
+    """A solve the work cap stops before any row entered the working set (ITER_LIMIT, empty working
+    set) returns the unconstrained sequence clipped to the hard bounds, as its trajectory (found by
+    mutation testing: with the re-simulation skipped the trajectory kept the unclipped commands)."""
+    from test_mpc import small_config
+    from codegen import generator
+    from codegen.generator import render_to_dir
+    p = generator.derive(small_config(max_work=50))          # below one iteration of a block (m + nc)
+    mpc = Mpc(render_to_dir(p, "double", tmp_path / "gen"))
+    m = default_cfg.mpc
+    F0 = problem.model.u_hover[2]
+    lo = np.array([-m.tilt_bound, -m.tilt_bound, m.thrust_bounds[0] * F0])
+    hi = np.array([m.tilt_bound, m.tilt_bound, m.thrust_bounds[1] * F0])
+    xh, uh = problem.model.x_hover, problem.model.u_hover
+    ref = np.tile(np.r_[0.0, 0.0, -default_cfg.model.cable_length, 0.0, 0.0, F0], (mpc.N, 1))
+    ref[:, 0:3] += [30.0, -20.0, 10.0]                        # far: the unconstrained commands leave the bounds
+    u_cmd, traj, st, _ = mpc.step(xh, uh, ref)
+    assert st == mpc.lib.SP_MPC_ITER_LIMIT and mpc.out.n_active == 0
+    cmds = traj[1:, 13:16]
+    assert np.all(cmds >= lo - 1e-12) and np.all(cmds <= hi + 1e-12)
+    assert np.any(np.isclose(cmds, lo) | np.isclose(cmds, hi))   # the bounds were reached: clipping mattered
