@@ -300,3 +300,24 @@ def test_warm_start_through_reversals_matches_the_reference(reference, uncapped_
     assert c.ok(TOL["double"]), c
     assert sum(bound_active(reference, s) for s in sols) >= 30      # the bounds are active in most
 
+
+
+def test_velocity_bound_of_the_first_stage_alone(reference, uncapped_dirs):
+    """Starting just above the velocity bound along one axis (at hover otherwise): the soft velocity
+    rows of the first stages enter the working set (the thrust lag spreads the excess over several
+    stages), cold; the solution equals the reference's.  Written for the mutant of the velocity
+    row's stage index (docs/verification.md, MPC line 442), which it does not kill: the rows of
+    later stages that are always active with the first ones keep the recovery's range."""
+    vmax = reference.cfg.mpc.velocity_bound
+    idx = {"vx": 5, "vy": 6, "vz": 7}
+    insts = []
+    for name, i in idx.items():
+        for excess in (0.02, 0.1, 0.3):
+            x = reference.x_hover.copy()
+            x[i] = vmax + excess
+            ref = np.tile(np.r_[0.0, 0.0, -reference.cfg.model.cable_length, reference.u_hover], (reference.N, 1))
+            insts.append((x, reference.u_hover.copy(), ref))
+    sols = [reference.solve(*i) for i in insts]
+    assert sum(bool(np.any(s.slack > 0)) for s in sols) >= 6          # the soft rows are active
+    c = compare(Mpc(uncapped_dirs["double"]), sols, insts, warm=False)
+    assert c.ok(TOL["double"]), c
