@@ -11,6 +11,8 @@ import pytest
 from codegen import cli
 from codegen.tools import px4_build, px4_flags
 
+pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1", reason="runs nothing the sanitized pass instruments (cross builds, static analysis, its own programs): the plain pass runs it")
+
 ARM_MISSING = px4_build.toolchain_missing("nuttx")
 #: without the cross toolchain the NuttX tests skip, except in CI (CI=1, .ci/run installs it), where they fail
 SKIP_ARM = ARM_MISSING is not None and not os.environ.get("CI")

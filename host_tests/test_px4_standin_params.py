@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import os
+
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -27,6 +29,8 @@ FLAGS = ["-std=c++17", "-Werror", "-Wall", "-Wextra", "-Wdouble-promotion", "-Ws
 sys.path.insert(0, str(PARAMS))
 import validate_module_yaml as vmy  # noqa: E402
 import yaml_subset  # noqa: E402
+
+pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1", reason="runs nothing the sanitized pass instruments (cross builds, static analysis, its own programs): the plain pass runs it")
 
 try:
     import yaml as pyyaml

@@ -14,7 +14,11 @@ import sys
 import tomllib
 from pathlib import Path
 
+import os
+
 import pytest
+
+pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1", reason="runs nothing the sanitized pass instruments (cross builds, static analysis, its own programs): the plain pass runs it")
 
 ROOT = Path(__file__).resolve().parent.parent
 STANDIN = ROOT / "firmware_module" / "px4_standin"

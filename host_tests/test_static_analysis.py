@@ -13,10 +13,12 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import os
+
 import pytest
 
 #: not in the quick tier (python -m pytest -m 'not slow'): cppcheck and clang-tidy over the generated code, the adapter and the module
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1", reason="runs nothing the sanitized pass instruments (cross builds, static analysis, its own programs): the plain pass runs it")]
 
 ROOT = Path(__file__).resolve().parent.parent
 FW = ROOT / "firmware_module"

@@ -22,6 +22,8 @@ import json
 import time
 
 import numpy as np
+import os
+
 import pytest
 
 from codegen.generator.planner import termination_tol
@@ -29,7 +31,7 @@ from codegen.host.handles import KalmanFilter, Mpc, Planner
 from codegen.tools import target
 
 #: not in the quick tier (python -m pytest -m 'not slow'): Cortex-M cross builds and emulated replays
-pytestmark = [pytest.mark.slow,
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1", reason="runs nothing the sanitized pass instruments (cross builds, static analysis, its own programs): the plain pass runs it"),
               pytest.mark.skipif(target.toolchain_missing() is not None,
                                  reason=f"cross toolchain: {target.toolchain_missing()}")]
 
