@@ -353,3 +353,24 @@ def test_reference_ramp_after_engagement(ad):
         expect = base.copy()
         expect[:, :3] = start + a * (base[:, :3] - start)
         np.testing.assert_allclose(arr(ffi, ref, 300).reshape(50, 6), expect, atol=1e-6)   # float32 of |v| ~ 3
+
+
+def test_heading_and_wrap(ad):
+    """The heading of a PX4 attitude (independent: the body x axis's azimuth from scipy-free
+    quat_R), any tilt below 90 deg; sp_ad_wrap_pi against numpy's angle wrapping."""
+    ffi, lib = ad
+    rng = np.random.default_rng(17)
+    q, yaw = ffi.new("float[4]"), ffi.new("float *")
+    worst = 0.0
+    for _ in range(300):
+        psi, th, ph = rng.uniform(-np.pi, np.pi), rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)
+        lib.sp_ad_thrust_attitude(psi, psi, th, ph, q)
+        assert lib.sp_ad_quat_heading(q, yaw) == 1
+        R = quat_R(arr(ffi, q, 4))
+        expect = np.arctan2(R[1, 0], R[0, 0])
+        worst = max(worst, abs(np.angle(np.exp(1j * (yaw[0] - expect)))))
+    assert worst < 1e-6, worst            # float32 of angles ~ 3: measured 2.8e-7, bound ~3.5x
+    assert lib.sp_ad_quat_heading(ffi.new("float[4]", [0, 0, 0, 0]), yaw) == 0
+    for a in rng.uniform(-20, 20, 200):
+        w = lib.sp_ad_wrap_pi(a)
+        assert -np.pi - 1e-6 <= w <= np.pi + 1e-6 and abs(np.angle(np.exp(1j * (w - a)))) < 5e-6   # float32 of |a| <= 20

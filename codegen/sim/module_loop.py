@@ -310,8 +310,9 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         u_new = h.f(3)
         if lib.sp_ad_command_of_setpoint(heading + est["yaw_offset"], truth_map, q, tb, u_new):
             u_applied = np.array([u_new[0], u_new[1], u_new[2]])
-            qv = np.array([q[0], q[1], q[2], q[3]])
-            yaw_cmd = float(np.arctan2(2 * (qv[0] * qv[3] + qv[1] * qv[2]), 1 - 2 * (qv[2] ** 2 + qv[3] ** 2))) - est["yaw_offset"]
+            yaw = ffi.new("float *")
+            if lib.sp_ad_quat_heading(q, yaw):
+                yaw_cmd = float(yaw[0]) - est["yaw_offset"]
         lib.msim_module_status(st)
         if prev["engaged"] != st.engaged or prev.get("nav_seen") != cs.nav_state:
             transitions.append({"t": round(tm, 3), "engaged": int(st.engaged), "nav_state": int(cs.nav_state)})

@@ -101,19 +101,29 @@ static void mat_mul(const float A[9], const float B[9], float C[9])
     }
 }
 
-int sp_ad_quat_to_tilt(float psi_h, const float q[4], float *theta, float *phi, float *yaw_err)
+/* q normalized into qn; 0 if q is not finite or (near) zero. */
+static int normalized(const float q[4], float qn[4])
 {
-    float qn[4], R[9], T[9], TR[9], RM[9];
-    const float D[9] = {1.0f, 0.0f, 0.0f, 0.0f, -1.0f, 0.0f, 0.0f, 0.0f, -1.0f};
-    float n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
-    float n, s;
+    const float n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    float n;
     int i;
-    if (!isfinite(n2) || !(n2 > 1e-12f) || theta == 0 || phi == 0) {
+    if (!isfinite(n2) || !(n2 > 1e-12f)) {
         return 0;
     }
     n = sqrtf(n2);
     for (i = 0; i < 4; ++i) {
         qn[i] = q[i] / n;
+    }
+    return 1;
+}
+
+int sp_ad_quat_to_tilt(float psi_h, const float q[4], float *theta, float *phi, float *yaw_err)
+{
+    float qn[4], R[9], T[9], TR[9], RM[9];
+    const float D[9] = {1.0f, 0.0f, 0.0f, 0.0f, -1.0f, 0.0f, 0.0f, 0.0f, -1.0f};
+    float s;
+    if (theta == 0 || phi == 0 || !normalized(q, qn)) {
+        return 0;
     }
     quat_to_mat(qn, R);
     frame_T(psi_h, T);
@@ -140,22 +150,6 @@ void sp_ad_tilt_to_quat(float psi_h, float theta, float phi, float q[4])
     mat_mul(T, RM, TR);
     mat_mul(TR, D, R);
     mat_to_quat(R, q);
-}
-
-/* q normalized into qn; 0 if q is not finite or (near) zero. */
-static int normalized(const float q[4], float qn[4])
-{
-    const float n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
-    float n;
-    int i;
-    if (!isfinite(n2) || !(n2 > 1e-12f)) {
-        return 0;
-    }
-    n = sqrtf(n2);
-    for (i = 0; i < 4; ++i) {
-        qn[i] = q[i] / n;
-    }
-    return 1;
 }
 
 int sp_ad_thrust_tilt(float psi_f, const float q[4], float *theta, float *phi)
@@ -479,4 +473,28 @@ void sp_ad_reference_ramp(float *ref, int n_stages, const float from[3], float t
             ref[6 * k + j] = from[j] + a * (ref[6 * k + j] - from[j]);
         }
     }
+}
+
+int sp_ad_quat_heading(const float q[4], float *yaw)
+{
+    float qn[4], y;
+    if (yaw == 0 || !normalized(q, qn)) {
+        return 0;
+    }
+    y = atan2f(2.0f * (qn[0] * qn[3] + qn[1] * qn[2]), 1.0f - 2.0f * (qn[2] * qn[2] + qn[3] * qn[3]));
+    if (!isfinite(y)) {
+        return 0;
+    }
+    *yaw = y;
+    return 1;
+}
+
+float sp_ad_wrap_pi(float a)
+{
+    const float pi = 3.14159265f, two_pi = 6.28318531f;
+    if (!isfinite(a)) {
+        return a;
+    }
+    a = fmodf(a + pi, two_pi);
+    return a < 0.0f ? a + pi : a - pi;
 }

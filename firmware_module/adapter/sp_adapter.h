@@ -32,6 +32,10 @@ void sp_ad_model_to_ned(float psi_h, const float model[3], float ned[3]);
  * heading error against psi_h (may be NULL).  Returns 0 if q is not finite or not normalizable.
  */
 int sp_ad_quat_to_tilt(float psi_h, const float q[4], float *theta, float *phi, float *yaw_err);
+/** NED heading (yaw of the ZYX decomposition) [rad] of a PX4 attitude q; 0 if q is unusable. */
+int sp_ad_quat_heading(const float q[4], float *yaw);
+/** a wrapped into [-pi, pi] [rad]. */
+float sp_ad_wrap_pi(float a);
 /** The PX4 attitude set point q_d (w x y z) for the model's theta, phi at the held heading psi_h. */
 void sp_ad_tilt_to_quat(float psi_h, float theta, float phi, float q[4]);
 

@@ -35,15 +35,6 @@ public:
 private:
 	pthread_mutex_t &_m;
 };
-
-float wrapPi(float a)
-{
-	while (a > 3.14159265f) { a -= 6.2831853f; }
-
-	while (a < -3.14159265f) { a += 6.2831853f; }
-
-	return a;
-}
 } // namespace
 
 PayloadMpc::PayloadMpc() :
@@ -176,9 +167,8 @@ void PayloadMpc::updateEngagement(const vehicle_status_s &status, hrt_abstime no
 		 * over the payload until the planner's first plan from here arrives */
 		vehicle_attitude_s att{};
 		_attitude_sub.copy(&att);
-		const float yaw = atan2f(2.f * (att.q[0] * att.q[3] + att.q[1] * att.q[2]),
-					 1.f - 2.f * (att.q[2] * att.q[2] + att.q[3] * att.q[3]));
-		_psi_h = isfinite(yaw) ? yaw : _psi_f;
+		float yaw = 0.f;
+		_psi_h = sp_ad_quat_heading(att.q, &yaw) ? yaw : _psi_f;
 		sp_mpc_init(&_mpc_mem);
 		sp_ad_watchdog_init(&_watchdog, 0U);
 		sp_mpc_real y[SP_MPC_NYT];
@@ -263,7 +253,7 @@ void PayloadMpc::handleResets(const vehicle_local_position_s &lpos)
 
 	if (lpos.heading_reset_counter != _heading_reset_counter) {
 		/* the estimate of the heading jumped, the vehicle did not turn: hold the same physical heading */
-		_psi_h = wrapPi(_psi_h + lpos.delta_heading);
+		_psi_h = sp_ad_wrap_pi(_psi_h + lpos.delta_heading);
 		_heading_reset_counter = lpos.heading_reset_counter;
 		++_resets_handled;
 	}
@@ -483,6 +473,7 @@ void PayloadMpc::Run()
 			const int stage = static_cast<int>(lroundf(static_cast<float>(SP_PLAN_T_PLAN) / static_cast<float>(SP_MPC_TS)));
 			Lock lock(_lock);
 			_planner_in.valid = true;
+			_planner_in.wp_from_topic = _param_wp_source.get() == 0;
 			++_planner_in.request;
 
 			if (_first_plan) {
@@ -597,6 +588,7 @@ void PayloadMpc::plannerSolve()
 	double t_start = 0.0;
 	uint32_t epoch = 0;
 	float psi_f = 0.f;
+	bool wp_from_topic = false;
 	hrt_abstime reset_time = 0;
 	float reset_d[3] = {0.f, 0.f, 0.f};
 	{
@@ -620,11 +612,12 @@ void PayloadMpc::plannerSolve()
 		t_start = _planner_in.t_start;
 		epoch = _planner_in.frame_epoch;
 		psi_f = _psi_f;
+		wp_from_topic = _planner_in.wp_from_topic;
 
 		for (int i = 0; i < SP_PLAN_NXA; ++i) { _plan_xi0[i] = static_cast<sp_plan_real>(_planner_in.xi0[i]); }
 	}
 
-	if (_param_wp_source.get() == 0 && _waypoints_sub.update(&_wps) && _wps.count > 0 && _wps.count <= SP_PLAN_MAX_WP) {
+	if (wp_from_topic && _waypoints_sub.update(&_wps) && _wps.count > 0 && _wps.count <= SP_PLAN_MAX_WP) {
 		/* waypoints are in the local frame of their timestamp: one sent before the latest estimator
 		 * reset moves with it (a sender using the vehicle's local position sends in the new frame after) */
 		const bool before_reset = reset_time != 0 && _wps.timestamp < reset_time;
@@ -760,8 +753,14 @@ int PayloadMpc::print_status()
 	PX4_INFO("mode: %s (nav_state %d), %s; frame %.1f deg, heading %.1f deg; fallback %d (flags 0x%x)",
 		 _registered ? "registered" : "not registered", static_cast<int>(_mode_id), _engaged ? "engaged" : "idle",
 		 static_cast<double>(_psi_f * kRadDeg), static_cast<double>(_psi_h * kRadDeg), _watchdog.mode, _watchdog.flags);
+	int plan_status = 0, plan_iterations = 0;
+	{
+		Lock lock(_lock); /* written by the planner task */
+		plan_status = _plan_status;
+		plan_iterations = _plan_iterations;
+	}
 	PX4_INFO("filter status %d; MPC status %d, %d iterations, %d active rows; planner status %d, %d iterations",
-		 _kf_status, _mpc_status, _mpc_out.iterations, _mpc_out.n_active, _plan_status, _plan_iterations);
+		 _kf_status, _mpc_status, _mpc_out.iterations, _mpc_out.n_active, plan_status, plan_iterations);
 	perf_print_counter(_kf_perf);
 	perf_print_counter(_mpc_perf);
 	perf_print_counter(_plan_perf);

@@ -148,6 +148,7 @@ private:
 	struct PlannerInput {
 		bool valid{false};
 		uint32_t request{0};             ///< counts the controller's requests (one per planning period)
+		bool wp_from_topic{true};        ///< PMPC_WP_SRC == 0 at the request (the planner task does not read parameters)
 		double t_start{0.0};             ///< [s] hrt time of the plan's stage 0
 		float xi0[SP_PLAN_NXA]{};        ///< the MPC's prediction at t_start (model frame)
 		uint32_t frame_epoch{0};         ///< estimator resets so far
