@@ -141,18 +141,21 @@ def engage_script(at=0.05, stream_until=np.inf, restart_at=np.inf, thrust=0.5, s
     """Arm in Hold at `at`, stream level set points at the hover thrust every tick (stamped with
     the latest ODOMETRY's time), ask for OFFBOARD one tick later; stop streaming at stream_until
     (vehicle time), resume at restart_at."""
-    state = {"odom_ms": 0}
+    state = {"odom_ms": 0, "armed": False, "offboard": False}
 
     def script(c, k, t, msgs):
         for m in msgs:
             if m.get_type() == "ODOMETRY":
                 state["odom_ms"] = m.time_usec // 1000
-        if abs(t - at) < 1e-6:
-            c.command(400, 1)
+            if m.get_type() == "COMMAND_ACK" and m.result == 0:
+                state["armed" if m.command == 400 else "offboard"] = True
         if at < t < stream_until or t >= restart_at:
             c.attitude(thrust=thrust, t_ms=state["odom_ms"] if stamp else 0)
-        if abs(t - at - 0.05) < 1e-6:
-            c.command(176, 1, 6)
+        if t >= at - 1e-9 and round((t - at) / 0.01) % 5 == 0:      # retried until acknowledged (a lossy link)
+            if not state["armed"]:
+                c.command(400, 1)
+            elif not state["offboard"] and t >= at + 0.05 - 1e-9:
+                c.command(176, 1, 6)
     return script
 
 
@@ -227,12 +230,12 @@ def test_offboard_signal_and_failsafe(client, act, nav):
     res = c.run(4.0, engage_script(stream_until=1.5, restart_at=3.5), engage_timeout=5.0)
     assert [(cmd, r) for _, cmd, r in c.acks()] == [(400, 0), (176, 0)]
     tr = [(nav_, reason) for t, nav_, armed, reason in res.transitions]
-    navs = [n for n, _ in tr]
+    navs = [n for i, (n, _) in enumerate(tr) if i == 0 or n != tr[i - 1][0]]
     assert navs[navs.index(NAV_OFFBOARD):][:3] == [NAV_OFFBOARD, nav, NAV_OFFBOARD]
     t_fs = res.failsafes[0][0]
-    # the last set point was received at vehicle time 1.49 s (mission time 1.49 - 0.1); loss once
-    # now >= last + COM_OF_LOSS_T (1.0 s): at the first tick at or after 2.49 s
-    assert abs((t_fs + res.info["t_engage_s"]) - 2.49) < 1e-6, t_fs
+    # the last set point, sent at tick 1.49 s, is read at the next tick (1.50 s); loss once
+    # now >= last + COM_OF_LOSS_T (1.0 s): at 2.50 s
+    assert abs((t_fs + res.info["t_engage_s"]) - 2.50) < 1e-6, t_fs
     hb = [m for t, m in c.of("HEARTBEAT") if t is not None and 2.6 < t < 3.4]
     main, sub = mv.CUSTOM_OF_NAV[nav]
     assert hb and all(m.custom_mode == (main << 16 | sub << 24) and m.system_status == 5 for m in hb)
@@ -260,8 +263,9 @@ def test_message_interval_changes_the_rate(client):
     """SET_MESSAGE_INTERVAL (mavlink_receiver.cpp): interval in us, -1 off, 0 the default
     (ODOMETRY 30 Hz in PX4's onboard mode, mavlink_main.cpp); an unknown stream is FAILED."""
     c = client()
-    steps = {1.0: lambda: c.command(511, 331, 10000), 2.0: lambda: c.command(511, 331, -1),
-             3.0: lambda: c.command(511, 331, 0), 3.5: lambda: c.command(511, 9999, 1000)}
+    # sent one tick early: the vehicle reads a tick's datagrams at the start of the next one
+    steps = {0.99: lambda: c.command(511, 331, 10000), 1.99: lambda: c.command(511, 331, -1),
+             2.99: lambda: c.command(511, 331, 0), 3.5: lambda: c.command(511, 9999, 1000)}
 
     def script(c_, k, t, msgs):
         for ts, f in steps.items():
@@ -287,10 +291,10 @@ def test_timesync(client):
             c_.send(c_.mav.timesync_encode(0, 123456789))
         for m in msgs:                 # answer the vehicle's requests
             if m.get_type() == "TIMESYNC" and m.tc1 == 0:
-                c_.send(c_.mav.timesync_encode(int(t * 1e9), m.ts1))
+                c_.send(c_.mav.timesync_encode(int(t * 1e9) + 1, m.ts1))   # tc1 > 0: a reply
     res = c.run(3.0, script, engage_timeout=2.0, expect_error=True)
     replies = [(t, m) for t, m in c.of("TIMESYNC") if m.tc1 != 0]
-    assert len(replies) == 1 and replies[0][1].ts1 == 123456789 and replies[0][1].tc1 == 510_000_000
+    assert len(replies) == 1 and replies[0][1].ts1 == 123456789 and replies[0][1].tc1 == 510_000_000   # read at the tick after 0.5 s
     reqs = [m for t, m in c.of("TIMESYNC") if m.tc1 == 0 and m.ts1 < 2_000_000_000]
     assert len(reqs) == 20                 # 10 Hz over 2 s of vehicle time
     assert res.info["timesync"]["replies"] >= 19
@@ -393,17 +397,21 @@ def test_hover_record_latency_and_determinism(client):
     assert all(m.frame_id == 1 and m.child_frame_id == 1 for _, m in od[:5])
 
 
-def test_level_setpoints_hold_the_hover(client):
-    """Level set points at the hover thrust (MPC_THR_HOVER = the plant's hover throttle) keep the
-    MuJoCo plant near its rest point: the attitude loop holds level, the thrust is the model's
-    hover thrust (the cable's 50 g are not in it: a slow sink)."""
+def test_level_setpoints_at_hover_thrust(client, problem):
+    """Level set points at the hover thrust (MPC_THR_HOVER = the plant's hover throttle) give the
+    model's hover thrust F = thrust / hover_throttle * F_hover: the MuJoCo plant stays level and
+    still horizontally and sinks as the cable's 50 g (not in the model) pull it down:
+    z(t) = -0.5 g m_c / (m_u + m_l + m_c) t^2."""
     c = client()
     res = c.run(3.0, engage_script(), engage_timeout=2.0)
-    x = res.record.x_true
-    drift = np.linalg.norm(x[:, 0:3] - x[0, 0:3], axis=1).max()
-    # measured 0.11 m over 3 s (the sink of the cable's weight, 0.05/(m_u+m_l) g); 0.2 m bounds it
-    assert drift < 0.2, drift
-    assert np.abs(x[:, 10:12]).max() < 0.01      # tilt [rad]: level within the sensor noise's effect
+    x, t = res.record.x_true, res.record.t
+    assert np.allclose(res.record.u[:, 2], problem.model.u_hover[2], rtol=1e-12)
+    pm = problem.model.params
+    sink = 0.5 * pm.gravity * 0.05 / (pm.uav_mass + pm.payload_mass + 0.05) * t[-1] ** 2
+    dz = x[-1, 2] - x[0, 2]
+    # measured 0.428 m against 0.437 m: the motors start at the full weight and lag 30 ms; 5 %
+    assert abs(-dz - sink) < 0.05 * sink, (dz, sink)
+    assert np.abs(x[:, 0:2] - x[0, 0:2]).max() < 1e-9 and np.abs(x[:, 10:12]).max() < 1e-9   # measured 0
 
 
 # ---- MAVSDK ----
@@ -463,8 +471,12 @@ def test_mavsdk_flies_an_offboard_hover(default_cfg, problem):
     assert all(r == 0 for _, cmd, r in res.acks if cmd in (400, 176)), res.acks
     navs = [n for _, n, _, _ in res.transitions]
     assert NAV_OFFBOARD in navs and navs[-1] == NAV_LOITER
-    d = np.hypot(p1.position.north_m - p0.position.north_m, p1.position.east_m - p0.position.east_m)
-    # measured: the level hover sinks ~0.1 m in 3 s (test_level_setpoints_hold_the_hover), horizontal
-    # drift a few cm: 0.3 m bounds both with the sensor noise
-    assert d < 0.3 and abs(p1.position.down_m - p0.position.down_m) < 0.3, (p0, p1)
-    assert abs(a0.w) > 0.9      # level at rest: a quaternion near a pure yaw of 0.7 rad
+    # the true flight (the record): level, no horizontal motion, the cable's sink (see
+    # test_level_setpoints_at_hover_thrust); MAVSDK's telemetry agrees with it within the noise
+    x = res.record.x_true
+    assert np.abs(x[:, 0:2] - x[0, 0:2]).max() < 1e-6 and np.abs(x[:, 10:12]).max() < 1e-6
+    dn, de = p1.position.north_m - p0.position.north_m, p1.position.east_m - p0.position.east_m
+    # position noise 7 mm per axis: the difference of two samples has 1 cm; 5 cm is 5 sigma
+    assert np.hypot(dn, de) < 0.05, (p0, p1)
+    assert 0.0 < p1.position.down_m - p0.position.down_m < 1.0      # it sank, by the cable's weight
+    assert abs(abs(a0.w) - np.cos(veh.heading / 2)) < 0.01      # at rest: level at the heading 0.7 rad
