@@ -414,6 +414,41 @@ def test_level_setpoints_at_hover_thrust(client, problem):
     assert np.abs(x[:, 0:2] - x[0, 0:2]).max() < 1e-9 and np.abs(x[:, 10:12]).max() < 1e-9   # measured 0
 
 
+def test_real_time_and_lock_step_fly_the_same(client):
+    """The clock does not change the flight: set points streamed from the start, OFFBOARD taken
+    while disarmed, armed in OFFBOARD (engaged at the arming tick), level at the hover thrust:
+    1 s in real time (a client thread pacing itself with sleep) and in lock-step give the same
+    record, bit for bit (the plant sees the same command at every tick)."""
+    def lock_script(c_, k, t, msgs):
+        c_.attitude()
+        if k == 3:
+            c_.command(176, 1, 6)
+        if k == 6:
+            c_.command(400, 1)
+    lock = client().run(1.0, lock_script, engage_timeout=1.0)
+    rt = client(lockstep=False)
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("res", rt.veh.run(1.0, engage_timeout=5.0)), daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    k = 0
+    while th.is_alive():
+        rt.attitude()
+        if k == 10:
+            rt.command(176, 1, 6)
+        if k == 20:
+            rt.command(400, 1)
+        k += 1
+        time.sleep(max(0.0, t0 + 0.01 * k - time.monotonic()))
+    th.join()
+    res = out["res"]
+    n = min(res.record.t.size, lock.record.t.size)
+    assert n >= 99
+    assert np.allclose(res.record.t[:n], lock.record.t[:n], rtol=0, atol=1e-12)    # k dt - k0 dt in float
+    assert np.array_equal(res.record.x_true[:n], lock.record.x_true[:n])
+    assert res.info["lockstep"] is False and lock.info["lockstep"] is True
+
+
 # ---- MAVSDK ----
 @pytest.mark.slow
 def test_mavsdk_flies_an_offboard_hover(default_cfg, problem):

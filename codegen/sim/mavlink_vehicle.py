@@ -215,7 +215,7 @@ class VehicleResult:
     record: object                                    # closedloop.LoopRecord (mission time)
     nav_state: np.ndarray
     armed: np.ndarray
-    transitions: list                                 # (t, nav_state, armed, reason)
+    transitions: list                                 # (mission time, nav_state, armed, reason); t < 0 before engagement
     failsafes: list                                   # (t, reason)
     acks: list                                        # (t, command, result)
     link: dict
@@ -336,8 +336,7 @@ class MavlinkVehicle:
         return None if self.t_engage is None else self.t - self.t_engage
 
     def _note(self, reason):
-        self.transitions.append((round(self.tm() if self.tm() is not None else self.t, 4), int(self.nav_state),
-                                 bool(self.armed), reason))
+        self.transitions.append((self.t, int(self.nav_state), bool(self.armed), reason))     # vehicle time
 
     def _set_nav(self, nav, reason):
         if nav != self.nav_state:
@@ -360,7 +359,7 @@ class MavlinkVehicle:
         self._cap.buf.clear()
 
     def ack(self, command, result, sysid, compid):
-        self.acks.append((round(self.t, 4), int(command), int(result)))
+        self.acks.append((self.t, int(command), int(result)))
         self.send(self.mav.command_ack_encode(command, result, 0, 0, sysid, compid))
 
     def signal_ok(self) -> bool:
@@ -601,7 +600,7 @@ class MavlinkVehicle:
             if not self.signal_ok() and self.failsafe is None:
                 nav = self.fallback_mode()
                 self.failsafe = "offboard signal lost"
-                self.failsafes.append((round(self.tm() if self.tm() is not None else self.t, 4), self.failsafe))
+                self.failsafes.append((self.t, self.failsafe))
                 self._set_nav(nav, f"failsafe: offboard signal lost -> {NAV_NAMES.get(nav, nav)}")
             elif self.signal_ok() and self.failsafe is not None:
                 self.failsafe = None             # the condition cleared: back to the user's mode
@@ -900,8 +899,13 @@ class MavlinkVehicle:
                              "rtt_ms_median": float(np.median(rtt)) if rtt else None},
                 "params": self.params, "heading_rad": self.heading, "t_engage_s": self.t_engage,
                 "lockstep": self.lockstep is not None}
+        t0 = self.t_engage if self.t_engage is not None else 0.0      # times: mission time (negative before it)
+
+        def mt(rows):
+            return [(round(r[0] - t0, 4), *r[1:]) for r in rows]
         return VehicleResult(rec, np.array(self.rec["nav"], int), np.array(self.rec["armed"], bool),
-                             self.transitions, self.failsafes, self.acks, link, self.latency, self.gaps, info)
+                             mt(self.transitions), mt(self.failsafes), mt(self.acks), link, self.latency, self.gaps,
+                             info)
 
 
 def _addr(s: str) -> tuple:
