@@ -455,7 +455,7 @@ def test_mavsdk_flies_an_offboard_hover(default_cfg, problem):
     """MAVSDK (the `mavsdk` 4.1.0 native library): connects, reads telemetry, arms, sets an attitude
     set point (level, the vehicle's MPC_THR_HOVER), starts offboard, hovers 3 s, stops (-> Hold);
     every step accepted."""
-    mavsdk = pytest.importorskip("mavsdk")
+    pytest.importorskip("mavsdk")
     from mavsdk.asyncio import Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, Attitude

@@ -949,7 +949,11 @@ def main(argv=None) -> int:
                          signing_key=bytes.fromhex(a.signing_key) if a.signing_key else None, params=params)
     print(f"[mavlink_vehicle] bound {a.bind}, companion {a.companion}, "
           f"{'lock-step ' + a.lockstep if a.lockstep else 'real time'}", file=sys.stderr)
-    res = veh.run(a.duration, engage_timeout=a.engage_timeout)
+    try:
+        res = veh.run(a.duration, engage_timeout=a.engage_timeout)
+    except VehicleError as e:
+        print(f"[mavlink_vehicle] error: {e}", file=sys.stderr)
+        return 2
     r = res.record
     out = {"summary": res.summary(), "record": {"t": r.t.tolist(), "x_true": r.x_true.tolist(), "u": r.u.tolist(),
                                                 "payload": r.payload.tolist(), "nav_state": res.nav_state.tolist(),
