@@ -397,6 +397,24 @@ def test_hover_record_latency_and_determinism(client):
     assert all(m.frame_id == 1 and m.child_frame_id == 1 for _, m in od[:5])
 
 
+def test_position_stale_keeps_odometry_with_growing_variance(client):
+    """EKF2 publishes vehicle_odometry after every update whatever the validity (EKF2.cpp): on
+    pos_stale ODOMETRY goes on (no NaN, no gap) and its position variance grows (the growth rate is
+    modelled: (0.5 m/s x age)^2 on the sensor's variance)."""
+    c = client(events=[Event(0.3, "pos_stale", 0.4)])
+    res = c.run(1.0, engage_script(), engage_timeout=2.0)
+    t0 = res.info["t_engage_s"]
+    od = [(m.time_usec / 1e6 - t0, m) for _, m in c.of("ODOMETRY")]
+    tt = np.array([t for t, _ in od if t > 0])
+    assert np.all(np.diff(tt) < 0.05)                              # 30 Hz on, through the stale window
+    var = {round(t, 2): m.pose_covariance[0] for t, m in od}
+    fresh = float(np.float32(0.007 ** 2))                           # the field is a float32
+    assert all(v == fresh for t, v in var.items() if 0 < t < 0.3 or t > 0.71)
+    stale = [(t, v) for t, v in var.items() if 0.3 < t < 0.7]
+    assert stale and all(v > fresh for _, v in stale) and np.all(np.diff([v for _, v in sorted(stale)]) > 0)
+    assert all(np.isfinite([m.x, m.y, m.z]).all() for _, m in od)
+
+
 def test_level_setpoints_at_hover_thrust(client, problem):
     """Level set points at the hover thrust (MPC_THR_HOVER = the plant's hover throttle) give the
     model's hover thrust F = thrust / hover_throttle * F_hover: the MuJoCo plant stays level and
