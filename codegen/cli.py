@@ -77,11 +77,14 @@ def check_simulate(args, error) -> None:
             ("--jitter", "jitter", args.jitter is not None)) if given and key in sets]
         if clash:
             error(f"{clash[0]}: cannot be combined with --fault {args.fault}, which sets the same thing")
-    if args.through == "module":
+    if args.through in ("module", "mavlink"):
         for opt, attr in NOT_THROUGH_MODULE.items():
             if getattr(args, attr) is not None:
-                error(f"{opt}: cannot be combined with --through module (the PX4 module flies its own filter on "
-                      "PX4's topics, on the configuration's plant, at PX4's timing)")
+                what = "the PX4 module" if args.through == "module" else "sp_companion"
+                error(f"{opt}: cannot be combined with --through {args.through} ({what} flies its own filter on "
+                      "PX4's estimate, on the configuration's plant, at PX4's timing)")
+    if args.realtime and args.through != "mavlink":
+        error("--realtime: applies to --through mavlink only (the other paths run on the simulation's clock)")
     args.through = args.through or "python"
     args.dt = 2.0 if args.dt is None and args.trajectory is not None else args.dt
     args.feedback = args.feedback or "estimated"
@@ -108,12 +111,13 @@ def cmd_simulate(args) -> int:
     if args.trajectory is None and args.waypoints is None:
         from .sim import estimation
         return estimation.main(cfg, args, plant_cfg)
+    from .sim.mavlink_loop import CompanionError
     from .sim.module_loop import ModuleSimError
     from .sim.waypoints import WaypointError
     from .tools import evaluation
     try:
         return evaluation.simulate_main(cfg, args, plant_cfg)
-    except (WaypointError, ModuleSimError) as exc:
+    except (WaypointError, ModuleSimError, CompanionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
@@ -159,10 +163,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="payload mass of the plant when it differs from the generated code's (mismatch)")
     s.add_argument("--plant-cable-length", type=float, default=None, metavar="M",
                    help="cable length of the plant when it differs from the generated code's (mismatch)")
-    s.add_argument("--through", choices=("python", "module"), default=None,
+    s.add_argument("--through", choices=("python", "module", "mavlink"), default=None,
                    help="python (default): the components through cffi in the Python loop; module (mission only): the "
                         "compiled PX4 module on the PX4 stand-in's runtime, as PX4 runs it (external mode, topics, "
-                        "work queue and planner task; the JSON gains 'module')")
+                        "work queue and planner task; the JSON gains 'module'); mavlink (mission only): sp_companion "
+                        "flies the test vehicle (codegen/sim/mavlink_vehicle.py) over MAVLink 2 on UDP, as separate "
+                        "processes (the JSON gains 'mavlink' and 'link')")
+    s.add_argument("--realtime", action="store_true",
+                   help="--through mavlink only: fly in real time (default: lock-step on the vehicle's clock)")
     s.set_defaults(func=cmd_simulate, parser=s)
 
     e = sub.add_parser("evaluate", help="reproduce the paper's Tables I-IV on the reference plant")

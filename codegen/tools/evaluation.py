@@ -50,13 +50,19 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
     duration: flown (and scored) time [s]; default the last waypoint + TAIL.
     fly_extra goes to closedloop.fly (sensors, force: the fault scenarios of sim/faults.py)."""
     duration = float(wp[-1, 0]) + TAIL if duration is None else float(duration)
-    module_info = None
+    module_info = mavlink_info = None
     if through == "module":
         from ..sim import module_loop
         if plant_cfg is not None or jitter is not None or latency or fly_extra or feedback != "estimated":
             raise ValueError("--through module flies the default plant with the module's own filter only")
         rec, module_info = module_loop.fly(cfg, duration, waypoints=wp, seed=seed, plant=plant, precision=precision,
                                            gen_dir=gen_dir, events=events)
+    elif through == "mavlink":
+        from ..sim import mavlink_loop
+        if plant_cfg is not None or jitter is not None or latency or feedback != "estimated":
+            raise ValueError("--through mavlink flies the default plant with the companion's own filter only")
+        rec, mavlink_info = mavlink_loop.fly(cfg, duration, waypoints=wp, seed=seed, plant=plant, precision=precision,
+                                             gen_dir=gen_dir, events=events, **fly_extra)
     else:
         rec = cl.fly(cfg, duration, waypoints=wp, feedback=feedback, seed=seed, gen_dir=gen_dir,
                      plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant, precision=precision,
@@ -69,6 +75,9 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
     out["est_rmse"] = {k: metrics.state_rmse(rec.x_true[:, i], rec.x_est[:, i]) for k, i in SWING.items()}
     if module_info is not None:
         out["module"] = {k: v for k, v in module_info.items() if k not in ("ref_jumps", "yaw_true", "log")}
+    if mavlink_info is not None:
+        out["link"] = mavlink_info["link"]
+        out["mavlink"] = {k: v for k, v in mavlink_info.items() if k != "link"}
     out["finite"] = bool(np.all(np.isfinite(rec.x_true)) and np.all(np.isfinite(rec.u)))
     out["solvers"] = {
         "kf": {"status_counts": _counts(rec.kf_status), "time_us": _stats(rec.kf_time_us), **rec.kf_gate},
@@ -171,6 +180,8 @@ def simulate_main(cfg, args, plant_cfg=None) -> int:
         extra["jitter"] = tuple(args.jitter)
     if args.latency is not None:
         extra["latency"] = args.latency
+    if args.through == "mavlink":
+        extra["lockstep"] = not args.realtime
     res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir, keep=args.plot is not None,
                    plant_cfg=plant_cfg, plant=args.plant, precision=args.precision, duration=args.duration,
                    through=args.through, **extra)
@@ -187,6 +198,14 @@ def simulate_main(cfg, args, plant_cfg=None) -> int:
               f"plans {m['plans_committed']} committed / {m['plans_discarded']} dropped")
         for p in m["perf"]:
             print(f"    perf {p['name']}: {p['events']} events, CPU mean {p['cpu_mean_us']:.1f} us, max {p['cpu_max_us']:.1f} us")
+    if "link" in res:
+        lk, mv = res["link"], res["mavlink"]
+        c = mv["companion"]
+        lat = lk["latency_ms"]
+        print(f"  over MAVLink ({'lock-step' if mv['lockstep'] else 'real time'}): {lk['vehicle_received'].get('SET_ATTITUDE_TARGET', 0)} "
+              f"setpoints received by the vehicle, {lk['vehicle_sent'].get('ODOMETRY', 0)} ODOMETRY sent; latency position -> "
+              f"setpoint median {lat['median']:.3f} ms, p99 {lat['p99']:.3f} ms; companion CPU {100 * c['cpu_fraction']:.1f} %; "
+              f"dropped {lk['dropped']['vehicle_to_companion']} / {lk['dropped']['companion_to_vehicle']} (to / from the companion)")
     e = res["est_rmse"]
     print(f"  estimation RMSE: theta_l {e['theta_l']:.4f} rad, phi_l {e['phi_l']:.4f} rad, "
           f"dtheta_l {e['dtheta_l']:.4f} rad/s, dphi_l {e['dphi_l']:.4f} rad/s")

@@ -91,7 +91,7 @@ typedef struct peer {
 
 typedef struct counts {
     unsigned long datagrams, rx[M_COUNT], tx[M_COUNT];
-    unsigned long bad_crc, unknown, bad_signature, foreign, malformed, send_errors, stale_estimates;
+    unsigned long bad_crc, unknown, bad_signature, foreign, malformed, send_errors, stale_estimates, position_invalid;
 } counts;
 
 /* ---------------------------------------------------------------- options */
@@ -105,6 +105,7 @@ typedef struct options {
     const char *waypoints, *log_path, *stats_path;
     int arm, land_on_stop, quiet, lockstep_port;
     double duration;                   /* [s] of engaged flight, then hand back; <= 0: until a signal */
+    float pos_std_max;                 /* [m] largest standard deviation of a usable position */
     int signing;
     uint8_t key[32];
     spc_params prm;
@@ -126,6 +127,7 @@ static void usage(FILE *f)
             "  --on-stop hold|land      the mode handed back to (default hold)\n"
             "  --hover-throttle X       the vehicle's MPC_THR_HOVER (default 0.5); --thr-min X --thr-max X (0.12, 1)\n"
             "  --pos-timeout S --att-timeout S --hold-time S   the watchdog (defaults 0.1, 0.05, 2, as PMPC_*)\n"
+            "  --pos-std-max M          a position whose ODOMETRY standard deviation exceeds M is not used (default 0.1)\n"
             "  --signing-key HEX        MAVLink 2 signing with this 32-byte key (64 hex digits): sign all, accept only signed\n"
             "  --lockstep PORT          run on the vehicle's clock, ticked on this UDP port (simulation only)\n"
             "  --log FILE               one CSV row per control cycle\n"
@@ -176,6 +178,7 @@ static int parse_options(int argc, char **argv, options *o)
     o->gcs_sysid = 255;
     o->gcs_compid = MAV_COMP_ID_MISSIONPLANNER;
     spc_core_defaults(&o->prm);
+    o->pos_std_max = 0.1f;
     for (int i = 1; i < argc; ++i) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
@@ -237,6 +240,9 @@ static int parse_options(int argc, char **argv, options *o)
         } else if (strcmp(a, "--hold-time") == 0) {
             ok = parse_float(v, 0.0, 10.0, &d) == 0;
             o->prm.hold_time = (float)d;
+        } else if (strcmp(a, "--pos-std-max") == 0) {
+            ok = parse_float(v, 1e-3, 100.0, &d) == 0;
+            o->pos_std_max = (float)d;
         } else if (strcmp(a, "--lockstep") == 0) {
             ok = parse_int(v, 1, 65535, &o->lockstep_port) == 0;
             o->prm.lockstep = 1;
@@ -298,7 +304,7 @@ typedef struct app {
     unsigned long long stream_since_us, last_cmd_us, last_cycle_us, last_sp_local_us, handback_since_us, last_hb_sent_us,
         last_ts_sent_us;
     double engaged_t0;                         /* [s] vehicle time at engagement (mission time 0) */
-    int was_engaged, engaged_prev, cmd_pending;
+    int was_engaged, engaged_prev, cmd_pending, requested_main, requested_sub;
     uint16_t cmd_id;
     int last_ack_result[3];                    /* set mode, arm, message interval */
     unsigned long cycles, cycles_timer, setpoints, engagements, disengagements;
@@ -451,8 +457,20 @@ static void on_command_ack(app *a, const mavlink_message_t *msg)
 {
     mavlink_command_ack_t ack;
     mavlink_msg_command_ack_decode(msg, &ack);
-    if (ack.command == MAV_CMD_DO_SET_MODE) { a->last_ack_result[0] = ack.result; }
-    if (ack.command == MAV_CMD_COMPONENT_ARM_DISARM) { a->last_ack_result[1] = ack.result; }
+    /* PX4 acks a mode change or an arming once it is done (Commander.cpp): act on it at once, not on the
+     * next heartbeat (1 Hz); the heartbeat stays the authority afterwards */
+    if (ack.command == MAV_CMD_DO_SET_MODE) {
+        a->last_ack_result[0] = ack.result;
+        if (ack.result == MAV_RESULT_ACCEPTED && a->cmd_pending && a->cmd_id == MAV_CMD_DO_SET_MODE) {
+            a->custom_main = a->requested_main;
+            a->custom_sub = a->requested_sub;
+            a->offboard = a->requested_main == PX4_MAIN_OFFBOARD;
+        }
+    }
+    if (ack.command == MAV_CMD_COMPONENT_ARM_DISARM) {
+        a->last_ack_result[1] = ack.result;
+        if (ack.result == MAV_RESULT_ACCEPTED && a->cmd_pending && a->cmd_id == MAV_CMD_COMPONENT_ARM_DISARM) { a->armed = 1; }
+    }
     if (ack.command == MAV_CMD_SET_MESSAGE_INTERVAL) {
         a->last_ack_result[2] = ack.result;
         if (ack.result == MAV_RESULT_ACCEPTED) { a->odom_interval_acked = 1; }
@@ -594,6 +612,13 @@ static void on_vehicle_message(app *a, const mavlink_message_t *msg)
         e->pos[0] = od.x;
         e->pos[1] = od.y;
         e->pos[2] = od.z;
+        /* PX4 streams ODOMETRY whatever the position's validity (EKF2 publishes every update): a position
+         * whose reported standard deviation exceeds --pos-std-max is not used (NaN variance: unknown, used) */
+        const float vmax = a->opt.pos_std_max * a->opt.pos_std_max;
+        if (od.pose_covariance[0] > vmax || od.pose_covariance[6] > vmax || od.pose_covariance[11] > vmax) {
+            e->pos[0] = e->pos[1] = e->pos[2] = NAN;
+            ++a->n.position_invalid;
+        }
         float v[3] = {od.vx, od.vy, od.vz};
         if (od.child_frame_id == MAV_FRAME_BODY_FRD) { /* velocity in the body frame: rotate into NED */
             const float w = od.q[0], x = od.q[1], y = od.q[2], z = od.q[3];
@@ -684,6 +709,8 @@ static int poll_link(app *a)
 static void set_mode(app *a, int main_mode, int sub_mode)
 {
     const float base = (float)(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (a->armed ? MAV_MODE_FLAG_SAFETY_ARMED : 0));
+    a->requested_main = main_mode;
+    a->requested_sub = sub_mode;
     send_command(a, MAV_CMD_DO_SET_MODE, base, (float)main_mode, (float)sub_mode, 0.f, 0.f, 0.f, 0.f);
 }
 
@@ -918,9 +945,9 @@ static void write_stats(app *a, double wall_s)
     fprintf(f, " \"timesync\": {\"valid\": %d, \"offset_us\": %lld, \"best_rtt_us\": %llu},\n", a->offset_valid, a->offset_us,
             a->best_rtt_us);
     fprintf(f, " \"link\": {\"datagrams\": %lu, \"bad_crc\": %lu, \"unknown\": %lu, \"bad_signature\": %lu, \"foreign\": %lu, "
-               "\"malformed\": %lu, \"send_errors\": %lu, \"stale_estimates\": %lu, \"signing\": %d,\n",
+               "\"malformed\": %lu, \"send_errors\": %lu, \"stale_estimates\": %lu, \"positions_invalid\": %lu, \"signing\": %d,\n",
             a->n.datagrams, a->n.bad_crc, a->n.unknown, a->n.bad_signature, a->n.foreign, a->n.malformed, a->n.send_errors,
-            a->n.stale_estimates, a->opt.signing);
+            a->n.stale_estimates, a->n.position_invalid, a->opt.signing);
     fprintf(f, "  \"received\": {");
     for (int i = 0; i < M_COUNT; ++i) { fprintf(f, "%s\"%s\": %lu", i ? ", " : "", k_msg_names[i], a->n.rx[i]); }
     fprintf(f, "},\n  \"sent\": {");
@@ -938,11 +965,13 @@ static void write_stats(app *a, double wall_s)
 static int wait_tick(app *a, uint32_t *seq, struct sockaddr_in *from)
 {
     /* lock-step: block until the vehicle's next tick (MAVLink datagrams are handled meanwhile) */
+    int idle = 0;
     for (;;) {
         struct pollfd p[2] = {{a->clock_fd, POLLIN, 0}, {a->fd, POLLIN, 0}};
         const int r = poll(p, 2, 200);
         if (r < 0 && errno != EINTR) { return -1; }
-        if (g_stop && a->state == ST_DONE) { return -1; }
+        /* handed back: idle on the vehicle's clock until it stops ticking (2 s) */
+        if (a->state == ST_DONE && (r == 0 ? ++idle >= 10 : 0)) { return -1; }
         if (r > 0 && (p[1].revents & POLLIN)) { poll_link(a); }
         if (r > 0 && (p[0].revents & POLLIN)) {
             uint8_t b[16];
@@ -1038,7 +1067,7 @@ int main(int argc, char **argv)
     say(a, "listening on %s:%d for system %d component %d%s%s", a->opt.listen_host, a->opt.listen_port, a->opt.target_system,
         a->opt.target_component, a->opt.signing ? ", signed" : "", a->opt.lockstep_port ? ", lock-step" : "");
 
-    while (a->state != ST_DONE) {
+    while (a->state != ST_DONE || a->opt.lockstep_port) {
         if (a->opt.lockstep_port) {
             uint32_t seq = 0;
             struct sockaddr_in from;
