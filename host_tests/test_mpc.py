@@ -18,6 +18,7 @@ import scipy.linalg
 
 from codegen import generator
 from codegen.generator import config
+from codegen.generator import mpc as gen_mpc
 from codegen.host import build as cbuild
 from codegen.host.handles import Mpc
 from codegen.references.mpc import MpcReference
@@ -412,6 +413,41 @@ def test_work_cap_then_warm_start_reaches_the_optimum(problem, gen_dirs, uncappe
     # the same KKT point; measured: identical to the last bit (the same path as the cold solve)
     np.testing.assert_allclose(mpc.z, free.z, rtol=0, atol=1e-11)
     np.testing.assert_allclose(traj, traj_free, rtol=0, atol=1e-10)
+
+
+def test_cycling_guard_counts_the_additions_of_a_row(monkeypatch, tmp_path):
+    """The cycling guard stops a solve with CYCLING when a row would enter the working set for the
+    (MAX_ADDS + 1)-th time in one solve.  No instance of the default configuration adds a row
+    three times; with the soft velocity rows 100x stiffer (slack weight 1e3) a cold start at
+    12 m/s (bound 10) towards a reference 100 m ahead drops and re-adds rows: built with
+    MAX_ADDS = 1, 2 and 255 (the guard never reached; the builds differ only in it, so they take
+    the same path until one stops), the solve stops at a row's second addition, later at a row's
+    third, and without the guard reaches the optimum.  Written for the mutants of the counter
+    (docs/verification.md, MPC line 302): one that does not count never stops, one that counts
+    two per addition stops at the same iteration with MAX_ADDS = 1 and 2."""
+    cfg = small_config(max_work=2**31 - 1, slack_weight=1e3)
+    p = generator.derive(cfg)
+    x, u = p.model.x_hover.copy(), p.model.u_hover.copy()
+    x[5] = 12.0
+    ref = np.tile(np.r_[100.0, 0.0, -cfg.model.cable_length, 0.0, 0.0, u[2]], (50, 1))
+    lo, hi = p.mpc_qp.lo[:3], p.mpc_qp.hi[:3]
+    runs = {}
+    for max_adds in (1, 2, 255):
+        monkeypatch.setattr(gen_mpc, "MPC_MAX_ADDS", max_adds)
+        mpc = Mpc(render_to_dir(p, "double", tmp_path / f"adds{max_adds}"))
+        u_cmd, traj, st, it = mpc.step(x, u, ref)
+        assert np.all(np.isfinite(traj)) and np.all(traj[1:, 13:] >= lo) and np.all(traj[1:, 13:] <= hi)
+        runs[max_adds] = (st, it, u_cmd)
+        cyc = mpc.lib.SP_MPC_CYCLING
+    # measured: CYCLING after 56 and 62 iterations, OPTIMAL after 66.  A row's third addition
+    # comes strictly after its second, and the unguarded solve runs past both
+    assert runs[1][0] == cyc and runs[2][0] == cyc, runs
+    assert runs[1][1] < runs[2][1] < runs[255][1], runs
+    assert runs[255][0] == 0, runs
+    # the unguarded solve is the optimum: against the independent sparse reference; measured
+    # 2.0e-12 (1.4e-12 relative to 1 + |u|); the bound of test_mpc_reference.py's comparisons
+    sol = MpcReference(cfg).solve(x, u, ref)
+    assert np.max(np.abs(runs[255][2] - sol.u_cmd) / (1 + np.abs(sol.u_cmd))) <= 5e-11
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
