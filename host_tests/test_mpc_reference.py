@@ -302,12 +302,57 @@ def test_warm_start_through_reversals_matches_the_reference(reference, uncapped_
 
 
 
+def test_brief_overspeed_binds_only_the_first_stages(reference, uncapped_dirs):
+    """A brief overspeed that decays: 0.1-0.2 m/s above the velocity bound along x or y, tilted
+    (and commanding the tilt) so that the UAV decelerates at 1-2 m/s^2, with a reference that
+    moves at 9-9.5 m/s (no deceleration needed to track it, so no tilt bound binds).  The
+    prediction exceeds the bound only at stage 1 (or stages 1-2): in the reference's solution the
+    slack is nonzero there alone, and in the C's working set the velocity rows of those stages are
+    the only members.  Written for the mutant of the velocity row's stage index (docs/
+    verification.md, MPC line 442): it gives a smaller range to the x rows of stages 1-2 and the
+    y row of stage 1, visible only when no later row is active (it then drops the multiplier's
+    effect on du_0)."""
+    vmax = reference.cfg.mpc.velocity_bound
+    t = reference.ts * np.arange(1, reference.N + 1)
+    insts, want = [], []
+    # (axis, tilt, excess, reference speed, the stages whose velocity row binds); the tilt's sign
+    # that decelerates: -theta along x, +phi along y (the convention of the model notes)
+    for axis, tilt, excess, v_ref, stages in ((0, -0.2, 0.2, 9.0, {1}), (0, -0.1, 0.1, 9.5, {1}),
+                                              (0, -0.1, 0.2, 9.5, {1, 2}), (1, 0.1, 0.1, 9.0, {1}),
+                                              (1, 0.2, 0.2, 9.5, {1})):
+        x, u = reference.x_hover.copy(), reference.u_hover.copy()
+        x[5 + axis] = vmax + excess
+        x[10 + axis] = tilt
+        u[axis] = tilt
+        ref = np.tile(np.r_[0.0, 0.0, -reference.cfg.model.cable_length, reference.u_hover], (reference.N, 1))
+        ref[:, axis] = v_ref * t
+        insts.append((x, u, ref))
+        want.append((axis, stages))
+    sols = [reference.solve(*i) for i in insts]
+    mpc = Mpc(uncapped_dirs["double"])
+    for inst, sol, (axis, stages) in zip(insts, sols, want):
+        # the reference's slacks: nonzero at those stages of that axis only (measured: the binding
+        # slacks 3.4e-3..0.11 m/s, every other below 6.3e-14, DAQP's round-off; the threshold
+        # 1e-9 lies between)
+        binding = {(n + 1, k) for n, k in zip(*np.nonzero(sol.slack > 1e-9))}
+        assert binding == {(n, axis) for n in stages}, binding
+        mpc.reset()
+        assert mpc.step(*inst)[2] == 0
+        NH = 3 * reference.N
+        assert set(mpc.active_set()) == {NH + 3 * (n - 1) + axis for n in stages}, mpc.active_set()
+    # the tolerances of the other comparisons (measured here: 4e-14 relative on the command, 4.1e-12
+    # on the trajectory; the mutant: 2.1e-4 and 2.0e-4)
+    c = compare(mpc, sols, insts, warm=False)
+    assert c.ok(TOL["double"]), c
+
+
 def test_velocity_bound_of_the_first_stage_alone(reference, uncapped_dirs):
     """Starting just above the velocity bound along one axis (at hover otherwise): the soft velocity
     rows of the first stages enter the working set (the thrust lag spreads the excess over several
     stages), cold; the solution equals the reference's.  Written for the mutant of the velocity
     row's stage index (docs/verification.md, MPC line 442), which it does not kill: the rows of
-    later stages that are always active with the first ones keep the recovery's range."""
+    later stages that are always active with the first ones keep the recovery's range
+    (test_brief_overspeed_binds_only_the_first_stages does)."""
     vmax = reference.cfg.mpc.velocity_bound
     idx = {"vx": 5, "vy": 6, "vz": 7}
     insts = []
