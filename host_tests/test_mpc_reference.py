@@ -315,8 +315,9 @@ def test_brief_overspeed_binds_only_the_first_stages(reference, uncapped_dirs):
     vmax = reference.cfg.mpc.velocity_bound
     t = reference.ts * np.arange(1, reference.N + 1)
     insts, want = [], []
-    # (axis, tilt, excess, reference speed, the stages whose velocity row binds); the tilt's sign
-    # that decelerates: -theta along x, +phi along y (the convention of the model notes)
+    # (axis, tilt, excess, reference speed, the stages whose velocity row binds); the tilt that
+    # decelerates a positive velocity is a negative theta along x, a positive phi along y (the
+    # binding stages are asserted below, from the reference's solution)
     for axis, tilt, excess, v_ref, stages in ((0, -0.2, 0.2, 9.0, {1}), (0, -0.1, 0.1, 9.5, {1}),
                                               (0, -0.1, 0.2, 9.5, {1, 2}), (1, 0.1, 0.1, 9.0, {1}),
                                               (1, 0.2, 0.2, 9.5, {1})):
