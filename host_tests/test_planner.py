@@ -143,6 +143,108 @@ def final_iterate(pl, pp):
     return out
 
 
+def recomputed_residuals(pl, pp, qp):
+    """The stopping test's measures of the C's last iterate, per block, recomputed here: the
+    largest row residual |sg (b - x_q) + s - t|, the largest stationarity residual (|R du_{i-1} +
+    B' nu_i| over all stages, nu_i = Q_i x_i + q_i + sum sg lam + A' nu_{i+1}, and |rho s - lam|
+    of the soft rows) and the scale of the stationarity (the largest |q_i| and |Q_i x_i|, at
+    least 1).  The cost, the dynamics and the bounds come from the reference's problem qp; the
+    iterate (x, du, t, lam, s) is read from the workspace (pp: the generator's block layout,
+    used only to read it)."""
+    out = []
+    NCB = 2 * max(b.bnd_idx.size for b in pp.blocks)
+    NXB = max(b.nx for b in pp.blocks)
+    NUB = max(b.inputs.size for b in pp.blocks)
+    lo_h, hi_h = qp.hard_bounds_dev()
+    lo_v, hi_v = qp.vel_bounds_dev()
+    bound = {**{k: (lo_h[j], hi_h[j], False) for j, k in enumerate(ref.HARD_IDX)},
+             **{k: (lo_v[j], hi_v[j], True) for j, k in enumerate(ref.VEL_IDX)}}
+    for bi, b in enumerate(pp.blocks):
+        bw = pl.work.blk[bi]
+        get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(bw, name)), dtype=pl.dtype).astype(float)  # noqa: E731
+        S, K = b.states, b.inputs
+        x = get("x").reshape(pp.N + 1, NXB)[:, :S.size]
+        du = get("du").reshape(pp.N, NUB)[:, :K.size]
+        t, lam, s = (get(k).reshape(pp.N, NCB) for k in ("slack", "lam", "s"))
+        A, B = qp.Aa[np.ix_(S, S)], qp.Ba[np.ix_(S, K)]
+        rp = rd = 0.0
+        sc = 1.0
+        nu = np.zeros(S.size)
+        for i in range(pp.N, 0, -1):
+            q = qp.stage_q(i)[S]
+            qx = qp.stage_Q(i)[np.ix_(S, S)] @ x[i]
+            sc = max(sc, np.abs(q).max(), np.abs(qx).max())
+            g = q + qx
+            for j, a in enumerate(b.bnd_idx):
+                blo, bhi, soft = bound[int(S[a])]
+                for sd, (sg, bb) in enumerate(((-1.0, blo), (1.0, bhi))):
+                    c = 2 * j + sd
+                    r = sg * (bb - x[i, a]) - t[i - 1, c] + (s[i - 1, c] if soft else 0.0)
+                    rp = max(rp, abs(r))
+                    if soft:
+                        rd = max(rd, abs(qp.rho * s[i - 1, c] - lam[i - 1, c]))
+                    g[a] += sg * lam[i - 1, c]
+            nu = g + A.T @ nu
+            rd = max(rd, np.abs(qp.R[K] * du[i - 1] + B.T @ nu).max())
+        out.append({"res_p": rp, "res_d": rd, "scale": sc})
+    return out
+
+
+def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path):
+    """The interior point stops at the first iterate whose residuals meet its test, recomputed
+    here (recomputed_residuals: the reference's cost, dynamics and bounds).  With the default
+    tolerances the complementarity test (mu <= MU_TOL = 1e-13) is the last to be met, when every
+    residual is already near round-off, so the residual terms never decide the stop; built with
+    MU_TOL = 1e3 (never binding: the start's average complementarity is 1-30) and TOL = 1e-2 the
+    residuals decide, at early iterates with short steps.  At the stop every block's recomputed
+    residuals meet the test; one iteration earlier (a build capped there) some block's do not.
+    Written for the survivors of the stopping residual (docs/verification.md, planner lines 375
+    and 431): the residual pass leaving out stage 1 (then a waypoint one stage ahead decides) and
+    the stationarity of the inputs never raised."""
+    monkeypatch.setattr(gen_planner, "PLAN_MU_TOL", {**PLAN_MU_TOL, "double": 1e3})
+    monkeypatch.setattr(gen_planner, "PLAN_TOL", {**PLAN_TOL, "double": 1e-2})
+    tol = 1e-2
+    insts = {case: make(small_cfg) for case, make in CASES.items()}
+    insts["a waypoint one stage ahead"] = (hover_state(small_cfg) + 3.0 * _E[5],
+                                           np.array([[small_cfg.planner.sampling_time, 0.1, 0.1, -1.9]]))
+
+    def meets(r, qp):
+        lo_h, hi_h = qp.hard_bounds_dev()
+        lo_v, hi_v = qp.vel_bounds_dev()
+        bnd_scale = max(1.0, np.abs(np.r_[lo_h, hi_h, lo_v, hi_v]).max())
+        # the C evaluates the same sums in double: a residual within 1e-9 relative of its
+        # threshold would be a tie the recomputation cannot resolve.  Measured: at the stop the
+        # residuals are below 6.2e-11 of their thresholds (the stopping iterate follows a full
+        # step, which zeroes the linear residuals), one iteration earlier 1.3 to 507 times above
+        return r["res_d"] <= tol * r["scale"] * (1 + 1e-9) and r["res_p"] <= tol * bnd_scale * (1 + 1e-9)
+
+    p = generator.derive(small_cfg)
+    pl = Planner(render_to_dir(p, "double", tmp_path / "loose"))
+    stops = {}
+    for case, (xi0, wp) in insts.items():
+        st, it = pl.solve(xi0, wp)
+        assert st == pl.lib.SP_PLAN_OPTIMAL, (case, pl.status_names[st])
+        qp = ref.build(small_cfg, xi0, wp, SMALL_N)
+        res = recomputed_residuals(pl, p.planner, qp)
+        assert all(meets(r, qp) for r in res), (case, it, res)
+        stops[case] = it
+    # one iteration earlier: the blocks stop independently, the solve's count is the largest
+    # block's, so the block(s) that took all `it` iterations fail the test at it - 1
+    for cap in sorted({it - 1 for it in stops.values() if it > 1}):
+        capped = generator.derive(cfg_with(horizon=SMALL_N, max_iterations=cap))
+        plc = Planner(render_to_dir(capped, "double", tmp_path / f"cap{cap}"))
+        for case, (xi0, wp) in insts.items():
+            if stops[case] != cap + 1:
+                continue
+            st, it = plc.solve(xi0, wp)
+            assert st == plc.lib.SP_PLAN_ITER_LIMIT and it == cap, (case, plc.status_names[st], it)
+            qp = ref.build(small_cfg, xi0, wp, SMALL_N)
+            assert not all(meets(r, qp) for r in recomputed_residuals(plc, capped.planner, qp)), case
+    # the instances reach the stop at different iterates (measured: 4 and 5 iterations), so the
+    # check above is not at one iterate only
+    assert len(set(stops.values())) >= 2, stops
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_against_dense_exact_solution(small, small_cfg, dense_refs, case):
     p, gens = small
