@@ -15,6 +15,7 @@ import daqp
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.optimize
 
 from codegen import generator
 from codegen.generator import config
@@ -413,6 +414,60 @@ def test_work_cap_then_warm_start_reaches_the_optimum(problem, gen_dirs, uncappe
     # the same KKT point; measured: identical to the last bit (the same path as the cold solve)
     np.testing.assert_allclose(mpc.z, free.z, rtol=0, atol=1e-11)
     np.testing.assert_allclose(traj, traj_free, rtol=0, atol=1e-10)
+
+
+def test_output_guard_reports_an_optimal_sequence_beyond_its_bounds(problem, monkeypatch, tmp_path):
+    """The output guard: an OPTIMAL sequence whose commands lie outside their hard bounds is
+    clipped, and reported ERR_NUMERIC if it lies beyond them by more than the guard tolerance
+    (1e-6 (1 + |bound|) in double).  With the default primal tolerance (1e-9) no OPTIMAL sequence
+    gets there in double; built with a primal tolerance of 1e-2 the solver accepts a row violated
+    by less than that as satisfied, so the unconstrained optimum of a payload reference moved 0.6-1 m vertically
+    until its lowest thrust command lies below the thrust bound by half the primal tolerance
+    is returned as it is, and the guard sees it.  The reference's height is chosen here from the
+    closed form of the generator's condensed QP (H^-1 f; du is linear in it), for three excesses:
+    none (OPTIMAL, the closed form), half the guard tolerance (OPTIMAL, clipped to the bound) and
+    half the primal tolerance (ERR_NUMERIC, clipped).  Written for the survivor that skips the
+    excess check (docs/verification.md, MPC line 521)."""
+    from codegen.generator.constants import MPC_GUARD_TOL, MPC_PRIMAL_TOL
+    primal = 1e-2
+    monkeypatch.setattr(gen_mpc, "MPC_PRIMAL_TOL", {**MPC_PRIMAL_TOL, "double": primal})
+    mpc = Mpc(render_to_dir(problem, "double", tmp_path))
+    qp = problem.mpc_qp
+    x, u = problem.model.x_hover.copy(), problem.model.u_hover.copy()
+    lo, hi = qp.lo[:3], qp.hi[:3]
+
+    def instance(dz):
+        return x, u, np.tile(np.r_[0.0, 0.0, -problem.cfg.model.cable_length + dz, 0.0, 0.0, u[2]], (50, 1))
+
+    def closed_form(dz):
+        H, f, A, l, h = qp.qp(*instance(dz))
+        z = np.linalg.solve(H, -f)
+        v = A @ z
+        return z, u + np.cumsum(z.reshape(50, 3), axis=0), np.max((v - h) / (1 + np.abs(h))), np.max((l - v) / (1 + np.abs(l)))
+
+    scale = 1.0 + abs(lo[2])
+    for excess, want in ((-0.1, 0), (0.5 * MPC_GUARD_TOL["double"] * scale, 0),
+                         (0.5 * primal * scale, mpc.lib.SP_MPC_ERR_NUMERIC)):
+        # the height at which the lowest thrust command of the closed form lies `excess` below
+        # the bound (continuous and increasing in the climb; bracketed by 0.6 and 1 m)
+        dz = scipy.optimize.brentq(lambda d: np.max(lo[2] - closed_form(d)[1][:, 2]) - excess, -0.6, -1.0, xtol=1e-14)
+        z_cf, u_cf, up, down = closed_form(dz)
+        # no other row beyond the primal tolerance: the solver adds no row and returns z_cf
+        assert up < primal and down < primal and np.isclose(np.max(lo[2] - u_cf[:, 2]), excess, rtol=0, atol=1e-9)
+        u_cmd, traj, st, _ = mpc.step(*instance(dz))
+        assert st == want, (excess, mpc.status_names[st])
+        assert mpc.out.n_active == 0
+        # the returned sequence: the closed form's increments applied with each command clipped
+        # to its bounds in turn (a clipped command moves the later ones with it).  Measured
+        # 4.4e-11 N from it, the closed form's agreement of test_unconstrained_case_is_closed_form
+        # (9e-12 in du) accumulated over the stages; the bound 1e-10 N is 2.3x that and far below
+        # the excesses the guard tells apart (6.6e-6 N and 0.066 N)
+        want_u, prev = [], u.copy()
+        for d in z_cf.reshape(50, 3):
+            prev = np.clip(prev + d, lo, hi)
+            want_u.append(prev)
+        assert np.all(traj[1:, 13:] >= lo) and np.all(traj[1:, 13:] <= hi)
+        np.testing.assert_allclose(traj[1:, 13:], np.array(want_u), rtol=0, atol=1e-10)
 
 
 def test_cycling_guard_counts_the_additions_of_a_row(monkeypatch, tmp_path):
