@@ -416,6 +416,52 @@ def test_work_cap_then_warm_start_reaches_the_optimum(problem, gen_dirs, uncappe
     np.testing.assert_allclose(traj, traj_free, rtol=0, atol=1e-10)
 
 
+def test_vanishing_pivot_stops_the_solve(problem, gen_dirs, monkeypatch, tmp_path):
+    """A row whose pivot in the working set's factor, d = G_jj - G_jW G_WW^-1 G_Wj, is at most
+    PIVOT_TOL G_jj is not added: the solve stops with ERR_NUMERIC, the working set as it was.  At
+    the default tolerance (1e-12) no instance here comes near it (the smallest ratio d / G_jj on
+    the default configuration is about 0.02: rows of neighbouring stages of one channel); built
+    with PIVOT_TOL = 0.5, on a 5 m reference jump, a row entering its block's working set after
+    7 others (14 in all blocks) has a ratio below it.
+    Checked against a recomputation from the generator's condensed QP (G = A H^-1 A' plus 1/rho
+    on the soft rows): at the stop, the most violated row outside the working set (the C's rule:
+    the violation over sqrt(a' H^-1 a), rows within the primal tolerance 1e-9 (1 + |bound|)
+    satisfied), given the multipliers the C left, has a ratio at most 0.5 and above 1e-12, and
+    the default build solves the instance to OPTIMAL.  Written for the survivor of the pivot
+    comparison (docs/verification.md, MPC line 138: `!(d != ...)` accepts any pivot)."""
+    from codegen.generator.constants import MPC_PIVOT_TOL
+    tau = 0.5
+    monkeypatch.setattr(gen_mpc, "MPC_PIVOT_TOL", {**MPC_PIVOT_TOL, "double": tau})
+    strict = Mpc(render_to_dir(problem, "double", tmp_path))
+    qp = problem.mpc_qp
+    x, u = problem.model.x_hover.copy(), problem.model.u_hover.copy()
+    ref = np.tile(np.r_[5.0, -5.0, -2.0, 0.0, 0.0, u[2]], (50, 1))
+    _, traj, st, _ = strict.step(x, u, ref)
+    assert st == strict.lib.SP_MPC_ERR_NUMERIC, strict.status_names[st]
+    assert np.all(traj[1:, 13:] >= qp.lo[:3]) and np.all(traj[1:, 13:] <= qp.hi[:3])
+    H, f, A, lo, hi = qp.qp(x, u, ref)
+    Hinv_At = np.linalg.solve(H, A.T)
+    G = A @ Hinv_At + np.diag(np.where(qp.soft, 1.0 / qp.rho, 0.0))
+    W = list(strict.active_set())
+    assert len(W) >= 1
+    lam = np.zeros(qp.nc)
+    lam[W] = strict.lam
+    z = np.linalg.solve(H, -f) - Hinv_At @ lam
+    v = A @ z
+    tol = 1e-9 * (1 + np.abs(qp.hi)), 1e-9 * (1 + np.abs(qp.lo))
+    viol = np.where(v - hi > tol[0], v - hi, np.where(lo - v > tol[1], lo - v, 0.0))
+    viol[W] = 0.0
+    viol /= np.sqrt(np.einsum("ij,ji->i", A, Hinv_At))
+    j = int(np.argmax(viol))
+    assert viol[j] > 0.0
+    d = G[j, j] - G[j, W] @ np.linalg.solve(G[np.ix_(W, W)], G[W, j])
+    # measured: ratio 0.49268 (row 15, the x tilt of stage 6); the C's own ratio, printed from
+    # an instrumented copy, 0.4927: the 1.5 % margin to 0.5 is far above the round-off of
+    # either computation
+    assert 1e-12 < d / G[j, j] <= tau, (j, W, d / G[j, j])
+    assert Mpc(gen_dirs["double"]).step(x, u, ref)[2] == 0
+
+
 def test_output_guard_reports_an_optimal_sequence_beyond_its_bounds(problem, monkeypatch, tmp_path):
     """The output guard: an OPTIMAL sequence whose commands lie outside their hard bounds is
     clipped, and reported ERR_NUMERIC if it lies beyond them by more than the guard tolerance
