@@ -467,12 +467,12 @@ def test_output_guard_reports_an_optimal_sequence_beyond_its_bounds(problem, mon
     clipped, and reported ERR_NUMERIC if it lies beyond them by more than the guard tolerance
     (1e-6 (1 + |bound|) in double).  With the default primal tolerance (1e-9) no OPTIMAL sequence
     gets there in double; built with a primal tolerance of 1e-2 the solver accepts a row violated
-    by less than that as satisfied, so the unconstrained optimum of a payload reference moved 0.6-1 m vertically
-    until its lowest thrust command lies below the thrust bound by half the primal tolerance
-    is returned as it is, and the guard sees it.  The reference's height is chosen here from the
-    closed form of the generator's condensed QP (H^-1 f; du is linear in it), for three excesses:
-    none (OPTIMAL, the closed form), half the guard tolerance (OPTIMAL, clipped to the bound) and
-    half the primal tolerance (ERR_NUMERIC, clipped).  Written for the survivor that skips the
+    by less than that as satisfied, so the unconstrained optimum of a payload reference moved
+    0.6-1 m vertically, until its lowest thrust command lies below the thrust bound by half the
+    primal tolerance, is returned as it is, and the guard sees it.  The reference's height is
+    chosen here from the closed form of the generator's condensed QP (H^-1 f; du is linear in
+    it), for three excesses: none (OPTIMAL, the closed form), half the guard tolerance (OPTIMAL,
+    clipped to the bound) and half the primal tolerance (ERR_NUMERIC, clipped).  Written for the survivor that skips the
     excess check (docs/verification.md, MPC line 521)."""
     from codegen.generator.constants import MPC_GUARD_TOL, MPC_PRIMAL_TOL
     primal = 1e-2
@@ -489,17 +489,21 @@ def test_output_guard_reports_an_optimal_sequence_beyond_its_bounds(problem, mon
         H, f, A, l, h = qp.qp(*instance(dz))
         z = np.linalg.solve(H, -f)
         v = A @ z
-        return z, u + np.cumsum(z.reshape(50, 3), axis=0), np.max((v - h) / (1 + np.abs(h))), np.max((l - v) / (1 + np.abs(l)))
+        # the largest violations relative to 1 + |bound| (the physical bound, as the C's tolerance)
+        up, down = np.max((v - h) / (1 + np.abs(qp.hi))), np.max((l - v) / (1 + np.abs(qp.lo)))
+        return z, u + np.cumsum(z.reshape(50, 3), axis=0), up, down
 
     scale = 1.0 + abs(lo[2])
     for excess, want in ((-0.1, 0), (0.5 * MPC_GUARD_TOL["double"] * scale, 0),
                          (0.5 * primal * scale, mpc.lib.SP_MPC_ERR_NUMERIC)):
         # the height at which the lowest thrust command of the closed form lies `excess` below
         # the bound (continuous and increasing in the climb; bracketed by 0.6 and 1 m)
-        dz = scipy.optimize.brentq(lambda d: np.max(lo[2] - closed_form(d)[1][:, 2]) - excess, -0.6, -1.0, xtol=1e-14)
+        dz = scipy.optimize.brentq(lambda d: np.max(lo[2] - closed_form(d)[1][:, 2]) - excess, -0.6, -1.0,
+                                   xtol=1e-14)
         z_cf, u_cf, up, down = closed_form(dz)
         # no other row beyond the primal tolerance: the solver adds no row and returns z_cf
-        assert up < primal and down < primal and np.isclose(np.max(lo[2] - u_cf[:, 2]), excess, rtol=0, atol=1e-9)
+        assert up < primal and down < primal
+        assert np.isclose(np.max(lo[2] - u_cf[:, 2]), excess, rtol=0, atol=1e-9)
         u_cmd, traj, st, _ = mpc.step(*instance(dz))
         assert st == want, (excess, mpc.status_names[st])
         assert mpc.out.n_active == 0
