@@ -15,9 +15,11 @@ import daqp
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.optimize
 
 from codegen import generator
 from codegen.generator import config
+from codegen.generator import mpc as gen_mpc
 from codegen.host import build as cbuild
 from codegen.host.handles import Mpc
 from codegen.references.mpc import MpcReference
@@ -412,6 +414,145 @@ def test_work_cap_then_warm_start_reaches_the_optimum(problem, gen_dirs, uncappe
     # the same KKT point; measured: identical to the last bit (the same path as the cold solve)
     np.testing.assert_allclose(mpc.z, free.z, rtol=0, atol=1e-11)
     np.testing.assert_allclose(traj, traj_free, rtol=0, atol=1e-10)
+
+
+def test_vanishing_pivot_stops_the_solve(problem, gen_dirs, monkeypatch, tmp_path):
+    """A row whose pivot in the working set's factor, d = G_jj - G_jW G_WW^-1 G_Wj, is at most
+    PIVOT_TOL G_jj is not added: the solve stops with ERR_NUMERIC, the working set as it was.  At
+    the default tolerance (1e-12) no instance here comes near it (the smallest ratio d / G_jj on
+    the default configuration is about 0.02: rows of neighbouring stages of one channel); built
+    with PIVOT_TOL = 0.5, on a 5 m reference jump, a row entering its block's working set after
+    7 others (14 in all blocks) has a ratio below it.
+    Checked against a recomputation from the generator's condensed QP (G = A H^-1 A' plus 1/rho
+    on the soft rows): at the stop, the most violated row outside the working set (the C's rule:
+    the violation over sqrt(a' H^-1 a), rows within the primal tolerance 1e-9 (1 + |bound|)
+    satisfied), given the multipliers the C left, has a ratio at most 0.5 and above 1e-12, and
+    the default build solves the instance to OPTIMAL.  Written for the survivor of the pivot
+    comparison (docs/verification.md, MPC line 138: `!(d != ...)` accepts any pivot)."""
+    from codegen.generator.constants import MPC_PIVOT_TOL
+    tau = 0.5
+    monkeypatch.setattr(gen_mpc, "MPC_PIVOT_TOL", {**MPC_PIVOT_TOL, "double": tau})
+    strict = Mpc(render_to_dir(problem, "double", tmp_path))
+    qp = problem.mpc_qp
+    x, u = problem.model.x_hover.copy(), problem.model.u_hover.copy()
+    ref = np.tile(np.r_[5.0, -5.0, -2.0, 0.0, 0.0, u[2]], (50, 1))
+    _, traj, st, _ = strict.step(x, u, ref)
+    assert st == strict.lib.SP_MPC_ERR_NUMERIC, strict.status_names[st]
+    assert np.all(traj[1:, 13:] >= qp.lo[:3]) and np.all(traj[1:, 13:] <= qp.hi[:3])
+    H, f, A, lo, hi = qp.qp(x, u, ref)
+    Hinv_At = np.linalg.solve(H, A.T)
+    G = A @ Hinv_At + np.diag(np.where(qp.soft, 1.0 / qp.rho, 0.0))
+    W = list(strict.active_set())
+    assert len(W) >= 1
+    lam = np.zeros(qp.nc)
+    lam[W] = strict.lam
+    z = np.linalg.solve(H, -f) - Hinv_At @ lam
+    v = A @ z
+    tol = 1e-9 * (1 + np.abs(qp.hi)), 1e-9 * (1 + np.abs(qp.lo))
+    viol = np.where(v - hi > tol[0], v - hi, np.where(lo - v > tol[1], lo - v, 0.0))
+    viol[W] = 0.0
+    viol /= np.sqrt(np.einsum("ij,ji->i", A, Hinv_At))
+    j = int(np.argmax(viol))
+    assert viol[j] > 0.0
+    d = G[j, j] - G[j, W] @ np.linalg.solve(G[np.ix_(W, W)], G[W, j])
+    # measured: ratio 0.49268 (row 15, the x tilt of stage 6); the C's own ratio, printed from
+    # an instrumented copy, 0.4927: the 1.5 % margin to 0.5 is far above the round-off of
+    # either computation
+    assert 1e-12 < d / G[j, j] <= tau, (j, W, d / G[j, j])
+    assert Mpc(gen_dirs["double"]).step(x, u, ref)[2] == 0
+
+
+def test_output_guard_reports_an_optimal_sequence_beyond_its_bounds(problem, monkeypatch, tmp_path):
+    """The output guard: an OPTIMAL sequence whose commands lie outside their hard bounds is
+    clipped, and reported ERR_NUMERIC if it lies beyond them by more than the guard tolerance
+    (1e-6 (1 + |bound|) in double).  With the default primal tolerance (1e-9) no OPTIMAL sequence
+    gets there in double; built with a primal tolerance of 1e-2 the solver accepts a row violated
+    by less than that as satisfied, so the unconstrained optimum of a payload reference moved
+    0.6-1 m vertically, until its lowest thrust command lies below the thrust bound by half the
+    primal tolerance, is returned as it is, and the guard sees it.  The reference's height is
+    chosen here from the closed form of the generator's condensed QP (H^-1 f; du is linear in
+    it), for three excesses: none (OPTIMAL, the closed form), half the guard tolerance (OPTIMAL,
+    clipped to the bound) and half the primal tolerance (ERR_NUMERIC, clipped).  Written for the survivor that skips the
+    excess check (docs/verification.md, MPC line 521)."""
+    from codegen.generator.constants import MPC_GUARD_TOL, MPC_PRIMAL_TOL
+    primal = 1e-2
+    monkeypatch.setattr(gen_mpc, "MPC_PRIMAL_TOL", {**MPC_PRIMAL_TOL, "double": primal})
+    mpc = Mpc(render_to_dir(problem, "double", tmp_path))
+    qp = problem.mpc_qp
+    x, u = problem.model.x_hover.copy(), problem.model.u_hover.copy()
+    lo, hi = qp.lo[:3], qp.hi[:3]
+
+    def instance(dz):
+        return x, u, np.tile(np.r_[0.0, 0.0, -problem.cfg.model.cable_length + dz, 0.0, 0.0, u[2]], (50, 1))
+
+    def closed_form(dz):
+        H, f, A, l, h = qp.qp(*instance(dz))
+        z = np.linalg.solve(H, -f)
+        v = A @ z
+        # the largest violations relative to 1 + |bound| (the physical bound, as the C's tolerance)
+        up, down = np.max((v - h) / (1 + np.abs(qp.hi))), np.max((l - v) / (1 + np.abs(qp.lo)))
+        return z, u + np.cumsum(z.reshape(50, 3), axis=0), up, down
+
+    scale = 1.0 + abs(lo[2])
+    for excess, want in ((-0.1, 0), (0.5 * MPC_GUARD_TOL["double"] * scale, 0),
+                         (0.5 * primal * scale, mpc.lib.SP_MPC_ERR_NUMERIC)):
+        # the height at which the lowest thrust command of the closed form lies `excess` below
+        # the bound (continuous and increasing in the climb; bracketed by 0.6 and 1 m)
+        dz = scipy.optimize.brentq(lambda d: np.max(lo[2] - closed_form(d)[1][:, 2]) - excess, -0.6, -1.0,
+                                   xtol=1e-14)
+        z_cf, u_cf, up, down = closed_form(dz)
+        # no other row beyond the primal tolerance: the solver adds no row and returns z_cf
+        assert up < primal and down < primal
+        assert np.isclose(np.max(lo[2] - u_cf[:, 2]), excess, rtol=0, atol=1e-9)
+        u_cmd, traj, st, _ = mpc.step(*instance(dz))
+        assert st == want, (excess, mpc.status_names[st])
+        assert mpc.out.n_active == 0
+        # the returned sequence: the closed form's increments applied with each command clipped
+        # to its bounds in turn (a clipped command moves the later ones with it).  Measured
+        # 4.4e-11 N from it, the closed form's agreement of test_unconstrained_case_is_closed_form
+        # (9e-12 in du) accumulated over the stages; the bound 1e-10 N is 2.3x that and far below
+        # the excesses the guard tells apart (6.6e-6 N and 0.066 N)
+        want_u, prev = [], u.copy()
+        for d in z_cf.reshape(50, 3):
+            prev = np.clip(prev + d, lo, hi)
+            want_u.append(prev)
+        assert np.all(traj[1:, 13:] >= lo) and np.all(traj[1:, 13:] <= hi)
+        np.testing.assert_allclose(traj[1:, 13:], np.array(want_u), rtol=0, atol=1e-10)
+
+
+def test_cycling_guard_counts_the_additions_of_a_row(monkeypatch, tmp_path):
+    """The cycling guard stops a solve with CYCLING when a row would enter the working set for the
+    (MAX_ADDS + 1)-th time in one solve.  No instance of the default configuration adds a row
+    three times; with the soft velocity rows 100x stiffer (slack weight 1e3) a cold start at
+    12 m/s (bound 10) towards a reference 100 m ahead drops and re-adds rows: built with
+    MAX_ADDS = 1, 2 and 255 (the guard never reached; the builds differ only in it, so they take
+    the same path until one stops), the solve stops at a row's second addition, later at a row's
+    third, and without the guard reaches the optimum.  Written for the mutants of the counter
+    (docs/verification.md, MPC line 302): one that does not count never stops, one that counts
+    two per addition stops at the same iteration with MAX_ADDS = 1 and 2."""
+    cfg = small_config(max_work=2**31 - 1, slack_weight=1e3)
+    p = generator.derive(cfg)
+    x, u = p.model.x_hover.copy(), p.model.u_hover.copy()
+    x[5] = 12.0
+    ref = np.tile(np.r_[100.0, 0.0, -cfg.model.cable_length, 0.0, 0.0, u[2]], (50, 1))
+    lo, hi = p.mpc_qp.lo[:3], p.mpc_qp.hi[:3]
+    runs = {}
+    for max_adds in (1, 2, 255):
+        monkeypatch.setattr(gen_mpc, "MPC_MAX_ADDS", max_adds)
+        mpc = Mpc(render_to_dir(p, "double", tmp_path / f"adds{max_adds}"))
+        u_cmd, traj, st, it = mpc.step(x, u, ref)
+        assert np.all(np.isfinite(traj)) and np.all(traj[1:, 13:] >= lo) and np.all(traj[1:, 13:] <= hi)
+        runs[max_adds] = (st, it, u_cmd)
+        cyc = mpc.lib.SP_MPC_CYCLING
+    # measured: CYCLING after 56 and 62 iterations, OPTIMAL after 66.  A row's third addition
+    # comes strictly after its second, and the unguarded solve runs past both
+    assert runs[1][0] == cyc and runs[2][0] == cyc, runs
+    assert runs[1][1] < runs[2][1] < runs[255][1], runs
+    assert runs[255][0] == 0, runs
+    # the unguarded solve is the optimum: against the independent sparse reference; measured
+    # 2.0e-12 (1.4e-12 relative to 1 + |u|); the bound of test_mpc_reference.py's comparisons
+    sol = MpcReference(cfg).solve(x, u, ref)
+    assert np.max(np.abs(runs[255][2] - sol.u_cmd) / (1 + np.abs(sol.u_cmd))) <= 5e-11
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
