@@ -12,6 +12,8 @@ import struct
 import threading
 import time
 
+import os
+
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -19,6 +21,9 @@ from scipy.spatial.transform import Rotation
 
 from codegen.sim import mavlink_vehicle as mv
 from codegen.sim.module_loop import Event, T_of
+
+pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",
+                                reason="the vehicle is Python only, nothing the sanitized pass instruments: the plain pass runs it")
 
 KEY = bytes(range(32))
 NAV_POSCTL, NAV_LOITER, NAV_LAND, NAV_OFFBOARD = 2, 4, 18, 14

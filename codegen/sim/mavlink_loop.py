@@ -88,8 +88,15 @@ def build(gen_dir: Path, out_dir: Path, sanitize: str | None = None) -> Path:
 
 # ---------------------------------------------------------------- ground station and spoofer
 
-def _gcs(port_companion: int):
+def _mavutil():
+    """pymavlink's mavutil speaking MAVLink 2 (it reads MAVLINK20 when first imported)."""
+    os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
+    return mavutil
+
+
+def _gcs(port_companion: int):
+    mavutil = _mavutil()
     return mavutil.mavlink_connection(f"udpout:127.0.0.1:{port_companion}", source_system=GCS_SYSID,
                                       source_component=GCS_COMPID, dialect="common")
 
@@ -135,19 +142,27 @@ def upload_mission(port_companion: int, waypoints_ned: np.ndarray, target=(1, 19
     raise CompanionError(f"mission upload: no MISSION_ACK from the companion within {timeout:g} s")
 
 
-class Spoofer(threading.Thread):
-    """A second sender: at 50 Hz, SET_ATTITUDE_TARGET (full thrust, 30 deg roll) to the vehicle and
-    ODOMETRY (the vehicle 5 m away) and HEARTBEAT (disarmed, Hold) to the companion, all from system
-    SPOOF_SYSID and, to the companion, also as the vehicle itself (unsigned)."""
+SPOOF_KINDS = ("companion", "vehicle-ids", "setpoints")
 
-    def __init__(self, port_vehicle: int, port_companion: int, as_vehicle: bool = False):
+
+class Spoofer(threading.Thread):
+    """A second sender, at 50 Hz, of the kinds asked for:
+    "companion": ODOMETRY (the vehicle 5 m away) and HEARTBEAT (Hold) to the companion from system
+    SPOOF_SYSID; "vehicle-ids": the same with the vehicle's own ids (1:1), unsigned; "setpoints":
+    SET_ATTITUDE_TARGET (30 deg roll, full thrust) to the vehicle from system SPOOF_SYSID (PX4 does
+    not check a setpoint's sender: only signing stops these)."""
+
+    def __init__(self, port_vehicle: int, port_companion: int, kinds):
         super().__init__(daemon=True)
-        from pymavlink import mavutil
-        self.to_vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port_vehicle}", source_system=SPOOF_SYSID,
-                                                     source_component=1, dialect="common")
-        self.to_companion = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port_companion}",
-                                                       source_system=1 if as_vehicle else SPOOF_SYSID,
-                                                       source_component=1, dialect="common")
+        mavutil = _mavutil()
+        bad = [k for k in kinds if k not in SPOOF_KINDS]
+        if bad:
+            raise ValueError(f"spoof: unknown kind {bad[0]!r} (one of {', '.join(SPOOF_KINDS)})")
+        self.kinds = set(kinds)
+        conn = lambda port, sysid: mavutil.mavlink_connection(  # noqa: E731
+            f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=1, dialect="common")
+        self.conns = {"companion": conn(port_companion, SPOOF_SYSID), "vehicle-ids": conn(port_companion, 1),
+                      "setpoints": conn(port_vehicle, SPOOF_SYSID)}
         self.stop_ev = threading.Event()
         self.sent = 0
 
@@ -155,18 +170,22 @@ class Spoofer(threading.Thread):
         nan = float("nan")
         q_roll = [float(np.cos(0.26)), float(np.sin(0.26)), 0.0, 0.0]
         while not self.stop_ev.wait(0.02):
-            self.to_vehicle.mav.set_attitude_target_send(0, 1, 1, 7, q_roll, 0, 0, 0, 1.0)
-            t_us = int(time.monotonic() * 1e6)
-            self.to_companion.mav.odometry_send(t_us, 1, 1, 5.0, 5.0, -10.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
-                                                [nan] * 21, [nan] * 21, 7, 0, 0)
-            self.to_companion.mav.heartbeat_send(2, 12, 0, 0, 3)
-            self.sent += 3
+            for kind in self.kinds:
+                c = self.conns[kind]
+                if kind == "setpoints":
+                    c.mav.set_attitude_target_send(0, 1, 1, 7, q_roll, 0, 0, 0, 1.0)
+                    self.sent += 1
+                else:
+                    c.mav.odometry_send(int(time.monotonic() * 1e6), 1, 1, 5.0, 5.0, -10.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                                        [nan] * 21, [nan] * 21, 7, 0, 0)
+                    c.mav.heartbeat_send(2, 12, 0, 0, 3)
+                    self.sent += 2
 
     def stop(self):
         self.stop_ev.set()
         self.join(timeout=2.0)
-        self.to_vehicle.close()
-        self.to_companion.close()
+        for c in self.conns.values():
+            c.close()
 
 
 # ---------------------------------------------------------------- the flight
@@ -178,10 +197,10 @@ def _vehicle_main(kw_path: str, out_path: str) -> int:
     import traceback
     with open(kw_path, "rb") as f:
         kw = pickle.load(f)
-    duration = kw.pop("duration")
+    duration, engage_timeout = kw.pop("duration"), kw.pop("engage_timeout")
     try:
         from .mavlink_vehicle import MavlinkVehicle
-        res = ("ok", MavlinkVehicle(kw.pop("cfg"), **kw).run(duration))
+        res = ("ok", MavlinkVehicle(kw.pop("cfg"), **kw).run(duration, engage_timeout=engage_timeout))
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
         res = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()[-3000:]}")
     with open(out_path, "wb") as f:
@@ -194,14 +213,15 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         signing_key: bytes | None = None, spoof: str | None = None, mission: str = "csv", events=None,
         params: dict | None = None, problem: Problem | None = None, gen_dir: Path | None = None,
         build_dir: Path | None = None, sanitize: str | None = None, mujoco_params=None, extra_args=(),
-        timeout: float | None = None) -> tuple[LoopRecord, dict]:
+        timeout: float | None = None, vehicle_key: bytes | None = None, before_vehicle=None,
+        engage_timeout: float = 20.0) -> tuple[LoopRecord, dict]:
     """Fly the mission over MAVLink.  Returns the record (mission time from the companion's
     engagement) and the run's summary: the vehicle's link counts, latencies, transitions and
     failsafes, the companion's counters and CPU use.
     mission: "csv" (--waypoints file) or "mavlink" (uploaded over the mission protocol by this
-    process acting as the GCS).  spoof: None, "other" (a second system sends setpoints to the
-    vehicle and odometry/heartbeats to the companion) or "vehicle" (the spoofer claims the
-    vehicle's ids towards the companion; needs signing_key)."""
+    process acting as the GCS).  spoof: kinds of a second sender (Spoofer, SPOOF_KINDS).  vehicle_key: the vehicle's signing key
+    when it differs from the companion's (default the same).  before_vehicle(ports): called once the
+    companion listens, before the vehicle starts (ports: vehicle, companion, clock)."""
     from ..host import build as cbuild
     from .mavlink_vehicle import LinkFaults  # noqa: F401 - the vehicle must import here too
     if sanitize is None and cbuild.sanitize_flags():
@@ -232,33 +252,37 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         args += ["--waypoints", str(wp_path)]
     elif mission != "mavlink":
         raise ValueError(f"mission: 'csv' or 'mavlink', got {mission!r}")
-    env = dict(os.environ)
-    if sanitize == "address":
+    env = dict(os.environ)                           # the companion's
+    if sanitize:
         env.pop("LD_PRELOAD", None)                  # the companion is its own (instrumented) program
         env["ASAN_OPTIONS"] = "detect_leaks=1:abort_on_error=1"
+        env["TSAN_OPTIONS"] = "halt_on_error=1:exitcode=66"
     comp = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     spoofer = None
     try:
         time.sleep(0.05)
         upload = None
+        if before_vehicle is not None:
+            before_vehicle({"vehicle": p_veh, "companion": p_comp, "clock": p_clock})
         if mission == "mavlink":
             upload = upload_mission(p_comp, wp_ned)
             if upload != 0:
                 raise CompanionError(f"mission upload refused: MISSION_ACK type {upload}")
         vkw = dict(cfg=cfg, plant=plant, mujoco_params=mujoco_params, seed=seed, heading=heading,
                    hover_throttle=hover_throttle, bind=("127.0.0.1", p_veh), companion=("127.0.0.1", p_comp),
-                   lockstep=("127.0.0.1", p_clock) if lockstep else None, faults=faults, signing_key=signing_key,
+                   lockstep=("127.0.0.1", p_clock) if lockstep else None, faults=faults,
+                   signing_key=signing_key if vehicle_key is None else vehicle_key,
                    params=params, events=events)
         import pickle
         kw_path, res_path = tmp / "vehicle_args.pkl", tmp / "vehicle_result.pkl"
         with open(kw_path, "wb") as f:
-            pickle.dump({**vkw, "duration": duration + margin}, f)
+            pickle.dump({**vkw, "duration": duration + margin, "engage_timeout": engage_timeout}, f)
         t_wall = time.monotonic()
         vp = subprocess.Popen([sys.executable, "-m", "codegen.sim.mavlink_loop", str(kw_path), str(res_path)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                              env={**env, "PYTHONPATH": os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])})
+                              env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])})
         if spoof:
-            spoofer = Spoofer(p_veh, p_comp, as_vehicle=(spoof == "vehicle"))
+            spoofer = Spoofer(p_veh, p_comp, spoof)
             spoofer.start()
         limit = timeout or (60.0 + (duration + margin) * (20.0 if lockstep else 2.0))
         try:
@@ -289,7 +313,8 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         raise CompanionError(f"sp_companion (sanitized) exited {comp.returncode}:\n{err[-4000:]}")
     rec, extra = _record(res, log_path, stats, T, duration, precision)
     vs = res.summary()
-    info = {"vehicle": vs, "companion": stats, "companion_exit": comp.returncode, "wall_s": wall,
+    info = {"vehicle": vs, "companion": stats, "companion_exit": comp.returncode, "companion_stderr": err[-20000:],
+            "wall_s": wall,
             "lockstep": lockstep, "mission_via": mission, "upload_ack": upload,
             "spoof_sent": spoofer.sent if spoofer else 0, "link": _link_summary(res, vs, stats), **extra}
     return rec, info
@@ -343,11 +368,15 @@ def _record(res, log_path: Path, stats: dict, T: np.ndarray, duration: float, pr
         ref = np.column_stack([log[k][idx] for k in ("ref_n", "ref_e", "ref_d")]) @ T.T
         ms, mi, ks = log["mpc_status"][idx].astype(int), log["mpc_iterations"][idx].astype(int), log["kf_status"][idx].astype(int)
     nan = np.full(n, np.nan)
-    pstat = {"status": np.array([stats["controller"]["plan_status"]]), "iterations": np.zeros(1), "solve_ms": np.zeros(1)}
+    # the planner's status of each committed or failed plan: the log's rows where the count of plans changes
+    pc = log["plans_committed"] if lt.size else np.zeros(0)
+    ch = np.flatnonzero(np.diff(pc) != 0) + 1 if pc.size > 1 else np.zeros(0, int)
+    pstat = {"status": log["plan_status"][ch].astype(int) if ch.size else np.zeros(0, int),
+             "iterations": np.zeros(ch.size), "solve_ms": np.full(ch.size, np.nan)}
     rec = LoopRecord(t[keep], np.asarray(vr.x_true)[keep], x_est, np.asarray(vr.u)[keep], np.asarray(vr.payload)[keep], ref,
                      ms, mi, ks, nan, nan.copy(), kf_P_trace=nan.copy(), planner=pstat, kf_gate={}, qp_instances=[], plans=[],
                      precision={"companion": precision})
-    extra = {"engagement_delay_s": shift, "cycles_engaged": int(eng.sum()),
+    extra = {"engagement_delay_s": shift, "cycles_engaged": int(eng.sum()), "cycles": log,
              "fallback_cycles": int((log["fallback"][eng] > 0).sum()) if eng.any() else 0}
     return rec, extra
 

@@ -75,7 +75,7 @@ ONESHOT = {148, 242, 1, 245, 331, 32, 31, 30}    # REQUEST_MESSAGE answers these
 
 DEFAULT_PARAMS = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "COM_POSCTL_NAVL": 0, "MAV_SYS_ID": 1,
                   "MAV_COMP_ID": 1, "MAV_TYPE": MAV_TYPE_QUADROTOR, "MPC_THR_HOVER": 0.5, "MAV_FWDEXTSP": 1,
-                  "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0}
+                  "MPC_LAND_SPEED": 0.7, "RTL_RETURN_ALT": 30.0, "MC_YAW_P": 2.8}
 
 CLOCK_REQ, CLOCK_REP = 0x4B435053, 0x4E445053
 CLOCK_FMT = "<IIQ"
@@ -630,7 +630,13 @@ class MavlinkVehicle:
             if np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5 and np.isfinite(thrust):
                 psi = self.heading + self.est["yaw_offset"]
                 self.u = command_of_setpoint(psi, q, thrust, self.hover_throttle, self.f_hover)
-                self.yaw = tilt_of_attitude(psi, q)[2] - self.est["yaw_offset"]
+                # the heading follows the setpoint's at the yaw loop's gain (MC_YAW_P, default 2.8 1/s:
+                # src/modules/mc_att_control/mc_att_control_params.c), not at once: after an
+                # estimator heading reset the companion has the cycles PX4's own controllers have to
+                # turn their yaw setpoint with the estimate before the vehicle turns
+                yaw_sp = tilt_of_attitude(psi, q)[2] - self.est["yaw_offset"]
+                err = (yaw_sp - self.yaw + np.pi) % (2 * np.pi) - np.pi
+                self.yaw += float(self.params["MC_YAW_P"]) * self.DT * err
             return
         if self.nav_state == NAV_LAND:
             if self.posctl.hold is None:

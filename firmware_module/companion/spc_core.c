@@ -3,9 +3,10 @@
  * PX4's estimate as MAVLink carries it.  What differs from the module, and why:
  * - ODOMETRY carries one reset counter for all of the estimator's resets and no deltas
  *   (streams/ODOMETRY.hpp: the sum of EKF2's quaternion, velocity and position reset counters), so
- *   on a change the position delta is the measured jump less the motion predicted over the sample
- *   interval, and the heading delta the jump of the reported yaw; both are applied as the module
- *   applies PX4's deltas (filter, plans, hover point and mission translated; the held heading turned).
+ *   on a change the position delta is the new sample less the filter's position predicted over the
+ *   sample interval (its error: about one sample's noise), and the heading delta the jump of the
+ *   reported yaw; both are applied as the module applies PX4's deltas (filter, plans, hover point
+ *   and mission translated; the held heading turned).
  * - Estimates can be lost on the link: a cycle without one predicts the filter to the cycle's time
  *   (the module always has a local position, valid or not, at 100 Hz).
  * - The vehicle's setpoint before engagement is not read back: the filter is fed the hover command
@@ -189,7 +190,19 @@ static void handle_reset(spc_core *c, const spc_estimate *e)
     const float dt = e->t_us > c->prev.t_us ? 1e-6f * (float)(e->t_us - c->prev.t_us) : 0.f;
     float d_ned[3] = {0.f, 0.f, 0.f};
     int moved = 0;
-    if (finite3(e->pos) && finite3(c->prev.pos)) {
+    if (finite3(e->pos) && c->kf_running) {
+        /* the jump against the filter's position predicted over the interval (its noise is below a
+         * sample's: the error of the delta is about one sample's noise) */
+        float p_m[3], v_m[3], p_ned[3], v_ned[3];
+        for (int j = 0; j < 3; ++j) {
+            p_m[j] = (float)c->kf.x[SP_KF_IX_X + j];
+            v_m[j] = (float)c->kf.x[SP_KF_IX_VX + j];
+        }
+        sp_ad_model_to_ned(c->psi_f, p_m, p_ned);
+        sp_ad_model_to_ned(c->psi_f, v_m, v_ned);
+        for (int j = 0; j < 3; ++j) { d_ned[j] = e->pos[j] - (p_ned[j] + v_ned[j] * dt); }
+        moved = 1;
+    } else if (finite3(e->pos) && finite3(c->prev.pos)) {
         const int vel_ok = finite3(c->prev.vel);
         for (int j = 0; j < 3; ++j) {
             d_ned[j] = e->pos[j] - (c->prev.pos[j] + (vel_ok ? c->prev.vel[j] * dt : 0.f));
