@@ -14,6 +14,7 @@ EXTRAS = {
     "bench": ("daqp", "tqdm"),
     "target": ("unicorn", "elftools", "tqdm"),
     "mutate": ("universalmutator", "tqdm"),
+    "mavlink": ("pymavlink",),
 }
 
 
@@ -55,6 +56,8 @@ def check_command(args) -> None:
         if plant == "mujoco":
             mods.append("mujoco")
         check("sim", *mods, what="simulate")
+        if getattr(args, "through", None) == "mavlink":
+            check("mavlink", *EXTRAS["mavlink"], what="simulate --through mavlink")
     elif cmd == "evaluate":
         check("sim", "tqdm", "matplotlib", *(("mujoco",) if plant in ("mujoco", "both") else ()), what="evaluate")
     elif cmd == "bench":
@@ -65,5 +68,7 @@ def check_command(args) -> None:
             check("bench", "daqp", "tqdm", what="bench mpc")
         elif comp == "planner":
             check("bench", "tqdm", what="bench planner")
+        elif comp == "mavlink":
+            check("mavlink", *EXTRAS["mavlink"], what="bench mavlink")
     elif cmd == "mutate":
         check("mutate", *EXTRAS["mutate"], what="mutate")

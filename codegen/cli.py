@@ -184,8 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "table; the tables I-IV are from the double runs when there are any")
     e.set_defaults(func=cmd_evaluate, parser=e)
     b = sub.add_parser("bench", help="benchmark a generated component against the anchor solvers")
-    b.add_argument("component", choices=("mpc", "planner", "target", "soak"))
-    b.add_argument("--duration", type=float, default=None, help="soak only: simulated flight time [s] (default 3600)")
+    b.add_argument("component", choices=("mpc", "planner", "target", "soak", "mavlink"))
+    b.add_argument("--duration", type=float, default=None,
+                   help="soak: simulated flight time [s] (default 3600); mavlink: real-time flight of sp_companion over "
+                        "UDP [s] (default 600)")
     b.add_argument("--config", type=Path, default=None, help="payload configuration (TOML); default: the shipped one")
     b.add_argument("--reps", type=int, default=None,
                    help="mpc and planner only: repetitions per instance, fastest kept (default 15 for mpc, 7 for planner)")
@@ -224,7 +226,7 @@ def cmd_mutate(args) -> int:
 
 
 #: the bench options and the components that use them (any other component refuses them)
-BENCH_OPTIONS = {"--duration": ("soak",), "--reps": ("mpc", "planner"), "--opt": ("mpc", "planner")}
+BENCH_OPTIONS = {"--duration": ("soak", "mavlink"), "--reps": ("mpc", "planner"), "--opt": ("mpc", "planner")}
 
 
 def check_bench(args, error) -> None:
@@ -242,6 +244,14 @@ def cmd_bench(args) -> int:
     if args.component == "target":
         from .tools import target
         return target.main(args)
+    if args.component == "mavlink":
+        from .sim.mavlink_loop import CompanionError
+        from .tools import bench_mavlink
+        try:
+            return bench_mavlink.main(args)
+        except CompanionError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     from .tools import bench
     return bench.main(args)
 

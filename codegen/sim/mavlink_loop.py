@@ -313,7 +313,8 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         raise CompanionError(f"sp_companion (sanitized) exited {comp.returncode}:\n{err[-4000:]}")
     rec, extra = _record(res, log_path, stats, T, duration, precision)
     vs = res.summary()
-    info = {"vehicle": vs, "companion": stats, "companion_exit": comp.returncode, "companion_stderr": err[-20000:],
+    info = {"vehicle": vs, "companion": stats, "latency_s_all": list(res.latency_s),
+            "setpoint_gaps_s_all": list(res.setpoint_gaps_s), "companion_exit": comp.returncode, "companion_stderr": err[-20000:],
             "wall_s": wall,
             "lockstep": lockstep, "mission_via": mission, "upload_ack": upload,
             "spoof_sent": spoofer.sent if spoofer else 0, "link": _link_summary(res, vs, stats), **extra}

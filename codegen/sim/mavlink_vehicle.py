@@ -309,6 +309,7 @@ class MavlinkVehicle:
         self.posctl = PositionController(self.problem)
         self.u = model.u_hover.copy()
         self.yaw = self.heading            # the vehicle's yaw (NED, the true frame)
+        self.odom_offboard, self.odom_answered = [], set()
         self.est = {"pos_offset": np.zeros(3), "yaw_offset": 0.0, "pos_rc": 0, "vel_rc": 0, "quat_rc": 0,
                     "stale_until": -1.0, "last_pos": None, "last_t_valid": 0.0}
         self.home = None
@@ -501,6 +502,8 @@ class MavlinkVehicle:
         sent = self.odom_sent_wall.get(int(m.time_boot_ms))
         if sent is not None and 0.0 <= t_wall - sent < 1.0:    # a sender stamping its own clock matches nothing
             self.latency.append(t_wall - sent)
+            if t_wall - sent < self.DT:
+                self.odom_answered.add(int(m.time_boot_ms))     # the setpoint came within its 10 ms cycle
 
     def on_command(self, command, p, tgt_sys, tgt_comp, src):
         """mavlink_receiver.cpp handle_message_command_both (target check, the receiver's own
@@ -700,6 +703,8 @@ class MavlinkVehicle:
             vc[0] = vc[6] = vc[11] = 0.01
             rc = (self.est["pos_rc"] + self.est["vel_rc"] + self.est["quat_rc"]) % 256
             self.odom_sent_wall[ms] = t_wall_fn()
+            if self.nav_state == NAV_OFFBOARD and self.armed:
+                self.odom_offboard.append(ms)
             if len(self.odom_sent_wall) > 4000:
                 for k in sorted(self.odom_sent_wall)[:2000]:
                     del self.odom_sent_wall[k]
@@ -904,6 +909,9 @@ class MavlinkVehicle:
                              "replies": self.timesync["replies"],
                              "rtt_ms_median": float(np.median(rtt)) if rtt else None},
                 "params": self.params, "heading_rad": self.heading, "t_engage_s": self.t_engage,
+                # every ODOMETRY sent in OFFBOARD, and those answered by a setpoint within one cycle (10 ms)
+                "odometry_in_offboard": len(self.odom_offboard),
+                "odometry_answered_within_cycle": sum(1 for ms in self.odom_offboard if ms in self.odom_answered),
                 "lockstep": self.lockstep is not None}
         t0 = self.t_engage if self.t_engage is not None else 0.0      # times: mission time (negative before it)
 
