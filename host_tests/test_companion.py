@@ -1,6 +1,7 @@
 """Companion-computer build: the CMake package installs and is found by a downstream project,
 and the replay example reproduces the Python handles on a recorded measurement log."""
 import shutil
+import sys
 import subprocess
 from pathlib import Path
 
@@ -26,7 +27,8 @@ def installed(gen_dirs, tmp_path_factory):
     if not shutil.which("cmake"):
         pytest.fail("cmake is required")
     base = tmp_path_factory.mktemp("companion")
-    run(["cmake", "-S", ROOT / "firmware_module", "-B", base / "build", f"-DGEN_DIR={gen_dirs['double']}"])
+    run(["cmake", "-S", ROOT / "firmware_module", "-B", base / "build", f"-DGEN_DIR={gen_dirs['double']}",
+         f"-DPython3_EXECUTABLE={sys.executable}"])   # sp_companion: mavgen of this interpreter's pymavlink
     run(["cmake", "--build", base / "build"])
     run(["cmake", "--install", base / "build", "--prefix", base / "prefix"])
     return base
