@@ -117,6 +117,13 @@ REFUSED = [
     (["simulate", "--trajectory", "square", "--through", "module", "--jitter", "0.01", "0.02"], "--jitter"),
     (["simulate", "--trajectory", "square", "--through", "module", "--plant-cable-length", "2.5"],
      "--plant-cable-length"),
+    # simulate --through mavlink: sp_companion likewise; --realtime is its option only
+    (["simulate", "--through", "mavlink"], "--through"),
+    (["simulate", "--trajectory", "square", "--through", "mavlink", "--latency", "0.01"], "--latency"),
+    (["simulate", "--trajectory", "square", "--through", "mavlink", "--fault", "gusts"], "--fault"),
+    (["simulate", "--trajectory", "square", "--realtime"], "--realtime"),
+    (["simulate", "--trajectory", "square", "--through", "module", "--realtime"], "--realtime"),
+    (["bench", "mavlink", "--reps", "3"], "--reps"),
     # bench: options a component does not use
     (["bench", "mpc", "--duration", "10"], "--duration"),
     (["bench", "planner", "--duration", "10"], "--duration"),

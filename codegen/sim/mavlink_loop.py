@@ -297,6 +297,10 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
             kind, res = pickle.load(f)
         if kind != "ok":
             raise CompanionError(f"the vehicle failed: {res}\ncompanion stderr:\n{_drain(comp)}")
+    except BaseException:
+        if comp.poll() is None:
+            _drain(comp)
+        raise
     finally:
         if spoofer is not None:
             spoofer.stop()
@@ -322,11 +326,13 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
 
 
 def _drain(p) -> str:
+    """Stop the companion (SIGTERM: it hands back and exits; SIGKILL after 5 s) and return its stderr."""
+    p.terminate()
     try:
-        p.terminate()
         return p.communicate(timeout=5)[1][-3000:]
-    except Exception:  # noqa: BLE001
-        return "(none)"
+    except subprocess.TimeoutExpired:
+        p.kill()
+        return p.communicate()[1][-3000:]
 
 
 def _link_summary(res, vs: dict, stats: dict) -> dict:

@@ -294,6 +294,11 @@ class MavlinkVehicle:
         self.sig_streams: dict = {}
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        # the kernel's arrival time of each datagram (SO_TIMESTAMPNS, CLOCK_REALTIME): the latency is
+        # measured to the arrival at this socket, not to when this Python process got to read it
+        self._kernel_ts = hasattr(socket, "SO_TIMESTAMPNS")
+        if self._kernel_ts:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_TIMESTAMPNS, 1)
         self.sock.bind(tuple(bind))
         self.sock.setblocking(False)
         self.clock = None
@@ -702,7 +707,6 @@ class MavlinkVehicle:
             vc = [float("nan")] * 21
             vc[0] = vc[6] = vc[11] = 0.01
             rc = (self.est["pos_rc"] + self.est["vel_rc"] + self.est["quat_rc"]) % 256
-            self.odom_sent_wall[ms] = t_wall_fn()
             if self.nav_state == NAV_OFFBOARD and self.armed:
                 self.odom_offboard.append(ms)
             if len(self.odom_sent_wall) > 4000:
@@ -710,6 +714,7 @@ class MavlinkVehicle:
                     del self.odom_sent_wall[k]
             self.send(m.odometry_encode(t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_NED, *map(float, pos),
                                         [float(v) for v in q], *map(float, vel), *map(float, rates), pc, vc, rc, 1, 0))
+            self.odom_sent_wall[ms] = t_wall_fn()     # once it left: the latency starts at the sendto
         elif mid == 32:
             self.send(m.local_position_ned_encode(ms, *map(float, pos), *map(float, vel)))
         elif mid == 31:
@@ -782,10 +787,16 @@ class MavlinkVehicle:
         got = []
         while True:
             try:
-                data, _ = self.sock.recvfrom(65536)
+                data, anc, _, _ = self.sock.recvmsg(65536, 64)
             except BlockingIOError:
                 break
-            got.append((data, t_wall_fn()))
+            now = t_wall_fn()
+            for level, kind, raw in anc:
+                if level == socket.SOL_SOCKET and kind == socket.SO_TIMESTAMPNS and len(raw) >= 16:
+                    sec, nsec = struct.unpack("qq", raw[:16])
+                    # the arrival on the monotonic clock: now less the time since the kernel stamped it
+                    now -= max(0.0, time.time() - (sec + 1e-9 * nsec))
+            got.append((data, now))
         if hold is not None:
             hold.extend(got)
             return

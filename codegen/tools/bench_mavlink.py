@@ -28,7 +28,9 @@ def main(args) -> int:
     print(f"bench mavlink: {duration:.0f} s of the square in real time (sp_companion, float build, MuJoCo vehicle) ...",
           flush=True)
     t0 = time.time()
-    rec, info = mavlink_loop.fly(cfg, duration, waypoints=wp, plant="mujoco", precision="float", lockstep=False)
+    # the control loop as it runs on a companion computer: SCHED_FIFO, memory locked (--rt-priority)
+    rec, info = mavlink_loop.fly(cfg, duration, waypoints=wp, plant="mujoco", precision="float", lockstep=False,
+                                 extra_args=("--rt-priority", "50"))
     wall = time.time() - t0
     vs, c, lk = info["vehicle"], info["companion"], info["link"]
     lat = np.asarray(info["latency_s_all"], float) * 1e3

@@ -5,7 +5,7 @@
  *   sp_companion [--listen HOST:PORT] [--vehicle HOST:PORT] [--target-system N] [--target-component N]
  *                [--sysid N] [--compid N] [--gcs SYS:COMP] [--waypoints FILE.csv] [--arm] [--duration S]
  *                [--on-stop hold|land] [--hover-throttle X] [--signing-key HEX64] [--lockstep PORT]
- *                [--log FILE.csv] [--stats FILE.json] [--quiet]
+ *                [--rt-priority P] [--log FILE.csv] [--stats FILE.json] [--quiet]
  *
  * What it does, as PX4's offboard documentation (docs.px4.io, flight_modes/offboard) asks of an
  * offboard controller (sources cited in docs/companion.md and docs/notes/mavlink_offboard.md):
@@ -33,6 +33,8 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sched.h>
+#include <sys/mman.h>
 #include <sys/resource.h>
 #include <sys/socket.h>
 #include <time.h>
@@ -103,7 +105,7 @@ typedef struct options {
     int vehicle_port;                  /* 0: learn the vehicle's address from its first packet */
     int target_system, target_component, sysid, compid, gcs_sysid, gcs_compid;
     const char *waypoints, *log_path, *stats_path;
-    int arm, land_on_stop, quiet, lockstep_port;
+    int arm, land_on_stop, quiet, lockstep_port, rt_priority;
     double duration;                   /* [s] of engaged flight, then hand back; <= 0: until a signal */
     float pos_std_max;                 /* [m] largest standard deviation of a usable position */
     int signing;
@@ -129,6 +131,8 @@ static void usage(FILE *f)
             "  --pos-timeout S --att-timeout S --hold-time S   the watchdog (defaults 0.1, 0.05, 2, as PMPC_*)\n"
             "  --pos-std-max M          a position whose ODOMETRY standard deviation exceeds M is not used (default 0.1)\n"
             "  --signing-key HEX        MAVLink 2 signing with this 32-byte key (64 hex digits): sign all, accept only signed\n"
+            "  --rt-priority P          run the control loop SCHED_FIFO at priority P (1-99) with memory locked\n"
+            "                           (the planner thread stays at normal priority); needs CAP_SYS_NICE\n"
             "  --lockstep PORT          run on the vehicle's clock, ticked on this UDP port (simulation only)\n"
             "  --log FILE               one CSV row per control cycle\n"
             "  --stats FILE             counters, latencies and CPU use as JSON at exit (default: stderr)\n"
@@ -243,6 +247,8 @@ static int parse_options(int argc, char **argv, options *o)
         } else if (strcmp(a, "--pos-std-max") == 0) {
             ok = parse_float(v, 1e-3, 100.0, &d) == 0;
             o->pos_std_max = (float)d;
+        } else if (strcmp(a, "--rt-priority") == 0) {
+            ok = parse_int(v, 1, 99, &o->rt_priority) == 0;
         } else if (strcmp(a, "--lockstep") == 0) {
             ok = parse_int(v, 1, 65535, &o->lockstep_port) == 0;
             o->prm.lockstep = 1;
@@ -970,8 +976,9 @@ static int wait_tick(app *a, uint32_t *seq, struct sockaddr_in *from)
         struct pollfd p[2] = {{a->clock_fd, POLLIN, 0}, {a->fd, POLLIN, 0}};
         const int r = poll(p, 2, 200);
         if (r < 0 && errno != EINTR) { return -1; }
-        /* handed back: idle on the vehicle's clock until it stops ticking (2 s) */
-        if (a->state == ST_DONE && (r == 0 ? ++idle >= 10 : 0)) { return -1; }
+        /* handed back: idle on the vehicle's clock until it stops ticking (2 s); stopped by a signal
+         * while the vehicle does not tick (gone, or never there): exit */
+        if (r == 0 && ((a->state == ST_DONE && ++idle >= 10) || g_stop)) { return -1; }
         if (r > 0 && (p[1].revents & POLLIN)) { poll_link(a); }
         if (r > 0 && (p[0].revents & POLLIN)) {
             uint8_t b[16];
@@ -1062,6 +1069,17 @@ int main(int argc, char **argv)
     if (prc != 0) {
         fprintf(stderr, "sp_companion: planner thread: %s\n", strerror(prc));
         return 1;
+    }
+    if (a->opt.rt_priority) { /* after the planner thread is created: it keeps the normal policy */
+        struct sched_param sp;
+        memset(&sp, 0, sizeof(sp));
+        sp.sched_priority = a->opt.rt_priority;
+        if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0 || mlockall(MCL_CURRENT | MCL_FUTURE) != 0) {
+            fprintf(stderr, "sp_companion: --rt-priority %d: %s (needs CAP_SYS_NICE and CAP_IPC_LOCK or root)\n",
+                    a->opt.rt_priority, strerror(errno));
+            spc_core_stop_planner(&a->core);
+            return 2;
+        }
     }
     a->start_local_us = mono_us();
     say(a, "listening on %s:%d for system %d component %d%s%s", a->opt.listen_host, a->opt.listen_port, a->opt.target_system,
