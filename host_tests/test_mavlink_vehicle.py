@@ -29,12 +29,7 @@ KEY = bytes(range(32))
 NAV_POSCTL, NAV_LOITER, NAV_LAND, NAV_OFFBOARD = 2, 4, 18, 14
 
 
-class _Cap:
-    def __init__(self):
-        self.buf = []
-
-    def write(self, b):
-        self.buf.append(bytes(b))
+_Cap = mv._Capture    # a file-like sink for pymavlink's encoder
 
 
 class Client:

@@ -257,7 +257,10 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         env.pop("LD_PRELOAD", None)                  # the companion is its own (instrumented) program
         env["ASAN_OPTIONS"] = "detect_leaks=1:abort_on_error=1"
         env["TSAN_OPTIONS"] = "halt_on_error=1:exitcode=66"
-    comp = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    err_path = tmp / "companion.stderr"      # a file, not a pipe: a long sanitizer report cannot block it
+    err_file = open(err_path, "w")
+    comp = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err_file, env=env)
+    comp.err_path = err_path
     spoofer = None
     try:
         time.sleep(0.05)
@@ -305,10 +308,12 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
         if spoofer is not None:
             spoofer.stop()
     try:
-        out, err = comp.communicate(timeout=15)
+        comp.wait(timeout=15)
     except subprocess.TimeoutExpired:
         comp.terminate()
-        out, err = comp.communicate(timeout=10)
+        comp.wait(timeout=10)
+    err_file.close()
+    err = err_path.read_text(errors="replace")
     import json
     if not stats_path.exists():
         raise CompanionError(f"sp_companion exited {comp.returncode} without statistics:\n{err[-4000:]}")
@@ -329,10 +334,11 @@ def _drain(p) -> str:
     """Stop the companion (SIGTERM: it hands back and exits; SIGKILL after 5 s) and return its stderr."""
     p.terminate()
     try:
-        return p.communicate(timeout=5)[1][-3000:]
+        p.wait(timeout=5)
     except subprocess.TimeoutExpired:
         p.kill()
-        return p.communicate()[1][-3000:]
+        p.wait()
+    return p.err_path.read_text(errors="replace")[-3000:]
 
 
 def _link_summary(res, vs: dict, stats: dict) -> dict:

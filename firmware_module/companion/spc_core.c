@@ -50,7 +50,14 @@ void spc_core_init(spc_core *c, const spc_params *p)
     for (int i = 0; i < SP_MPC_NU; ++i) { c->u_sent[i] = (sp_mpc_real)sp_kf_u_hover[i]; }
     c->mpc_status = -1;
     c->plan_status = -1;
-    pthread_mutex_init(&c->lock, NULL);
+    /* priority inheritance: the control loop may run SCHED_FIFO (sp_companion --rt-priority) and the
+     * planner at normal priority; without it a planner preempted while holding the lock would stall
+     * the control loop behind every other normal-priority process (priority inversion) */
+    pthread_mutexattr_t ma;
+    pthread_mutexattr_init(&ma);
+    (void)pthread_mutexattr_setprotocol(&ma, PTHREAD_PRIO_INHERIT);
+    pthread_mutex_init(&c->lock, &ma);
+    pthread_mutexattr_destroy(&ma);
     pthread_cond_init(&c->wake, NULL);
     pthread_cond_init(&c->done, NULL);
 }
