@@ -8,12 +8,16 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import os
+
 import pytest
 
 from codegen.references.kf import NumpyKF, random_sequence
 
 #: not in the quick tier (python -m pytest -m 'not slow'): CMake build of the Eigen cross-check and 20,000 steps with Eigen's matrix exponential
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
+    os.environ.get("SP_SANITIZE") == "1",
+    reason="the sanitized pass runs the instrumented filter in test_kf against numpy; the plain pass compares it with Eigen")]
 
 EIGEN_DIR = Path(__file__).resolve().parent / "eigen"
 

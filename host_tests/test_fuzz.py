@@ -39,8 +39,8 @@ or passes and prints that none is open; test_findings_are_well_formed checks tha
 what its replay needs.
 
 Budget: the three fuzzers of a precision run concurrently (2 cores) for SP_FUZZ_SECONDS each
-(default 60 s for double, 20 s for float: 80 s of fuzzing; the module takes 105-115 s here with the
-session's code generation, the builds and the replays of KNOWN_FINDINGS),
+(default 40 s for double, 15 s for float: 55 s of fuzzing, cut from 80 s to keep CI under 20 min
+when the MAVLink tests came; longer campaigns: SP_FUZZ_SECONDS),
 -seed=1, on a seed corpus of a few valid and malformed inputs written to tmp_path.  Each fuzzer must
 execute a minimum number of inputs (MIN_RUNS_PER_S, far below the measured rates), so a harness that
 exits early fails.  A missing clang-14 or fuzzer runtime skips the test (fails instead when CI is
@@ -69,7 +69,7 @@ FUZZ = ROOT / "host_tests" / "fuzz"
 HARNESSES = ("kf", "mpc", "plan")
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all",
           "-g", "-O1", "-fno-omit-frame-pointer"]
-DEFAULT_SECONDS = {"double": 60, "float": 20}
+DEFAULT_SECONDS = {"double": 40, "float": 15}
 FUZZ_FLAGS = ["-seed=1", "-timeout=10", "-rss_limit_mb=2048", "-print_final_stats=1"]
 FAILURE_MARKERS = ("ERROR: AddressSanitizer", "ERROR: LeakSanitizer", "runtime error", "ERROR: libFuzzer",
                    "FUZZ VIOLATION")

@@ -11,6 +11,8 @@ stand-in, flying the MuJoCo plant through PX4's topics at a heading of 0.7 rad
   transitions, no NaN, and the reference's largest step between engaged control steps.
 """
 import numpy as np
+import os
+
 import pytest
 
 from codegen.sim import module_loop as ml
@@ -40,6 +42,9 @@ def max_step(info, after=0.0, skip=()):
     return max(steps) if steps else 0.0
 
 
+@pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",
+                    reason="test_module_sanitizers flies the module under ASan + UBSan in the plain pass; the sanitized "
+                           "pass runs the shorter flights of this file")
 @pytest.mark.parametrize("trajectory, dt", [("square", 2.0), ("complex", 2.0)])
 def test_missions_through_the_module_score_as_the_python_loop(default_cfg, trajectory, dt):
     wp = wpm.builtin(trajectory, dt)

@@ -7,6 +7,8 @@ the variants below show that the comparison sees each of them."""
 import dataclasses
 
 import numpy as np
+import os
+
 import pytest
 import scipy.integrate
 
@@ -18,7 +20,10 @@ from codegen.references.mpc import MpcReference
 from test_mpc import loop_instances, random_instances, small_config  # noqa: F401 (a fixture)
 
 #: not in the quick tier (python -m pytest -m 'not slow'): 1,000 reference solves (DAQP on the sparse problem, about 30 s)
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
+    os.environ.get("SP_SANITIZE") == "1",
+    reason="the sanitized pass runs the instrumented MPC in test_mpc (DAQP, CasADi's solvers); the plain pass runs these "
+           "reference comparisons (40 s of CasADi set-up, twice that under the preloaded sanitizer)")]
 
 UNCAPPED = 2**31 - 1
 
