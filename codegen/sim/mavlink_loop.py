@@ -235,7 +235,9 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     wp_all = with_hold(waypoints, duration + cfg.planner.horizon * ts + 2.0)
     wp_ned = np.column_stack([wp_all[:, 0], wp_all[:, 1:4] @ T.T])
     p_veh, p_comp, p_clock = free_ports(3)
-    tmp = Path(tempfile.mkdtemp(prefix="sp_mavlink_"))
+    # the companion's per-cycle log on tmpfs where there is one: a write-back to disk must not stall its loop
+    shm = Path("/dev/shm")
+    tmp = Path(tempfile.mkdtemp(prefix="sp_mavlink_", dir=str(shm) if shm.is_dir() and os.access(shm, os.W_OK) else None))
     log_path, stats_path, wp_path = tmp / "cycles.csv", tmp / "stats.json", tmp / "waypoints.csv"
     args = [str(exe), "--listen", f"127.0.0.1:{p_comp}", "--vehicle", f"127.0.0.1:{p_veh}", "--arm",
             "--duration", f"{duration:.6f}", "--hover-throttle", f"{hover_throttle:g}", "--log", str(log_path),
@@ -321,6 +323,8 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     if sanitize and comp.returncode not in (0, 3):
         raise CompanionError(f"sp_companion (sanitized) exited {comp.returncode}:\n{err[-4000:]}")
     rec, extra = _record(res, log_path, stats, T, duration, precision)
+    import shutil
+    shutil.rmtree(tmp, ignore_errors=True)          # everything is read; a failed flight keeps its files
     vs = res.summary()
     info = {"vehicle": vs, "companion": stats, "latency_s_all": list(res.latency_s),
             "setpoint_gaps_s_all": list(res.setpoint_gaps_s), "companion_exit": comp.returncode, "companion_stderr": err[-20000:],

@@ -1056,6 +1056,7 @@ int main(int argc, char **argv)
             fprintf(stderr, "sp_companion: --log %s: %s\n", a->opt.log_path, strerror(errno));
             return 2;
         }
+        (void)setvbuf(a->log, NULL, _IOFBF, 1U << 20); /* few, large writes from the control loop */
         fprintf(a->log, "t_vehicle_s,t_mission_s,engaged,px4_main_mode,armed,fallback,fault_flags,kf_status,mpc_status,"
                         "mpc_iterations,plan_status,plans_committed,resets_handled,ref_n,ref_e,ref_d,payload_est_n,"
                         "payload_est_e,payload_est_d,theta_l,phi_l,dtheta_l,dphi_l,with_estimate,q_w,q_x,q_y,q_z\n");
