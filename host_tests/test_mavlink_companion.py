@@ -273,9 +273,9 @@ def test_heading_reset_turns_the_held_heading_with_the_estimate(setup, base):
     assert info["companion"]["controller"]["resets_handled"] == 1
     log = info["cycles"]
     yaw = np.unwrap(_yaw(log))
-    tm = log["t_mission_s"]
-    before = yaw[(tm > 1.8) & (tm < 1.99)].mean()
-    after = yaw[(tm > 2.02) & (tm < 2.2)].mean()
+    k = int(np.argmax(log["resets_handled"] > 0))        # the cycle that saw the reset
+    before = yaw[k - 19:k].mean()
+    after = yaw[k + 1:k + 20].mean()
     assert abs((after - before) - 0.2) < 0.012, after - before
     assert np.all(np.isfinite(rec.payload))
 

@@ -237,6 +237,7 @@ sp_ad_plan *sp_ad_plan_write_slot(sp_ad_plan_buffer *b)
     if (b->has_plan && b->has_prev && b->slot[b->read].t_start > b->last_t) {
         return 0; /* the plan before the newest is still in force */
     }
+    b->has_prev = 0; /* the slot handed out no longer holds a readable plan (nor is it shifted on a reset) */
     return &b->slot[1 - b->read];
 }
 

@@ -11,7 +11,7 @@
  * offboard controller (sources cited in docs/companion.md and docs/notes/mavlink_offboard.md):
  * requests ODOMETRY at 100 Hz (MAV_CMD_SET_MESSAGE_INTERVAL), aligns its clock with the vehicle's
  * (TIMESYNC, and answers the vehicle's requests), streams SET_ATTITUDE_TARGET at every estimate
- * (100 Hz; at least every 10 ms without one) from the start, asks for OFFBOARD after 1 s of
+ * (100 Hz; at least every 15 ms without one) from the start, asks for OFFBOARD after 1 s of
  * streaming (MAV_CMD_DO_SET_MODE, PX4 custom mode 6), arms with --arm, and on stop (--duration,
  * SIGINT, SIGTERM) hands back to Hold (or Land) and exits once the vehicle reports the mode.
  * Messages are accepted only from the vehicle (--target-system/--target-component) and, for the
@@ -93,7 +93,8 @@ typedef struct peer {
 
 typedef struct counts {
     unsigned long datagrams, rx[M_COUNT], tx[M_COUNT];
-    unsigned long bad_crc, unknown, bad_signature, foreign, malformed, send_errors, stale_estimates, position_invalid;
+    unsigned long bad_crc, unknown, bad_signature, foreign, malformed, send_errors, stale_estimates, position_invalid,
+        future_estimates, other_frames;
 } counts;
 
 /* ---------------------------------------------------------------- options */
@@ -283,6 +284,7 @@ typedef struct app {
     options opt;
     int fd, clock_fd;
     peer vehicle, gcs;
+    int vehicle_learned;
     mavlink_signing_t sig;
     mavlink_signing_streams_t streams;
     counts n;
@@ -310,7 +312,9 @@ typedef struct app {
     unsigned long long stream_since_us, last_cmd_us, last_cycle_us, last_sp_local_us, handback_since_us, last_hb_sent_us,
         last_ts_sent_us;
     double engaged_t0;                         /* [s] vehicle time at engagement (mission time 0) */
-    int was_engaged, engaged_prev, cmd_pending, requested_main, requested_sub;
+    int was_engaged, engaged_prev, cmd_pending, requested_main, requested_sub, landed_state;
+    unsigned long long mode_ack_until_us, arm_ack_until_us; /* local clock: heartbeats older than an accepted ack are ignored until then */
+    int last_upload_count, last_upload_ack;
     uint16_t cmd_id;
     int last_ack_result[3];                    /* set mode, arm, message interval */
     unsigned long cycles, cycles_timer, setpoints, engagements, disengagements;
@@ -463,32 +467,56 @@ static void on_command_ack(app *a, const mavlink_message_t *msg)
 {
     mavlink_command_ack_t ack;
     mavlink_msg_command_ack_decode(msg, &ack);
+    /* PX4 sends every ack on every link, addressed to the command's sender: only ours count (0: unset) */
+    if ((ack.target_system != 0 && ack.target_system != a->opt.sysid)
+        || (ack.target_component != 0 && ack.target_component != a->opt.compid)) {
+        return;
+    }
+    const int ours = a->cmd_pending && ack.command == a->cmd_id;
+    const int accepted = ack.result == MAV_RESULT_ACCEPTED;
+    const unsigned long long now = local_us(a);
     /* PX4 acks a mode change or an arming once it is done (Commander.cpp): act on it at once, not on the
-     * next heartbeat (1 Hz); the heartbeat stays the authority afterwards */
+     * next heartbeat (1 Hz), and let no heartbeat sent before it undo it for 1.5 s */
     if (ack.command == MAV_CMD_DO_SET_MODE) {
         a->last_ack_result[0] = ack.result;
-        if (ack.result == MAV_RESULT_ACCEPTED && a->cmd_pending && a->cmd_id == MAV_CMD_DO_SET_MODE) {
+        if (accepted && ours) {
             a->custom_main = a->requested_main;
             a->custom_sub = a->requested_sub;
             a->offboard = a->requested_main == PX4_MAIN_OFFBOARD;
+            a->mode_ack_until_us = now + 1500000ULL;
         }
     }
     if (ack.command == MAV_CMD_COMPONENT_ARM_DISARM) {
         a->last_ack_result[1] = ack.result;
-        if (ack.result == MAV_RESULT_ACCEPTED && a->cmd_pending && a->cmd_id == MAV_CMD_COMPONENT_ARM_DISARM) { a->armed = 1; }
+        if (accepted && ours) {
+            a->armed = 1;
+            a->arm_ack_until_us = now + 1500000ULL;
+        }
     }
     if (ack.command == MAV_CMD_SET_MESSAGE_INTERVAL) {
         a->last_ack_result[2] = ack.result;
-        if (ack.result == MAV_RESULT_ACCEPTED) { a->odom_interval_acked = 1; }
+        if (accepted) { a->odom_interval_acked = 1; }
     }
-    if (a->cmd_pending && ack.command == a->cmd_id) { a->cmd_pending = 0; }
+    if (ours) {
+        if (accepted) {
+            a->cmd_pending = 0;
+        } else if (ack.result != MAV_RESULT_IN_PROGRESS) {
+            a->last_cmd_us = now; /* refused: retried after COMMAND_RETRY_US, not at once */
+        }
+    }
 }
 
 static void mission_item(app *a, const mavlink_message_t *msg)
 {
     mavlink_mission_item_int_t it;
     mavlink_msg_mission_item_int_decode(msg, &it);
-    if (!a->mis_active || it.mission_type != MAV_MISSION_TYPE_MISSION) { return; }
+    if (it.mission_type != MAV_MISSION_TYPE_MISSION) { return; }
+    if (!a->mis_active) { /* the GCS resends the last item when our ack was lost: ack it again */
+        if (a->last_upload_count > 0 && it.seq == a->last_upload_count - 1) {
+            send_mission_ack(a, (uint8_t)a->last_upload_ack);
+        }
+        return;
+    }
     if (it.seq != a->mis_next) {
         if (it.seq < a->mis_next) { return; } /* a duplicate of one we have */
         send_mission_request(a, a->mis_next); /* out of order: ask again for the one we need */
@@ -537,12 +565,15 @@ static void mission_item(app *a, const mavlink_message_t *msg)
         t += (double)a->mis_param1[i];
     }
     a->mis_active = 0;
+    a->last_upload_count = a->mis_count;
     if (bad || spc_core_set_mission(&a->core, rows, n) != 0) {
         ++a->missions_rejected;
+        a->last_upload_ack = MAV_MISSION_INVALID_PARAM1;
         send_mission_ack(a, MAV_MISSION_INVALID_PARAM1);
         return;
     }
     ++a->missions_accepted;
+    a->last_upload_ack = MAV_MISSION_ACCEPTED;
     send_mission_ack(a, MAV_MISSION_ACCEPTED);
     say(a, "mission of %d waypoints accepted", n);
 }
@@ -562,7 +593,8 @@ static void on_gcs_message(app *a, const mavlink_message_t *msg)
             send_mission_ack(a, MAV_MISSION_NO_SPACE);
             return;
         }
-        if (mc.count == 0) { /* an empty mission clears it */
+        if (mc.count == 0) { /* an empty mission clears it (and ends an upload in progress) */
+            a->mis_active = 0;
             spc_core_set_mission(&a->core, NULL, 0);
             send_mission_ack(a, MAV_MISSION_ACCEPTED);
             return;
@@ -580,10 +612,18 @@ static void on_gcs_message(app *a, const mavlink_message_t *msg)
         if (it.target_system == a->opt.sysid && it.target_component == a->opt.compid) { mission_item(a, msg); }
         break;
     }
-    case MAVLINK_MSG_ID_MISSION_CLEAR_ALL:
+    case MAVLINK_MSG_ID_MISSION_CLEAR_ALL: {
+        mavlink_mission_clear_all_t ca;
+        mavlink_msg_mission_clear_all_decode(msg, &ca);
+        if (ca.target_system != a->opt.sysid || ca.target_component != a->opt.compid
+            || ca.mission_type != MAV_MISSION_TYPE_MISSION) {
+            return; /* the autopilot's mission, fence or rally: not ours */
+        }
+        a->mis_active = 0;
         spc_core_set_mission(&a->core, NULL, 0);
         send_mission_ack(a, MAV_MISSION_ACCEPTED);
         break;
+    }
     default:
         break;
     }
@@ -595,19 +635,35 @@ static void on_vehicle_message(app *a, const mavlink_message_t *msg)
     case MAVLINK_MSG_ID_HEARTBEAT: {
         mavlink_heartbeat_t hb;
         mavlink_msg_heartbeat_decode(msg, &hb);
+        const unsigned long long now = local_us(a);
         a->have_heartbeat = 1;
-        a->last_heartbeat_us = local_us(a);
-        a->armed = (hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED) != 0;
+        a->last_heartbeat_us = now;
+        const int armed = (hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED) != 0;
+        if (now >= a->arm_ack_until_us || armed == a->armed) { a->armed = armed; }
         /* PX4 custom mode: main mode in bits 16..23, sub mode in 24..31 (px4_custom_mode.h) */
-        a->custom_main = (int)((hb.custom_mode >> 16) & 0xffU);
-        a->custom_sub = (int)((hb.custom_mode >> 24) & 0xffU);
-        a->offboard = (hb.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) && a->custom_main == PX4_MAIN_OFFBOARD;
+        const int main_mode = (int)((hb.custom_mode >> 16) & 0xffU);
+        const int sub_mode = (int)((hb.custom_mode >> 24) & 0xffU);
+        if (now >= a->mode_ack_until_us || (main_mode == a->custom_main && sub_mode == a->custom_sub)) {
+            a->custom_main = main_mode;
+            a->custom_sub = sub_mode;
+            a->offboard = (hb.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) && main_mode == PX4_MAIN_OFFBOARD;
+        }
         break;
     }
     case MAVLINK_MSG_ID_ODOMETRY: {
         mavlink_odometry_t od;
         mavlink_msg_odometry_decode(msg, &od);
-        if (od.frame_id != MAV_FRAME_LOCAL_NED) { break; }
+        if (od.frame_id != MAV_FRAME_LOCAL_NED) {
+            ++a->n.other_frames;
+            break;
+        }
+        /* a time beyond 2^62 us, or over 1 s ahead of the vehicle's clock as far as it is known: not a sample */
+        if (od.time_usec >= (1ULL << 62)
+            || ((a->offset_valid || a->opt.lockstep_port) && a->last_est_t_us != 0
+                && od.time_usec > vehicle_now(a) + 1000000ULL)) {
+            ++a->n.future_estimates;
+            break;
+        }
         if (a->last_est_t_us != 0 && od.time_usec <= a->last_est_t_us) { /* duplicated or reordered */
             ++a->n.stale_estimates;
             break;
@@ -647,6 +703,9 @@ static void on_vehicle_message(app *a, const mavlink_message_t *msg)
     case MAVLINK_MSG_ID_TIMESYNC:
         on_timesync(a, msg);
         break;
+    case MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+        a->landed_state = mavlink_msg_extended_sys_state_get_landed_state(msg);
+        break;
     case MAVLINK_MSG_ID_COMMAND_ACK:
         on_command_ack(a, msg);
         break;
@@ -661,6 +720,11 @@ static void handle_message(app *a, const struct sockaddr_in *from, const mavlink
         if (!a->vehicle.known) {
             a->vehicle.addr = *from;
             a->vehicle.known = 1;
+            a->vehicle_learned = 1;
+        } else if (a->vehicle_learned && (from->sin_addr.s_addr != a->vehicle.addr.sin_addr.s_addr
+                                          || from->sin_port != a->vehicle.addr.sin_port)) {
+            ++a->n.foreign; /* the vehicle's ids from another address */
+            return;
         }
         ++a->n.rx[msg_slot(msg->msgid)];
         on_vehicle_message(a, msg);
@@ -678,14 +742,14 @@ static int poll_link(app *a)
 {
     uint8_t buf[2048];
     int got = 0;
-    for (;;) {
+    for (int k = 0; k < 64; ++k) { /* at most 64 datagrams per pass: a flood cannot starve the control loop */
         struct sockaddr_in from;
         socklen_t fl = sizeof(from);
-        const ssize_t r = recvfrom(a->fd, buf, sizeof(buf), MSG_DONTWAIT, (struct sockaddr *)&from, &fl);
+        const ssize_t r = recvfrom(a->fd, buf, sizeof(buf), MSG_DONTWAIT | MSG_TRUNC, (struct sockaddr *)&from, &fl);
         if (r < 0) { break; }
         ++got;
         ++a->n.datagrams;
-        if ((size_t)r > MAVLINK_MAX_PACKET_LEN * 8) {
+        if ((size_t)r > sizeof(buf)) { /* MSG_TRUNC: the datagram's real length */
             ++a->n.malformed;
             continue;
         }
@@ -725,17 +789,19 @@ static void sequence(app *a)
     const unsigned long long now = local_us(a);
     const int due = !a->cmd_pending || now - a->last_cmd_us >= COMMAND_RETRY_US;
     if (g_stop && a->state < ST_HANDBACK) {
-        a->state = ST_HANDBACK;
+        a->state = a->offboard ? ST_HANDBACK : ST_DONE; /* hand back only what we have: never command a pilot's mode */
         a->handback_since_us = now;
         a->cmd_pending = 0;
-        say(a, "stop: handing back to %s", a->opt.land_on_stop ? "Land" : "Hold");
+        say(a, a->offboard ? "stop: handing back" : "stop: the vehicle is not in OFFBOARD, nothing to hand back");
+    }
+    if (!a->odom_interval_acked && a->have_heartbeat && a->vehicle.known && a->state < ST_HANDBACK
+        && (!a->cmd_pending || a->cmd_id == MAV_CMD_SET_MESSAGE_INTERVAL) && due) {
+        send_command(a, MAV_CMD_SET_MESSAGE_INTERVAL, (float)MAVLINK_MSG_ID_ODOMETRY, (float)CYCLE_US, 0.f, 0.f, 0.f,
+                     0.f, 0.f);
+        return;
     }
     switch (a->state) {
     case ST_WAIT_VEHICLE:
-        if (a->have_heartbeat && a->vehicle.known && !a->odom_interval_acked && due) {
-            send_command(a, MAV_CMD_SET_MESSAGE_INTERVAL, (float)MAVLINK_MSG_ID_ODOMETRY, (float)CYCLE_US, 0.f, 0.f, 0.f,
-                         0.f, 0.f);
-        }
         if (a->have_heartbeat && a->last_est_t_us != 0) {
             a->state = ST_STREAM;
             a->stream_since_us = now;
@@ -755,7 +821,10 @@ static void sequence(app *a)
         }
         break;
     case ST_ARM:
-        if (a->armed) {
+        if (!a->offboard) { /* the mode changed meanwhile: never arm outside OFFBOARD */
+            a->state = ST_OFFBOARD;
+            a->cmd_pending = 0;
+        } else if (a->armed) {
             a->state = ST_RUN;
             a->cmd_pending = 0;
             say(a, "armed");
@@ -766,7 +835,7 @@ static void sequence(app *a)
     case ST_RUN:
         if (a->opt.duration > 0.0 && a->was_engaged
             && 1e-6 * (double)vehicle_now(a) - a->engaged_t0 >= a->opt.duration - 1e-9) {
-            a->state = ST_HANDBACK;
+            a->state = a->offboard ? ST_HANDBACK : ST_DONE; /* the pilot or a failsafe took over: leave it */
             a->handback_since_us = now;
             a->cmd_pending = 0;
             say(a, "mission time %.1f s flown: handing back to %s", a->opt.duration, a->opt.land_on_stop ? "Land" : "Hold");
@@ -811,14 +880,19 @@ static void sequence(app *a)
 
 static void cycle(app *a, int with_estimate)
 {
-    const unsigned long long vnow = with_estimate ? a->est.t_us : vehicle_now(a);
+    /* the controller's time is the vehicle's now (lock-step: its tick, which is the sample's time); the
+     * setpoint is stamped with the sample it used (the vehicle matches it for the latency) */
+    const unsigned long long vnow = vehicle_now(a);
+    const unsigned long long stamp = with_estimate ? a->est.t_us : vnow;
     const int fly = a->state >= ST_ARM && a->state <= ST_HANDBACK;
+    /* armed and not reported on the ground (EXTENDED_SYS_STATE; unknown counts as in the air) */
+    const int flying = a->armed && a->landed_state != MAV_LANDED_STATE_ON_GROUND;
     float q[4], thrust = 0.f;
-    const int engaged = spc_core_step(&a->core, vnow, with_estimate ? &a->est : NULL, a->armed, a->offboard && fly, q, &thrust);
+    const int engaged = spc_core_step(&a->core, vnow, with_estimate ? &a->est : NULL, flying, a->offboard && fly, q, &thrust);
     if (engaged && !a->engaged_prev) {
         spc_status s;
         spc_core_status(&a->core, &s);
-        a->engaged_t0 = s.engaged_at_s;
+        a->engaged_t0 = s.engaged_at_s; /* the first engagement's: the mission's time 0 (a re-engagement resumes) */
         a->was_engaged = 1;
         ++a->engagements;
         say(a, "engaged at vehicle time %.3f s", a->engaged_t0);
@@ -829,7 +903,7 @@ static void cycle(app *a, int with_estimate)
     }
     a->engaged_prev = engaged;
     if (a->state >= ST_STREAM && a->state < ST_DONE) {
-        send_setpoint(a, (uint32_t)(vnow / 1000ULL), q, thrust);
+        send_setpoint(a, (uint32_t)(stamp / 1000ULL), q, thrust);
         const unsigned long long t = mono_us();
         if (a->last_sp_local_us != 0) {
             const unsigned long long gap = t - a->last_sp_local_us;
@@ -951,9 +1025,9 @@ static void write_stats(app *a, double wall_s)
     fprintf(f, " \"timesync\": {\"valid\": %d, \"offset_us\": %lld, \"best_rtt_us\": %llu},\n", a->offset_valid, a->offset_us,
             a->best_rtt_us);
     fprintf(f, " \"link\": {\"datagrams\": %lu, \"bad_crc\": %lu, \"unknown\": %lu, \"bad_signature\": %lu, \"foreign\": %lu, "
-               "\"malformed\": %lu, \"send_errors\": %lu, \"stale_estimates\": %lu, \"positions_invalid\": %lu, \"signing\": %d,\n",
+               "\"malformed\": %lu, \"send_errors\": %lu, \"stale_estimates\": %lu, \"positions_invalid\": %lu, \"future_estimates\": %lu, \"other_frames\": %lu, \"signing\": %d,\n",
             a->n.datagrams, a->n.bad_crc, a->n.unknown, a->n.bad_signature, a->n.foreign, a->n.malformed, a->n.send_errors,
-            a->n.stale_estimates, a->n.position_invalid, a->opt.signing);
+            a->n.stale_estimates, a->n.position_invalid, a->n.future_estimates, a->n.other_frames, a->opt.signing);
     fprintf(f, "  \"received\": {");
     for (int i = 0; i < M_COUNT; ++i) { fprintf(f, "%s\"%s\": %lu", i ? ", " : "", k_msg_names[i], a->n.rx[i]); }
     fprintf(f, "},\n  \"sent\": {");
@@ -1013,6 +1087,7 @@ int main(int argc, char **argv)
     app *a = &g_app;
     if (parse_options(argc, argv, &a->opt) != 0) { return 2; }
     spc_core_init(&a->core, &a->opt.prm);
+    a->last_ack_result[0] = a->last_ack_result[1] = a->last_ack_result[2] = -1; /* never acked */
     if (a->opt.waypoints != NULL && load_waypoints(a, a->opt.waypoints) != 0) { return 2; }
     a->fd = open_udp(a->opt.listen_host, a->opt.listen_port);
     if (a->fd < 0) {
@@ -1040,6 +1115,10 @@ int main(int argc, char **argv)
     if (a->opt.signing) {
         struct timespec wall;
         clock_gettime(CLOCK_REALTIME, &wall);
+        if (wall.tv_sec < 1420070400) { /* signing timestamps count from 2015: a clock before that signs nothing usable */
+            fprintf(stderr, "sp_companion: --signing-key: the wall clock reads before 2015 (no RTC, no NTP yet?): set it first\n");
+            return 2;
+        }
         a->sig.flags = MAVLINK_SIGNING_FLAG_SIGN_OUTGOING;
         a->sig.link_id = 0;
         /* 10 us units since 2015-01-01 (MAVLink message signing) */

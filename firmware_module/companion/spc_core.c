@@ -18,6 +18,10 @@
 #include <math.h>
 #include <string.h>
 
+#if SP_PLAN_N + 1 > SP_AD_PLAN_MAX
+#error "the adapter's plan buffer (SP_AD_PLAN_MAX) is shorter than the planner's horizon: define SP_AD_PLAN_MAX >= SP_PLAN_N + 1"
+#endif
+
 static sp_plan_workspace g_plan_work; /* 216 KB (float): static storage, one planner per process */
 static sp_plan_output g_plan_out;
 
@@ -85,7 +89,7 @@ static void plan_once(spc_core *c)
     /* called with the lock held; returns with it held */
     const unsigned int req = c->request;
     const double t_start = c->request_t_start;
-    const double t0 = c->engage_t;              /* written only at engagement, before the first request */
+    const double t0 = c->mission_t0;            /* the mission's time 0: the first engagement (a re-engagement resumes it) */
     const unsigned int epoch = c->request_epoch;
     const float psi_f = c->psi_f;
     int n = c->n_wp;
@@ -194,6 +198,8 @@ void spc_core_stop_planner(spc_core *c)
 
 static void handle_reset(spc_core *c, const spc_estimate *e)
 {
+    /* the filter's state is at last_sample_us (timer cycles predicted it forward); the previous sample at prev.t_us */
+    const float dt_kf = 1e-6f * (float)((long long)e->t_us - (long long)c->last_sample_us);
     const float dt = e->t_us > c->prev.t_us ? 1e-6f * (float)(e->t_us - c->prev.t_us) : 0.f;
     float d_ned[3] = {0.f, 0.f, 0.f};
     int moved = 0;
@@ -207,7 +213,7 @@ static void handle_reset(spc_core *c, const spc_estimate *e)
         }
         sp_ad_model_to_ned(c->psi_f, p_m, p_ned);
         sp_ad_model_to_ned(c->psi_f, v_m, v_ned);
-        for (int j = 0; j < 3; ++j) { d_ned[j] = e->pos[j] - (p_ned[j] + v_ned[j] * dt); }
+        for (int j = 0; j < 3; ++j) { d_ned[j] = e->pos[j] - (p_ned[j] + v_ned[j] * dt_kf); }
         moved = 1;
     } else if (finite3(e->pos) && finite3(c->prev.pos)) {
         const int vel_ok = finite3(c->prev.vel);
@@ -330,6 +336,10 @@ int spc_core_step(spc_core *c, unsigned long long now_us, const spc_estimate *es
         for (int j = 0; j < 3; ++j) { c->hover_pos[j] = c->engage_pos[j] = (float)yo[j]; }
         pthread_mutex_lock(&c->lock);
         c->engage_t = t_now;
+        if (!c->mission_started) {
+            c->mission_t0 = t_now;
+            c->mission_started = 1;
+        }
         sp_ad_plan_clear(&c->plans);
         c->request_valid = 0;
         pthread_mutex_unlock(&c->lock);
@@ -346,10 +356,11 @@ int spc_core_step(spc_core *c, unsigned long long now_us, const spc_estimate *es
 
     const sp_ad_watchdog_cfg wd_cfg = {c->prm.pos_timeout, c->prm.att_timeout, 5, c->prm.hold_time, 1.0f};
     const int solver_ok = c->mpc_status < SP_MPC_ERR_NULL;
+    /* a sample stamped ahead of now (clock offset) is fresh; one stamped far ahead (over 1 s) is not trusted */
     const float pos_age = (c->last_pos_us > 0 && now_us >= c->last_pos_us) ? 1e-6f * (float)(now_us - c->last_pos_us)
-                          : (c->last_pos_us > 0 ? 0.f : INFINITY);
+                          : ((c->last_pos_us > 0 && now_us + 1000000ULL >= c->last_pos_us) ? 0.f : INFINITY);
     const float att_age = (c->last_att_us > 0 && now_us >= c->last_att_us) ? 1e-6f * (float)(now_us - c->last_att_us)
-                          : (c->last_att_us > 0 ? 0.f : INFINITY);
+                          : ((c->last_att_us > 0 && now_us + 1000000ULL >= c->last_att_us) ? 0.f : INFINITY);
     const int wd = sp_ad_watchdog_update(&c->wd, &wd_cfg, now_us, pos_age, att_age, solver_ok, 0U);
 
     if (!c->engaged) {
@@ -428,7 +439,7 @@ void spc_core_status(spc_core *c, spc_status *s)
     s->plans_committed = c->plans_committed;
     s->plans_discarded = c->plans_discarded;
     s->plans_requested = c->request;
-    s->engaged_at_s = c->engage_t;
+    s->engaged_at_s = c->mission_t0;
     pthread_mutex_unlock(&c->lock);
     s->resets_handled = c->resets_handled;
     const float ref_m[3] = {(float)c->ref[0], (float)c->ref[1], (float)c->ref[2]};

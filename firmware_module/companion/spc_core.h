@@ -75,7 +75,9 @@ typedef struct spc_core {
     int kf_running, frame_set, have_prev, engaged, first_plan, mpc_status, kf_status;
     float psi_f, psi_h;                      /* [rad] model frame, held heading */
     float hover_pos[3], engage_pos[3];       /* [m] model frame */
-    double engage_t, next_plan_t;            /* [s] vehicle time */
+    double engage_t, next_plan_t;            /* [s] vehicle time: this engagement (the reference's ramp), the next plan */
+    double mission_t0;                       /* [s] vehicle time of the first engagement: the mission's time 0 */
+    int mission_started;
     unsigned long long last_sample_us, last_pos_us, last_att_us;
     spc_estimate prev;                       /* the previous estimate (reset deltas) */
     unsigned int resets_handled;
@@ -115,8 +117,9 @@ void spc_core_stop_planner(spc_core *c);
 int spc_core_set_mission(spc_core *c, const float *rows, int n);
 
 /**
- * One control cycle at vehicle time now_us.  est: a new estimate, or NULL (none arrived: the filter
- * predicts, the watchdog ages the inputs).  armed: the vehicle is armed (flying); offboard: PX4 is
+ * One control cycle at vehicle time now_us (the reference, the plans and the inputs' ages are at
+ * now_us; the filter runs on the estimate's sample time).  est: a new estimate, or NULL (none
+ * arrived: the filter predicts to now_us, the watchdog ages the inputs).  armed: the vehicle is armed (flying); offboard: PX4 is
  * in OFFBOARD (the setpoints are flown).  Writes the attitude setpoint to send (q_d w x y z, FRD ->
  * NED, normalized thrust); returns 1 if the controller is engaged (the MPC's command), 0 if the
  * setpoint is the level hover at the current heading (before engagement or after a hand-back).
