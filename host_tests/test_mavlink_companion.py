@@ -33,6 +33,7 @@ SANITIZED = bool(cbuild.sanitize_flags())
 #: the sanitized pass (SP_SANITIZE=1) runs one flight with an ASan companion (the fault test); the
 #: others exercise the same program on paths the plain pass covers
 plain_only = pytest.mark.skipif(SANITIZED, reason="plain pass only (the sanitized pass flies test_link_faults)")
+pytestmark = pytest.mark.slow    # flights of separate processes: the full suite, not the quick tier
 KEY = bytes(range(1, 33))
 
 
