@@ -48,7 +48,8 @@ def main(args) -> int:
                    "without_setpoint_within_10ms": vs["info"]["odometry_in_offboard"] - vs["info"]["odometry_answered_within_cycle"]},
         "companion": {"cpu_fraction": c["cpu_fraction"], "cpu_s": c["cpu_s"], "wall_s": c["wall_s"],
                       "estimate_to_setpoint_us": c["estimate_to_setpoint_us"], "cycles": c["cycles"],
-                      "cycles_without_estimate": c["cycles_without_estimate"], "setpoint_gap_max_us": c["setpoint_gap_max_us"]},
+                      "cycles_without_estimate": c["cycles_without_estimate"], "setpoint_gap_max_us": c["setpoint_gap_max_us"],
+                      "socket_wait_us": c.get("socket_wait_us")},
         "messages": {k: lk[k] for k in ("vehicle_sent", "vehicle_received", "companion_sent", "companion_received")},
         "failsafes": vs["failsafes"], "payload_finite": bool(np.all(np.isfinite(rec.payload))),
     }
@@ -63,6 +64,9 @@ def main(args) -> int:
     print(f"  sp_companion: CPU {100 * c['cpu_fraction']:.2f} % of one core ({c['cpu_s']:.1f} s in {c['wall_s']:.0f} s), "
           f"estimate -> setpoint inside it: median {c['estimate_to_setpoint_us']['median']:.0f} us, "
           f"p99 {c['estimate_to_setpoint_us']['p99']:.0f} us")
+    w = c.get("socket_wait_us") or {}
+    print(f"  sp_companion's wake-up (a datagram's kernel arrival to its read, SCHED_FIFO): max {w.get('max', 0) / 1e3:.2f} ms, "
+          f"{w.get('over_5ms')} over 5 ms, {w.get('over_10ms')} over 10 ms")
     print(f"  failsafes: {vs['failsafes'] or 'none'}; wall {wall:.0f} s")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

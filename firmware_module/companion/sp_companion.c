@@ -37,6 +37,7 @@
 #include <sys/mman.h>
 #include <sys/resource.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -285,6 +286,8 @@ typedef struct app {
     int fd, clock_fd;
     peer vehicle, gcs;
     int vehicle_learned;
+    long long sock_wait_max_us;                /* kernel arrival -> read, local: the process's wake-up */
+    unsigned long sock_wait_over_5ms, sock_wait_over_10ms;
     mavlink_signing_t sig;
     mavlink_signing_streams_t streams;
     counts n;
@@ -744,11 +747,34 @@ static int poll_link(app *a)
     int got = 0;
     for (int k = 0; k < 64; ++k) { /* at most 64 datagrams per pass: a flood cannot starve the control loop */
         struct sockaddr_in from;
-        socklen_t fl = sizeof(from);
-        const ssize_t r = recvfrom(a->fd, buf, sizeof(buf), MSG_DONTWAIT | MSG_TRUNC, (struct sockaddr *)&from, &fl);
+        struct iovec iov = {buf, sizeof(buf)};
+        union { struct cmsghdr align; unsigned char b[CMSG_SPACE(sizeof(struct timespec))]; } ctl;
+        struct msghdr mh;
+        memset(&mh, 0, sizeof(mh));
+        mh.msg_name = &from;
+        mh.msg_namelen = sizeof(from);
+        mh.msg_iov = &iov;
+        mh.msg_iovlen = 1;
+        mh.msg_control = ctl.b;
+        mh.msg_controllen = sizeof(ctl.b);
+        const ssize_t r = recvmsg(a->fd, &mh, MSG_DONTWAIT | MSG_TRUNC);
         if (r < 0) { break; }
         ++got;
         ++a->n.datagrams;
+#ifdef SO_TIMESTAMPNS
+        /* how long the datagram waited in the socket before this loop read it (the kernel's arrival time) */
+        for (struct cmsghdr *cm = CMSG_FIRSTHDR(&mh); cm != NULL; cm = CMSG_NXTHDR(&mh, cm)) {
+            if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SO_TIMESTAMPNS) { /* SCM_TIMESTAMPNS is SO_TIMESTAMPNS */
+                struct timespec arr, now;
+                memcpy(&arr, CMSG_DATA(cm), sizeof(arr));
+                clock_gettime(CLOCK_REALTIME, &now);
+                const long long w = (long long)(now.tv_sec - arr.tv_sec) * 1000000LL + (now.tv_nsec - arr.tv_nsec) / 1000;
+                if (w > a->sock_wait_max_us) { a->sock_wait_max_us = w; }
+                if (w > 5000) { ++a->sock_wait_over_5ms; }
+                if (w > 10000) { ++a->sock_wait_over_10ms; }
+            }
+        }
+#endif
         if ((size_t)r > sizeof(buf)) { /* MSG_TRUNC: the datagram's real length */
             ++a->n.malformed;
             continue;
@@ -990,6 +1016,10 @@ static int open_udp(const char *host, int port)
     }
     const int rcv = 1 << 20;
     (void)setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &rcv, sizeof(rcv));
+#ifdef SO_TIMESTAMPNS
+    const int on = 1;
+    (void)setsockopt(fd, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof(on));
+#endif
     return fd;
 }
 
@@ -1020,6 +1050,8 @@ static void write_stats(app *a, double wall_s)
     fprintf(f, " \"cycles\": %lu, \"cycles_without_estimate\": %lu, \"setpoints\": %lu, \"engagements\": %lu, \"disengagements\": %lu,\n",
             a->cycles, a->cycles_timer, a->setpoints, a->engagements, a->disengagements);
     fprintf(f, " \"setpoint_gap_max_us\": %llu, \"setpoint_gaps_over_15ms\": %lu,\n", a->max_gap_us, a->gaps_over_cycle);
+    fprintf(f, " \"socket_wait_us\": {\"max\": %lld, \"over_5ms\": %lu, \"over_10ms\": %lu},\n", a->sock_wait_max_us,
+            a->sock_wait_over_5ms, a->sock_wait_over_10ms);
     fprintf(f, " \"estimate_to_setpoint_us\": {\"n\": %lu, \"median\": %.1f, \"p99\": %.1f, \"max\": %.1f},\n", a->lat_n,
             lat_quantile(a, 0.5), lat_quantile(a, 0.99), lat_quantile(a, 1.0));
     fprintf(f, " \"timesync\": {\"valid\": %d, \"offset_us\": %lld, \"best_rtt_us\": %llu},\n", a->offset_valid, a->offset_us,
