@@ -8,7 +8,6 @@ foreign packet or the route the mission took must change nothing at all.
 """
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
 import time
@@ -24,7 +23,7 @@ from codegen.generator.problem import derive  # noqa: E402
 from codegen.generator.render import render_to_dir  # noqa: E402
 from codegen.host import build as cbuild  # noqa: E402
 from codegen.sim import mavlink_loop as ml  # noqa: E402
-from codegen.sim import metrics, waypoints as wpmod  # noqa: E402
+from codegen.sim import waypoints as wpmod  # noqa: E402
 from codegen.sim.mavlink_vehicle import LinkFaults  # noqa: E402
 from codegen.sim.module_loop import Event  # noqa: E402
 

@@ -15,11 +15,9 @@ first control cycle it flies with PX4 in OFFBOARD and armed), as closedloop.fly'
 """
 from __future__ import annotations
 
-import csv
-import dataclasses
 import hashlib
-import io
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -223,7 +221,6 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     when it differs from the companion's (default the same).  before_vehicle(ports): called once the
     companion listens, before the vehicle starts (ports: vehicle, companion, clock)."""
     from ..host import build as cbuild
-    from .mavlink_vehicle import LinkFaults  # noqa: F401 - the vehicle must import here too
     if sanitize is None and cbuild.sanitize_flags():
         sanitize = "address"
     problem = problem or derive(cfg)
@@ -323,7 +320,6 @@ def fly(cfg, duration: float, *, waypoints: np.ndarray, seed: int = 0, plant: st
     if sanitize and comp.returncode not in (0, 3):
         raise CompanionError(f"sp_companion (sanitized) exited {comp.returncode}:\n{err[-4000:]}")
     rec, extra = _record(res, log_path, stats, T, duration, precision)
-    import shutil
     shutil.rmtree(tmp, ignore_errors=True)          # everything is read; a failed flight keeps its files
     vs = res.summary()
     info = {"vehicle": vs, "companion": stats, "latency_s_all": list(res.latency_s),
