@@ -258,6 +258,26 @@ def test_estimator_reset_moves_the_frame_not_the_payload(setup, base):
     assert dev < 0.06, dev
 
 
+@plain_only
+def test_reset_while_the_position_is_unusable_moves_the_frame_by_the_reported_jump(setup):
+    """The position goes stale at 1.7 s for 0.6 s (its variance grows: unusable from about 1.9 s)
+    and the estimator resets by (1, -0.5, 0.2) m at 2.1 s, inside that: the reset's sample has no
+    usable position to take the jump from the filter's prediction.  The companion takes it from the
+    reported positions (PX4 keeps reporting the dead-reckoned one, continuous but for the reset):
+    the reset sample's less the previous one carried by its velocity.  The payload's path stays
+    within 6 cm of the same stale flight without the reset (the bound of the test above): measured
+    4.2 cm, the delta's error being that of a difference of two noisy samples.  Before, the reset was latched with no move and the 1.1 m jump fused as a measurement
+    once the position was usable again: 2.24 m from the reset-free flight."""
+    stale = Event(1.7, "pos_stale", 0.6)
+    ref, _ = fly(setup, events=[stale])
+    rec, info = fly(setup, events=[stale, Event(2.1, "pos_reset", [1.0, -0.5, 0.2])])
+    assert info["companion"]["controller"]["resets_handled"] == 1
+    assert info["companion"]["link"]["positions_invalid"] > 20
+    n = min(len(rec.t), len(ref.t))
+    dev = np.linalg.norm(rec.payload[:n] - ref.payload[:n], axis=1).max()
+    assert dev < 0.06, dev
+
+
 def _yaw(log):
     w, x, y, z = (log[k] for k in ("q_w", "q_x", "q_y", "q_z"))
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

@@ -6,11 +6,16 @@ vehicle's wall clock: UDP both ways, the companion's filter, MPC and send), the 
 on the vehicle's 10 ms ticks (a cycle without a setpoint is an interval above one tick), the
 companion's CPU use (getrusage over its lifetime) and the messages each way.  No peer runs beside
 it: the bars are the issue's (p99 <= 2 ms, no 10 ms cycle without a setpoint), measured on this
-machine with the vehicle's Python process sharing its cores.
+machine with the vehicle's Python process sharing its cores.  Beside it, when rt-tests is
+installed, cyclictest measures the machine's own wake-up latency of a SCHED_FIFO thread over the
+same minutes: the floor under "not one cycle without a setpoint" on this machine.
 """
 from __future__ import annotations
 
 import json
+import shutil
+import signal
+import subprocess
 import time
 
 import numpy as np
@@ -18,6 +23,38 @@ import numpy as np
 from ..generator import config as cfgmod
 from ..sim import mavlink_loop
 from ..sim.closedloop import square_waypoints
+
+
+def _start_cyclictest(duration: float):
+    """The machine's own scheduling latency over the same minutes, by a tool nobody here wrote:
+    cyclictest (rt-tests) with one SCHED_FIFO 50 thread, memory locked, waking every 1 ms.  None
+    when it is not installed (`apt-get install rt-tests`)."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return None
+    return subprocess.Popen([exe, "-m", "-p", "50", "-t", "1", "-i", "1000", "-D", str(int(round(duration))),
+                             "-h", "60000", "-q"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+
+def _cyclictest_result(proc) -> dict | None:
+    """cyclictest's histogram (-h, 1 us bins, the last line of counts is the overflow) summarized."""
+    if proc is None:
+        return None
+    out, _ = proc.communicate()
+    n = over5 = over10 = 0
+    worst = None
+    for line in out.splitlines():
+        if line.startswith("# Max Latencies:"):
+            worst = int(line.split(":")[1].split()[0])
+        elif line.startswith("# Histogram Overflows:"):
+            over5 += int(line.split(":")[1].split()[0])
+            over10 += int(line.split(":")[1].split()[0])
+        elif line and not line.startswith("#"):
+            us, cnt = (int(v) for v in line.split()[:2])
+            n += cnt
+            over5 += cnt if us > 5000 else 0
+            over10 += cnt if us > 10000 else 0
+    return {"wakeups": n, "over_5ms": over5, "over_10ms": over10, "max_us": worst}
 
 
 def main(args) -> int:
@@ -28,10 +65,14 @@ def main(args) -> int:
     print(f"bench mavlink: {duration:.0f} s of the square in real time (sp_companion, float build, MuJoCo vehicle) ...",
           flush=True)
     t0 = time.time()
+    cyc = _start_cyclictest(duration + 10.0)   # the flight's setup and hand-back included
     # the control loop as it runs on a companion computer: SCHED_FIFO, memory locked (--rt-priority)
     rec, info = mavlink_loop.fly(cfg, duration, waypoints=wp, plant="mujoco", precision="float", lockstep=False,
                                  extra_args=("--rt-priority", "50"))
     wall = time.time() - t0
+    if cyc is not None and cyc.poll() is None:
+        cyc.send_signal(signal.SIGINT)             # it prints its histogram on SIGINT too
+    machine = _cyclictest_result(cyc)
     vs, c, lk = info["vehicle"], info["companion"], info["link"]
     lat = np.asarray(info["latency_s_all"], float) * 1e3
     gaps = np.asarray(info["setpoint_gaps_s_all"], float) * 1e3
@@ -52,6 +93,7 @@ def main(args) -> int:
                       "socket_wait_us": c.get("socket_wait_us")},
         "messages": {k: lk[k] for k in ("vehicle_sent", "vehicle_received", "companion_sent", "companion_received")},
         "failsafes": vs["failsafes"], "payload_finite": bool(np.all(np.isfinite(rec.payload))),
+        "machine_cyclictest": machine,
     }
     L = out["latency_ms"]
     G = out["setpoint_interval_ms"]
@@ -67,6 +109,12 @@ def main(args) -> int:
     w = c.get("socket_wait_us") or {}
     print(f"  sp_companion's wake-up (a datagram's kernel arrival to its read, SCHED_FIFO): max {w.get('max', 0) / 1e3:.2f} ms, "
           f"{w.get('over_5ms')} over 5 ms, {w.get('over_10ms')} over 10 ms")
+    if machine is not None:
+        print(f"  the machine in the same minutes (cyclictest, SCHED_FIFO 50, 1 ms): {machine['over_10ms']} of "
+              f"{machine['wakeups']} wake-ups over 10 ms late, {machine['over_5ms']} over 5 ms, worst "
+              f"{machine['max_us'] / 1e3:.1f} ms: a real-time thread cannot do better here")
+    else:
+        print("  (cyclictest not installed: `apt-get install rt-tests` measures the machine's own wake-up latency beside it)")
     print(f"  failsafes: {vs['failsafes'] or 'none'}; wall {wall:.0f} s")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -57,6 +57,7 @@
 #define PX4_MAIN_OFFBOARD 6
 #define PX4_SUB_AUTO_LOITER 3
 #define PX4_SUB_AUTO_LAND 6
+#define RTT_WINDOW 16U                  /* TIMESYNC: round trips over which the fastest is taken (8 s at 2 Hz) */
 #define LAT_BINS 2001                   /* cycle-time histogram: 10 us bins up to 20 ms */
 
 /* ---------------------------------------------------------------- counters */
@@ -306,7 +307,9 @@ typedef struct app {
     /* time: vehicle_us = local_us + offset_us */
     int offset_valid;
     long long offset_us;
-    unsigned long long best_rtt_us;
+    unsigned long long best_rtt_us;            /* the fastest of the last RTT_WINDOW round trips */
+    unsigned long long rtt_hist[RTT_WINDOW];
+    unsigned int rtt_n;
     unsigned long long lock_now_us;            /* lock-step: the vehicle's time */
     unsigned long long start_local_us;
 
@@ -459,9 +462,18 @@ static void on_timesync(app *a, const mavlink_message_t *msg)
     const unsigned long long rtt = now - (unsigned long long)sent;
     if (rtt > 10000ULL) { return; } /* as PX4's Timesync: samples with a round trip of 10 ms or more are dropped */
     const long long off = ts.tc1 / 1000 - (sent + (long long)rtt / 2);
-    if (!a->offset_valid || rtt <= a->best_rtt_us + 200ULL) {
+    /* the fastest round trip of a sliding window (8 s at 2 Hz): a link that became slower for good is
+     * followed within the window, not frozen at a minimum it will not reach again */
+    a->rtt_hist[a->rtt_n % RTT_WINDOW] = rtt;
+    ++a->rtt_n;
+    const unsigned int n = a->rtt_n < RTT_WINDOW ? a->rtt_n : RTT_WINDOW;
+    unsigned long long best = rtt;
+    for (unsigned int i = 0; i < n; ++i) {
+        if (a->rtt_hist[i] < best) { best = a->rtt_hist[i]; }
+    }
+    a->best_rtt_us = best;
+    if (!a->offset_valid || rtt <= best + 200ULL) {
         a->offset_us = a->offset_valid ? (a->offset_us * 7 + off) / 8 : off;
-        if (!a->offset_valid || rtt < a->best_rtt_us) { a->best_rtt_us = rtt; }
         a->offset_valid = 1;
     }
 }
@@ -677,6 +689,7 @@ static void on_vehicle_message(app *a, const mavlink_message_t *msg)
         e->pos[0] = od.x;
         e->pos[1] = od.y;
         e->pos[2] = od.z;
+        for (int j = 0; j < 3; ++j) { e->pos_reported[j] = e->pos[j]; }
         /* PX4 streams ODOMETRY whatever the position's validity (EKF2 publishes every update): a position
          * whose reported standard deviation exceeds --pos-std-max is not used (NaN variance: unknown, used) */
         const float vmax = a->opt.pos_std_max * a->opt.pos_std_max;

@@ -196,7 +196,10 @@ void spc_core_stop_planner(spc_core *c)
 
 /* ---------------------------------------------------------------- control cycle */
 
-static void handle_reset(spc_core *c, const spc_estimate *e)
+/* A reset of the estimator (its counter stepped), or (pending) the first usable position after a reset
+ * that came with an unusable one: move filter, plans and mission by the jump.  The heading is taken at
+ * the reset's own sample only. */
+static void handle_reset(spc_core *c, const spc_estimate *e, int pending)
 {
     /* the filter's state is at last_sample_us (timer cycles predicted it forward); the previous sample at prev.t_us */
     const float dt_kf = 1e-6f * (float)((long long)e->t_us - (long long)c->last_sample_us);
@@ -215,19 +218,24 @@ static void handle_reset(spc_core *c, const spc_estimate *e)
         sp_ad_model_to_ned(c->psi_f, v_m, v_ned);
         for (int j = 0; j < 3; ++j) { d_ned[j] = e->pos[j] - (p_ned[j] + v_ned[j] * dt_kf); }
         moved = 1;
-    } else if (finite3(e->pos) && finite3(c->prev.pos)) {
+    } else if (!pending && finite3(e->pos_reported) && finite3(c->prev.pos_reported)) {
+        /* no filter to compare with, or the position is not usable (dead reckoning: PX4 reports it with
+         * a large variance, continuous but for the reset): the jump of the reported position against
+         * the previous sample carried over the interval by its velocity */
         const int vel_ok = finite3(c->prev.vel);
         for (int j = 0; j < 3; ++j) {
-            d_ned[j] = e->pos[j] - (c->prev.pos[j] + (vel_ok ? c->prev.vel[j] * dt : 0.f));
+            d_ned[j] = e->pos_reported[j] - (c->prev.pos_reported[j] + (vel_ok ? c->prev.vel[j] * dt : 0.f));
         }
         moved = 1;
     }
     float y_new = 0.f, y_old = 0.f;
-    if (sp_ad_quat_heading(e->q, &y_new) && sp_ad_quat_heading(c->prev.q, &y_old)) {
+    if (!pending && sp_ad_quat_heading(e->q, &y_new) && sp_ad_quat_heading(c->prev.q, &y_old)) {
         /* the estimate of the heading jumped, the vehicle did not turn: hold the same physical heading */
         c->psi_h = sp_ad_wrap_pi(c->psi_h + sp_ad_wrap_pi(y_new - y_old));
     }
-    ++c->resets_handled;
+    if (!pending) { ++c->resets_handled; }
+    /* no position at the reset at all (and a filter to compare with): the jump is taken at the next usable one */
+    c->pos_reset_pending = !moved && c->kf_running;
     if (!moved) { return; }
     float d[3];
     sp_ad_ned_to_model(c->psi_f, d_ned, d);
@@ -284,7 +292,11 @@ int spc_core_step(spc_core *c, unsigned long long now_us, const spc_estimate *es
     float dt = 0.f;
     unsigned int mask = 0U;
     if (est != NULL) {
-        if (c->have_prev && est->reset_counter != c->prev.reset_counter) { handle_reset(c, est); }
+        if (c->have_prev && est->reset_counter != c->prev.reset_counter) {
+            handle_reset(c, est, 0);
+        } else if (c->pos_reset_pending && finite3(est->pos)) {
+            handle_reset(c, est, 1);
+        }
         sp_ad_ned_to_model(c->psi_f, est->pos, pos);
         pos_ok = finite3(pos);
         att_ok = sp_ad_thrust_tilt(c->psi_f, est->q, &tilt[0], &tilt[1]);

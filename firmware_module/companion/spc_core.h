@@ -24,7 +24,8 @@
 /** PX4's estimate of the vehicle, as one ODOMETRY message carries it (NaN position or q: not valid). */
 typedef struct spc_estimate {
     unsigned long long t_us;  /* [us] sample time, vehicle clock */
-    float pos[3];             /* [m] local NED */
+    float pos[3];             /* [m] local NED; NaN when not usable (its variance too large) */
+    float pos_reported[3];    /* [m] local NED as reported, usable or not: the reset deltas (NaN: none) */
     float vel[3];             /* [m/s] local NED */
     float q[4];               /* attitude FRD -> NED, w x y z */
     unsigned int reset_counter;
@@ -81,6 +82,7 @@ typedef struct spc_core {
     unsigned long long last_sample_us, last_pos_us, last_att_us;
     spc_estimate prev;                       /* the previous estimate (reset deltas) */
     unsigned int resets_handled;
+    int pos_reset_pending;                   /* a reset came with an unusable position: moved at the next usable one */
 
     /* shared with the planner thread: everything below under `lock` */
     pthread_mutex_t lock;
