@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..._extras import check
+from .budget import module_budget
 from .build import F_CPU_HZ, LOOP_HZ, PLANNER_HZ, build, build_info, toolchain_missing
 from .elf import heap_symbols, size_report, stack_report, undefined_references
 from .replay import adversarial_mpc_instances, planner_at_cap, record_loop, record_stress, replay
@@ -30,7 +31,8 @@ def _figures(mission: dict, stress: dict, t_plan: float) -> dict:
         "mpc_iterations_max": mission["mpc"]["iterations_max"],
         "mpc_stress_instructions_median": int(mps["median"]), "mpc_stress_instructions_max": int(mps["max"]),
         "mpc_stress_iterations_max": stress["mpc"]["iterations_max"],
-        "planner_instructions": int(pl["max"]), "planner_instructions_median": int(pl["median"]),
+        "planner_instructions": int(pl["max"]), "planner_instructions_max": int(pl["max"]),
+        "planner_instructions_median": int(pl["median"]),
         "planner_iterations": mission["plan"]["iterations"],
         "cpu_share_loop_median": cpu_share(kf["median"] + mpc["median"], LOOP_HZ),
         "cpu_share_loop_max": cpu_share(kf["max"] + mpc["max"], LOOP_HZ),
@@ -100,6 +102,8 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
         per_build[key] = {"build": info.to_dict(), "sizes": size_report(elf), "heap_symbols": heap_symbols(elf),
                           "stack": st, "library_calls": undefined_references(elf), "figures": fig,
                           "cpu_model": rm["cpu_model"], "uc_mode": rm["uc_mode"], "counter": rm["counter"]}
+    # the whole module on a PX4 flight controller (NuttX, Cortex-M7, float, PX4's -Os flags)
+    budget = module_budget(gens["float"], out_dir / "budget", "float")
     head_key = "m7_float" if "m7_float" in per_build else next(iter(per_build))
     head = per_build[head_key]
     out = {
@@ -108,6 +112,9 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
         "mission": mission["name"], "stress": stress["name"],
         "mission_steps": len(mission["kf"]), "planner_solves": len(mission["plan"]), "stress_steps": len(stress["mpc"]),
         **head["figures"],
+        "flash_bytes": budget["flash_bytes"], "ram_bytes": budget["ram_bytes"],
+        "flash_by_component": budget["flash_by_component"], "ram_by_component": budget["ram_by_component"],
+        "module_budget": budget,
         "cpu_share_assumption": ("one instruction per cycle at 216 MHz (instructions counted, not cycles); "
                                  "filter + MPC at 100 Hz, planner at 1 Hz"),
         "sizes": {k: v["sizes"] for k, v in per_build.items()},
@@ -132,6 +139,16 @@ def print_report(res: dict):
                ("" if b["fits_device_ram"] else
                 f" (emulation only: the image exceeds the STM32F765's 512 KB by {b['ram_overflow_bytes']} B)"))
         print(f"  {k:<10} {ram}; heap symbols: {', '.join(res['heap_symbols'][k]) or 'none'}")
+    bu = res["module_budget"]
+    print(f"\nthe module on a PX4 flight controller (Cortex-M7, float, {bu['optimization']}), "
+          f"budget {bu['budget_bytes'] // 1024} KB each:")
+    print(f"  flash {bu['flash_bytes']} B ({bu['flash_bytes'] / 1024:.1f} KB){'' if bu['flash_within_budget'] else ': OVER'}"
+          f" = " + " + ".join(f"{k} {v}" for k, v in bu["flash_by_component"].items())
+          + f" (generated code and adapter as linked with --gc-sections, from the map; libraries {bu['libraries_bytes']} B apart)")
+    print(f"  RAM   {bu['ram_bytes']} B ({bu['ram_bytes'] / 1024:.1f} KB){'' if bu['ram_within_budget'] else ': OVER'}"
+          f" = " + " + ".join(f"{k} {v}" for k, v in bu["ram_by_component"].items())
+          + f" (module object {bu['module_object_bytes']} B, static {sum(bu['static_ram_by_component'].values())} B, "
+          f"planner task stack {bu['planner_task_stack_bytes']} B)")
     print("\nsizes [B] (object files: text = code + const tables, as arm-none-eabi-size counts it; "
           "image: linked with --gc-sections):")
     print(f"  {'build':<10} {'component':<9} {'text':>8} {'rodata':>8} {'data':>6} {'bss':>8}")
