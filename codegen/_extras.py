@@ -11,7 +11,7 @@ DIST = "suspended-payload-codegen"
 # extra -> the top-level modules it provides (pyproject.toml, [project.optional-dependencies])
 EXTRAS = {
     "sim": ("matplotlib", "tqdm", "mujoco"),
-    "bench": ("daqp", "tqdm"),
+    "bench": ("daqp", "tqdm", "piqp"),
     "target": ("unicorn", "elftools", "tqdm"),
     "mutate": ("universalmutator", "tqdm"),
     "mavlink": ("pymavlink",),
@@ -67,7 +67,7 @@ def check_command(args) -> None:
         elif comp == "mpc":
             check("bench", "daqp", "tqdm", what="bench mpc")
         elif comp == "planner":
-            check("bench", "tqdm", what="bench planner")
+            check("bench", "tqdm", "piqp", what="bench planner")
         elif comp == "mavlink":
             check("mavlink", *EXTRAS["mavlink"], what="bench mavlink")
     elif cmd == "mutate":

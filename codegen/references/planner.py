@@ -45,6 +45,11 @@ Public API
                                               -> (xi_abs (N+1,16), du (N,3), info)
     solve_hpipm(qp, with_velocity=True)       -> (xi_abs (N+1,16), du (N,3), info)
     solve_dense(qp)                           -> (xi_abs (N+1,16), du (N,3), info)   N <= 60
+    split_blocks(qp)                          -> [BlockQP]  (the independent blocks of qp)
+    solve_hpipm_blocks(qp, with_velocity=True)
+                                              -> (xi_abs (N+1,16), du (N,3), info)   HPIPM per block
+    solve_piqp_blocks(qp, eps_abs, eps_rel, eps_gap_abs, eps_gap_rel, kkt_solver='sparse_ldlt')
+                                              -> (xi_abs (N+1,16), du (N,3), info)   piqp per block
     objective(qp, xi_abs, du)                 -> float (exact cost, optimal slacks implied)
     dynamics_residual(qp, xi_abs, du)         -> float (max |xi_{i+1} - Aa xi_i - Ba du_i|)
     rollout(qp, du)                           -> xi_abs (N+1,16)
@@ -54,6 +59,9 @@ Public API
 it), 't_wall_solver' [s], 't_wall_call' [s] (wall time of the solver call measured here),
 'objective' (exact cost of the returned trajectory), 'dyn_residual' and, where the slacks
 are variables, 'slack' (N, 6) = per stage [s^u_5, s^u_6, s^u_7, s^l_5, s^l_6, s^l_7].
+The per-block solvers' info also holds 'blocks': one dict per block (states, inputs, status,
+success, iterations, t_wall_solver, t_wall_call, ...); their 't_wall_solver' / 't_wall_call'
+are the sums over the blocks and 'iterations' the largest block's count.
 """
 from __future__ import annotations
 
@@ -65,6 +73,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
+import scipy.sparse.csgraph
 
 # Index maps written from the state order of the conventions (not imported from the generator):
 # x y z theta_l phi_l vx vy vz dtheta_l dphi_l theta phi F, then the last command theta_cmd
@@ -592,6 +601,284 @@ def solve_dense(qp: PlannerQP, primal_tol=1e-12):
             "t_wall_solver": dinfo.get("solve_time"), "t_wall_call": t_call,
             "slack": np.asarray(z[:ns_t]).reshape(N, NS)}
     return _finish(qp, xi_abs[1:] - qp.xi_h, du, info)
+
+
+# ---- 4. the independent blocks -----------------------------------------------------------
+@dataclass
+class BlockQP:
+    """One independent block of a PlannerQP: a connected component of the coupling graph of its
+    states and inputs (coupled by Aa, Ba or the tracking Hessian Cy' W Cy; every bound and R
+    touch one variable).  The QP is the sum of its blocks' QPs, each over its own states and
+    inputs alone.  Shapes (nx states, nu inputs of the block, N stages):
+
+    states (nx,) int: indices into the augmented state (ascending); inputs (nu,) int: into du.
+    A (nx,nx), B (nx,nu): the rows and columns of Aa, Ba.  Q (nx,nx): Cy' W Cy restricted
+    (stage i's Hessian is w_i Q).  q (N+1,nx): stage i's gradient at xi = 0 (qp.stage_q(i)
+    restricted; row 0 unused).  R (nu,).  x0 (nx,): initial deviation state.
+    hard_idx (local), hard_lo/hard_hi: deviation bounds of the block's tilt/thrust commands;
+    vel_idx (local), vel_lo/vel_hi: the block's velocity components and their (soft) bounds.
+    """
+    qp: PlannerQP
+    states: np.ndarray
+    inputs: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    q: np.ndarray
+    R: np.ndarray
+    x0: np.ndarray
+    hard_idx: np.ndarray
+    hard_lo: np.ndarray
+    hard_hi: np.ndarray
+    vel_idx: np.ndarray
+    vel_lo: np.ndarray
+    vel_hi: np.ndarray
+
+    @property
+    def nx(self) -> int:
+        return int(self.states.size)
+
+    @property
+    def nu(self) -> int:
+        return int(self.inputs.size)
+
+
+def split_blocks(qp: PlannerQP) -> list:
+    """The independent blocks of qp (list of BlockQP, ordered by their smallest state index).
+
+    The coupling graph has a node per augmented state (16) and per input (3); an edge joins two
+    variables wherever Aa, Ba or Cy' W Cy has a nonzero between them (exact zeros decide: at
+    hover the x, y and z axes decouple exactly).  Its connected components (scipy.sparse.csgraph)
+    are the blocks.  Raises ValueError if the blocks do not reproduce qp exactly (an entry of
+    Aa, Ba or Cy' W Cy outside every block) or if a block has no input."""
+    Qf = (qp.Cy.T * qp.W) @ qp.Cy
+    n = NX + NU
+    G = np.zeros((n, n), dtype=bool)
+    G[:NX, :NX] = (qp.Aa != 0) | (qp.Aa.T != 0) | (Qf != 0)
+    G[:NX, NX:] = qp.Ba != 0
+    G[NX:, :NX] = G[:NX, NX:].T
+    ncomp, label = scipy.sparse.csgraph.connected_components(sp.csr_matrix(G), directed=False)
+    groups = sorted((np.flatnonzero(label == c) for c in range(ncomp)), key=lambda g: g[0])
+    hlo, hhi = qp.hard_bounds_dev()
+    vlo, vhi = qp.vel_bounds_dev()
+    out = []
+    cover_x, cover_u = np.zeros((NX, NX), bool), np.zeros((NX, NU), bool)
+    for g in groups:
+        st = g[g < NX]
+        inp = g[g >= NX] - NX
+        if st.size == 0 or inp.size == 0:
+            raise ValueError(f"block {g.tolist()} has no state or no input")
+        cover_x[np.ix_(st, st)] = True
+        cover_u[np.ix_(st, inp)] = True
+        loc = {int(s): j for j, s in enumerate(st)}
+        hk = [k for k, s in enumerate(HARD_IDX) if s in loc]
+        vk = [k for k, s in enumerate(VEL_IDX) if s in loc]
+        q = np.zeros((qp.N + 1, st.size))
+        for i in range(1, qp.N + 1):
+            q[i] = qp.stage_q(i)[st]
+        out.append(BlockQP(
+            qp=qp, states=st, inputs=inp, A=qp.Aa[np.ix_(st, st)].copy(), B=qp.Ba[np.ix_(st, inp)].copy(),
+            Q=Qf[np.ix_(st, st)].copy(), q=q, R=qp.R[inp].copy(), x0=qp.xi0[st].copy(),
+            hard_idx=np.array([loc[HARD_IDX[k]] for k in hk], dtype=int), hard_lo=hlo[hk], hard_hi=hhi[hk],
+            vel_idx=np.array([loc[VEL_IDX[k]] for k in vk], dtype=int), vel_lo=vlo[vk], vel_hi=vhi[vk]))
+    # the decomposition is exact: nothing of Aa, Ba, Cy' W Cy lies outside the blocks
+    if np.any(qp.Aa[~cover_x] != 0) or np.any(Qf[~cover_x] != 0) or np.any(qp.Ba[~cover_u] != 0):
+        raise ValueError("the blocks do not cover every coupling of the QP")
+    return out
+
+
+def _assemble(qp: PlannerQP, blocks, parts):
+    """Block solutions [(x (N+1,nx) deviation incl. x_0, u (N,nu))] -> (xi_dev (N,16) of stages
+    1..N, du (N,3)) of the whole problem."""
+    xi = np.full((qp.N + 1, NX), np.nan)
+    du = np.full((qp.N, NU), np.nan)
+    for b, (x, u) in zip(blocks, parts):
+        xi[:, b.states] = x
+        du[:, b.inputs] = u
+    return xi[1:], du
+
+
+def _sum_info(binfo, **extra):
+    info = {"status": [i["status"] for i in binfo], "success": all(i["success"] for i in binfo),
+            "iterations": max(i["iterations"] for i in binfo) if all(i["iterations"] is not None for i in binfo)
+            else None,
+            "t_wall_solver": sum(i["t_wall_solver"] for i in binfo), "t_wall_call": sum(i["t_wall_call"] for i in binfo),
+            "blocks": binfo}
+    info.update(extra)
+    return info
+
+
+def hpipm_block_qp(b: BlockQP, with_velocity=True):
+    """One block in HPIPM's structured form over z = [x_0 u_0 x_1 u_1 ... x_{N-1} u_{N-1} x_N]
+    (as hpipm_qp for the whole problem: x_0 fixed by its bounds, the dynamics as the only
+    rows of A, the tilt/thrust bounds and, if with_velocity, the velocity bounds as HARD simple
+    bounds on x_1..x_N).  Returns (H, g, A, lba, uba, lbx, ubx, opts) with opts = HPIPM_OPTIONS
+    plus N, nx = [nx]*(N+1), nu = [nu]*N + [0], ng = [0]*(N+1)."""
+    qp, nx, nu, N = b.qp, b.nx, b.nu, b.qp.N
+    blk = nx + nu
+    ox = lambda k: blk * k
+    nz = blk * N + nx
+    Hb = [sp.block_diag([qp.w[k] * b.Q, np.diag(b.R)]) for k in range(N)]
+    Hb[0] = sp.block_diag([np.zeros((nx, nx)), np.diag(b.R)])   # stage 0 is fixed
+    H = sp.block_diag(Hb + [qp.w[N] * b.Q], format="csc")
+    g = np.zeros(nz)
+    for k in range(1, N + 1):
+        g[ox(k):ox(k) + nx] = b.q[k]
+    AB = np.hstack([b.A, b.B])
+    A = sp.lil_matrix((nx * N, nz))
+    for k in range(N):
+        A[nx * k:nx * (k + 1), ox(k):ox(k) + blk] = AB
+        A[nx * k:nx * (k + 1), ox(k + 1):ox(k + 1) + nx] = -np.eye(nx)
+    A = A.tocsc()
+    lba = uba = np.zeros(nx * N)
+    lbx, ubx = np.full(nz, -np.inf), np.full(nz, np.inf)
+    lbx[:nx] = ubx[:nx] = b.x0
+    for k in range(1, N + 1):
+        lbx[ox(k) + b.hard_idx] = b.hard_lo
+        ubx[ox(k) + b.hard_idx] = b.hard_hi
+        if with_velocity:
+            lbx[ox(k) + b.vel_idx] = b.vel_lo
+            ubx[ox(k) + b.vel_idx] = b.vel_hi
+    opts = dict(HPIPM_OPTIONS, N=N, nx=[nx] * (N + 1), nu=[nu] * N + [0], ng=[0] * (N + 1))
+    return H, g, A, lba, uba, lbx, ubx, opts
+
+
+def solve_hpipm_blocks(qp: PlannerQP, with_velocity=True):
+    """Each block of split_blocks(qp) as its own OCP-structured QP (hpipm_block_qp) through
+    casadi.conic(..., 'hpipm', ...) with HPIPM_OPTIONS, one solver per block, solved one after the
+    other.  As in solve_hpipm the velocity bounds are hard (or dropped): the result is the exact
+    optimum only when no velocity bound is active there.  Returns (xi_abs (N+1,16) incl. xi_0,
+    du (N,3), info): info['blocks'][b] = {'states', 'inputs', 'status' (stats return_status,
+    0 = solved), 'success', 'iterations' (iter_count), 't_wall_solver' (HPIPM's IPM alone [s]),
+    't_wall_call' [s]}; info['t_wall_solver'] and 't_wall_call' are their sums."""
+    blocks = split_blocks(qp)
+    parts, binfo = [], []
+    N = qp.N
+    for b in blocks:
+        H, g, A, lba, uba, lbx, ubx, opts = hpipm_block_qp(b, with_velocity)
+        Hd, Ad = _dm(H), _dm(A)
+        S = ca.conic(f"planner_hpipm_block{len(parts)}", "hpipm", {"h": Hd.sparsity(), "a": Ad.sparsity()}, opts)
+        t0 = time.perf_counter()
+        res = S(h=Hd, g=g, a=Ad, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        t_call = time.perf_counter() - t0
+        st = S.stats()
+        z = np.asarray(res["x"]).ravel()
+        blk = b.nx + b.nu
+        x = np.vstack([z[blk * k:blk * k + b.nx] for k in range(N + 1)])
+        u = np.vstack([z[blk * k + b.nx:blk * (k + 1)] for k in range(N)])
+        parts.append((x, u))
+        binfo.append({"states": b.states.tolist(), "inputs": b.inputs.tolist(), "status": st.get("return_status"),
+                      "success": bool(st.get("success")), "iterations": st.get("iter_count"),
+                      "t_wall_solver": st.get("t_wall_solver"), "t_wall_call": t_call})
+    xi, du = _assemble(qp, blocks, parts)
+    return _finish(qp, xi, du, _sum_info(binfo, with_velocity=with_velocity))
+
+
+def piqp_block_qp(b: BlockQP):
+    """One block's exact problem (soft velocity bounds with explicit slacks) in piqp's form
+    min 1/2 z'Pz + c'z s.t. A z = bv, h_l <= G z <= h_u, x_l <= z <= x_u, over the stage-ordered
+    z = [u_0, x_1, s_1, u_1, x_2, s_2, ..., u_{N-1}, x_N, s_N] (s_i: nv upper then nv lower
+    slacks of the block's nv velocity components at stage i).  A: x_{i+1} - A x_i - B u_i = 0
+    (x_0 to the right-hand side); G: per stage the nv rows x_v - s^u <= vhi and the nv rows
+    x_v + s^l >= vlo; the tilt/thrust bounds and s >= 0 are simple bounds.
+    Returns (P, c, A, bv, G, h_l, h_u, x_l, x_u, layout) with layout = (offset of u_i,
+    offset of x_{i+1}, offset of s_{i+1}, stage size) for unpacking."""
+    qp, nx, nu, N = b.qp, b.nx, b.nu, b.qp.N
+    nv = b.vel_idx.size
+    ns = 2 * nv
+    stg = nu + nx + ns
+    ou = lambda i: stg * i                 # u_i, i = 0..N-1
+    ox = lambda i: stg * (i - 1) + nu      # x_i, i = 1..N
+    osl = lambda i: stg * (i - 1) + nu + nx
+    nz = stg * N
+    P = sp.block_diag([sp.block_diag([np.diag(b.R), qp.w[i + 1] * b.Q, qp.rho * np.eye(ns)]) for i in range(N)],
+                      format="csc")
+    c = np.zeros(nz)
+    for i in range(1, N + 1):
+        c[ox(i):ox(i) + nx] = b.q[i]
+    rows, cols, vals = [], [], []
+
+    def put(r0, c0, M):
+        M = sp.coo_matrix(M)
+        rows.append(M.row + r0), cols.append(M.col + c0), vals.append(M.data)
+
+    for i in range(N):
+        put(nx * i, ox(i + 1), np.eye(nx))
+        put(nx * i, ou(i), -b.B)
+        if i > 0:
+            put(nx * i, ox(i), -b.A)
+    A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nx * N, nz))
+    bv = np.concatenate([b.A @ b.x0, np.zeros(nx * (N - 1))])
+    rows, cols, vals = [], [], []
+    sel = np.zeros((nv, nx))
+    sel[range(nv), b.vel_idx] = 1.0
+    h_l, h_u = [], []
+    for i in range(1, N + 1):
+        r0 = ns * (i - 1)
+        put(r0, ox(i), sel)
+        put(r0, osl(i), -np.eye(nv))
+        put(r0 + nv, ox(i), sel)
+        put(r0 + nv, osl(i) + nv, np.eye(nv))
+        h_l += [np.full(nv, -np.inf), b.vel_lo]
+        h_u += [b.vel_hi, np.full(nv, np.inf)]
+    if nv:
+        G = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(ns * N, nz))
+        h_l, h_u = np.concatenate(h_l), np.concatenate(h_u)
+    else:
+        G, h_l, h_u = None, None, None
+    x_l, x_u = np.full(nz, -np.inf), np.full(nz, np.inf)
+    for i in range(1, N + 1):
+        x_l[ox(i) + b.hard_idx] = b.hard_lo
+        x_u[ox(i) + b.hard_idx] = b.hard_hi
+        x_l[osl(i):osl(i) + ns] = 0.0
+    return P, c, A, bv, G, h_l, h_u, x_l, x_u, (ou, ox, osl, stg)
+
+
+def solve_piqp_blocks(qp: PlannerQP, eps_abs: float, eps_rel: float, eps_gap_abs: float, eps_gap_rel: float,
+                      kkt_solver: str = "sparse_ldlt", max_iter: int = 250):
+    """Each block's exact problem (piqp_block_qp: slacks explicit, so the velocity bounds are
+    soft as in the planner's problem) solved by piqp.SparseSolver (the `piqp` package) with
+    eps_abs, eps_rel (primal and dual residuals), eps_duality_gap_abs / _rel, the KKT backend
+    kkt_solver ('sparse_ldlt' or 'sparse_multistage', a name of piqp.KKTSolver) and timings on.
+    eps_gap_abs may be a callable of the block's count of bound rows, two per bounded component
+    (tilt/thrust command, velocity) and stage 1..N (then an average complementarity bound times
+    that count; piqp's own rows s >= 0 are not counted).  Returns (xi_abs (N+1,16) incl. xi_0, du (N,3),
+    info): info['blocks'][b] = {'states', 'inputs', 'status' (piqp status name), 'success',
+    'iterations', 't_wall_solver' (piqp's solve_time [s], the iterations; setup excluded),
+    't_setup' (piqp's setup_time [s]: scaling, symbolic and first factorization), 't_wall_call'
+    (setup and solve, measured here [s])}."""
+    import piqp
+    blocks = split_blocks(qp)
+    parts, binfo = [], []
+    N = qp.N
+    for b in blocks:
+        P, c, A, bv, G, h_l, h_u, x_l, x_u, (ou, ox, osl, stg) = piqp_block_qp(b)
+        m_rows = 2 * (b.hard_idx.size + b.vel_idx.size) * N
+        solver = piqp.SparseSolver()
+        s = solver.settings
+        s.eps_abs, s.eps_rel = float(eps_abs), float(eps_rel)
+        s.eps_duality_gap_abs = float(eps_gap_abs(m_rows) if callable(eps_gap_abs) else eps_gap_abs)
+        s.eps_duality_gap_rel = float(eps_gap_rel)
+        s.kkt_solver = getattr(piqp.KKTSolver, kkt_solver)
+        s.max_iter = int(max_iter)
+        s.compute_timings = True
+        s.verbose = False
+        t0 = time.perf_counter()
+        solver.setup(P, c, A, bv, G, h_l, h_u, x_l, x_u)
+        status = solver.solve()
+        t_call = time.perf_counter() - t0
+        z = np.asarray(solver.result.x)
+        inf = solver.result.info
+        x = np.vstack([b.x0] + [z[ox(i):ox(i) + b.nx] for i in range(1, N + 1)])
+        u = np.vstack([z[ou(i):ou(i) + b.nu] for i in range(N)])
+        parts.append((x, u))
+        binfo.append({"states": b.states.tolist(), "inputs": b.inputs.tolist(), "status": status.name,
+                      "success": status == piqp.PIQP_SOLVED, "iterations": int(inf.iter),
+                      "t_wall_solver": float(inf.solve_time), "t_setup": float(inf.setup_time),
+                      "t_wall_call": t_call, "eps_duality_gap_abs": s.eps_duality_gap_abs, "bound_rows": m_rows})
+    xi, du = _assemble(qp, blocks, parts)
+    return _finish(qp, xi, du, _sum_info(binfo, kkt_solver=kkt_solver,
+                                         t_setup=sum(i["t_setup"] for i in binfo)))
 
 
 # ---- self-check --------------------------------------------------------------------------

@@ -1,0 +1,75 @@
+/*
+ * Timing helper for `python -m codegen bench planner` (not part of the generated code).  It
+ * includes the generated sp_plan.c itself, so that the library it is built into holds the planner
+ * exactly as generated, and adds two entry points:
+ *
+ *   sp_bench_plan: runs sp_plan_solve `reps` times on one problem and returns the fastest
+ *   repetition in nanoseconds (timed in C: no cffi overhead in the figure).
+ *
+ *   sp_bench_plan_blocks: the same solve split at its blocks: the steps of sp_plan_solve before the
+ *   blocks (deviation of xi0 from hover, the time weights), then each block's interior-point solve
+ *   (solve_block) on its own, giving each block's iteration count, status and fastest time of
+ *   `reps`.  sp_plan_solve reports only the largest iteration count of its blocks; the benchmark
+ *   compares iterations per block with the peers.  The caller passes a valid problem (sp_plan_solve
+ *   checks it) and checks that the largest count here equals sp_plan_solve's `iterations`.
+ *
+ * It relies on these names of sp_plan.c / sp_plan_tables.h: real, NB, NXA, XI_HOVER, BLOCKS,
+ * time_weights(wp, n_wp, weight, ref) and solve_block(B, bw, w, xi0dev, &iters).
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <time.h>
+
+#include "sp_plan.c"
+
+static double elapsed_ns(const struct timespec *a, const struct timespec *b)
+{
+    return (double)(b->tv_sec - a->tv_sec) * 1e9 + (double)(b->tv_nsec - a->tv_nsec);
+}
+
+double sp_bench_plan(sp_plan_workspace *w, const sp_plan_real *xi0, const sp_plan_real *wp, int n_wp,
+                     sp_plan_output *out, int reps, int *status)
+{
+    double best = 1e30;
+    int r;
+    for (r = 0; r < reps; ++r) {
+        struct timespec a, b;
+        double ns;
+        clock_gettime(CLOCK_MONOTONIC, &a);
+        *status = sp_plan_solve(w, xi0, wp, n_wp, out);
+        clock_gettime(CLOCK_MONOTONIC, &b);
+        ns = elapsed_ns(&a, &b);
+        if (ns < best) {
+            best = ns;
+        }
+    }
+    return best;
+}
+
+/* iters, status, ns: NB entries each (block order of BLOCKS); returns NB. */
+int sp_bench_plan_blocks(sp_plan_workspace *w, const sp_plan_real *xi0, const sp_plan_real *wp, int n_wp, int reps,
+                         int *iters, int *status, double *ns)
+{
+    real xi0dev[NXA];
+    int a, b, r;
+    for (a = 0; a < NXA; ++a) {
+        xi0dev[a] = xi0[a] - XI_HOVER[a];
+    }
+    time_weights(wp, n_wp, w->weight, w->ref);
+    for (b = 0; b < NB; ++b) {
+        ns[b] = 1e30;
+        for (r = 0; r < reps; ++r) {
+            struct timespec t0, t1;
+            double t;
+            int it = 0;
+            clock_gettime(CLOCK_MONOTONIC, &t0);
+            status[b] = solve_block(&BLOCKS[b], &w->blk[b], w, xi0dev, &it);
+            clock_gettime(CLOCK_MONOTONIC, &t1);
+            iters[b] = it;
+            t = elapsed_ns(&t0, &t1);
+            if (t < ns[b]) {
+                ns[b] = t;
+            }
+        }
+    }
+    return NB;
+}
