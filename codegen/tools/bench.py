@@ -335,7 +335,6 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
     from tqdm import tqdm
     from ..generator import planner as gen_planner
     from ..generator.constants import PLAN_MU_TOL
-    from ..host.handles import Planner  # noqa: F401  (the handle _PlannerBench wraps)
     from ..references import planner as ref
     from ..sim import waypoints as wpmod
     problem = derive(cfg)
@@ -344,7 +343,7 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
     piqp_tol = {"eps_abs": tol, "eps_rel": tol, "eps_gap_abs_per_row": PLAN_MU_TOL["double"], "eps_gap_rel": tol,
                 "kkt_solver": PIQP_KKT}
     out = {"config": cfg.name, "opt_flags": opt, "reps": reps,
-           "timing": "fastest of reps: generated sp_plan_solve timed in C; HPIPM its t_wall_solver; piqp its "
+           "timing": "fastest of reps, the solvers interleaved (one repetition of each per round): generated sp_plan_solve timed in C; HPIPM its t_wall_solver; piqp its "
                      "solve_time; block peers summed over the blocks",
            "agreement_tolerances": {k: {"traj_du": v[0], "rel_cost": v[1]} for k, v in PLAN_AGREE.items()},
            "piqp_settings": piqp_tol, "problems": {}}
@@ -358,17 +357,28 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
     for name in cases:
         wp = wpmod.builtin(*all_cases[name])
         wp = wp[wp[:, 0] <= horizon_s]
-        blk = bench.blocks(xi0, wp, reps)
-        t_ms, st, it = bench.solve(xi0, wp, reps)
+        qp = ref.build(cfg, xi0, wp, N)   # from the configuration and the model, not the tables
+        # the repetitions interleave the solvers (one of each per round, fastest kept), so that a
+        # busy spell of the machine slows every solver's repetitions alike
+        gen_runs, blk_runs, hb_runs, pq_runs, hp = [], [], [], [], []
+        for _ in range(reps):
+            gen_runs.append(bench.solve(xi0, wp, 1))
+            blk_runs.append(bench.blocks(xi0, wp, 1))
+            hb_runs.append(ref.solve_hpipm_blocks(qp))
+            pq_runs.append(ref.solve_piqp_blocks(qp, tol, tol, lambda m: m * PLAN_MU_TOL["double"], tol,
+                                                 kkt_solver=PIQP_KKT))
+            if context:
+                hp.append(ref.solve_hpipm(qp))
+        t_ms = min(g[0] for g in gen_runs)
+        _, st, it = gen_runs[-1]
         traj, du = pl.traj.copy(), pl.du.copy()
+        blk = [(b[0], b[1], min(r[k][2] for r in blk_runs)) for k, b in enumerate(blk_runs[-1])]
+        if len({g[1:] for g in gen_runs}) != 1 or len({tuple(b[:2] for b in r) for r in blk_runs}) != 1:
+            raise RuntimeError(f"{name}: the generated planner's statuses or iterations differ between repetitions")
         if max(b[0] for b in blk) != it or max(b[1] for b in blk) != st:
             raise RuntimeError(f"{name}: the per-block solves ({blk}) do not match sp_plan_solve (status {st}, "
                                f"iterations {it})")
-        qp = ref.build(cfg, xi0, wp, N)   # from the configuration and the model, not the tables
-        hb_runs = [ref.solve_hpipm_blocks(qp) for _ in range(reps)]
         hb_blocks, t_hb = _blocks_fastest(hb_runs)
-        pq_runs = [ref.solve_piqp_blocks(qp, tol, tol, lambda m: m * PLAN_MU_TOL["double"], tol, kkt_solver=PIQP_KKT)
-                   for _ in range(reps)]
         pq_blocks, t_pq = _blocks_fastest(pq_runs)
         gen_blocks = [{"states": b["states"], "iterations": g[0], "status": g[1], "time_ms": g[2]}
                       for b, g in zip(hb_blocks, blk)]
@@ -390,7 +400,6 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
         res["ratio_per_block_vs_casadi_hpipm"] = [g["time_ms"] / h["time_ms"] for g, h in zip(gen_blocks, hb_blocks)]
         res["ratio_vs_piqp_blocks"] = t_ms / t_pq
         if context:
-            hp = [ref.solve_hpipm(qp) for _ in range(reps)]
             t_h = 1e3 * min(h[2]["t_wall_solver"] for h in hp)
             res["casadi_hpipm"] = {"time_ms": t_h, "iterations": hp[-1][2]["iterations"], "status": hp[-1][2]["status"],
                                    **_agreement(ref, qp, traj, du, hp[-1], "casadi_hpipm")}
@@ -427,8 +436,8 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
 
 def print_planner(res: dict):
     print(f"Planner benchmark (config {res['config']}, generated C built with {res['opt_flags']}, fastest of "
-          f"{res['reps']} repetitions; generated: sp_plan_solve timed in C; HPIPM (CasADi): its t_wall_solver; "
-          f"piqp: its solve_time; the block peers' times summed over the three blocks)")
+          f"{res['reps']} interleaved repetitions; generated: sp_plan_solve timed in C; HPIPM (CasADi): its "
+          f"t_wall_solver; piqp: its solve_time; the block peers' times summed over the three blocks)")
     print(f"  {'problem':<14} {'wp':>3} {'generated [ms]':>15} {'HPIPM blocks':>13} {'piqp blocks':>12} "
           f"{'ratio':>6} {'ratio piqp':>10}   iterations per block: generated / HPIPM / piqp")
     for name, r in res["problems"].items():
