@@ -41,6 +41,23 @@ def _instances(cfg, problem, gen_dir, seed: int):
     return seq, jumps
 
 
+#: the scenario at the limits: payload reference steps of this size [m], alternating on x and y, at
+#: this spacing [s] (a square of LIMITS_STEP m flown step by step)
+LIMITS_STEP, LIMITS_SPACING = 40.0, 8.0
+
+
+def _limits_instances(cfg, problem, gen_dir, seed: int):
+    """A closed loop (filter + MPC, estimated state) whose reference jumps LIMITS_STEP m at a
+    time: the tilt bound is reached after each step and the (soft) velocity bound while the payload
+    covers the distance, for seconds at a time (the evaluation's missions never reach a bound)."""
+    s = LIMITS_STEP
+    pts = [(s, 0.0), (s, s), (0.0, s), (0.0, 0.0)]
+    wp = np.array([[1.0 + LIMITS_SPACING * i, x, y, -2.0] for i, (x, y) in enumerate([(0.0, 0.0), *pts])])
+    rec = cl.run(cfg, cl.step_reference(wp), float(wp[-1, 0]) + LIMITS_SPACING, problem=problem,
+                 gen_dir=gen_dir, record_qp=True, seed=seed)
+    return rec.qp_instances
+
+
 CSRC = Path(__file__).resolve().parent / "csrc"
 
 
@@ -60,10 +77,219 @@ class _MpcBench(Mpc):
         self.reset()
 
 
+# ---- DAQP's C library on the MPC's blocks (codegen/tools/csrc/mpc_daqp_blocks.c) ----------------
+#: DAQP's C sources are built with these flags: the fastest of those measured here (docs/performance.md):
+#: -O3 with the fast-math subset of DAQP's own Python build (its setup.py; without its -DPROFILING,
+#: whose timer this harness does not need)
+DAQP_CFLAGS = ("-O3", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math")
+#: DAQP's primal tolerance, as for the coupled comparison (the generated solver's is 1e-9 too)
+DAQP_PRIMAL_TOL = 1e-9
+
+
+def _daqp_sources(version: str) -> Path:
+    """DAQP's C sources (csrc/) from the source distribution of the installed version, downloaded
+    once with pip into the build cache."""
+    import shutil
+    import subprocess
+    import sys
+    import tarfile
+    import tempfile
+    from ..host import build as cbuild
+    root = cbuild.BUILD_CACHE / f"daqp-{version}-src"
+    if (root / "csrc" / "src" / "daqp.c").exists():
+        return root / "csrc"
+    cbuild.BUILD_CACHE.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cbuild.BUILD_CACHE) as tmp:
+        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--no-binary", "daqp",
+               "--disable-pip-version-check", "-q", "-d", tmp, f"daqp=={version}"]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        sdists = sorted(Path(tmp).glob(f"daqp-{version}.tar.gz"))
+        if res.returncode != 0 or not sdists:
+            raise RuntimeError(f"bench mpc: could not download DAQP {version}'s source distribution "
+                               f"({' '.join(cmd)}):\n{res.stderr.strip()}")
+        with tarfile.open(sdists[0]) as tf:
+            tf.extractall(tmp, filter="data")
+        unpacked = Path(tmp) / f"daqp-{version}"
+        if not (unpacked / "csrc" / "src" / "daqp.c").exists():
+            raise RuntimeError(f"bench mpc: DAQP {version}'s source distribution has no csrc/src/daqp.c")
+        if root.exists():
+            shutil.rmtree(root)
+        unpacked.rename(root)   # in the same directory: one rename
+    return root / "csrc"
+
+
+def _daqp_blocks_library(cflags=DAQP_CFLAGS) -> Path:
+    """The harness linked with DAQP's C library (the installed daqp package's version, its sources
+    compiled with cflags once per version and flags; the harness with the strict flags)."""
+    import hashlib
+    import importlib.metadata
+    import os
+    import subprocess
+    from ..host import build as cbuild
+    version = importlib.metadata.version("daqp")
+    src = _daqp_sources(version)
+    flags = [*cflags, *cbuild.sanitize_flags()]
+    tag = hashlib.sha256(" ".join(flags).encode()).hexdigest()[:12]
+    objdir = cbuild.BUILD_CACHE / f"daqp-{version}-obj-{tag}"
+    sources = sorted((src / "src").glob("*.c"))
+    if not all((objdir / (c.stem + ".o")).exists() for c in sources):
+        objdir.mkdir(parents=True, exist_ok=True)
+        for c in sources:
+            tmp = objdir / f"{c.stem}.{os.getpid()}.tmp.o"
+            cmd = [cbuild.cc(), *flags, "-fPIC", "-I", str(src / "include"), "-c", str(c), "-o", str(tmp)]
+            res = subprocess.run(cmd, capture_output=True, text=True)
+            if res.returncode != 0:
+                raise RuntimeError(f"compilation failed: {' '.join(cmd)}\n{res.stderr}")
+            os.replace(tmp, objdir / (c.stem + ".o"))
+    harness = CSRC / "mpc_daqp_blocks.c"
+    digest = hashlib.sha256(harness.read_bytes() + " ".join(flags).encode() + version.encode()).hexdigest()[:16]
+    lib = cbuild.BUILD_CACHE / f"libsp_daqp_blocks_{digest}.so"
+    if not lib.exists():
+        tmp = lib.with_name(f"{lib.stem}.{os.getpid()}.tmp.so")
+        cbuild.compile_shared([harness, *[objdir / (c.stem + ".o") for c in sources]], tmp, opt="-O2",
+                              extra_flags=["-I", str(src / "include")])
+        os.replace(tmp, lib)
+    return lib
+
+
+_BD_CDEF = """
+typedef struct bd_set bd_set;
+bd_set *sp_bd_setup(int *status, int nb, int nref, int check_unconstrained, const int *nz, const int *nc,
+    const int *vars, const double *H, const double *A, const int *soft, const double *rho_w, double primal_tol,
+    const int *nfx, const int *fx_idx, const double *fx, const int *nfr, const int *fr_idx, const double *fr,
+    const double *f0, const int *ncx, const int *cx_idx, const double *cx, const double *hu, const double *hl);
+void sp_bd_reset(bd_set *S);
+void sp_bd_form(bd_set *S, const double *x, const double *u_last, const double *ref, double *f, double *bu, double *bl);
+double sp_bd_bench(bd_set *S, const double *x, const double *u_last, const double *ref, int reps, int cold,
+    double *z, int *exitflag, int *iters, int *n_active, int *differ);
+void sp_bd_free(bd_set *S);
+"""
+
+
+class DaqpBlocks:
+    """DAQP's C library on the MPC's QP split as the generated solver splits it (blocks=None: the
+    generator's blocks; or a list of (vars, cons) index arrays, e.g. one block for the coupled QP).
+
+    Each block's data comes from the condensed QP (problem.mpc_qp): H and A restricted to the
+    block, the linear term f = F_xi (xi - xi_hover) + F_r r + f_0 and the constraint offsets
+    c = A_xi (xi - xi_hover) + a_0 as tables over the columns of xi = [x; u_last] and of ref that
+    they depend on (the hover offsets folded into the constants), the velocity rows soft with the
+    generated solver's penalty 1/2 rho s^2 (DAQP's per-row weight 1/rho)."""
+
+    def __init__(self, problem, blocks=None, check_unconstrained: bool = True,
+                 primal_tol: float = DAQP_PRIMAL_TOL, cflags=DAQP_CFLAGS):
+        check("bench", "daqp")
+        import cffi
+        c = problem.mpc_qp
+        if blocks is None:
+            blocks = [(b.vars, b.cons) for b in problem.mpc_blocks]
+        self.nz, self.nc, self.nref = c.nz, c.nc, c.N * 6
+        xh = c.xi_hover
+        arr = {k: [] for k in ("nz", "nc", "vars", "H", "A", "soft", "rho_w", "nfx", "fx_idx", "fx", "nfr",
+                               "fr_idx", "fr", "f0", "ncx", "cx_idx", "cx", "hu", "hl")}
+        self.cons = []
+        for vars_, cons in blocks:
+            vars_, cons = np.asarray(vars_, int), np.asarray(cons, int)
+            Fx, Fr, Cx = c.F_xi[vars_], c.F_r[vars_], c.A_xi[cons]
+            fx_cols = np.flatnonzero(np.any(Fx != 0.0, axis=0))
+            fr_cols = np.flatnonzero(np.any(Fr != 0.0, axis=0))
+            cx_cols = np.flatnonzero(np.any(Cx != 0.0, axis=0))
+            c0 = c.a_0[cons] - Cx @ xh
+            arr["nz"].append(vars_.size)
+            arr["nc"].append(cons.size)
+            arr["vars"].append(vars_)
+            arr["H"].append(c.H[np.ix_(vars_, vars_)].ravel())
+            arr["A"].append(c.A[np.ix_(cons, vars_)].ravel())
+            arr["soft"].append(c.soft[cons].astype(int))
+            arr["rho_w"].append(np.where(c.soft[cons], 1.0 / c.rho, 0.0))
+            arr["nfx"].append(fx_cols.size)
+            arr["fx_idx"].append(fx_cols)
+            arr["fx"].append(Fx[:, fx_cols].T.ravel())        # column by column
+            arr["nfr"].append(fr_cols.size)
+            arr["fr_idx"].append(fr_cols)
+            arr["fr"].append(Fr[:, fr_cols].T.ravel())
+            arr["f0"].append(c.f_0[vars_] - Fx @ xh)
+            arr["ncx"].append(cx_cols.size)
+            arr["cx_idx"].append(cx_cols)
+            arr["cx"].append(Cx[:, cx_cols].T.ravel())
+            arr["hu"].append(c.hi[cons] - c0)
+            arr["hl"].append(c.lo[cons] - c0)
+            self.cons.append(cons)
+        self.ffi = cffi.FFI()
+        self.ffi.cdef(_BD_CDEF)
+        self.lib = self.ffi.dlopen(str(_daqp_blocks_library(tuple(cflags))))
+        ints = {"nz", "nc", "vars", "soft", "nfx", "fx_idx", "nfr", "fr_idx", "ncx", "cx_idx"}
+        self._keep = {}
+        for k, v in arr.items():   # one entry per block, or the blocks' arrays one after another
+            a = np.ascontiguousarray(np.array(v) if k in ("nz", "nc", "nfx", "nfr", "ncx") else np.concatenate(v),
+                                     dtype=np.int32 if k in ints else np.float64)
+            if a.size == 0:
+                a = np.zeros(1, dtype=a.dtype)
+            self._keep[k] = a
+        p = {k: self.ffi.cast("int *" if k in ints else "double *", a.ctypes.data) for k, a in self._keep.items()}
+        status = self.ffi.new("int *")
+        self.set = self.lib.sp_bd_setup(status, len(blocks), self.nref, int(bool(check_unconstrained)), p["nz"],
+                                        p["nc"], p["vars"], p["H"], p["A"], p["soft"], p["rho_w"], float(primal_tol),
+                                        p["nfx"], p["fx_idx"], p["fx"], p["nfr"], p["fr_idx"], p["fr"], p["f0"],
+                                        p["ncx"], p["cx_idx"], p["cx"], p["hu"], p["hl"])
+        if self.set == self.ffi.NULL:
+            raise RuntimeError(f"bench mpc: DAQP setup of the blocks failed (status {status[0]})")
+        self.set = self.ffi.gc(self.set, self.lib.sp_bd_free)
+        self._z = np.zeros(self.nz)
+        self._f = np.zeros(self.nz)
+        self._bu = np.zeros(self.nc)
+        self._bl = np.zeros(self.nc)
+        self._ints = self.ffi.new("int[4]")
+
+    def _ptr(self, a):
+        return self.ffi.cast("double *", a.ctypes.data)
+
+    @staticmethod
+    def _inst(x, u_last, ref):
+        return (np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(u_last, dtype=np.float64),
+                np.ascontiguousarray(np.asarray(ref, dtype=np.float64).ravel()))
+
+    def form(self, x, u_last, ref):
+        """(f, bupper, blower) that DAQP is given (f in du order; the bounds block after block, rows
+        in the order of self.cons)."""
+        x, u, r = self._inst(x, u_last, ref)
+        self.lib.sp_bd_form(self.set, self._ptr(x), self._ptr(u), self._ptr(r), self._ptr(self._f),
+                            self._ptr(self._bu), self._ptr(self._bl))
+        return self._f.copy(), self._bu.copy(), self._bl.copy()
+
+    def reset(self):
+        self.lib.sp_bd_reset(self.set)
+
+    def solve(self, x, u_last, ref, reps: int = 1, cold: bool = False):
+        """One instance: (fastest time [us], du, worst exit flag, iterations, working-set size,
+        whether the repetitions differed)."""
+        x, u, r = self._inst(x, u_last, ref)
+        n = self._ints
+        ns = self.lib.sp_bd_bench(self.set, self._ptr(x), self._ptr(u), self._ptr(r), int(reps), int(bool(cold)),
+                                  self._ptr(self._z), n + 0, n + 1, n + 2, n + 3)
+        return ns * 1e-3, self._z.copy(), int(n[0]), int(n[1]), int(n[2]), bool(n[3])
+
+
+def _time_daqp_blocks(peer: DaqpBlocks, instances, warm: bool, reps: int):
+    """Per-instance fastest time [us], iterations (all blocks), solutions, worst exit flags."""
+    times, iters, sols, flags = [], [], [], []
+    peer.reset()
+    for x, u, r in instances:
+        t, z, flag, it, _, differ = peer.solve(x, u, r, reps=reps, cold=not warm)
+        if differ:
+            raise RuntimeError("bench mpc: DAQP's repetitions of one instance differ (the restored start is not the same)")
+        times.append(t)
+        iters.append(it)
+        sols.append(z)
+        flags.append(flag)
+    return np.array(times), np.array(iters), sols, np.array(flags)
+
+
 def _time_ours(mpc: Mpc, instances, warm: bool, reps: int):
-    """Per-instance fastest time [us], iterations, solutions, statuses, soft-active flags."""
+    """Per-instance fastest time [us], iterations, solutions, statuses, soft-active and
+    hard-active flags (a row of that kind in the working set at the solution)."""
     lib, ffi = mpc.lib, mpc.ffi
-    times, iters, sols, stats, soft = [], [], [], [], []
+    times, iters, sols, stats, soft, hard = [], [], [], [], [], []
     mpc.reset()
     start = ffi.new("sp_mpc_memory *")
     for x, u, r in instances:
@@ -74,34 +300,41 @@ def _time_ours(mpc: Mpc, instances, warm: bool, reps: int):
         iters.append(mpc.out.iterations)
         stats.append(mpc.out.status)
         sols.append(mpc.z.copy())
-        soft.append(any(k >= mpc.nc_hard for k in mpc.active_set()))
-    return np.array(times), np.array(iters), sols, np.array(stats), np.array(soft)
+        active = mpc.active_set()
+        soft.append(any(k >= mpc.nc_hard for k in active))
+        hard.append(any(k < mpc.nc_hard for k in active))
+    return np.array(times), np.array(iters), sols, np.array(stats), np.array(soft), np.array(hard)
 
 
 def _time_daqp(qp, instances, warm: bool, reps: int):
+    """DAQP's Python package on the coupled QP (context): its own solve_time, the Hessian set up
+    once; the velocity rows soft with DAQP's uniform weight (defined on its normalized rows, so not
+    the generated solver's penalty: solutions are compared where no soft row is active); warm
+    started from the previous solution's active set (side included)."""
     check("bench", "daqp")
     import daqp
     H, f, A, lo, hi = qp.qp(*instances[0])
+    soft = np.where(qp.soft, 8, 0).astype(np.int32)          # DAQP_SOFT
     model = daqp.Model()
-    model.setup(H, f, A, hi, lo)
-    model.settings = {"primal_tol": 1e-9}
-    times, iters, sols = [], [], []
-    sense = np.zeros(A.shape[0], dtype=np.int32)
+    model.setup(H, f, A, hi, lo, soft.copy())
+    model.settings = {"primal_tol": DAQP_PRIMAL_TOL}
+    times, iters, sols, flags = [], [], [], []
+    sense = soft.copy()
     for inst in instances:
         _, f, _, lo, hi = qp.qp(*inst)
         best, res = np.inf, None
         for _ in range(reps):
-            model.update(f=f, bupper=hi, blower=lo, sense=sense if warm else np.zeros_like(sense))
+            model.update(f=f, bupper=hi, blower=lo, sense=sense if warm else soft)
             res = model.solve()
             best = min(best, res[3]["solve_time"] * 1e6)
         z, _, flag, info = res
-        if flag < 0:
-            raise RuntimeError(f"daqp failed with exit flag {flag}")
         times.append(best)
         iters.append(info["iterations"])
         sols.append(np.array(z))
-        sense = (np.abs(np.asarray(info["lam"])) > 0).astype(np.int32)
-    return np.array(times), np.array(iters), sols
+        flags.append(flag)
+        lam = np.asarray(info["lam"])
+        sense = (soft | np.where(lam != 0, 1, 0) | np.where(lam < 0, 2, 0)).astype(np.int32)  # ACTIVE, LOWER
+    return np.array(times), np.array(iters), sols, np.array(flags)
 
 
 def _time_casadi(qp, instances, solver: str):
@@ -109,8 +342,7 @@ def _time_casadi(qp, instances, solver: str):
     H, f, A, lo, hi = qp.qp(*instances[0])
     opts = {"printLevel": "none"} if solver == "qpoases" else {
         "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000, "polish": True, "verbose": False}}
-    if solver == "qpoases":
-        opts["error_on_fail"] = False
+    opts["error_on_fail"] = False   # the velocity rows are hard here: at the limits some instances are infeasible
     S = ca.conic("s", solver, {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()}, opts)
     times, iters, sols = [], [], []
     for inst in instances:
@@ -129,60 +361,134 @@ def _summary(t, it):
             "iterations_median": float(np.median(it)), "iterations_max": int(np.max(it))}
 
 
+#: the largest |du| difference between DAQP on the blocks and the generated solver accepted as the
+#: same solution, where the generated solver reports OPTIMAL.  Both solve the same strictly convex
+#: QP (one solution) and stop when every row holds to a primal tolerance of 1e-9 (the generated
+#: solver's relative to 1 + |bound|, DAQP's on its normalized rows) with the multipliers of their
+#: working sets exact; measured on the three scenarios (6,300 instances): at most 3.2e-10
+#: (closed loop 2.8e-10, cold 2.3e-10, limits 3.2e-10), so 1e-9 is three times that.
+DU_TOL = 1e-9
+
+
+def _compare(z_o, z_b, ok):
+    """(max |du diff| where ok, count beyond DU_TOL there, max |du diff| elsewhere or None)."""
+    d = np.array([np.abs(a - b).max() for a, b in zip(z_o, z_b)])
+    return (float(d[ok].max()) if ok.any() else None, int(np.sum(d[ok] > DU_TOL)),
+            float(d[~ok].max()) if (~ok).any() else None)
+
+
 def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: str = "-O2",
               progress: bool = True) -> dict:
-    check("bench", "tqdm")
+    """The generated MPC against DAQP on the same blocks (its C library, timed in C around the same
+    step: codegen/tools/csrc/mpc_daqp_blocks.c), with DAQP's Python package, qpOASES and OSQP on
+    the coupled QP for context, in three scenarios: the closed loop on the square (warm), cold
+    starts after a 5 m jump, and a closed loop at the limits (warm)."""
+    import importlib.metadata
+    check("bench", "tqdm", "daqp")
     from tqdm import tqdm
     problem = derive(cfg)
     gen = render_to_dir(problem, "double")
     seq, jumps = _instances(cfg, problem, gen, seed)
+    limits = _limits_instances(cfg, problem, gen, seed)
     mpc = _MpcBench(gen, opt)
-    out = {"config": cfg.name, "opt_flags": opt, "reps": reps, "scenarios": {}}
-    steps = [("closed_loop", seq, True), ("cold_jump", jumps, False)]
-    bar = tqdm(total=len(steps) * 3, desc="bench mpc", disable=not progress)
+    target = [f for f in opt.split() if f.startswith("-m")]   # a target ISA given to the generated code applies to DAQP too
+    daqp_flags = [*DAQP_CFLAGS, *target]
+    peer = DaqpBlocks(problem, cflags=daqp_flags)
+    out = {"config": cfg.name, "opt_flags": opt, "reps": reps,
+           "daqp_blocks_build": {"version": importlib.metadata.version("daqp"), "cflags": " ".join(daqp_flags),
+                                 "unconstrained_check": True},
+           "du_tolerance": DU_TOL, "scenarios": {}}
+    steps = [("closed_loop", seq, True), ("cold_jump", jumps, False), ("limits", limits, True)]
+    bar = tqdm(total=len(steps) * 4, desc="bench mpc", disable=not progress)
+    pooled = {"generated": [], "daqp_blocks": []}
     for name, inst, warm in steps:
-        t_o, i_o, z_o, st_o, soft_o = _time_ours(mpc, inst, warm, reps)
+        t_o, i_o, z_o, st_o, soft_o, hard_o = _time_ours(mpc, inst, warm, reps)
         bar.update()
-        t_d, i_d, z_d = _time_daqp(problem.mpc_qp, inst, warm, reps)
+        t_b, i_b, z_b, fl_b = _time_daqp_blocks(peer, inst, warm, reps)
+        bar.update()
+        t_d, i_d, z_d, fl_d = _time_daqp(problem.mpc_qp, inst, warm, reps)
         bar.update()
         sub = inst[:: max(1, len(inst) // casadi_subset)][:casadi_subset]
         idx = list(range(0, len(inst), max(1, len(inst) // casadi_subset)))[:casadi_subset]
         cas = {}
         for solver in ("qpoases", "osqp"):
             t_c, i_c, z_c = _time_casadi(problem.mpc_qp, sub, solver)
-            same = [k for k, j in enumerate(idx) if not soft_o[j]]
+            same = [k for k, j in enumerate(idx) if not soft_o[j] and st_o[j] == 0]
             cas[solver] = dict(_summary(t_c, i_c), instances=len(sub),
                                max_abs_du_diff=float(max(np.abs(z_c[k] - z_o[idx[k]]).max() for k in same)) if same else None)
         bar.update()
-        hard_only = ~soft_o
-        diff = max(np.abs(z_o[k] - z_d[k]).max() for k in np.flatnonzero(hard_only))
-        s_o, s_d = _summary(t_o, i_o), _summary(t_d, i_d)
+        opt_o = st_o == 0
+        d_b, beyond, d_b_capped = _compare(z_o, z_b, opt_o & (fl_b > 0))
+        d_d, _, _ = _compare(z_o, z_d, opt_o & ~soft_o & (fl_d > 0))
+        s_o, s_b, s_d = _summary(t_o, i_o), _summary(t_b, i_b), _summary(t_d, i_d)
+        pooled["generated"].append(t_o)
+        pooled["daqp_blocks"].append(t_b)
         out["scenarios"][name] = {
             "instances": len(inst), "warm_start": warm,
+            "instances_with_hard_active": int(hard_o.sum()),
             "instances_with_soft_active": int(soft_o.sum()),
+            "longest_active_run": _longest_run(hard_o | soft_o),
             "statuses": {str(int(k)): int(v) for k, v in zip(*np.unique(st_o, return_counts=True))},
-            "solvers": {"generated": s_o, "daqp": dict(s_d, max_abs_du_diff=float(diff)), **cas},
+            "solvers": {
+                "generated": s_o,
+                "daqp_blocks": dict(s_b, exit_flags={str(int(k)): int(v) for k, v in zip(*np.unique(fl_b, return_counts=True))},
+                                    compared=int(np.sum(opt_o & (fl_b > 0))), max_abs_du_diff=d_b,
+                                    beyond_tolerance=beyond, max_abs_du_diff_not_optimal=d_b_capped),
+                "daqp": dict(s_d, exit_flags={str(int(k)): int(v) for k, v in zip(*np.unique(fl_d, return_counts=True))},
+                             compared=int(np.sum(opt_o & ~soft_o & (fl_d > 0))), max_abs_du_diff=d_d),
+                **cas},
+            "ratio_median_vs_daqp_blocks": s_o["median_us"] / s_b["median_us"],
+            "ratio_max_vs_daqp_blocks": s_o["max_us"] / s_b["max_us"],
             "ratio_median_vs_daqp": s_o["median_us"] / s_d["median_us"],
             "ratio_max_vs_daqp": s_o["max_us"] / s_d["max_us"],
         }
     bar.close()
+    g, b = np.concatenate(pooled["generated"]), np.concatenate(pooled["daqp_blocks"])
+    out["instances"] = int(g.size)
+    out["ratio_median_vs_daqp_blocks"] = float(np.median(g) / np.median(b))
+    out["ratio_max_vs_daqp_blocks"] = float(g.max() / b.max())
+    out["ratio_median_vs_daqp_blocks_worst_scenario"] = max(v["ratio_median_vs_daqp_blocks"] for v in out["scenarios"].values())
+    out["ratio_max_vs_daqp_blocks_worst_scenario"] = max(v["ratio_max_vs_daqp_blocks"] for v in out["scenarios"].values())
     return out
 
 
+def _longest_run(flags) -> int:
+    best = cur = 0
+    for f in flags:
+        cur = cur + 1 if f else 0
+        best = max(best, cur)
+    return int(best)
+
+
 def print_mpc(res: dict):
-    print(f"MPC benchmark (config {res['config']}, generated C built with {res['opt_flags']}, "
-          f"fastest of {res['reps']} repetitions per instance)")
+    bd = res["daqp_blocks_build"]
+    print(f"MPC benchmark (config {res['config']}, generated C built with {res['opt_flags']}, DAQP {bd['version']} "
+          f"built with {bd['cflags']}; fastest of {res['reps']} repetitions per instance)")
+    print("  daqp_blocks: DAQP's C library on the same three blocks, timed in C around the same step "
+          "(linear terms and bounds formed in C);")
+    print("  daqp (Python package, its solve_time), qpoases, osqp (CasADi, wall time): the coupled QP, for context")
     for name, sc in res["scenarios"].items():
-        print(f"\n{name}: {sc['instances']} instances, warm start {sc['warm_start']}, "
-              f"{sc['instances_with_soft_active']} with soft rows active (excluded from the DAQP comparison), "
-              f"statuses {sc['statuses']}")
-        print(f"  {'solver':<10} {'median [us]':>12} {'max [us]':>10} {'it med':>7} {'it max':>7} {'max |du diff|':>14}")
+        print(f"\n{name}: {sc['instances']} instances, warm start {sc['warm_start']}, hard rows active in "
+              f"{sc['instances_with_hard_active']}, soft rows in {sc['instances_with_soft_active']} (longest run "
+              f"{sc['longest_active_run']}), statuses {sc['statuses']}")
+        print(f"  {'solver':<12} {'median [us]':>12} {'max [us]':>10} {'it med':>7} {'it max':>7} {'max |du diff|':>14}")
         for s, v in sc["solvers"].items():
             d = v.get("max_abs_du_diff")
             its = (f"{v['iterations_median']:7.1f} {v['iterations_max']:7d}" if v["iterations_max"] >= 0
                    else f"{'n/a':>7} {'n/a':>7}")   # OSQP through CasADi reports no iteration count
-            print(f"  {s:<10} {v['median_us']:12.1f} {v['max_us']:10.1f} {its} {('' if d is None else f'{d:.2e}'):>14}")
-        print(f"  ratio generated/DAQP: median {sc['ratio_median_vs_daqp']:.3f}, max {sc['ratio_max_vs_daqp']:.3f}")
+            print(f"  {s:<12} {v['median_us']:12.1f} {v['max_us']:10.1f} {its} {('' if d is None else f'{d:.2e}'):>14}")
+        b = sc["solvers"]["daqp_blocks"]
+        capped = b["max_abs_du_diff_not_optimal"]
+        print(f"  DAQP on the blocks vs generated: {b['compared']} instances compared (generated OPTIMAL), "
+              f"{b['beyond_tolerance']} beyond {res['du_tolerance']:.0e}"
+              + ("" if capped is None else f"; where the generated solver stopped at a cap: up to {capped:.2e}"))
+        print(f"  ratio generated / DAQP on the blocks: median {sc['ratio_median_vs_daqp_blocks']:.3f}, "
+              f"max {sc['ratio_max_vs_daqp_blocks']:.3f}   (coupled, Python DAQP: median {sc['ratio_median_vs_daqp']:.3f}, "
+              f"max {sc['ratio_max_vs_daqp']:.3f})")
+    print(f"\nall {res['instances']} instances: ratio generated / DAQP on the blocks: median "
+          f"{res['ratio_median_vs_daqp_blocks']:.3f}, max {res['ratio_max_vs_daqp_blocks']:.3f} (goals 0.7, 0.5); "
+          f"worst scenario: median {res['ratio_median_vs_daqp_blocks_worst_scenario']:.3f}, "
+          f"max {res['ratio_max_vs_daqp_blocks_worst_scenario']:.3f}")
 
 
 def main(args) -> int:
