@@ -439,6 +439,9 @@ def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: 
                 **cas},
             "ratio_median_vs_daqp_blocks": s_o["median_us"] / s_b["median_us"],
             "ratio_max_vs_daqp_blocks": s_o["max_us"] / s_b["max_us"],
+            # instance by instance (generated / DAQP on the blocks), and over the instances with a row active
+            "ratio_per_instance_percentiles": {f"p{q}": float(np.percentile(t_o / t_b, q)) for q in (10, 50, 90, 99)},
+            "active_instances": _active_summary(t_o, t_b, hard_o | soft_o),
             "ratio_median_vs_daqp": s_o["median_us"] / s_d["median_us"],
             "ratio_max_vs_daqp": s_o["max_us"] / s_d["max_us"],
         }
@@ -450,6 +453,16 @@ def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: 
     out["ratio_median_vs_daqp_blocks_worst_scenario"] = max(v["ratio_median_vs_daqp_blocks"] for v in out["scenarios"].values())
     out["ratio_max_vs_daqp_blocks_worst_scenario"] = max(v["ratio_max_vs_daqp_blocks"] for v in out["scenarios"].values())
     return out
+
+
+def _active_summary(t_o, t_b, active):
+    """Medians and maxima over the instances whose generated solution has a row active."""
+    if not active.any():
+        return None
+    a, b = t_o[active], t_b[active]
+    return {"instances": int(active.sum()), "generated_median_us": float(np.median(a)),
+            "daqp_blocks_median_us": float(np.median(b)), "ratio_median": float(np.median(a) / np.median(b)),
+            "ratio_max": float(a.max() / b.max())}
 
 
 def _longest_run(flags) -> int:
@@ -485,6 +498,10 @@ def print_mpc(res: dict):
         print(f"  ratio generated / DAQP on the blocks: median {sc['ratio_median_vs_daqp_blocks']:.3f}, "
               f"max {sc['ratio_max_vs_daqp_blocks']:.3f}   (coupled, Python DAQP: median {sc['ratio_median_vs_daqp']:.3f}, "
               f"max {sc['ratio_max_vs_daqp']:.3f})")
+        pr, act = sc["ratio_per_instance_percentiles"], sc["active_instances"]
+        print(f"  per instance: p10 {pr['p10']:.2f}, p50 {pr['p50']:.2f}, p90 {pr['p90']:.2f}, p99 {pr['p99']:.2f}"
+              + ("" if act is None else f"; the {act['instances']} with a row active: median {act['generated_median_us']:.1f} "
+                 f"vs {act['daqp_blocks_median_us']:.1f} us (ratio {act['ratio_median']:.3f})"))
     print(f"\nall {res['instances']} instances: ratio generated / DAQP on the blocks: median "
           f"{res['ratio_median_vs_daqp_blocks']:.3f}, max {res['ratio_max_vs_daqp_blocks']:.3f} (goals 0.7, 0.5); "
           f"worst scenario: median {res['ratio_median_vs_daqp_blocks_worst_scenario']:.3f}, "
