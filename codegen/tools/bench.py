@@ -1,10 +1,13 @@
 """Benchmarks: the generated solvers against the anchors, in one process, on the same inputs.
 
 `python -m codegen bench mpc` times the generated MPC (C, in-process, timed in C by
-codegen/tools/csrc/mpc_bench.c around each call) and DAQP (its own reported solve time; through daqp.Model, so the
-Hessian's setup is done once) on the same QP instances, each repeated and the fastest repetition
-kept, warm starts reproduced exactly for every repetition.  qpOASES and OSQP through CasADi solve a
-subset for correctness and scale (their wall time includes CasADi's copying of the dense data).
+codegen/tools/csrc/mpc_bench.c around each call) and DAQP's C library on the same three blocks (built
+from the installed version's source distribution; timed in C around the same step, its linear terms
+and bounds formed in C: codegen/tools/csrc/mpc_daqp_blocks.c) on the same QP instances, each
+repeated and the fastest repetition kept, warm starts reproduced exactly for every repetition.  For
+context, the coupled QP: DAQP's Python package (its own reported solve time; daqp.Model, so the
+Hessian's setup is done once), and qpOASES and OSQP through CasADi on a subset (their wall time
+includes CasADi's copying of the dense data).
 """
 from __future__ import annotations
 
@@ -108,7 +111,10 @@ def _daqp_sources(version: str) -> Path:
             raise RuntimeError(f"bench mpc: could not download DAQP {version}'s source distribution "
                                f"({' '.join(cmd)}):\n{res.stderr.strip()}")
         with tarfile.open(sdists[0]) as tf:
-            tf.extractall(tmp, filter="data")
+            try:
+                tf.extractall(tmp, filter="data")
+            except TypeError:   # Python before 3.11.4: no extraction filters
+                tf.extractall(tmp)
         unpacked = Path(tmp) / f"daqp-{version}"
         if not (unpacked / "csrc" / "src" / "daqp.c").exists():
             raise RuntimeError(f"bench mpc: DAQP {version}'s source distribution has no csrc/src/daqp.c")
@@ -127,6 +133,9 @@ def _daqp_blocks_library(cflags=DAQP_CFLAGS) -> Path:
     import subprocess
     from ..host import build as cbuild
     version = importlib.metadata.version("daqp")
+    if tuple(int(v) for v in version.split(".")[:2]) < (0, 11):
+        raise RuntimeError(f"bench mpc: the DAQP harness uses DAQP 0.11's C API (per-row soft weights); "
+                           f"daqp {version} is installed: pip install 'daqp>=0.11'")
     src = _daqp_sources(version)
     flags = [*cflags, *cbuild.sanitize_flags()]
     tag = hashlib.sha256(" ".join(flags).encode()).hexdigest()[:12]
@@ -270,40 +279,43 @@ class DaqpBlocks:
         return ns * 1e-3, self._z.copy(), int(n[0]), int(n[1]), int(n[2]), bool(n[3])
 
 
-def _time_daqp_blocks(peer: DaqpBlocks, instances, warm: bool, reps: int):
-    """Per-instance fastest time [us], iterations (all blocks), solutions, worst exit flags."""
-    times, iters, sols, flags = [], [], [], []
+def _daqp_blocks_steps(peer: DaqpBlocks, instances, warm: bool, reps: int):
+    """Per instance: fastest time [us], iterations (all blocks), du, worst exit flag."""
     peer.reset()
     for x, u, r in instances:
         t, z, flag, it, _, differ = peer.solve(x, u, r, reps=reps, cold=not warm)
         if differ:
             raise RuntimeError("bench mpc: DAQP's repetitions of one instance differ (the restored start is not the same)")
-        times.append(t)
-        iters.append(it)
-        sols.append(z)
-        flags.append(flag)
-    return np.array(times), np.array(iters), sols, np.array(flags)
+        yield t, it, z, flag
 
 
-def _time_ours(mpc: Mpc, instances, warm: bool, reps: int):
-    """Per-instance fastest time [us], iterations, solutions, statuses, soft-active and
-    hard-active flags (a row of that kind in the working set at the solution)."""
+def _ours_steps(mpc: Mpc, instances, warm: bool, reps: int):
+    """Per instance: fastest time [us], iterations, du, status, and whether a soft and a hard row
+    are in the working set at the solution."""
     lib, ffi = mpc.lib, mpc.ffi
-    times, iters, sols, stats, soft, hard = [], [], [], [], [], []
     mpc.reset()
     start = ffi.new("sp_mpc_memory *")
     for x, u, r in instances:
         mpc._load(x, u, r)
         ffi.memmove(start, mpc.mem, ffi.sizeof("sp_mpc_memory"))
         ns = lib.sp_bench_mpc(mpc.mem, start, mpc.work, mpc._x, mpc._u, mpc._r, mpc.out, reps, 0 if warm else 1)
-        times.append(ns * 1e-3)
-        iters.append(mpc.out.iterations)
-        stats.append(mpc.out.status)
-        sols.append(mpc.z.copy())
         active = mpc.active_set()
-        soft.append(any(k >= mpc.nc_hard for k in active))
-        hard.append(any(k < mpc.nc_hard for k in active))
-    return np.array(times), np.array(iters), sols, np.array(stats), np.array(soft), np.array(hard)
+        yield (ns * 1e-3, mpc.out.iterations, mpc.z.copy(), mpc.out.status,
+               any(k >= mpc.nc_hard for k in active), any(k < mpc.nc_hard for k in active))
+
+
+def _columns(rows):
+    """Per-instance tuples to one array per field (solutions as a list of arrays)."""
+    return [list(c) if isinstance(c[0], np.ndarray) else np.array(c) for c in zip(*rows)]
+
+
+def _time_side_by_side(mpc: Mpc, peer: DaqpBlocks, instances, warm: bool, reps: int):
+    """The generated solver and DAQP on the blocks instance by instance (one's repetitions, then the
+    other's), so that a change in the machine's load falls on both alike; each keeps its own warm
+    start.  Returns (t, iterations, du, status, soft, hard) of the generated solver and
+    (t, iterations, du, exit flag) of DAQP."""
+    rows = list(zip(_ours_steps(mpc, instances, warm, reps), _daqp_blocks_steps(peer, instances, warm, reps)))
+    return _columns([a for a, _ in rows]), _columns([b for _, b in rows])
 
 
 def _time_daqp(qp, instances, warm: bool, reps: int):
@@ -365,8 +377,8 @@ def _summary(t, it):
 #: same solution, where the generated solver reports OPTIMAL.  Both solve the same strictly convex
 #: QP (one solution) and stop when every row holds to a primal tolerance of 1e-9 (the generated
 #: solver's relative to 1 + |bound|, DAQP's on its normalized rows) with the multipliers of their
-#: working sets exact; measured on the three scenarios (6,300 instances): at most 3.2e-10
-#: (closed loop 2.8e-10, cold 2.3e-10, limits 3.2e-10), so 1e-9 is three times that.
+#: working sets exact; measured on the three scenarios (6,300 instances): at most 4.6e-10
+#: (closed loop 2.8e-10, cold 2.3e-10, limits 4.6e-10), so 1e-9 is about twice that.
 DU_TOL = 1e-9
 
 
@@ -402,10 +414,8 @@ def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: 
     bar = tqdm(total=len(steps) * 4, desc="bench mpc", disable=not progress)
     pooled = {"generated": [], "daqp_blocks": []}
     for name, inst, warm in steps:
-        t_o, i_o, z_o, st_o, soft_o, hard_o = _time_ours(mpc, inst, warm, reps)
-        bar.update()
-        t_b, i_b, z_b, fl_b = _time_daqp_blocks(peer, inst, warm, reps)
-        bar.update()
+        (t_o, i_o, z_o, st_o, soft_o, hard_o), (t_b, i_b, z_b, fl_b) = _time_side_by_side(mpc, peer, inst, warm, reps)
+        bar.update(2)
         t_d, i_d, z_d, fl_d = _time_daqp(problem.mpc_qp, inst, warm, reps)
         bar.update()
         sub = inst[:: max(1, len(inst) // casadi_subset)][:casadi_subset]
