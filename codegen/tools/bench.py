@@ -81,10 +81,10 @@ class _MpcBench(Mpc):
 
 
 # ---- DAQP's C library on the MPC's blocks (codegen/tools/csrc/mpc_daqp_blocks.c) ----------------
-#: DAQP's C sources are built with these flags: the fastest of those measured here (docs/performance.md):
-#: -O3 with the fast-math subset of DAQP's own Python build (its setup.py; without its -DPROFILING,
-#: whose timer this harness does not need)
-DAQP_CFLAGS = ("-O3", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math")
+#: DAQP's C sources are built with these flags, the fastest of those measured here side by side
+#: (docs/performance.md): DAQP's own Python build (its setup.py: -O3 and the fast-math subset below;
+#: without its -DPROFILING, whose timer this harness does not need) with -funroll-loops, 8 % faster
+DAQP_CFLAGS = ("-O3", "-funroll-loops", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math")
 #: DAQP's primal tolerance, as for the coupled comparison (the generated solver's is 1e-9 too)
 DAQP_PRIMAL_TOL = 1e-9
 

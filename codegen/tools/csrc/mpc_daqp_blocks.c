@@ -166,8 +166,9 @@ static void form(bd_block *B, const double *xi, const double *ref)
  * Set up nb blocks (arrays concatenated block after block; matrices row-major, tables column by
  * column; ref has nref entries).  The tables are referenced, not copied: the caller keeps them
  * alive.  Returns the set, or NULL with *status < 0 (bad arguments, a DAQP setup failure, a path
- * this harness does not save; a failed setup's memory is not freed).  check_unconstrained: each update asks DAQP to test the unconstrained optimum first
- * (DAQP_UPDATE_unconstrained; it is used only when no constraint is in the working set).
+ * this harness does not save; a failed setup's memory is not freed).  check_unconstrained: each
+ * update asks DAQP to test the unconstrained optimum first (DAQP_UPDATE_unconstrained; DAQP uses it
+ * only when no constraint is in the working set).
  */
 bd_set *sp_bd_setup(int *status, int nb, int nref, int check_unconstrained, const int *nz, const int *nc, const int *vars,
                 const double *H, const double *A, const int *soft, const double *rho_w, double primal_tol,
