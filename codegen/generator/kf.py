@@ -295,6 +295,55 @@ def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) ->
                   tables=tabulate(A, B, Q / e.q_nominal_dt, e.dt_max))
 
 
+def series(t: Tabulated, precision: str) -> dict:
+    """The distinct Chebyshev series of the entries: entries whose coefficients, as the C holds
+    them (rounded to `precision`), are equal up to one sign share a series, evaluated once (the x
+    and y axes have the same dynamics up to signs: about half the entries).  A negated series
+    gives the negated value exactly, so sharing changes no result.  Returns the template's
+    coef_desc (each series' coefficients from the highest order down), ser_len, ser_nout (entries
+    per series) and ser_out (entry | 0x8000 for a negated one, series after series)."""
+    cast = np.float32 if precision == "float" else np.float64
+    keys, members = {}, []
+    for e, (a, n) in enumerate(zip(t.start, t.length)):
+        c = cast(t.coef[a:a + n])
+        nonzero = np.flatnonzero(c)
+        neg = bool(nonzero.size) and bool(c[nonzero[0]] < 0)
+        key = tuple((-c if neg else c).tolist())
+        if key not in keys:
+            keys[key] = len(members)
+            members.append((key, []))
+        members[keys[key]][1].append(e | (0x8000 if neg else 0))
+    coef = [v for key, _ in members for v in reversed(key)]
+    return {"coef_desc": np.array(coef, dtype=float), "n_ser": len(members),
+            "ser_len": [len(key) for key, _ in members], "ser_nout": [len(m) for _, m in members],
+            "ser_out": [e for _, m in members for e in m]}
+
+
+def d_start(t: Tabulated, nx: int) -> list:
+    """Row pointers of D's entries (sorted by row): row r is entries d_start[r] .. d_start[r + 1] - 1."""
+    rows = t.rows[:t.nd]
+    if np.any(np.diff(rows) < 0):
+        raise AssertionError("the entries of D are not sorted by row")
+    return [int(v) for v in np.searchsorted(rows, np.arange(nx + 1), side="left")]
+
+
+def d_local_cols(t: Tabulated, blocks: list) -> list:
+    """Position of each D entry's column in its state block (the row's block: D pairs states of
+    one block); the blocks must be in rising order (the C relies on it for the triangles)."""
+    pos, blk = {}, {}
+    for b, states in enumerate(blocks):
+        if list(states) != sorted(states):
+            raise AssertionError(f"state block {states} is not in rising order")
+        for k, i in enumerate(states):
+            pos[i], blk[i] = k, b
+    out = []
+    for r, c in zip(t.rows[:t.nd], t.cols[:t.nd]):
+        if blk[int(r)] != blk[int(c)]:
+            raise AssertionError(f"D entry ({r}, {c}) pairs two state blocks")
+        out.append(pos[int(c)])
+    return out
+
+
 def context(d: KfData, precision: str) -> dict:
     t = d.tables[precision]
     return {
@@ -323,6 +372,12 @@ def context(d: KfData, precision: str) -> dict:
         "fit_tol": repr(FIT_TOL[precision]),
         "fit_error": {k: f"{v:.1e}" for k, v in t.fit_error.items()},
         "tab": t, "n_entries": t.nd + t.nbd + t.nqd, "n_coef": int(t.coef.size),
+        **series(t, precision),
+        "d_start": d_start(t, mdl.NX), "d_lcol": d_local_cols(t, d.blocks),
+        "r_diagonal": int(np.count_nonzero(d.R - np.diag(np.diag(d.R))) == 0),
+        "block_max": max(len(b) for b in d.blocks),
+        "blk_start": [int(v) for v in np.cumsum([0] + [len(b) for b in d.blocks])],
+        "blk_state": [i for b in d.blocks for i in b],
         "entry_kinds": ["D"] * t.nd + ["Bd"] * t.nbd + ["Qd"] * t.nqd,
     }
 
@@ -334,17 +389,24 @@ def memory(d: KfData, precision: str) -> dict:
     r = 8 if precision == "double" else 4
     nx, nu, ny, ng = mdl.NX, mdl.NU, mdl.NY, len(MEAS_GROUPS)
     nf = t.nd + t.nbd + t.nqd
+    ser = series(t, precision)
     const = (r * (nx + nu                    # x_hover, u_hover
                   + ny * ny + nx * nx        # R, P0
-                  + t.coef.size              # the prediction's coefficients
+                  + len(ser["coef_desc"])    # the coefficients of the distinct series
                   + ng                       # GATE
                   + 4)                       # CHEB_SCALE, MAX_GAP, DT_MAX, GATE_TIMEOUT
              + 2 * ny                        # MEAS_STATE, MEAS_GROUP (unsigned char)
              + 4 * ng                        # GROUP_BIT (unsigned int)
-             + nf * (1 + 1 + 2 + 1))         # ENTRY_ROW, ENTRY_COL (uchar), ENTRY_START (ushort), ENTRY_LEN (uchar)
+             + nf * (1 + 1 + 2)              # ENTRY_ROW, ENTRY_COL (uchar), SER_OUT (ushort)
+             + 2 * ser["n_ser"]              # SER_LEN, SER_NOUT (uchar)
+             + 2 * (nx + 1) + t.nd           # D_START (ushort), D_LCOL (uchar)
+             + (len(d.blocks) + 1) + nx)     # BLK_START, BLK_STATE (uchar)
     state = r * (nx + nx * nx + ng) + 4 * (3 * ng + 1)   # x, P, gated_for; n_used/n_gated/n_forced, n_split
     state = -(-state // r) * r                            # padded to the struct's alignment (its real)
-    work = r * (nx + 3 * nx * nx + nx * ny + ny * ny + ny + nf + t.n_cheb + 2 * nx + nu)
+    nb = max(len(b) for b in d.blocks)
+    work = r * (nx + nx * nx + 2 * nb * nb  # x, P, M, T (a pair of state blocks)
+                + nf + t.n_cheb + 2 * nx + nu   # f, cheb, dx, change, du
+                + 2 * nx + ny * ny + ny)        # c, k, S, e
     return {"const_bytes": const, "state_bytes": state, "workspace_bytes": work,
             "total_bytes": const + state + work}
 

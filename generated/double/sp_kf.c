@@ -9,7 +9,8 @@
 #include "sp_kf.h"
 #include "sp_kf_tables.h"
 
-#include <math.h> /* isfinite (a macro; no libm call) */
+#include <math.h>   /* isfinite (a macro; no libm call) */
+#include <string.h> /* memcpy */
 
 typedef sp_kf_real real;
 #include "sp_linalg.h"
@@ -22,16 +23,24 @@ typedef sp_kf_real real;
 #define NBD SP_KF_NBD
 #define NPRED SP_KF_NPRED
 #define NCHEB SP_KF_NCHEB
+#define NBLK SP_KF_NBLK
+#define NBM SP_KF_NBLK_MAX
 
 /* what the table types and the code below rely on */
 #if NX < 1 || NX > 255 || NU < 1 || NU > 255 || NY < 1 || NY > 255
 #error "ENTRY_ROW, ENTRY_COL and MEAS_STATE are unsigned char: NX, NU and NY must be in 1..255"
 #endif
-#if SP_KF_NCOEF > 65535
-#error "ENTRY_START is unsigned short: at most 65535 coefficients"
+#if NPRED > 0x7FFF || SP_KF_NSER < 1 || SP_KF_NSER > NPRED
+#error "SER_OUT holds an entry in 15 bits: at most 32767 prediction entries"
+#endif
+#if SP_KF_ND > 65535
+#error "D_START is unsigned short: at most 65535 entries of Ad - I"
+#endif
+#if NBLK < 1 || NBLK > NX || SP_KF_NBLK_MAX < 1 || SP_KF_NBLK_MAX > NX
+#error "1..NX state blocks of 1..NX states"
 #endif
 #if NCHEB < 1 || NCHEB > 255
-#error "ENTRY_LEN is unsigned char: 1..255 Chebyshev terms per entry"
+#error "SER_LEN is unsigned char: 1..255 Chebyshev terms per series"
 #endif
 #if NG < 1 || NG > 16
 #error "the measurement mask is an unsigned int (at least 16 bits): 1..16 groups"
@@ -40,58 +49,32 @@ typedef sp_kf_real real;
 #error "SP_KF_MAX_SPLIT must be >= 1"
 #endif
 
-/* C = X Y^T for NX x NX row-major matrices. */
-static void mul_abt(real *C, const real *X, const real *Y)
-{
-    int i, j, k;
-    for (i = 0; i < NX; ++i) {
-        for (j = 0; j < NX; ++j) {
-            real acc = (real)0;
-            for (k = 0; k < NX; ++k) {
-                acc += X[i * NX + k] * Y[j * NX + k];
-            }
-            C[i * NX + j] = acc;
-        }
-    }
-}
-
-/* C = X Y for NX x NX row-major matrices. */
-static void mul_ab(real *C, const real *X, const real *Y)
-{
-    int i, j, k;
-    for (i = 0; i < NX; ++i) {
-        for (j = 0; j < NX; ++j) {
-            real acc = (real)0;
-            for (k = 0; k < NX; ++k) {
-                acc += X[i * NX + k] * Y[k * NX + j];
-            }
-            C[i * NX + j] = acc;
-        }
-    }
-}
-
-/* P = (P + P^T) / 2 in place. */
-static void symmetrize(real *P)
-{
-    int i, j;
-    for (i = 0; i < NX; ++i) {
-        for (j = i + 1; j < NX; ++j) {
-            real v = (real)0.5 * (P[i * NX + j] + P[j * NX + i]);
-            P[i * NX + j] = v;
-            P[j * NX + i] = v;
-        }
-    }
-}
+/*
+ * Zeros.  The covariance's block structure is used through its exact zeros, checked at run time,
+ * so the filter computes the same P for any symmetric P it is given (sp_kf_init's P0 or one set
+ * by the caller), and is fast for the P the configuration implies: with A, Q, P0 and R block
+ * diagonal over the state blocks of A (the default: the x, y and z axes), P stays block diagonal
+ * exactly (a product with a zero factor and a sum of zeros are zeros), and the work skipped below
+ * is work on zeros:
+ *   - the prediction skips a pair of blocks (a, b), a != b, whose part of P is all zero (its part
+ *     of (I + D) P (I + D)^T is then zero too: D is block diagonal);
+ *   - an update touches only the rows and columns where P h is nonzero (the others get a zero
+ *     gain and keep their values).
+ * A skipped result would have been +0 or -0, the value it keeps is one of the two: every result
+ * is the same up to the sign of a zero.
+ */
 
 /*
- * The tabulated prediction at h (0 < h <= DT_MAX): w->f[e] = h sum_k COEF[ENTRY_START[e] + k]
- * T_k(t), t = CHEB_SCALE h - 1 in [-1, 1], T_k by the three-term recurrence (stable on [-1, 1]),
- * each sum from the smallest term up.
+ * The tabulated prediction at h (0 < h <= DT_MAX): w->f[e] = h sum_k c_{e,k} T_k(t),
+ * t = CHEB_SCALE h - 1 in [-1, 1], T_k by the three-term recurrence (stable on [-1, 1]), each sum
+ * from the smallest term up, once per distinct series (SER_LEN, SER_NOUT, SER_OUT, COEF).
  */
 static void tabulate(sp_kf_workspace *w, real h)
 {
     const real t = CHEB_SCALE * h - (real)1;
-    int e, k;
+    const real *c = COEF;
+    const unsigned short *out = SER_OUT;
+    int q, k;
     w->cheb[0] = (real)1;
 #if NCHEB > 1
     w->cheb[1] = t;
@@ -99,35 +82,109 @@ static void tabulate(sp_kf_workspace *w, real h)
     for (k = 2; k < NCHEB; ++k) {
         w->cheb[k] = (real)2 * t * w->cheb[k - 1] - w->cheb[k - 2];
     }
-    for (e = 0; e < NPRED; ++e) {
-        const real *c = &COEF[ENTRY_START[e]];
-        real acc = (real)0;
-        for (k = (int)ENTRY_LEN[e] - 1; k >= 0; --k) {
-            acc += c[k] * w->cheb[k];
+    for (q = 0; q < SP_KF_NSER; ++q) {
+        const real *tk = &w->cheb[SER_LEN[q]];
+        const real *const end = c + SER_LEN[q];
+        const unsigned short *const out_end = out + SER_NOUT[q];
+        real acc = (real)0, v;
+        while (c != end) {
+            acc += *c++ * *--tk;
         }
-        w->f[e] = h * acc;
+        v = h * acc;
+        for (; out != out_end; ++out) {
+            w->f[*out & 0x7FFFU] = (*out & 0x8000U) != 0U ? -v : v;
+        }
+    }
+}
+
+/* 1 when the part of P in the rows of block a and the columns of block b is all zero */
+static int pair_is_zero(const real *P, int a, int b)
+{
+    int l, q;
+    for (l = BLK_START[a]; l < BLK_START[a + 1]; ++l) {
+        const real *p = &P[BLK_STATE[l] * NX];
+        for (q = BLK_START[b]; q < BLK_START[b + 1]; ++q) {
+            if (p[BLK_STATE[q]] != (real)0) {
+                return 0;
+            }
+        }
+    }
+    return 1;
+}
+
+/*
+ * The part of P <- (I + D) P (I + D)^T in the rows of block a and the columns of block b (a <= b),
+ * in place, both triangles; D = Ad - I is block diagonal over the state blocks of A (its entries
+ * pair states of one block: D_a, D_b), so this part is (I + D_a) P_ab (I + D_b)^T and needs no
+ * other part of P:
+ *   M = P_ab (gathered),  T = M + D_a M,  P_ab = T + T D_b^T   (for a == b: its upper triangle,
+ *   written to both).  Each sum runs over D's entries in table order (by row, then column).
+ */
+static void predict_pair(real *P, sp_kf_workspace *w, int a, int b)
+{
+    const int fa = BLK_START[a], na = BLK_START[a + 1] - BLK_START[a];
+    const int fb = BLK_START[b], nb = BLK_START[b + 1] - BLK_START[b];
+    real *M = w->M, *T = w->T;
+    int l, q, e;
+
+    for (l = 0; l < na; ++l) {
+        const real *p = &P[BLK_STATE[fa + l] * NX];
+        for (q = 0; q < nb; ++q) {
+            M[l * NBM + q] = p[BLK_STATE[fb + q]];
+        }
+    }
+    /* T = M + D_a M: row l of T gains d times row D_LCOL[e] of M */
+    for (l = 0; l < na; ++l) {
+        const int r = BLK_STATE[fa + l];
+        real *t = &T[l * NBM];
+        for (q = 0; q < nb; ++q) {
+            t[q] = M[l * NBM + q];
+        }
+        for (e = D_START[r]; e < D_START[r + 1]; ++e) {
+            const real d = w->f[e];
+            const real *mr = &M[D_LCOL[e] * NBM];
+            for (q = 0; q < nb; ++q) {
+                t[q] += d * mr[q];
+            }
+        }
+    }
+    /* P_ab = T + T D_b^T: entry (l, q) gains d_jc T_lc over the entries of D's row j (state q) */
+    for (l = 0; l < na; ++l) {
+        const int i = BLK_STATE[fa + l];
+        const real *t = &T[l * NBM];
+        for (q = (a == b) ? l : 0; q < nb; ++q) {
+            const int j = BLK_STATE[fb + q];
+            real acc = t[q];
+            for (e = D_START[j]; e < D_START[j + 1]; ++e) {
+                acc += w->f[e] * t[D_LCOL[e]];
+            }
+            P[i * NX + j] = acc;
+            P[j * NX + i] = acc;
+        }
     }
 }
 
 /*
  * One prediction step over the h tabulated in w->f, in place, with D = Ad - I:
  *   x <- x + D (x - x_hover) + Bd du,
- *   P <- (I + D) P (I + D)^T + Qd = T + T D^T with T = P + D P (upper triangle, then mirrored:
- *        P comes out exactly symmetric).
- * D, Bd and Qd are sparse (the entry lists of sp_kf_tables.h): the block structure of A costs
- * nothing here.
+ *   P <- (I + D) P (I + D)^T + Qd     (P symmetric, both triangles, before and after).
+ * D is applied pair of state blocks by pair of state blocks (predict_pair), skipping all-zero
+ * pairs off the diagonal; Bd and Qd are entry lists.
  */
 static void predict(real *x, real *P, sp_kf_workspace *w, const real du[NU])
 {
-    real *dx = w->dx, *change = w->change, *T = w->T;
-    int i, j, e;
+    real *dx = w->dx, *change = w->change;
+    int i, e, a, b;
 
     for (i = 0; i < NX; ++i) {
         dx[i] = x[i] - sp_kf_x_hover[i];
-        change[i] = (real)0;
     }
-    for (e = 0; e < ND; ++e) {
-        change[ENTRY_ROW[e]] += w->f[e] * dx[ENTRY_COL[e]];
+    for (i = 0; i < NX; ++i) { /* D dx by rows */
+        real acc = (real)0;
+        for (e = D_START[i]; e < D_START[i + 1]; ++e) {
+            acc += w->f[e] * dx[ENTRY_COL[e]];
+        }
+        change[i] = acc;
     }
     for (e = ND; e < ND + NBD; ++e) {
         change[ENTRY_ROW[e]] += w->f[e] * du[ENTRY_COL[e]];
@@ -136,37 +193,17 @@ static void predict(real *x, real *P, sp_kf_workspace *w, const real du[NU])
         x[i] += change[i];
     }
 
-    /* T = P + D P: row r of T gains d_rc times row c of P */
-    for (i = 0; i < NX * NX; ++i) {
-        T[i] = P[i];
-    }
-    for (e = 0; e < ND; ++e) {
-        const real d = w->f[e];
-        const int r = ENTRY_ROW[e], c = ENTRY_COL[e];
-        for (j = 0; j < NX; ++j) {
-            T[r * NX + j] += d * P[c * NX + j];
-        }
-    }
-    /* P = T + T D^T on the upper triangle: column r gains d_rc times column c of T */
-    for (i = 0; i < NX; ++i) {
-        for (j = i; j < NX; ++j) {
-            P[i * NX + j] = T[i * NX + j];
-        }
-    }
-    for (e = 0; e < ND; ++e) {
-        const real d = w->f[e];
-        const int r = ENTRY_ROW[e], c = ENTRY_COL[e];
-        for (i = 0; i <= r; ++i) {
-            P[i * NX + r] += d * T[i * NX + c];
+    for (a = 0; a < NBLK; ++a) {
+        for (b = a; b < NBLK; ++b) {
+            if (b == a || !pair_is_zero(P, a, b)) {
+                predict_pair(P, w, a, b);
+            }
         }
     }
     for (e = ND + NBD; e < NPRED; ++e) {
-        P[ENTRY_ROW[e] * NX + ENTRY_COL[e]] += w->f[e];
-    }
-    for (i = 0; i < NX; ++i) {
-        for (j = i + 1; j < NX; ++j) {
-            P[j * NX + i] = P[i * NX + j];
-        }
+        real *p = &P[ENTRY_ROW[e] * NX + ENTRY_COL[e]];
+        *p += w->f[e];
+        P[ENTRY_COL[e] * NX + ENTRY_ROW[e]] = *p;
     }
 }
 
@@ -215,7 +252,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
     int i, j, k, m, g, n_sub;
     int rows[NY];
     unsigned int gated, forced;
-    real *du;
+    real *du, *P;
 
     if (s == 0 || w == 0 || u == 0 || (meas_mask != 0U && y == 0)) {
         return SP_KF_ERR_NULL;
@@ -254,11 +291,10 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
     for (i = 0; i < NX; ++i) {
         w->x[i] = s->x[i];
     }
-    for (i = 0; i < NX * NX; ++i) {
-        w->P[i] = s->P[i];
-    }
+    P = w->P;
+    memcpy(P, s->P, sizeof s->P);
     for (k = 0; k < n_sub; ++k) {
-        predict(w->x, w->P, w, du);
+        predict(w->x, P, w, du);
     }
 
     /* ---- innovation gate per group: drop a group whose e' S^-1 e exceeds its threshold, unless
@@ -279,7 +315,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
         }
         for (i = 0; i < mg; ++i) {
             for (j = 0; j < mg; ++j) {
-                w->S[i * NY + j] = w->P[MEAS_STATE[gr[i]] * NX + MEAS_STATE[gr[j]]] + R[gr[i] * NY + gr[j]];
+                w->S[i * NY + j] = P[MEAS_STATE[gr[i]] * NX + MEAS_STATE[gr[j]]] + R[gr[i] * NY + gr[j]];
             }
             w->e[i] = y[gr[i]] - w->x[MEAS_STATE[gr[i]]];
         }
@@ -287,11 +323,11 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
             return SP_KF_ERR_NUMERIC;
         }
         for (i = 0; i < mg; ++i) {
-            w->K[i] = w->e[i]; /* K's first column as scratch for S_g^-1 e */
+            w->c[i] = w->e[i]; /* c as scratch for S_g^-1 e */
         }
-        sp_ldl_solve(w->S, mg, NY, w->K);
+        sp_ldl_solve(w->S, mg, NY, w->c);
         for (i = 0; i < mg; ++i) {
-            d2 += w->e[i] * w->K[i];
+            d2 += w->e[i] * w->c[i];
         }
         if (!(d2 <= GATE[g])) {
             if (s->gated_for[g] >= GATE_TIMEOUT) {
@@ -312,76 +348,154 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
     }
 
     if (m > 0) {
-        /* ---- S = H P- H^T + R_H (m x m) ---- */
+        /* ---- decorrelate: R_H = L D L^T (LDL^T of the used rows' noise), G = L^-1 in the strict
+         *      lower triangle of S (unit diagonal implied), D on its diagonal.  The measurements
+         *      G (y_H - H x) have the diagonal covariance D, and are used one after another.
+         *      Uncorrelated rows give G = I: exact zeros, skipped (a diagonal R, the default, needs
+         *      no factorization). ---- */
+        real *S = w->S, *c = w->c, *kg = w->k;
+        unsigned char nz[NX]; /* states where c != 0 */
+#if SP_KF_R_DIAGONAL
+        for (i = 0; i < m; ++i) { /* L = I, D = R_H: G = I */
+            for (j = 0; j < i; ++j) {
+                S[i * NY + j] = (real)0;
+            }
+            S[i * NY + i] = R[rows[i] * NY + rows[i]];
+        }
+#else
         for (i = 0; i < m; ++i) {
-            for (j = 0; j < m; ++j) {
-                w->S[i * NY + j] = w->P[MEAS_STATE[rows[i]] * NX + MEAS_STATE[rows[j]]]
-                                   + R[rows[i] * NY + rows[j]];
+            for (j = 0; j <= i; ++j) {
+                S[i * NY + j] = R[rows[i] * NY + rows[j]];
             }
         }
-        if (!sp_ldl_factor(w->S, m, NY)) {
+        if (!sp_ldl_factor(S, m, NY)) {
             return SP_KF_ERR_NUMERIC;
         }
-        /* ---- K = P- H^T S^-1: row r of K solves S k = (P- H^T)[r]^T ---- */
-        for (i = 0; i < NX; ++i) {
-            for (j = 0; j < m; ++j) {
-                w->K[i * NY + j] = w->P[i * NX + MEAS_STATE[rows[j]]];
-            }
-            sp_ldl_solve(w->S, m, NY, &w->K[i * NY]);
-        }
-        /* ---- x = x- + K (y_H - H x-) ---- */
-        for (j = 0; j < m; ++j) {
-            w->e[j] = y[rows[j]] - w->x[MEAS_STATE[rows[j]]];
-        }
-        for (i = 0; i < NX; ++i) {
-            real acc = (real)0;
-            for (j = 0; j < m; ++j) {
-                acc += w->K[i * NY + j] * w->e[j];
-            }
-            w->x[i] += acc;
-        }
-        /* ---- Joseph form: P = (I - K H) P- (I - K H)^T + K R_H K^T ---- */
-        for (i = 0; i < NX * NX; ++i) {
-            w->IKH[i] = (real)0;
-        }
-        for (i = 0; i < NX; ++i) {
-            w->IKH[i * NX + i] = (real)1;
-            for (j = 0; j < m; ++j) {
-                w->IKH[i * NX + MEAS_STATE[rows[j]]] -= w->K[i * NY + j];
-            }
-        }
-        mul_ab(w->T, w->IKH, w->P);
-        mul_abt(w->P, w->T, w->IKH);
-        for (i = 0; i < NX; ++i) {
-            for (j = 0; j < m; ++j) {
-                /* e <- (R_H K^T)[:, i] */
-                real acc = (real)0;
-                for (k = 0; k < m; ++k) {
-                    acc += R[rows[j] * NY + rows[k]] * w->K[i * NY + k];
+        for (i = 1; i < m; ++i) {
+            for (j = 0; j < i; ++j) { /* G_ij = -(L_ij + sum_{j<q<i} L_iq G_qj), in place by rising j */
+                real acc = S[i * NY + j];
+                for (k = j + 1; k < i; ++k) {
+                    acc += S[i * NY + k] * S[k * NY + j];
                 }
-                w->e[j] = acc;
-            }
-            for (k = 0; k < NX; ++k) {
-                real acc = (real)0;
-                for (j = 0; j < m; ++j) {
-                    acc += w->K[k * NY + j] * w->e[j];
-                }
-                w->P[k * NX + i] += acc;
+                S[i * NY + j] = -acc;
             }
         }
-        symmetrize(w->P);
+#endif
+        /* ---- one scalar update per row i, in order: with h = H^T G^T e_i (e_s for an uncorrelated
+         *      row s = MEAS_STATE[rows[i]]), r = D_i, c = P h, sv = h' c + r, gain kg = c / sv:
+         *        x <- x + kg G_i (y_H - H x),
+         *        P <- (I - kg h') P (I - kg h')' + r kg kg'         (the Joseph form)
+         *           = P - kg c'   except   P h = r kg               (P's column s, from it).
+         *      Why this evaluation of the Joseph form, and why it is as robust in float:
+         *      - symmetry: one triangle is computed and written to both, so P is exactly symmetric;
+         *      - the measured direction: when P_ss >> r (after a gap, or at start-up) the posterior
+         *        column P h = r kg is orders of magnitude below the prior's, and P - kg c' would
+         *        get it by cancellation (absolute error ~eps P_ss, relative eps P_ss / r: 1e-4 in
+         *        float after a 1 s gap, which later updates carry into the other entries); the
+         *        Joseph product avoids that through its small factor 1 - kg_s = r / sv, and so does
+         *        r kg here (each entry to a few eps);
+         *      - the other entries: P_ij - kg_i c_j is what the Joseph product computes too (its
+         *        first factor, (I - kg h') P, has exactly these entries; the second factor only
+         *        adds the rounding residual of kg), so it cancels where the Joseph form cancels
+         *        (an entry of a state strongly correlated with s), with the same error ~eps |P_ij|;
+         *      - the gain: the Joseph form is insensitive to first order to an error in kg, this
+         *        evaluation is not, but kg's error is its own rounding, eps |kg|, which adds
+         *        eps |kg_i c_j| <= eps sqrt(P_ii P_jj): the size of the evaluation's own rounding.
+         *      Positive semidefiniteness thus fails only where it fails for the Joseph form, when
+         *      the posterior has an eigenvalue within rounding of 0; it is checked over 10^6
+         *      float steps with gaps and outliers (host_tests/test_kf.py).  Sequential scalar
+         *      updates with decorrelated noise equal the joint update in exact arithmetic.
+         *      Only the nz states where c != 0 are touched: elsewhere kg = 0. ---- */
+        for (i = 0; i < m; ++i) {
+            const int si = MEAS_STATE[rows[i]];
+            const real r = S[i * NY + i];
+            real z = y[rows[i]] - w->x[si], sv;
+            int n = 0, mixed = 0, q, p;
+            for (j = 0; j < NX; ++j) {
+                c[j] = P[si * NX + j];
+            }
+            for (k = 0; k < i; ++k) {
+                const real gik = S[i * NY + k];
+                if (gik != (real)0) {
+                    const int sk = MEAS_STATE[rows[k]];
+                    for (j = 0; j < NX; ++j) {
+                        c[j] += gik * P[sk * NX + j];
+                    }
+                    z += gik * (y[rows[k]] - w->x[sk]);
+                    mixed = 1;
+                }
+            }
+            sv = c[si];
+            for (k = 0; k < i; ++k) {
+                const real gik = S[i * NY + k];
+                if (gik != (real)0) {
+                    sv += gik * c[MEAS_STATE[rows[k]]];
+                }
+            }
+            sv += r;
+            if (!(sv > (real)0) || !isfinite(sv)) {
+                return SP_KF_ERR_NUMERIC;
+            }
+            for (j = 0; j < NX; ++j) {
+                if (c[j] != (real)0) {
+                    nz[n++] = (unsigned char)j;
+                    kg[j] = c[j] / sv;
+                    w->x[j] += kg[j] * z;
+                } else {
+                    kg[j] = (real)0;
+                }
+            }
+            for (q = 0; q < n; ++q) {
+                const int a = nz[q];
+                const real ka = kg[a];
+                for (p = q; p < n; ++p) {
+                    const int b = nz[p];
+                    const real v = P[a * NX + b] - ka * c[b];
+                    P[a * NX + b] = v;
+                    P[b * NX + a] = v;
+                }
+            }
+            /* column s: P e_s = r kg - sum_{k<i} G_ik P e_{s_k} (from P h = r kg, with the columns
+             * just updated); for an uncorrelated row r kg, zero outside nz */
+            if (!mixed) {
+                for (q = 0; q < n; ++q) {
+                    const int a = nz[q];
+                    P[a * NX + si] = P[si * NX + a] = r * kg[a];
+                }
+            } else {
+                for (j = 0; j < NX; ++j) {
+                    c[j] = r * kg[j];
+                }
+                for (k = 0; k < i; ++k) {
+                    const real gik = S[i * NY + k];
+                    if (gik != (real)0) {
+                        const int sk = MEAS_STATE[rows[k]];
+                        for (j = 0; j < NX; ++j) {
+                            c[j] -= gik * P[sk * NX + j];
+                        }
+                    }
+                }
+                for (j = 0; j < NX; ++j) {
+                    P[j * NX + si] = P[si * NX + j] = c[j];
+                }
+            }
+        }
     }
 
-    if (!sp_all_finite(w->x, NX) || !sp_all_finite(w->P, NX * NX)) {
+    /* P is exactly symmetric: its upper triangle is all of it */
+    if (!sp_all_finite(w->x, NX)) {
         return SP_KF_ERR_NUMERIC;
+    }
+    for (i = 0; i < NX; ++i) {
+        if (!sp_all_finite(&P[i * NX + i], NX - i)) {
+            return SP_KF_ERR_NUMERIC;
+        }
     }
     /* commit */
     for (i = 0; i < NX; ++i) {
         s->x[i] = w->x[i];
     }
-    for (i = 0; i < NX * NX; ++i) {
-        s->P[i] = w->P[i];
-    }
+    memcpy(s->P, P, sizeof s->P);
     if (n_sub > 1) {
         s->n_split += 1U;
     }
@@ -409,7 +523,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
 unsigned long sp_kf_const_bytes(void)
 {
     return (unsigned long)(sizeof(sp_kf_x_hover) + sizeof(sp_kf_u_hover) + sizeof(CHEB_SCALE) + sizeof(MAX_GAP)
-                           + sizeof(DT_MAX) + sizeof(ENTRY_ROW) + sizeof(ENTRY_COL) + sizeof(ENTRY_START)
-                           + sizeof(ENTRY_LEN) + sizeof(COEF) + sizeof(R) + sizeof(P0) + sizeof(MEAS_STATE)
+                           + sizeof(DT_MAX) + sizeof(ENTRY_ROW) + sizeof(ENTRY_COL)
+                           + sizeof(SER_LEN) + sizeof(SER_NOUT) + sizeof(SER_OUT) + sizeof(D_START) + sizeof(D_LCOL) + sizeof(BLK_START) + sizeof(BLK_STATE) + sizeof(COEF) + sizeof(R) + sizeof(P0) + sizeof(MEAS_STATE)
                            + sizeof(MEAS_GROUP) + sizeof(GROUP_BIT) + sizeof(GATE) + sizeof(GATE_TIMEOUT));
 }
