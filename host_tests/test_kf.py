@@ -1,6 +1,7 @@
 """The generated Kalman filter against an independent numpy implementation built from the
 configuration and the model (codegen/references/kf.py: CasADi Jacobians, scipy expm / Van Loan);
-the exact zero-order-hold prediction for every accepted dt; loop gaps; stability; bad input;
+the exact zero-order-hold prediction for every accepted dt; loop gaps; the sequential update with
+correlated noise, after long gaps, and the covariance's exact block structure; stability; bad input;
 build rules (strict flags, no heap, prefixed symbols, the plain C compiles on its own); memory
 figures; byte-identical regeneration; deliberately wrong generator variants are caught."""
 import dataclasses
@@ -78,7 +79,7 @@ def test_float_matches_numpy_within_float_tolerance(kf_factory, manifest):
     # float32 eps is 1.2e-7 (6e-8 unit roundoff); the tabulated prediction is accurate to float
     # resolution (its coefficients are rounded to float) and the update amplifies by the gain;
     # the closed error dynamics settle such errors within a few steps instead of accumulating
-    # them.  Measured 1.5e-6 (x) and 2.2e-6 (P, relative to its largest entry) over 20000 steps
+    # them.  Measured 1.6e-6 (x) and 2.2e-6 (P, relative to its largest entry) over 20000 steps
     # with every gate path taken (the gate decisions all agree); the bound 1e-5 is ~3x that, and
     # any wrong term in the filter gives >= 1e-3 (test_reference_catches_wrong_generator_variants).
     assert ex <= 1e-5 and ep <= 1e-5, (ex, ep)
@@ -92,7 +93,9 @@ def test_jitter_extremes_and_loop_gaps(kf_factory, manifest, precision):
     kf, ref = kf_factory(precision), NumpyKF(manifest)
     est = ref.cfg.estimator
     ex, ep, same = run_pair(kf, ref, 3000, seed=3, dt_range=(1e-4, est.dt_max), gap_fraction=0.05)
-    # measured: double 7.5e-14 (x) / 6.8e-14 (P), float 4.2e-7 / 1.8e-6; bounds as in the long runs
+    # measured: double 7.6e-14 (x) / 6.8e-14 (P), float 4.7e-7 / 1.8e-6; bounds as in the long runs
+    # (float P: 1.0e-5 when the update's measured column came out of P - k c' instead of r k, see
+    # test_update_after_long_gaps_keeps_the_measured_direction_accurate)
     tol = 1e-12 if precision == "double" else 1e-5
     assert ex <= tol and ep <= tol, (ex, ep)
     assert same and ref.n_split > 100, (counters(kf), ref_counters(ref))
@@ -604,6 +607,106 @@ def test_full_q_couples_the_blocks_and_stays_exact(full_q, precision):
     ex, ep = prediction_errors(kf, ref, dense_dts(cfg.estimator.dt_max, precision), random_states(ref, 2, seed=7))
     tx, tp = PREDICTION_TOL[precision]
     assert ex <= tx and ep <= tp, (ex, ep)
+
+
+# ---- the update: correlated measurement noise, a dense P, the measured direction, the structure ----
+
+@pytest.fixture(scope="module")
+def full_r(tmp_path_factory):
+    """The default configuration with correlated measurement noise (x-y 0.5, y-z 0.2, theta-phi
+    -0.3, and across the groups x-theta 0.25) and a dense P0 (every pair correlated by 0.2): the
+    filter's decorrelated sequential update, and a P without zeros from the start."""
+    cfg = config.load_default()
+    e = cfg.estimator
+    r = np.sqrt(np.diag(np.array(e.R)))
+    C = np.eye(5)
+    for (i, j), v in {(0, 1): 0.5, (1, 2): 0.2, (3, 4): -0.3, (0, 3): 0.25}.items():
+        C[i, j] = C[j, i] = v
+    p = np.sqrt(np.diag(np.array(e.P0)))
+    raw = cfg.to_dict()
+    raw["estimator"]["R"] = (r[:, None] * C * r[None, :]).tolist()
+    raw["estimator"]["P0"] = (p[:, None] * (0.8 * np.eye(13) + 0.2) * p[None, :]).tolist()
+    cfg = config.from_dict(raw, name="full_r")
+    pb = generator.derive(cfg)
+    return cfg, {prec: render_to_dir(pb, prec, tmp_path_factory.mktemp(f"fullr_{prec}")) for prec in ("double", "float")}
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_correlated_measurement_noise_and_a_dense_p_match_the_reference(full_r, precision):
+    """With a full R the filter decorrelates the used rows (R_H = L D L', the rows of L^-1 (y - H x)
+    one after another) where the reference updates all rows at once; with a dense P0 no part of P
+    is zero.  Measured over 3000 steps (every gate path, 5 % loop gaps): double 9.0e-14 (x) /
+    6.9e-14 (P), float 5.0e-7 / 2.5e-6, as for the default configuration; bounds as there."""
+    cfg, dirs = full_r
+    kf = KalmanFilter(dirs[precision])
+    assert "#define SP_KF_R_DIAGONAL 0" in (dirs[precision] / "sp_kf_tables.h").read_text()
+    assert np.all(kf.P != 0.0)
+    ref = NumpyKF(cfg)
+    ex, ep, same = run_pair(kf, ref, 3000, seed=12, dt_range=(1e-4, cfg.estimator.dt_max), gap_fraction=0.05)
+    tol = 1e-12 if precision == "double" else 1e-5
+    assert ex <= tol and ep <= tol, (ex, ep)
+    assert same and min(ref.n_gated) > 100 and min(ref.n_forced) > 100, ref_counters(ref)
+
+
+#: the posterior's measured rows after long unobserved gaps, relative to sqrt(P_ii P_jj); measured
+#: 1.7e-14 (double) and 1.7e-7 (float, about 1.5 eps); P - k c' for those rows as well measured
+#: 7.5e-5 in float (cancellation: the prior P_ss is 3.8e4 times r).  Bounds ~6x the measurements.
+GAP_UPDATE_TOL = {"double": 1e-13, "float": 1e-6}
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_update_after_long_gaps_keeps_the_measured_direction_accurate(kf_factory, manifest, precision):
+    """Five gaps of max_gap without position fixes make P_ss 3.8e4 times r for x, y and z; the
+    update then shrinks those rows of P by that factor.  Computed as P - k c' they would come out
+    of a cancellation (error ~eps P_ss, 1e-4 of the result in float, which later steps carry into
+    the other entries); the filter evaluates the Joseph form with the measured column P h = r k,
+    as accurate as the Joseph product's small factor 1 - k_s."""
+    kf, ref = kf_factory(precision), NumpyKF(manifest)
+    gap, uh = manifest["config"]["estimator"]["max_gap"], ref.uh
+    for _ in range(5):
+        assert kf.step(gap, uh, [0.0] * 5, 2) == kf.lib.SP_KF_OK and ref.step(gap, uh, [0.0] * 5, 2) == "OK"
+    ratio = np.diag(ref.P)[ref.meas_idx[:3]] / np.diag(ref.R)[:3]
+    assert ratio.min() > 3e4, ratio
+    assert kf.step(0.01, uh, [0.0] * 5, 3) == kf.lib.SP_KF_OK and ref.step(0.01, uh, [0.0] * 5, 3) == "OK"
+    sd = np.sqrt(np.diag(ref.P))
+    err = (np.abs(kf.P - ref.P) / np.outer(sd, sd))[ref.meas_idx]
+    assert err.max() <= GAP_UPDATE_TOL[precision], err.max()
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_block_diagonal_covariance_stays_exactly_block_diagonal(kf_factory, manifest, precision):
+    """With the default A, Q, R and P0 block diagonal over the state blocks of A (the x, y and z
+    axes), P stays exactly block diagonal over any sequence (the filter skips the zero parts: that
+    is where its speed comes from), with every entry inside the blocks nonzero; and a P with one
+    pair of blocks coupled is predicted like a dense one (test_prediction_is_the_exact_zero_order_
+    hold takes dense P): the zero pairs stay zero, the coupled pair is the exact hold's."""
+    kf, ref = kf_factory(precision), NumpyKF(manifest)
+    blk = np.zeros((13, 13), dtype=bool)
+    for b in manifest["kf_prediction"]["blocks"]:
+        idx = [STATE.index(n) for n in b]
+        blk[np.ix_(idx, idx)] = True
+    dts, us, ys, masks = random_sequence(ref.cfg, 2000, 13, (1e-4, ref.cfg.estimator.dt_max), 1.0, 0.05)
+    for k in range(2000):
+        assert kf.step(dts[k], us[k], ys[k], int(masks[k])) == kf.lib.SP_KF_OK
+        if k % 100 == 99:
+            assert np.all(kf.P[~blk] == 0.0) and np.all(kf.P[blk] != 0.0), k
+    assert min(kf.state.n_gated) > 0 and kf.state.n_split > 0
+    # x and y blocks coupled, z alone
+    xy = [i for i in range(13) if not blk[i, STATE.index("z")]]
+    states = []
+    for x, P, u in random_states(ref, 2, seed=15):
+        Pc = np.zeros_like(P)
+        Pc[np.ix_(xy, xy)] = P[np.ix_(xy, xy)]
+        z = [i for i in range(13) if i not in xy]
+        Pc[np.ix_(z, z)] = P[np.ix_(z, z)]
+        states.append((x, Pc, u))
+    ex, ep = prediction_errors(kf, ref, dense_dts(ref.cfg.estimator.dt_max, precision)[::4], states)
+    tx, tp = PREDICTION_TOL[precision]
+    assert ex <= tx and ep <= tp, (ex, ep)
+    set_state(kf, *states[0][:2])
+    assert kf.step(0.05, states[0][2], None, 0) == kf.lib.SP_KF_OK
+    zc = [STATE.index("z"), STATE.index("vz"), STATE.index("F")]
+    assert np.all(kf.P[np.ix_(xy, zc)] == 0.0) and np.all(kf.P[np.ix_(xy, xy)] != 0.0)
 
 
 def test_generator_refuses_a_prediction_it_cannot_tabulate():
