@@ -346,6 +346,9 @@ def d_local_cols(t: Tabulated, blocks: list) -> list:
 
 def context(d: KfData, precision: str) -> dict:
     t = d.tables[precision]
+    if len(set(mdl.MEASUREMENT_INDEX)) != len(mdl.MEASUREMENT_INDEX):
+        # the update sets the measured column of P from P h = r k (sp_kf.c): one row per state
+        raise AssertionError(f"two measurement rows of one state: {mdl.MEASUREMENT_INDEX}")
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(),
         "nx": mdl.NX, "nu": mdl.NU, "ny": mdl.NY, "ng": len(MEAS_GROUPS),
@@ -418,5 +421,6 @@ def manifest_entry(d: KfData, precision: str) -> dict:
             "blocks": [[STATE_NAMES[i] for i in b] for b in d.blocks],
             "noise_blocks": [[STATE_NAMES[i] for i in b] for b in d.noise_blocks],
             "entries": {"D": t.nd, "Bd": t.nbd, "Qd": t.nqd}, "coefficients": int(t.coef.size),
+            "distinct_series": series(t, precision)["n_ser"],
             "chebyshev_terms_max": t.n_cheb, "fit_tolerance": FIT_TOL[precision],
             "fit_error": t.fit_error}

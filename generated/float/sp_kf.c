@@ -354,7 +354,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
          *      Uncorrelated rows give G = I: exact zeros, skipped (a diagonal R, the default, needs
          *      no factorization). ---- */
         real *S = w->S, *c = w->c, *kg = w->k;
-        unsigned char nz[NX]; /* states where c != 0 */
+        unsigned char nz[NX] = {0}; /* states where c != 0 (initialized for cppcheck's sake) */
 #if SP_KF_R_DIAGONAL
         for (i = 0; i < m; ++i) { /* L = I, D = R_H: G = I */
             for (j = 0; j < i; ++j) {
