@@ -97,6 +97,13 @@ static void tabulate(sp_kf_workspace *w, real h)
     }
 }
 
+/* 1 unless v is +-0 (a NaN counts as nonzero: it is never skipped); no == on reals, for PX4's
+ * -Wfloat-equal */
+static int nonzero(real v)
+{
+    return v < (real)0 || v > (real)0 || isnan(v);
+}
+
 /* 1 when the part of P in the rows of block a and the columns of block b is all zero */
 static int pair_is_zero(const real *P, int a, int b)
 {
@@ -104,7 +111,7 @@ static int pair_is_zero(const real *P, int a, int b)
     for (l = BLK_START[a]; l < BLK_START[a + 1]; ++l) {
         const real *p = &P[BLK_STATE[l] * NX];
         for (q = BLK_START[b]; q < BLK_START[b + 1]; ++q) {
-            if (p[BLK_STATE[q]] != (real)0) {
+            if (nonzero(p[BLK_STATE[q]])) {
                 return 0;
             }
         }
@@ -416,7 +423,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
             }
             for (k = 0; k < i; ++k) {
                 const real gik = S[i * NY + k];
-                if (gik != (real)0) {
+                if (nonzero(gik)) {
                     const int sk = MEAS_STATE[rows[k]];
                     for (j = 0; j < NX; ++j) {
                         c[j] += gik * P[sk * NX + j];
@@ -428,7 +435,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
             sv = c[si];
             for (k = 0; k < i; ++k) {
                 const real gik = S[i * NY + k];
-                if (gik != (real)0) {
+                if (nonzero(gik)) {
                     sv += gik * c[MEAS_STATE[rows[k]]];
                 }
             }
@@ -437,7 +444,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
                 return SP_KF_ERR_NUMERIC;
             }
             for (j = 0; j < NX; ++j) {
-                if (c[j] != (real)0) {
+                if (nonzero(c[j])) {
                     nz[n++] = (unsigned char)j;
                     kg[j] = c[j] / sv;
                     w->x[j] += kg[j] * z;
@@ -468,7 +475,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
                 }
                 for (k = 0; k < i; ++k) {
                     const real gik = S[i * NY + k];
-                    if (gik != (real)0) {
+                    if (nonzero(gik)) {
                         const int sk = MEAS_STATE[rows[k]];
                         for (j = 0; j < NX; ++j) {
                             c[j] -= gik * P[sk * NX + j];
