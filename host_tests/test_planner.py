@@ -119,54 +119,63 @@ def accepted(d) -> bool:
             and d["weight"] <= WEIGHT_TOL and d["cost"] <= COST_TOL)
 
 
-def final_iterate(pl, pp):
-    """The acceptance measures of the C's last iterate, recomputed here from its workspace per
-    block: average complementarity mean(t lam), largest row residual |sg (b - x_q) + s - t| and
-    largest soft-row residual |rho s - lam| (pp: the generator's block layout, used only to read
-    the workspace)."""
-    out = []
+def block_iterates(pl, pp, xi0, wp):
+    """Each block's final iterate, from a solve of that block alone (sp_plan_solve_block: the blocks
+    share one workspace, which keeps only the block solved last): per block the states x (N+1, nx),
+    inputs du (N), slacks t and multipliers lam (N, 2 nbnd: rows (j, lower), (j, upper)), its
+    status and iteration count (pp: the generator's block layout, used only to read the
+    workspace)."""
     NCB = 2 * max(b.bnd_idx.size for b in pp.blocks)
     NXB = max(b.nx for b in pp.blocks)
+    pl.solve(xi0, wp)                                   # fills the handle's argument buffers
+    w = np.ascontiguousarray(np.asarray(wp, dtype=pl.dtype).reshape(-1, 4))
+    buf = pl.ffi.new(f"sp_plan_real[{w.size}]", list(w.ravel()))
+    get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(pl.work, name)), dtype=pl.dtype).astype(float)  # noqa: E731
+    out = []
     for bi, b in enumerate(pp.blocks):
-        bw = pl.work.blk[bi]
-        get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(bw, name)), dtype=pl.dtype).astype(float)  # noqa: E731
-        t, lam, s = (get(k).reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size] for k in ("slack", "lam", "s"))
-        x = get("x").reshape(pp.N + 1, NXB)[1:, :b.nx]
-        xq = np.repeat(x[:, b.bnd_idx], 2, axis=1)                         # rows (j, lower), (j, upper)
+        st = pl.lib.sp_plan_solve_block(pl.work, bi, pl._xi, buf, w.shape[0])
+        out.append({"status": st, "iterations": pl.work.iterations[bi],
+                    "x": get("x").reshape(pp.N + 1, NXB)[:, :b.nx],
+                    "du": get("du").reshape(pp.N, -1)[:, int(b.inputs[0])],
+                    "t": get("t").reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size],
+                    "lam": get("lam").reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size]})
+    return out
+
+
+def final_iterate(pl, pp, xi0, wp):
+    """The acceptance measures of the C's last iterate, recomputed here per block: average
+    complementarity mean(t lam) and largest row residual |sg (b - x_q) + s - t| (s = lam / rho on
+    the soft rows: the C keeps the soft rows' violation at its optimal value)."""
+    out = []
+    for b, it in zip(pp.blocks, block_iterates(pl, pp, xi0, wp)):
+        t, lam = it["t"], it["lam"]
+        xq = np.repeat(it["x"][1:, b.bnd_idx], 2, axis=1)                   # rows (j, lower), (j, upper)
         sg = np.tile([-1.0, 1.0], b.bnd_idx.size)
         bnd = np.ravel(np.column_stack([b.bnd_lo, b.bnd_hi]))
         soft = np.repeat(b.bnd_soft, 2)
-        r = sg * (bnd - xq) + np.where(soft, s, 0.0) - t
-        rs = np.abs(pp.rho * s - lam)[:, soft] if soft.any() else np.zeros(1)
-        out.append({"mu": float(np.mean(t * lam)), "res_p": float(np.abs(r).max()), "res_soft": float(rs.max()),
+        r = sg * (bnd - xq) + np.where(soft, lam / pp.rho, 0.0) - t
+        out.append({"mu": float(np.mean(t * lam)), "res_p": float(np.abs(r).max()),
                     "min_t_lam": float(min(t.min(), lam.min()))})
     return out
 
 
-def recomputed_residuals(pl, pp, qp):
+def recomputed_residuals(pl, pp, qp, xi0, wp):
     """The stopping test's measures of the C's last iterate, per block, recomputed here: the
-    largest row residual |sg (b - x_q) + s - t|, the largest stationarity residual (|R du_{i-1} +
-    B' nu_i| over all stages, nu_i = Q_i x_i + q_i + sum sg lam + A' nu_{i+1}, and |rho s - lam|
-    of the soft rows) and the scale of the stationarity (the largest |q_i| and |Q_i x_i|, at
-    least 1).  The cost, the dynamics and the bounds come from the reference's problem qp; the
-    iterate (x, du, t, lam, s) is read from the workspace (pp: the generator's block layout,
-    used only to read it)."""
+    largest row residual |sg (b - x_q) + s - t| (s = lam / rho on soft rows), the largest
+    stationarity residual |R du_{i-1} + B' nu_i| over all stages (nu_i = Q_i x_i + q_i + sum sg lam
+    + A' nu_{i+1}) and the scale of the stationarity (the largest |q_i| and |Q_i x_i|, at least 1).
+    The cost, the dynamics and the bounds come from the reference's problem qp; the iterate (x,
+    du, t, lam) is read from the workspace (pp: the generator's block layout, used only to read
+    it)."""
     out = []
-    NCB = 2 * max(b.bnd_idx.size for b in pp.blocks)
-    NXB = max(b.nx for b in pp.blocks)
-    NUB = max(b.inputs.size for b in pp.blocks)
     lo_h, hi_h = qp.hard_bounds_dev()
     lo_v, hi_v = qp.vel_bounds_dev()
     bound = {**{k: (lo_h[j], hi_h[j], False) for j, k in enumerate(ref.HARD_IDX)},
              **{k: (lo_v[j], hi_v[j], True) for j, k in enumerate(ref.VEL_IDX)}}
-    for bi, b in enumerate(pp.blocks):
-        bw = pl.work.blk[bi]
-        get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(bw, name)), dtype=pl.dtype).astype(float)  # noqa: E731
+    for b, it in zip(pp.blocks, block_iterates(pl, pp, xi0, wp)):
         S, K = b.states, b.inputs
-        x = get("x").reshape(pp.N + 1, NXB)[:, :S.size]
-        du = get("du").reshape(pp.N, NUB)[:, :K.size]
-        t, lam, s = (get(k).reshape(pp.N, NCB) for k in ("slack", "lam", "s"))
-        A, B = qp.Aa[np.ix_(S, S)], qp.Ba[np.ix_(S, K)]
+        x, du, t, lam = it["x"], it["du"], it["t"], it["lam"]
+        A, B = qp.Aa[np.ix_(S, S)], qp.Ba[np.ix_(S, K)][:, 0]
         rp = rd = 0.0
         sc = 1.0
         nu = np.zeros(S.size)
@@ -179,14 +188,12 @@ def recomputed_residuals(pl, pp, qp):
                 blo, bhi, soft = bound[int(S[a])]
                 for sd, (sg, bb) in enumerate(((-1.0, blo), (1.0, bhi))):
                     c = 2 * j + sd
-                    r = sg * (bb - x[i, a]) - t[i - 1, c] + (s[i - 1, c] if soft else 0.0)
+                    r = sg * (bb - x[i, a]) - t[i - 1, c] + (lam[i - 1, c] / qp.rho if soft else 0.0)
                     rp = max(rp, abs(r))
-                    if soft:
-                        rd = max(rd, abs(qp.rho * s[i - 1, c] - lam[i - 1, c]))
                     g[a] += sg * lam[i - 1, c]
             nu = g + A.T @ nu
-            rd = max(rd, np.abs(qp.R[K] * du[i - 1] + B.T @ nu).max())
-        out.append({"res_p": rp, "res_d": rd, "scale": sc})
+            rd = max(rd, abs(qp.R[K[0]] * du[i - 1] + B @ nu))
+        out.append({"res_p": rp, "res_d": rd, "scale": sc, "iterations": it["iterations"]})
     return out
 
 
@@ -225,8 +232,9 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
         st, it = pl.solve(xi0, wp)
         assert st == pl.lib.SP_PLAN_OPTIMAL, (case, pl.status_names[st])
         qp = ref.build(small_cfg, xi0, wp, SMALL_N)
-        res = recomputed_residuals(pl, p.planner, qp)
+        res = recomputed_residuals(pl, p.planner, qp, xi0, wp)
         assert all(meets(r, qp) for r in res), (case, it, res)
+        assert max(r["iterations"] for r in res) == it
         stops[case] = it
     # one iteration earlier: the blocks stop independently, the solve's count is the largest
     # block's, so the block(s) that took all `it` iterations fail the test at it - 1
@@ -239,7 +247,7 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
             st, it = plc.solve(xi0, wp)
             assert st == plc.lib.SP_PLAN_ITER_LIMIT and it == cap, (case, plc.status_names[st], it)
             qp = ref.build(small_cfg, xi0, wp, SMALL_N)
-            assert not all(meets(r, qp) for r in recomputed_residuals(plc, capped.planner, qp)), case
+            assert not all(meets(r, qp) for r in recomputed_residuals(plc, capped.planner, qp, xi0, wp)), case
     # the instances reach the stop at different iterates (measured: 4 and 5 iterations), so the
     # check above is not at one iterate only
     assert len(set(stops.values())) >= 2, stops
@@ -269,9 +277,9 @@ def test_against_dense_exact_solution(small, small_cfg, dense_refs, case):
     # last iterate: complementarity <= MU_TOL, row residuals <= TOL x max(1, |bounds|), t, lam > 0
     # (measured per block: mu 7e-16 to 5.2e-14, row residuals <= 7.1e-15, soft rows <= 6.2e-15)
     scale = max(1.0, max(float(np.abs(np.r_[b.bnd_lo, b.bnd_hi]).max()) for b in p.planner.blocks))
-    for blk in final_iterate(pl, p.planner):
+    for blk in final_iterate(pl, p.planner, xi0, wp):
         assert blk["mu"] <= PLAN_MU_TOL["double"], blk
-        assert blk["res_p"] <= PLAN_TOL["double"] * scale and blk["res_soft"] <= PLAN_TOL["double"] * scale, blk
+        assert blk["res_p"] <= PLAN_TOL["double"] * scale, blk
         assert blk["min_t_lam"] > 0.0, blk
 
 
@@ -389,13 +397,21 @@ def test_against_hpipm_and_osqp_at_full_horizon(default_cfg, gen_dirs):
 
 
 # ---- float ---------------------------------------------------------------------------------------
-#: float: the interior point stops when its own float32 residuals reach 2e-5 relative, which can be
-#: a plan measurably above the optimal cost whose trajectory differs from the double plan where
-#: the cost is flat.  Measured per case (cost excess over the double plan, payload difference):
-#: square 3.5e-6 / 1.3e-3 m, moving 8.6e-4 / 0.24 m, soft velocity -4.8e-7 / 4.3e-6 m, beyond the
-#: tilt bound 5.7e-3 / 0.29 m.  Bounds: 2x the cost excess (at least 1e-6), 1.5x the payload.
-FLOAT_BOUNDS = {"square from hover": (1e-5, 2e-3), "moving, swinging start": (2e-3, 0.36),
-                "soft velocity row active": (1e-6, 1e-5), "start beyond the tilt bound": (1.2e-2, 0.45)}
+#: float against the exact optimum of the problem the float planner was given.  Three of the four
+#: CASES put a stage exactly midway between two waypoints (spacings of 0.6 and 0.7 s on the 0.05 s
+#: grid): there the nearest waypoint is decided by the rounding of t_i = i ts and of the waypoint
+#: times, which differs between float and double, and the two builds plan for different references
+#: (up to 5 m apart at weights of 0.5: 0.6 % apart in cost, though each is optimal for its own).  So
+#: the float plan is compared with the dense exact solution of its own problem (the reference's QP
+#: with the float planner's weights and references), and with the double plan where both have the
+#: same references.  Measured: relative cost -4.6e-7 to +1.4e-7 (negative: the float plan's states
+#: are its inputs simulated in float, within float round-off of the exact dynamics and bounds) ->
+#: FLOAT_COST_TOL 1e-6; the payload 1.5e-5 m from the double plan where the references agree ->
+#: FLOAT_PAYLOAD_TOL 3e-5 m; the commands up to 2.4e-7 relative beyond the tilt bound (2 float
+#: ulps: the command is the float sum of its increments) -> FLOAT_BOUND_TOL 5e-7.
+FLOAT_COST_TOL = 1e-6
+FLOAT_PAYLOAD_TOL = 3e-5
+FLOAT_BOUND_TOL = 5e-7
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -404,15 +420,27 @@ def test_float_against_double(small, small_cfg, dense_refs, case):
     d, f = Planner(gens["double"]), Planner(gens["float"])
     xi0, wp = CASES[case](small_cfg)
     assert d.solve(xi0, wp)[0] == 0 and f.solve(xi0, wp)[0] == 0
+    # the issue's bar: per block at most one iteration more in float than in double
+    assert all(a <= b + 1 for a, b in zip(f.work.iterations, d.work.iterations)), (list(f.work.iterations),
+                                                                                 list(d.work.iterations))
     qp, _ = dense_refs[case]
-    Jd, Jf = ref.objective(qp, d.traj, d.du), ref.objective(qp, f.traj, f.du)
-    cost_bound, payload_bound = FLOAT_BOUNDS[case]
-    # below: the float plan may sit up to float round-off outside the bounds, measured -4.8e-7
-    assert Jd * (1 - 1e-6) <= Jf <= Jd * (1 + cost_bound), (Jd, Jf)
-    assert np.abs(d.payload - f.payload).max() <= payload_bound
-    # the float plan satisfies the hard bounds (measured exactly) and the reference's dynamics
-    # (float round-off over 40 stages, measured 2.7e-6 to 1.2e-5 absolute on states of up to 49 N)
-    assert np.all(np.abs(f.traj[1:, 13:15]) <= qp.hard_hi[0] * (1 + 1e-7))
+    # where the references differ, the stage is a tie: its two nearest waypoints are equally far
+    # in exact arithmetic (within double round-off of the times)
+    for i in np.flatnonzero(np.any(f.ref != d.ref, axis=1)):
+        dist = np.sort(np.abs(wp[:, 0] - qp.times[i]))
+        assert dist[1] - dist[0] <= 1e-12, (i, dist[:2])
+    r = qp.r.copy()
+    r[:, 0:3] = f.ref
+    own = dataclasses.replace(qp, w=f.weight.copy(), r=r)
+    J_own = ref.solve_dense(own)[2]["objective"]
+    assert abs(ref.objective(own, f.traj, f.du) - J_own) <= FLOAT_COST_TOL * J_own
+    if np.array_equal(f.ref, d.ref):
+        Jd, Jf = ref.objective(qp, d.traj, d.du), ref.objective(qp, f.traj, f.du)
+        assert abs(Jf - Jd) <= FLOAT_COST_TOL * Jd, (Jd, Jf)
+        assert np.abs(d.payload - f.payload).max() <= FLOAT_PAYLOAD_TOL
+    # the float plan satisfies the hard bounds and the reference's dynamics (float round-off over
+    # 40 stages, measured 3.9e-6 to 1.7e-5 absolute on states of up to 49 N)
+    assert np.all(np.abs(f.traj[1:, 13:15]) <= qp.hard_hi[0] * (1 + FLOAT_BOUND_TOL))
     assert np.abs(ref.rollout(qp, f.du) - f.traj).max() <= 5e-5
 
 
@@ -484,8 +512,10 @@ def test_cost_linear_in_horizon(default_cfg, gen_dirs, small, tmp_path):
         s["total_bytes"] = sum(s.values())
         assert json.loads((g / "manifest.json").read_text())["memory"]["planner"] == s, N
         sizes[N] = s
-    for k in ("workspace_bytes", "output_bytes"):      # exactly affine: the same bytes per stage
-        assert (sizes[600][k] - sizes[300][k]) * (300 - SMALL_N) == (sizes[300][k] - sizes[SMALL_N][k]) * 300, k
+    for k in ("workspace_bytes", "output_bytes"):      # affine: the same bytes per stage
+        per_stage = (sizes[600][k] - sizes[300][k]) / 300
+        # up to the padding of the struct to its alignment (8 B in double) after the one-byte waypoint indices
+        assert abs((sizes[300][k] - sizes[SMALL_N][k]) - per_stage * (300 - SMALL_N)) < 8, k
     assert sizes[600]["const_bytes"] == sizes[300]["const_bytes"]
     assert 1.95 < sizes[600]["total_bytes"] / sizes[300]["total_bytes"] < 2.0   # measured 1.990 (constants fixed)
 

@@ -58,6 +58,11 @@ class PlanBlock:
     def nu(self) -> int:
         return self.inputs.size
 
+    @property
+    def cmd(self) -> int:
+        """Local index of the command state that the block's input increments."""
+        return int(np.flatnonzero(self.states == CMD_IDX[int(self.inputs[0])])[0])
+
 
 @dataclass(frozen=True)
 class PlannerProblem:
@@ -97,6 +102,7 @@ def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel, horizon
     blocks = split(aug.Aa, aug.Ba, Qfull, CW)
     out = []
     for states, inputs in blocks:
+        check_block(aug.Aa, aug.Ba, states, inputs)
         bidx = [j for j, s in enumerate(states) if np.isfinite(hi[s])]
         out.append(PlanBlock(
             states=states, inputs=inputs, A=aug.Aa[np.ix_(states, states)], B=aug.Ba[np.ix_(states, inputs)],
@@ -108,6 +114,17 @@ def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel, horizon
                           max_waypoints=max_waypoints or p.max_waypoints, max_iterations=p.max_iterations,
                           t_plan=p.t_plan, period=1.0 / p.rate,
                           xi_hover=xi_h, Cy=aug.Cy, cy=aug.cy, blocks=out)
+
+
+def check_block(Aa, Ba, states, inputs):
+    """The solver's structure assumption: a block has one input du, and du increments the block's
+    command state (the augmented model: B = the column of A at that state, exactly), so that
+    x_{i+1} = A (x_i + e_cmd du_i).  Raises ValueError otherwise."""
+    if inputs.size != 1:
+        raise ValueError(f"planner block {list(states)}: {inputs.size} inputs; the planner's solver takes one per block")
+    c = int(CMD_IDX[int(inputs[0])])
+    if c not in states or not np.array_equal(Ba[states, inputs[0]], Aa[states, c]):
+        raise ValueError(f"planner block {list(states)}: B is not the column of A at the command state {c}")
 
 
 def split(Aa, Ba, Q, CW) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -128,23 +145,29 @@ def split(Aa, Ba, Q, CW) -> list[tuple[np.ndarray, np.ndarray]]:
     return res
 
 
+def wpidx_type(max_waypoints: int) -> str:
+    """C type of a waypoint index."""
+    return "unsigned char" if max_waypoints <= 256 else "unsigned short" if max_waypoints <= 65536 else "int"
+
+
 def memory(pp: PlannerProblem, precision: str) -> dict:
     """Static memory in bytes of the caller's workspace and output (checked against sizeof)."""
     r = 8 if precision == "double" else 4
     N = pp.N
     nb = len(pp.blocks)
     nx = max(b.nx for b in pp.blocks)
-    nu = max(b.nu for b in pp.blocks)
     nc = max(b.bnd_idx.size for b in pp.blocks) * 2
-    # per block and stage: x, dx (nx), du, ddu, k (nu), K (nu nx), L (nu nu), 7 arrays per row
-    blk = r * ((N + 1) * 2 * nx + N * (3 * nu + nu * nx + nu * nu) + N * nc * 7)
-    # P, PA (nx nx), p, pn, gx (nx), PB, Ge (nx nu), ge, tu (nu), ref (N+1 NP), weight (N+1)
-    work = r * (2 * nx * nx + 3 * nx + 2 * nx * nu + 2 * nu + (N + 1) * NP + (N + 1)) + nb * blk
+    wi = {"unsigned char": 1, "unsigned short": 2, "int": 4}[wpidx_type(pp.max_waypoints)]
+    # the block being solved: x (N+1 nx), K (N nx), kdu (N), t, lam, rdir (N nc);
+    # every block: du (N NU), weight (N+1), wpk (N+1 indices), iterations (nb ints)
+    work = r * ((N + 1) * nx + N * nx + N + 3 * N * nc + N * NU + (N + 1)) + wi * (N + 1)
+    work = -(-work // 4) * 4 + 4 * nb                         # the int array is 4-aligned
+    work = -(-work // r) * r                                  # struct size: a multiple of its alignment
     out = r * ((N + 1) * NXA + N * NU + (N + 1) * NP * 2 + (N + 1)) + 4 * 4
     const = 0
     for b in pp.blocks:
         nbd = b.bnd_idx.size
-        const += r * (2 * b.nx * b.nx + b.nx * b.nu + b.nx + NP * b.nx + b.nu + 2 * nbd) + b.nx + b.nu + 2 * nbd
+        const += r * (2 * b.nx * b.nx + b.nx + NP * b.nx + b.nu + 2 * nbd) + b.nx + 2 * nbd
     const += r * (NXA + NP * NXA + NP + 9)   # XI_HOVER, CY_POS, CY0, nine scalars
     return {"const_bytes": const, "workspace_bytes": work, "output_bytes": out, "total_bytes": const + work + out}
 
@@ -159,19 +182,20 @@ def context(pp: PlannerProblem, precision: str) -> dict:
     lit = lambda v: literal(v, precision)  # noqa: E731
     blocks = []
     for b in pp.blocks:
-        blocks.append({"nx": b.nx, "nu": b.nu, "nbnd": b.bnd_idx.size, "A": b.A, "B": b.B, "Q": b.Q,
-                       "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "inputs": b.inputs,
+        blocks.append({"nx": b.nx, "nu": b.nu, "nbnd": b.bnd_idx.size, "A": b.A, "Q": b.Q,
+                       "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "cmd": b.cmd,
+                       "input": int(b.inputs[0]),
                        "bnd_idx": b.bnd_idx, "bnd_lo": b.bnd_lo, "bnd_hi": b.bnd_hi,
                        "bnd_soft": b.bnd_soft.astype(int),
                        "names": ", ".join(discrete.STATE_NAMES[s] for s in b.states)})
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(), "N": pp.N, "ts": lit(pp.ts), "ts_repr": repr(pp.ts),
         "nxa": NXA, "nx": mdl.NX, "nu": NU, "nb": len(blocks), "blocks": blocks, "np": NP,
-        "nxb": max(b.nx for b in pp.blocks), "nub": max(b.nu for b in pp.blocks),
+        "nxb": max(b.nx for b in pp.blocks), "wpidx": wpidx_type(pp.max_waypoints),
         "ncb": 2 * max(b.bnd_idx.size for b in pp.blocks),
         "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,
         "t_plan": lit(pp.t_plan), "period": lit(pp.period),
-        "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "rho": lit(pp.rho), "sigma_repr": repr(pp.sigma),
+        "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "inv_rho": lit(1.0 / pp.rho), "sigma_repr": repr(pp.sigma),
         "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
         "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
