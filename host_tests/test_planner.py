@@ -70,16 +70,17 @@ CASES = {
 # DAQP's active-set solution is exact up to round-off; the interior point stops when the average
 # complementarity is below MU_TOL = 1e-13 (its residual tests are then far below TOL = 1e-10).
 # Measured (the four CASES, host -O2):
-#   trajectory and du: 1.0e-7, all of it in theta_cmd where the tilt bound is weakly active (an
+#   trajectory and du: 8.9e-8, all of it in theta_cmd where the tilt bound is weakly active (an
 #     active row ends ~MU_TOL / lam from its bound: small lam, larger distance) -> TRAJ_TOL 5e-7;
-#   linearized payload position (what the MPC tracks): 3.8e-13 -> PAYLOAD_TOL 4e-12;
-#   exact cost of the plan, relative to the optimum: 1.3e-14 -> COST_TOL 1e-13;
+#   linearized payload position (what the MPC tracks): 7.4e-12 -> PAYLOAD_TOL 2e-11;
+#   exact cost of the plan, relative to the optimum: 7.6e-15 -> COST_TOL 1e-13;
 #   stage weights: 1.1e-16 -> WEIGHT_TOL 1e-14.
 # An unconverged iterate cannot meet these: stopping on the residuals alone (the complementarity
-# test dropped or flipped) ends 5-15 iterations in with trajectory errors of 1e-4 to 2 and payload
-# errors of 7e-8 to 0.28 m; a complementarity tolerance of 1e-9 instead of 1e-13 gives 2e-5.
+# test dropped) ends at the first iterate (dynamically feasible, rows satisfied) with trajectory
+# errors of 3.7 to 49 and payload errors of 3 to 7.8 m; a complementarity tolerance of 1e-9
+# instead of 1e-13 gives trajectory errors up to 1.4e-5 and payload errors up to 4.3e-8 m.
 TRAJ_TOL = 5e-7
-PAYLOAD_TOL = 4e-12
+PAYLOAD_TOL = 2e-11
 COST_TOL = 1e-13
 WEIGHT_TOL = 1e-14
 
@@ -336,16 +337,17 @@ def test_comparison_rejects_generator_errors(small_cfg, dense_refs, variant, mon
 # ---- iteration counts --------------------------------------------------------------------------
 #: Interior-point iterations measured on representative problems (host build -O2; the C reports
 #: the largest count over its blocks): the first 15 s of the committed missions planned from hover
-#: at the default N = 300, and the CASES at N = 40.  Each may need at most ITER_MARGIN more: the
-#: step fraction 0.95 instead of 0.995 gives 12-13 (double) on the missions, 15 and 19 on the
-#: first and third CASES (double).
+#: at the default N = 300, and the CASES at N = 40.  Each may need at most ITER_MARGIN more.  (With
+#: du = 0 as the first iterate and the steps min(1, 0.995 alpha_b) the missions took 7-9 in double
+#: and 4-6 in float; the first iterate under a stabilizing feedback and near-full steps near the
+#: end take 3 and 2-3, square_dt1.5 excepted.)
 ITERATIONS = {
-    "double": {"square_dt1.5": 9, "square_dt2": 7, "square_dt2.5": 7, "complex_dt2": 8, "complex_dt3": 7,
-               "square from hover": 13, "moving, swinging start": 20, "soft velocity row active": 17,
-               "start beyond the tilt bound": 18},
-    "float": {"square_dt1.5": 6, "square_dt2": 5, "square_dt2.5": 4, "complex_dt2": 5, "complex_dt3": 5,
-              "square from hover": 10, "moving, swinging start": 13, "soft velocity row active": 10,
-              "start beyond the tilt bound": 11},
+    "double": {"square_dt1.5": 9, "square_dt2": 3, "square_dt2.5": 3, "complex_dt2": 3, "complex_dt3": 3,
+               "square from hover": 11, "moving, swinging start": 21, "soft velocity row active": 21,
+               "start beyond the tilt bound": 19},
+    "float": {"square_dt1.5": 6, "square_dt2": 3, "square_dt2.5": 2, "complex_dt2": 3, "complex_dt3": 3,
+              "square from hover": 11, "moving, swinging start": 15, "soft velocity row active": 13,
+              "start beyond the tilt bound": 12},
 }
 ITER_MARGIN = 1
 

@@ -425,25 +425,36 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
         *iters = 0;
         return SP_PLAN_ERR_NUMERIC; /* never: the tables are generated within these sizes */
     }
-    /* first iterate: du = 0, the states by simulation (dynamically feasible), t = max(cv + delta, 1), lam = 1 */
+    /* first iterate: the states under the stabilizing feedback du_i = -L x_i (dynamically feasible,
+     * back to hover instead of drifting out of the bounds); per bounded component both rows get
+     * lam = MU0 / max(cv_lo, cv_hi, T0) (their gradients cancel: an optimal start stays optimal),
+     * t = max(cv + delta lam, T0) with T0 = T0_FRACTION (hi - lo) (interior: t = cv + delta lam) */
     for (a = 0; a < nx; ++a) {
         w->x[a] = xi0dev[B->states[a]];
     }
     for (i = 0; i < N; ++i) {
-        du[i * NU] = ZERO;
+        real u = ZERO;
+        for (a = 0; a < nx; ++a) {
+            u -= B->L[a] * w->x[i * NXB + a];
+            dy[a] = w->x[i * NXB + a];
+        }
+        du[i * NU] = u;
+        dy[c] += u;
+        mul_A(B, dy, &w->x[(i + 1) * NXB]);
     }
-    simulate(B, du, w->x);
     for (i = 1; i <= N; ++i) {
         for (j = 0; j < B->nbnd; ++j) {
             const int q = B->bidx[j];
             const real delta = B->bsoft[j] ? INV_RHO : ZERO;
-            for (sd = 0; sd < 2; ++sd) {
-                const int r = (i - 1) * NCB + 2 * j + sd;
-                const real sg = sd ? ONE : -ONE;
-                const real cv = sg * ((sd ? B->bhi[j] : B->blo[j]) - w->x[i * NXB + q]) + delta;
-                w->t[r] = cv > ONE ? cv : ONE;
-                w->lam[r] = ONE;
-            }
+            const real t0 = T0_FRACTION * (B->bhi[j] - B->blo[j]);
+            const real clo = w->x[i * NXB + q] - B->blo[j], chi = B->bhi[j] - w->x[i * NXB + q];
+            const real cmax = clo > chi ? clo : chi;
+            const real lam = MU0 / (cmax > t0 ? cmax : t0);
+            const int r = (i - 1) * NCB + 2 * j;
+            w->lam[r] = lam;
+            w->lam[r + 1] = lam;
+            w->t[r] = clo + delta * lam > t0 ? clo + delta * lam : t0;
+            w->t[r + 1] = chi + delta * lam > t0 ? chi + delta * lam : t0;
         }
     }
     rows_measure(B, w, &mu, &res_p);
@@ -481,7 +492,9 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
         sm = sigma * mu > MU_FLOOR ? sigma * mu : MU_FLOOR;
         (void)backward(B, w, wp, sm, 0);
         alpha = forward(B, w, sm, 1, &S1, &S2);
-        alpha = alpha * TAU < ONE ? alpha * TAU : ONE;
+        /* the full step when it keeps every t, lam positive; else a fraction of the largest step
+         * alpha_b, from TAU (short steps) to TAU_MAX (steps near 1): alpha_b (TAU + (TAU_MAX - TAU) alpha_b) */
+        alpha = alpha > ONE ? ONE : alpha * (TAU + (TAU_MAX - TAU) * alpha);
         /* update along the step (the forward recursion again, from the stored dy_c) */
         for (a = 0; a < nx; ++a) {
             dx[a] = ZERO;

@@ -25,8 +25,25 @@ PLAN_ROUNDOFF_FACTOR = 10
 UNIT_ROUNDOFF = {"double": 2.0 ** -53, "float": 2.0 ** -24}
 #: absolute tolerance on the average complementarity
 PLAN_MU_TOL = {"double": 1e-13, "float": 1e-6}
-#: fraction to the boundary of each step
-PLAN_STEP_FRACTION = 0.995
+#: fraction to the boundary of a step: alpha_b (F + (F_MAX - F) alpha_b) of the largest step alpha_b
+#: to the boundary (F for short steps, F_MAX near 1; the full step when alpha_b > 1 keeps every
+#: slack and multiplier positive).  Measured on the 16 planner problems of the issue-15 notes
+#: (docs/performance.md): F 0.99 / F_MAX 1 - 1e-7 take 239 block-iterations in double, F 0.995
+#: 241, 0.98 245; F_MAX 1 - 1e-3 245; the previous min(1, 0.995 alpha_b) 301 (with the start below)
+PLAN_STEP_FRACTION = 0.99
+PLAN_STEP_FRACTION_MAX = 1.0 - 1e-7
+#: first iterate: per bounded component, lam = MU0 / max(cv_lo, cv_hi, T0) on both rows and
+#: t = max(cv + lam / rho (soft rows), T0), T0 = T0_FRACTION x (hi - lo).  Measured (same
+#: problems, double): MU0 0.1 239 block-iterations, 61-63 on the mission's seven; MU0 1 247 / 89,
+#: 0.03 257 / 61 (harder cases slower); T0_FRACTION 0.1 239, 0.25 239, 0.05 248; a fixed T0 = 1
+#: (the tilt rows, 1 rad wide, then start primal infeasible) 240 / 61
+PLAN_MU0 = 0.1
+PLAN_T0_FRACTION = 0.1
+#: the first iterate's inputs are du_i = -L x_i, L the LQR gain of the block for its output cost
+#: plus this weight on every state (the output cost alone does not see every state): the first
+#: iterate returns to hover instead of drifting out of the bounds (du = 0 took 301 block-
+#: iterations, 115 on the mission; this 239 / 61)
+PLAN_START_STATE_WEIGHT = 1e-2
 
 # ---- filter (the exact prediction's tables, fitted at generation time) -------------------------
 #: truncation tolerance of each tabulated entry over (0, dt_max], relative to the largest entry of

@@ -23,7 +23,8 @@ from . import discrete
 from . import model as mdl
 from .blocks import components
 from .config import Config
-from .constants import PLAN_MU_TOL, PLAN_ROUNDOFF_FACTOR, PLAN_STEP_FRACTION, PLAN_TOL, UNIT_ROUNDOFF
+from .constants import (PLAN_MU0, PLAN_MU_TOL, PLAN_ROUNDOFF_FACTOR, PLAN_START_STATE_WEIGHT, PLAN_STEP_FRACTION,
+                        PLAN_STEP_FRACTION_MAX, PLAN_T0_FRACTION, PLAN_TOL, UNIT_ROUNDOFF)
 from .names import VEL_IDX
 from .literals import literal
 
@@ -49,6 +50,7 @@ class PlanBlock:
     bnd_lo: np.ndarray     # deviation bounds
     bnd_hi: np.ndarray
     bnd_soft: np.ndarray   # bool
+    start_gain: np.ndarray  # (nx) the interior point's first iterate: du_i = -start_gain x_i
 
     @property
     def nx(self) -> int:
@@ -109,7 +111,9 @@ def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel, horizon
             Q=Qfull[np.ix_(states, states)], q_const=q_const_full[states], Q_pos=Qpos_full[states],
             R=np.array(p.input_rate_weights)[inputs], bnd_idx=np.array(bidx, dtype=int),
             bnd_lo=lo[states[bidx]] - xi_h[states[bidx]], bnd_hi=hi[states[bidx]] - xi_h[states[bidx]],
-            bnd_soft=soft[states[bidx]]))
+            bnd_soft=soft[states[bidx]], start_gain=start_gain(aug.Aa[np.ix_(states, states)], states, inputs,
+                                                               Qfull[np.ix_(states, states)],
+                                                               np.array(p.input_rate_weights)[inputs])))
     return PlannerProblem(N=horizon or p.horizon, ts=p.sampling_time, sigma=p.sigma, rho=m.slack_weight,
                           max_waypoints=max_waypoints or p.max_waypoints, max_iterations=p.max_iterations,
                           t_plan=p.t_plan, period=1.0 / p.rate,
@@ -125,6 +129,18 @@ def check_block(Aa, Ba, states, inputs):
     c = int(CMD_IDX[int(inputs[0])])
     if c not in states or not np.array_equal(Ba[states, inputs[0]], Aa[states, c]):
         raise ValueError(f"planner block {list(states)}: B is not the column of A at the command state {c}")
+
+
+def start_gain(A, states, inputs, Q, R) -> np.ndarray:
+    """A stabilizing feedback for the interior point's first iterate: the LQR gain of the block for
+    its output cost plus PLAN_START_STATE_WEIGHT on every state (the output cost alone does not see every
+    state), so that the first iterate returns to hover instead of drifting out of the bounds."""
+    import scipy.linalg
+    c = int(np.flatnonzero(states == CMD_IDX[int(inputs[0])])[0])
+    B = A[:, [c]]
+    Qs = Q + PLAN_START_STATE_WEIGHT * np.eye(A.shape[0])
+    P = scipy.linalg.solve_discrete_are(A, B, Qs, np.diag(R))
+    return np.linalg.solve(np.diag(R) + B.T @ P @ B, B.T @ P @ A).ravel()
 
 
 def split(Aa, Ba, Q, CW) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -167,8 +183,8 @@ def memory(pp: PlannerProblem, precision: str) -> dict:
     const = 0
     for b in pp.blocks:
         nbd = b.bnd_idx.size
-        const += r * (2 * b.nx * b.nx + b.nx + NP * b.nx + b.nu + 2 * nbd) + b.nx + 2 * nbd
-    const += r * (NXA + NP * NXA + NP + 9)   # XI_HOVER, CY_POS, CY0, nine scalars
+        const += r * (2 * b.nx * b.nx + 2 * b.nx + NP * b.nx + b.nu + 2 * nbd) + b.nx + 2 * nbd
+    const += r * (NXA + NP * NXA + NP + 12)   # XI_HOVER, CY_POS, CY0, twelve scalars
     return {"const_bytes": const, "workspace_bytes": work, "output_bytes": out, "total_bytes": const + work + out}
 
 
@@ -183,7 +199,7 @@ def context(pp: PlannerProblem, precision: str) -> dict:
     blocks = []
     for b in pp.blocks:
         blocks.append({"nx": b.nx, "nu": b.nu, "nbnd": b.bnd_idx.size, "A": b.A, "Q": b.Q,
-                       "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "cmd": b.cmd,
+                       "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "cmd": b.cmd, "L": b.start_gain,
                        "input": int(b.inputs[0]),
                        "bnd_idx": b.bnd_idx, "bnd_lo": b.bnd_lo, "bnd_hi": b.bnd_hi,
                        "bnd_soft": b.bnd_soft.astype(int),
@@ -197,6 +213,7 @@ def context(pp: PlannerProblem, precision: str) -> dict:
         "t_plan": lit(pp.t_plan), "period": lit(pp.period),
         "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "inv_rho": lit(1.0 / pp.rho), "sigma_repr": repr(pp.sigma),
         "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
-        "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION), "exp": "exp" if precision == "double" else "expf",
+        "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION),
+        "step_fraction_max": lit(PLAN_STEP_FRACTION_MAX), "mu0": lit(PLAN_MU0), "t0_fraction": lit(PLAN_T0_FRACTION), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
     }
