@@ -203,7 +203,7 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
     here (recomputed_residuals: the reference's cost, dynamics and bounds).  With the default
     tolerances the complementarity test (mu <= MU_TOL = 1e-13) is the last to be met, when every
     residual is already near round-off, so the residual terms never decide the stop; built with
-    MU_TOL = 1e3 (never binding: the start's average complementarity is 1-30) and TOL = 1e-2 the
+    MU_TOL = 1e3 (never binding: the start's average complementarity is about 0.1) and TOL = 1e-2 the
     residuals decide, at early iterates with short steps.  At the stop every block's recomputed
     residuals meet the test; one iteration earlier (a build capped there) some block's do not.
     Written for the survivors of the stopping residual (docs/verification.md, planner lines 375
@@ -222,8 +222,7 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
         bnd_scale = max(1.0, np.abs(np.r_[lo_h, hi_h, lo_v, hi_v]).max())
         # the C evaluates the same sums in double: a residual within 1e-9 relative of its
         # threshold would be a tie the recomputation cannot resolve.  Measured: at the stop the
-        # residuals are below 6.2e-11 of their thresholds (the stopping iterate follows a full
-        # step, which zeroes the linear residuals), one iteration earlier 1.3 to 507 times above
+        # residuals are at most 0.72 of their thresholds, one iteration earlier 30 to 2600 times above
         return r["res_d"] <= tol * r["scale"] * (1 + 1e-9) and r["res_p"] <= tol * bnd_scale * (1 + 1e-9)
 
     p = generator.derive(small_cfg)
@@ -249,7 +248,7 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
             assert st == plc.lib.SP_PLAN_ITER_LIMIT and it == cap, (case, plc.status_names[st], it)
             qp = ref.build(small_cfg, xi0, wp, SMALL_N)
             assert not all(meets(r, qp) for r in recomputed_residuals(plc, capped.planner, qp, xi0, wp)), case
-    # the instances reach the stop at different iterates (measured: 4 and 5 iterations), so the
+    # the instances reach the stop at different iterates (measured: 4, 6 and 8 iterations), so the
     # check above is not at one iterate only
     assert len(set(stops.values())) >= 2, stops
 
@@ -270,13 +269,13 @@ def test_against_dense_exact_solution(small, small_cfg, dense_refs, case):
     if case == "start beyond the tilt bound":
         assert abs(xi0[13]) > qp.hard_hi[0]                      # the first stage's row starts violated
     # the plan is feasible: hard bounds (tilt, thrust) within round-off (measured: on or inside
-    # every bound) and the reference's dynamics (measured 1.1e-14; the reference's own rollout 6e-15)
+    # every bound) and the reference's dynamics (measured 6.9e-15; the reference's own rollout 6e-15)
     cmd, eps = pl.traj[1:, 13:16], 1e-15 * np.maximum(1.0, np.abs(qp.hard_hi))
     assert np.all(cmd <= qp.hard_hi + eps) and np.all(cmd >= qp.hard_lo - eps)
     assert ref.dynamics_residual(qp, pl.traj, pl.du) <= 1e-13
     # the acceptance rule (the C's specification, not a measured bound), recomputed from the C's
     # last iterate: complementarity <= MU_TOL, row residuals <= TOL x max(1, |bounds|), t, lam > 0
-    # (measured per block: mu 7e-16 to 5.2e-14, row residuals <= 7.1e-15, soft rows <= 6.2e-15)
+    # (measured per block: mu 1.0e-14 to 4.6e-14, row residuals <= 7.1e-15)
     scale = max(1.0, max(float(np.abs(np.r_[b.bnd_lo, b.bnd_hi]).max()) for b in p.planner.blocks))
     for blk in final_iterate(pl, p.planner, xi0, wp):
         assert blk["mu"] <= PLAN_MU_TOL["double"], blk
@@ -314,7 +313,7 @@ VARIANTS = {
 }
 #: Largest trajectory deviation over the CASES measured for each variant (the planner still
 #: reports OPTIMAL): weight 0.83, tilt 0.34, velocity 0.024 (only where the soft row is active),
-#: N - 1 1.7, time grid 0.53; DETECTED requires 1e-2, 2e4 x TRAJ_TOL.
+#: N - 1 2.1, time grid 0.53; DETECTED requires 1e-2, 2e4 x TRAJ_TOL.
 DETECTED = 1e-2
 
 
@@ -385,8 +384,8 @@ def test_against_hpipm_and_osqp_at_full_horizon(default_cfg, gen_dirs):
     xi_h, du_h, info_h = ref.solve_hpipm(qp)
     assert info_h["status"] == 0
     assert ref.max_velocity_violation(qp, xi_h) < 0      # no velocity row active: hard = soft
-    # HPIPM stops at residuals of 1e-10 (HPIPM_OPTIONS): measured 4.5e-11 on the trajectory,
-    # relative cost 1e-15 -> 3e-10 and 1e-13
+    # HPIPM stops at residuals of 1e-10 (HPIPM_OPTIONS): measured 5.3e-11 on the trajectory,
+    # relative cost 9e-16 -> 3e-10 and 1e-13
     assert np.abs(pl.traj - xi_h).max() <= 3e-10
     assert abs(ref.objective(qp, pl.traj, pl.du) - info_h["objective"]) <= 1e-13 * info_h["objective"]
     xi_o, du_o, info_o = ref.solve_osqp(qp)
@@ -505,7 +504,7 @@ def test_cost_linear_in_horizon(default_cfg, gen_dirs, small, tmp_path):
     st3, it3 = pl300.solve(hover_state(default_cfg), wp[wp[:, 0] < 15])
     st6, it6 = pl600.solve(hover_state(default_cfg), wp)
     assert st3 == 0 and st6 == 0
-    assert it6 <= it3 + 1                       # measured 7 and 8
+    assert it6 <= it3 + 1                       # measured 4 and 4
     sizes = {}
     for N, g in ((SMALL_N, small[1]["double"]), (300, gen_dirs["double"]), (600, g600)):
         L = cbuild.Loaded(g, "sp_plan")
@@ -519,7 +518,7 @@ def test_cost_linear_in_horizon(default_cfg, gen_dirs, small, tmp_path):
         # up to the padding of the struct to its alignment (8 B in double) after the one-byte waypoint indices
         assert abs((sizes[300][k] - sizes[SMALL_N][k]) - per_stage * (300 - SMALL_N)) < 8, k
     assert sizes[600]["const_bytes"] == sizes[300]["const_bytes"]
-    assert 1.95 < sizes[600]["total_bytes"] / sizes[300]["total_bytes"] < 2.0   # measured 1.990 (constants fixed)
+    assert 1.95 < sizes[600]["total_bytes"] / sizes[300]["total_bytes"] < 2.0   # measured 1.976 (constants fixed)
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
@@ -551,9 +550,11 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
 def test_waypoints_beyond_reach(problem, gen_dirs, precision):
     """Waypoints no plan can reach (100 m, 1 km and 10 km away, 1 s apart): the planner's QP stays
     feasible (waypoints enter only the cost) and every solve returns OPTIMAL or ITER_LIMIT with a
-    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  These need 45-75 iterations
-    against the cap of 25 (sized for the M7's 1 s period): an ITER_LIMIT iterate is feasible in
-    the hard rows only approximately (measured: 0.93 rad tilt against 0.5 at 1 km), and the MPC
+    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  Their z blocks need 54-83
+    iterations against the cap of 25 (sized for the M7's 1 s period): an ITER_LIMIT iterate is
+    feasible in the hard rows only approximately (measured: at most 4.8e-7 rad beyond the 0.5 rad
+    tilt bound at 100 m to 10 km; 0.93 rad before the first iterate came from a stabilizing
+    feedback), and the MPC
     tracking it still commands inside its own hard bounds.  Afterwards a normal mission is
     planned to OPTIMAL with the same workspace."""
     from codegen.host.handles import Mpc
@@ -600,7 +601,7 @@ def test_float_plan_from_an_offset_start_converges(problem, gen_dirs, offset):
     """The fuzzers' finding: from 5 m beside waypoints at the origin the float planner's dual
     residual stalled near 3e-4 against TOL x max(1, |linear term|) = TOL (the references are 0)
     and it ended in ERR_NUMERIC; the residual is now scaled by the quadratic gradient term too:
-    OPTIMAL in 11-15 iterations, within 0.05 m of the double plan (measured 0.013 m)."""
+    OPTIMAL in 11-21 iterations, within 0.05 m of the double plan (measured 0.0078 m)."""
     xi0 = hover_state(problem.cfg)
     xi0[0:3] += offset
     wp = np.array([[float(k), 0.0, 0.0, 0.0] for k in range(1, 7)])

@@ -37,6 +37,16 @@ static real absr(real a)
     return a < ZERO ? -a : a;
 }
 
+/* v[0..n-1] = 0 (the local vectors are zeroed in full once per pass: the kernels of a smaller
+ * block read and write only their leading entries) */
+static void zero(real *v, int n)
+{
+    int k;
+    for (k = 0; k < n; ++k) {
+        v[k] = ZERO;
+    }
+}
+
 /* w_i and k_i: the nearest waypoint in time attains max_k exp(-(t_k - t_i)^2 / (2 sigma^2)). */
 static void time_weights(const real *wp, int n_wp, real *weight, sp_plan_wpidx *wpk)
 {
@@ -53,119 +63,66 @@ static void time_weights(const real *wp, int n_wp, real *weight, sp_plan_wpidx *
     }
 }
 
-/* y = A x (nx x nx, row-major). */
+/* The stage-wise products, generated per block shape in sp_plan_tables.h (straight-line code over
+ * the nonzeros of the block's tables). */
 static void mul_A(const block_t *B, const real *x, real *y)
 {
-    const int nx = B->nx;
-    int a, c;
-    for (a = 0; a < nx; ++a) {
-        real acc = ZERO;
-        for (c = 0; c < nx; ++c) {
-            acc += B->A[a * nx + c] * x[c];
-        }
-        y[a] = acc;
-    }
+    kern_mul_A(B->shape, B->A, x, y);
 }
 
-/* y = A' x. */
 static void mul_At(const block_t *B, const real *x, real *y)
 {
-    const int nx = B->nx;
-    int a, c;
-    for (a = 0; a < nx; ++a) {
-        real acc = ZERO;
-        for (c = 0; c < nx; ++c) {
-            acc += B->A[c * nx + a] * x[c];
-        }
-        y[a] = acc;
-    }
+    kern_mul_At(B->shape, B->A, x, y);
 }
 
-/* Py = A' P A (P symmetric, full storage NXB x NXB). */
-static void congruence(const block_t *B, const real *P, real *Py)
-{
-    const int nx = B->nx;
-    real PA[NXB * NXB];
-    int a, b, c;
-    for (a = 0; a < nx; ++a) {
-        for (b = 0; b < nx; ++b) {
-            real acc = ZERO;
-            for (c = 0; c < nx; ++c) {
-                acc += P[a * NXB + c] * B->A[c * nx + b];
-            }
-            PA[a * NXB + b] = acc;
-        }
-    }
-    for (a = 0; a < nx; ++a) {
-        for (b = a; b < nx; ++b) {
-            real acc = ZERO;
-            for (c = 0; c < nx; ++c) {
-                acc += B->A[c * nx + a] * PA[c * NXB + b];
-            }
-            Py[a * NXB + b] = acc;
-            Py[b * NXB + a] = acc;
-        }
-    }
-}
+/* upper triangle (row <= column) of a symmetric matrix in full NXB x NXB storage */
+#define UPPER(M, a, b) ((M)[((a) < (b) ? (a) : (b)) * NXB + ((a) < (b) ? (b) : (a))])
 
 /*
- * Gradient of stage i's cost at x: g = w_i (Q x + QC + QPOS r_i).  With scale != NULL, raises
+ * Gradient of stage i's cost at x: g = w_i (Q x) + w_i (QC + QPOS r_i).  With scale != NULL, raises
  * *scale to the largest magnitude of its two terms (the scale of the stationarity residual).
  */
 static void stage_grad(const block_t *B, const sp_plan_workspace *w, const real *wp, int i, const real *x,
                        real *g, real *scale)
 {
-    const int nx = B->nx;
-    const real wi = w->weight[i];
-    const real *r = &wp[(int)w->wpk[i] * WP_STRIDE + 1];
-    int a, c, j;
-    for (a = 0; a < nx; ++a) {
-        real lin = B->qc[a], qx = ZERO;
-        for (j = 0; j < NP; ++j) {
-            lin += B->qpos[a * NP + j] * r[j];
-        }
-        for (c = 0; c < nx; ++c) {
-            qx += B->Q[a * nx + c] * x[c];
-        }
-        lin *= wi;
-        qx *= wi;
+    real lin[NXB], qx[NXB];
+    int a;
+    kern_grad(B->shape, B->Q, B->qc, B->qpos, w->weight[i], &wp[(int)w->wpk[i] * WP_STRIDE + 1], x, lin, qx);
+    for (a = 0; a < B->nx; ++a) {
         if (scale != 0) {
-            if (absr(lin) > *scale) {
-                *scale = absr(lin);
+            if (absr(lin[a]) > *scale) {
+                *scale = absr(lin[a]);
             }
-            if (absr(qx) > *scale) {
-                *scale = absr(qx);
+            if (absr(qx[a]) > *scale) {
+                *scale = absr(qx[a]);
             }
         }
-        g[a] = lin + qx;
+        g[a] = lin[a] + qx[a];
     }
 }
 
 /*
  * The rows of stage i (1..N) in a Newton system with complementarity target sm - rdir (corrector)
- * or 0 (predictor): adds gam to diag (if not NULL) and sg (lam + gam e) to g.
+ * or 0 (predictor): adds gam to diag (if not NULL) and sg (lam + gam e) to g, with
+ * gam e = target / (t + delta lam) - gam (cv + delta lam) (one division per row).
  */
 static void rows_newton(const block_t *B, const sp_plan_workspace *w, int i, real sm, int corrector, real *diag,
                         real *g)
 {
     const real *x = &w->x[i * NXB];
-    int j, sd;
-    for (j = 0; j < B->nbnd; ++j) {
-        const int q = B->bidx[j];
-        const real delta = B->bsoft[j] ? INV_RHO : ZERO;
-        for (sd = 0; sd < 2; ++sd) {
-            const int r = (i - 1) * NCB + 2 * j + sd;
-            const real sg = sd ? ONE : -ONE;
-            const real cv = sg * ((sd ? B->bhi[j] : B->blo[j]) - x[q]);
-            const real t = w->t[r], lam = w->lam[r];
-            const real gam = lam / (t + delta * lam);
-            const real target = corrector ? sm - w->rdir[r] : ZERO;
-            const real e = target / lam - cv - delta * lam;
-            if (diag != 0) {
-                diag[q] += gam;
-            }
-            g[q] += sg * (lam + gam * e);
+    const real *t = &w->t[(i - 1) * NCB], *lam = &w->lam[(i - 1) * NCB], *rdir = &w->rdir[(i - 1) * NCB];
+    int r;
+    for (r = 0; r < B->nrow; ++r) {
+        const int q = B->rq[r];
+        const real sg = B->rsg[r], delta = B->rdelta[r];
+        const real cvd = B->rsgb[r] - sg * x[q] + delta * lam[r];   /* cv + delta lam */
+        const real inv = ONE / (t[r] + delta * lam[r]);
+        const real gam = lam[r] * inv;
+        const real ge = (corrector ? (sm - rdir[r]) * inv : ZERO) - gam * cvd;
+        if (diag != 0) {
+            diag[q] += gam;
         }
+        g[q] += sg * (lam[r] + ge);
     }
 }
 
@@ -180,23 +137,24 @@ static int backward(const block_t *B, sp_plan_workspace *w, const real *wp, real
     const int nx = B->nx, c = B->cmd;
     const real R = B->R[0];
     real P[NXB * NXB], Py[NXB * NXB], p[NXB], py[NXB], g[NXB], diag[NXB];
-    int i, a, b;
+    int i, a;
     if (nx > NXB || c >= nx) {
         return 0; /* never: the tables are generated within these sizes (tells the compiler the ranges) */
     }
+    zero(P, NXB * NXB);
+    zero(Py, NXB * NXB);
+    zero(p, NXB);
+    zero(py, NXB);
+    zero(g, NXB);
+    zero(diag, NXB);
     /* stage N: P = w_N Q + D_N, p = g_N + rows */
-    for (a = 0; a < nx; ++a) {
-        diag[a] = ZERO;
-    }
     stage_grad(B, w, wp, N, &w->x[N * NXB], p, 0);
     rows_newton(B, w, N, sm, !factor, factor ? diag : 0, p);
     if (factor) {
         for (a = 0; a < nx; ++a) {
-            for (b = 0; b < nx; ++b) {
-                P[a * NXB + b] = w->weight[N] * B->Q[a * nx + b];
-            }
-            P[a * NXB + a] += diag[a];
+            P[a * NXB + a] = diag[a];
         }
+        kern_add_wQ(B->shape, B->Q, w->weight[N], P);
     }
     for (i = N - 1; i >= 0; --i) {
         real *K = &w->K[i * NXB];
@@ -205,14 +163,14 @@ static int backward(const block_t *B, sp_plan_workspace *w, const real *wp, real
         mul_At(B, p, py);
         if (factor) {
             real piv;
-            congruence(B, P, Py);
+            kern_congruence(B->shape, B->A, P, Py);
             piv = R + Py[c * NXB + c];
             if (!(piv > ZERO) || !isfinite(piv)) {
                 return 0;
             }
             rinv = ONE / piv;
             for (a = 0; a < nx; ++a) {
-                K[a] = -Py[c * NXB + a] * rinv;
+                K[a] = -UPPER(Py, c, a) * rinv;
             }
             K[c] = rinv;
         } else {
@@ -236,23 +194,8 @@ static int backward(const block_t *B, sp_plan_workspace *w, const real *wp, real
         }
         rows_newton(B, w, i, sm, !factor, factor ? diag : 0, p);
         if (factor) {
-            /* P_x = P_y - P_y e_c e_c' P_y / pivot (command row and column: P_y[c][.] G), + w_i Q + D_i */
-            for (a = 0; a < nx; ++a) {
-                for (b = a; b < nx; ++b) {
-                    real v;
-                    if (a == c || b == c) {
-                        v = Py[a * NXB + b] * G;
-                    } else {
-                        v = Py[a * NXB + b] + K[a] * Py[c * NXB + b];
-                    }
-                    v += w->weight[i] * B->Q[a * nx + b];
-                    if (a == b) {
-                        v += diag[a];
-                    }
-                    P[a * NXB + b] = v;
-                    P[b * NXB + a] = v;
-                }
-            }
+            /* P_x = P_y - P_y e_c e_c' P_y / pivot (command row and column: P_y[c][.] G), + D_i + w_i Q */
+            kern_downdate(B->shape, Py, K, G, diag, B->Q, w->weight[i], P);
         }
     }
     return 1;
@@ -272,13 +215,12 @@ static real forward(const block_t *B, sp_plan_workspace *w, real sm, int correct
     const real R = B->R[0];
     real dx[NXB], dy[NXB];
     real alpha = ONE + ONE, S1 = ZERO, S2 = ZERO;
-    int i, a, j, sd;
+    int i, a, r;
     if (nx > NXB || c >= nx) {
         return ZERO;
     }
-    for (a = 0; a < nx; ++a) {
-        dx[a] = ZERO;
-    }
+    zero(dx, NXB);
+    zero(dy, NXB);
     for (i = 0; i < N; ++i) {
         const real *K = &w->K[i * NXB];
         const real *x = &w->x[(i + 1) * NXB];
@@ -292,32 +234,28 @@ static real forward(const block_t *B, sp_plan_workspace *w, real sm, int correct
         w->kdu[i] = yc;
         dy[c] = yc;
         mul_A(B, dy, dx);
-        for (j = 0; j < B->nbnd; ++j) {
-            const int q = B->bidx[j];
-            const real delta = B->bsoft[j] ? INV_RHO : ZERO;
-            for (sd = 0; sd < 2; ++sd) {
-                const int r = i * NCB + 2 * j + sd;
-                const real sg = sd ? ONE : -ONE;
-                const real cv = sg * ((sd ? B->bhi[j] : B->blo[j]) - x[q]);
-                const real t = w->t[r], lam = w->lam[r];
-                const real gam = lam / (t + delta * lam);
-                const real target = corrector ? sm - w->rdir[r] : ZERO;
-                const real e = target / lam - cv - delta * lam;
-                const real dlam = gam * (sg * dx[q] + e);
-                const real dt = (cv + delta * lam - t) - sg * dx[q] + delta * dlam;
-                if (dt < ZERO && alpha * dt < -t) {
-                    alpha = -t / dt;
-                }
-                if (dlam < ZERO && alpha * dlam < -lam) {
-                    alpha = -lam / dlam;
-                }
-                if (corrector) {
-                    w->rdir[r] = dlam;
-                } else {
-                    w->rdir[r] = dlam * dt;
-                    S1 += lam * dt + t * dlam;
-                    S2 += dlam * dt;
-                }
+        for (r = 0; r < B->nrow; ++r) {
+            const int q = B->rq[r], k = i * NCB + r;
+            const real sg = B->rsg[r], delta = B->rdelta[r];
+            const real t = w->t[k], lam = w->lam[k];
+            const real cvd = B->rsgb[r] - sg * x[q] + delta * lam;
+            const real inv = ONE / (t + delta * lam);
+            const real gam = lam * inv;
+            const real ge = (corrector ? (sm - w->rdir[k]) * inv : ZERO) - gam * cvd;
+            const real dlam = gam * (sg * dx[q]) + ge;
+            const real dt = (cvd - t) - sg * dx[q] + delta * dlam;
+            if (dt < ZERO && alpha * dt < -t) {
+                alpha = -t / dt;
+            }
+            if (dlam < ZERO && alpha * dlam < -lam) {
+                alpha = -lam / dlam;
+            }
+            if (corrector) {
+                w->rdir[k] = dlam;
+            } else {
+                w->rdir[k] = dlam * dt;
+                S1 += lam * dt + t * dlam;
+                S2 += dlam * dt;
             }
         }
     }
@@ -335,6 +273,7 @@ static void simulate(const block_t *B, const real *du, real *x)
     if (nx > NXB || c >= nx) {
         return;
     }
+    zero(y, NXB);
     for (i = 0; i < N; ++i) {
         for (a = 0; a < nx; ++a) {
             y[a] = x[i * NXB + a];
@@ -348,26 +287,19 @@ static void simulate(const block_t *B, const real *du, real *x)
 static void rows_measure(const block_t *B, const sp_plan_workspace *w, real *mu, real *res_p)
 {
     real acc = ZERO, rp = ZERO;
-    int i, j, sd, m = 0;
+    int i, r;
     for (i = 1; i <= N; ++i) {
         const real *x = &w->x[i * NXB];
-        for (j = 0; j < B->nbnd; ++j) {
-            const int q = B->bidx[j];
-            const real delta = B->bsoft[j] ? INV_RHO : ZERO;
-            for (sd = 0; sd < 2; ++sd) {
-                const int r = (i - 1) * NCB + 2 * j + sd;
-                const real sg = sd ? ONE : -ONE;
-                const real cv = sg * ((sd ? B->bhi[j] : B->blo[j]) - x[q]);
-                const real res = absr(cv + delta * w->lam[r] - w->t[r]);
-                if (!(res <= rp)) {
-                    rp = res; /* NaN propagates */
-                }
-                acc += w->t[r] * w->lam[r];
-                ++m;
+        const real *t = &w->t[(i - 1) * NCB], *lam = &w->lam[(i - 1) * NCB];
+        for (r = 0; r < B->nrow; ++r) {
+            const real res = absr(B->rsgb[r] - B->rsg[r] * x[B->rq[r]] + B->rdelta[r] * lam[r] - t[r]);
+            if (!(res <= rp)) {
+                rp = res; /* NaN propagates */
             }
+            acc += t[r] * lam[r];
         }
     }
-    *mu = m > 0 ? acc / (real)m : ZERO;
+    *mu = acc / (real)(N * B->nrow);
     *res_p = rp;
 }
 
@@ -382,22 +314,17 @@ static void dual_residual(const block_t *B, const sp_plan_workspace *w, const re
     const real R = B->R[0];
     real nu[NXB], ny[NXB];
     real rd = ZERO, sc = ONE;
-    int i, a, j, sd;
+    int i, a, r;
     if (nx > NXB || c >= nx) {
         return;
     }
-    for (a = 0; a < nx; ++a) {
-        ny[a] = ZERO;
-    }
+    zero(nu, NXB);
+    zero(ny, NXB);
     for (i = N; i >= 1; --i) {
         real res;
         stage_grad(B, w, wp, i, &w->x[i * NXB], nu, &sc);
-        for (j = 0; j < B->nbnd; ++j) {
-            const int q = B->bidx[j];
-            for (sd = 0; sd < 2; ++sd) {
-                const real lam = w->lam[(i - 1) * NCB + 2 * j + sd];
-                nu[q] += sd ? lam : -lam;
-            }
+        for (r = 0; r < B->nrow; ++r) {
+            nu[B->rq[r]] += B->rsg[r] * w->lam[(i - 1) * NCB + r];
         }
         for (a = 0; a < nx; ++a) {
             nu[a] += ny[a];
@@ -419,12 +346,14 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
     const int nx = B->nx, c = B->cmd;
     real *du = &w->du[B->input];
     real dx[NXB], dy[NXB];
-    int i, a, j, sd, it;
+    int i, a, j, r, it;
     real mu, res_p;
     if (nx > NXB || c >= nx) {
         *iters = 0;
         return SP_PLAN_ERR_NUMERIC; /* never: the tables are generated within these sizes */
     }
+    zero(dx, NXB);
+    zero(dy, NXB);
     /* first iterate: the states under the stabilizing feedback du_i = -L x_i (dynamically feasible,
      * back to hover instead of drifting out of the bounds); per bounded component both rows get
      * lam = MU0 / max(cv_lo, cv_hi, T0) (their gradients cancel: an optimal start stays optimal),
@@ -443,14 +372,14 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
         mul_A(B, dy, &w->x[(i + 1) * NXB]);
     }
     for (i = 1; i <= N; ++i) {
-        for (j = 0; j < B->nbnd; ++j) {
-            const int q = B->bidx[j];
-            const real delta = B->bsoft[j] ? INV_RHO : ZERO;
-            const real t0 = T0_FRACTION * (B->bhi[j] - B->blo[j]);
-            const real clo = w->x[i * NXB + q] - B->blo[j], chi = B->bhi[j] - w->x[i * NXB + q];
+        for (j = 0; j < B->nrow; j += 2) {   /* rows j (lower: sg b = -lo) and j + 1 (upper: sg b = hi) */
+            const int q = B->rq[j];
+            const real delta = B->rdelta[j];
+            const real t0 = T0_FRACTION * (B->rsgb[j + 1] + B->rsgb[j]);
+            const real clo = w->x[i * NXB + q] + B->rsgb[j], chi = B->rsgb[j + 1] - w->x[i * NXB + q];
             const real cmax = clo > chi ? clo : chi;
             const real lam = MU0 / (cmax > t0 ? cmax : t0);
-            const int r = (i - 1) * NCB + 2 * j;
+            const int r = (i - 1) * NCB + j;
             w->lam[r] = lam;
             w->lam[r + 1] = lam;
             w->t[r] = clo + delta * lam > t0 ? clo + delta * lam : t0;
@@ -484,7 +413,7 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
         }
         alpha = forward(B, w, ZERO, 0, &S1, &S2);
         alpha = alpha < ONE ? alpha : ONE;
-        mu_aff = mu + alpha * (S1 + alpha * S2) / (real)(N * 2 * B->nbnd);
+        mu_aff = mu + alpha * (S1 + alpha * S2) / (real)(N * B->nrow);
         sigma = mu > ZERO ? mu_aff / mu : ZERO;
         sigma = sigma * sigma * sigma;
         /* corrector, centred no lower than a tenth of MU_TOL: below it the rows' lam / t grow
@@ -496,9 +425,9 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
          * alpha_b, from TAU (short steps) to TAU_MAX (steps near 1): alpha_b (TAU + (TAU_MAX - TAU) alpha_b) */
         alpha = alpha > ONE ? ONE : alpha * (TAU + (TAU_MAX - TAU) * alpha);
         /* update along the step (the forward recursion again, from the stored dy_c) */
-        for (a = 0; a < nx; ++a) {
-            dx[a] = ZERO;
-        }
+        zero(dx, NXB);
+        mu = ZERO;
+        res_p = ZERO;
         for (i = 0; i < N; ++i) {
             real *x = &w->x[(i + 1) * NXB];
             for (a = 0; a < nx; ++a) {
@@ -507,24 +436,28 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
             du[i * NU] += alpha * (w->kdu[i] - dx[c]);
             dy[c] = w->kdu[i];
             mul_A(B, dy, dx);
-            for (j = 0; j < B->nbnd; ++j) {
-                const int q = B->bidx[j];
-                const real delta = B->bsoft[j] ? INV_RHO : ZERO;
-                for (sd = 0; sd < 2; ++sd) {
-                    const int r = i * NCB + 2 * j + sd;
-                    const real sg = sd ? ONE : -ONE;
-                    const real cv = sg * ((sd ? B->bhi[j] : B->blo[j]) - x[q]);
-                    const real dlam = w->rdir[r];
-                    const real dt = (cv + delta * w->lam[r] - w->t[r]) - sg * dx[q] + delta * dlam;
-                    w->t[r] += alpha * dt;
-                    w->lam[r] += alpha * dlam;
-                }
+            for (r = 0; r < B->nrow; ++r) {
+                const int k = i * NCB + r;
+                const real sg = B->rsg[r], delta = B->rdelta[r];
+                const real dlam = w->rdir[k];
+                const real dt = (B->rsgb[r] - sg * x[B->rq[r]] + delta * w->lam[k] - w->t[k]) - sg * dx[B->rq[r]] + delta * dlam;
+                w->t[k] += alpha * dt;
+                w->lam[k] += alpha * dlam;
             }
             for (a = 0; a < nx; ++a) {
                 x[a] += alpha * dx[a];
             }
+            /* the new iterate's rows: complementarity and residual */
+            for (r = 0; r < B->nrow; ++r) {
+                const int k = i * NCB + r;
+                const real res = absr(B->rsgb[r] - B->rsg[r] * x[B->rq[r]] + B->rdelta[r] * w->lam[k] - w->t[k]);
+                if (!(res <= res_p)) {
+                    res_p = res; /* NaN propagates */
+                }
+                mu += w->t[k] * w->lam[k];
+            }
         }
-        rows_measure(B, w, &mu, &res_p);
+        mu /= (real)(N * B->nrow);
     }
     *iters = it;
     return SP_PLAN_ITER_LIMIT;

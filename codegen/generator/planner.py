@@ -183,8 +183,8 @@ def memory(pp: PlannerProblem, precision: str) -> dict:
     const = 0
     for b in pp.blocks:
         nbd = b.bnd_idx.size
-        const += r * (2 * b.nx * b.nx + 2 * b.nx + NP * b.nx + b.nu + 2 * nbd) + b.nx + 2 * nbd
-    const += r * (NXA + NP * NXA + NP + 12)   # XI_HOVER, CY_POS, CY0, twelve scalars
+        const += r * (2 * b.nx * b.nx + 2 * b.nx + NP * b.nx + b.nu + 6 * nbd) + b.nx + 2 * nbd
+    const += r * (NXA + NP * NXA + NP + 11)   # XI_HOVER, CY_POS, CY0, eleven scalars
     return {"const_bytes": const, "workspace_bytes": work, "output_bytes": out, "total_bytes": const + work + out}
 
 
@@ -197,9 +197,13 @@ def termination_tol(N: int, precision: str) -> float:
 def context(pp: PlannerProblem, precision: str) -> dict:
     lit = lambda v: literal(v, precision)  # noqa: E731
     blocks = []
-    for b in pp.blocks:
+    _, shape_idx = shapes(pp)
+    for b, shape in zip(pp.blocks, shape_idx):
         blocks.append({"nx": b.nx, "nu": b.nu, "nbnd": b.bnd_idx.size, "A": b.A, "Q": b.Q,
                        "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "cmd": b.cmd, "L": b.start_gain,
+                       "shape": shape, "row_q": np.repeat(b.bnd_idx, 2), "row_sg": np.tile([-1.0, 1.0], b.bnd_idx.size),
+                       "row_sgb": np.ravel(np.column_stack([-b.bnd_lo, b.bnd_hi])),
+                       "row_delta": np.repeat(np.where(b.bnd_soft, 1.0 / pp.rho, 0.0), 2),
                        "input": int(b.inputs[0]),
                        "bnd_idx": b.bnd_idx, "bnd_lo": b.bnd_lo, "bnd_hi": b.bnd_hi,
                        "bnd_soft": b.bnd_soft.astype(int),
@@ -211,9 +215,141 @@ def context(pp: PlannerProblem, precision: str) -> dict:
         "ncb": 2 * max(b.bnd_idx.size for b in pp.blocks),
         "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,
         "t_plan": lit(pp.t_plan), "period": lit(pp.period),
-        "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "inv_rho": lit(1.0 / pp.rho), "sigma_repr": repr(pp.sigma),
-        "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
+        "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "sigma_repr": repr(pp.sigma),
+        "kernels": kernels(pp), "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
         "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION),
         "step_fraction_max": lit(PLAN_STEP_FRACTION_MAX), "mu0": lit(PLAN_MU0), "t0_fraction": lit(PLAN_T0_FRACTION), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
     }
+
+
+# ---- generated kernels ------------------------------------------------------------------------
+# The stage-wise products of the interior point (A x, A' x, A' P A, the stage gradient, P += w Q)
+# as straight-line C over the nonzeros of each block's tables: one set per sparsity pattern (the
+# x and y blocks share theirs), reading the values from the block's tables (entries that are
+# exactly 1 in every block of the pattern are not multiplied).  P and Py are symmetric, stored in
+# full NXB x NXB arrays of which only the upper triangle (row <= column) is read and written.
+
+def shapes(pp: PlannerProblem) -> tuple[list, list]:
+    """The blocks grouped by dimension, command state and sparsity of A (the x and y blocks share
+    one group): per group the nonzero patterns its kernels cover (A's; the union over its blocks of
+    Q's, QC's and QPOS's) and the entries of A that are exactly 1 in all its blocks; and each
+    block's group index."""
+    keys, groups, idx = [], [], []
+    for b in pp.blocks:
+        k = (b.nx, b.cmd, tuple((b.A != 0).ravel()))
+        if k not in keys:
+            keys.append(k)
+            groups.append({"nx": b.nx, "cmd": b.cmd, "A": b.A != 0, "ones": b.A == 1.0, "Q": b.Q != 0,
+                           "qc": b.q_const != 0, "qpos": b.Q_pos != 0})
+        g = groups[keys.index(k)]
+        g["ones"] = g["ones"] & (b.A == 1.0)
+        g["Q"] = g["Q"] | (b.Q != 0)
+        g["qc"] = g["qc"] | (b.q_const != 0)
+        g["qpos"] = g["qpos"] | (b.Q_pos != 0)
+        idx.append(keys.index(k))
+    return groups, idx
+
+
+def _sum(terms: list[str]) -> str:
+    return " + ".join(terms) if terms else "ZERO"
+
+
+def _kernels_of_shape(s: int, g: dict) -> str:
+    nx, ones, Anz, Qnz, qcnz, qpnz = g["nx"], g["ones"], g["A"], g["Q"], g["qc"], g["qpos"]
+
+    def a(r, c, v):   # A[r][c] * v
+        return v if ones[r, c] else f"A[{r * nx + c}] * {v}"
+
+    P = lambda r, c: f"P[{min(r, c)} * NXB + {max(r, c)}]"   # noqa: E731
+    out = [f"/* kernels of shape {s} ({nx} states, command state {g['cmd']}) */"]
+    # y = A x
+    body = [f"    y[{r}] = {_sum([a(r, c, f'x[{c}]') for c in range(nx) if Anz[r, c]])};" for r in range(nx)]
+    out.append(f"static void mul_A_{s}(const real *A, const real *x, real *y)\n{{\n" + "\n".join(body) + "\n}")
+    # y = A' x
+    body = [f"    y[{c}] = {_sum([a(r, c, f'x[{r}]') for r in range(nx) if Anz[r, c]])};" for c in range(nx)]
+    out.append(f"static void mul_At_{s}(const real *A, const real *x, real *y)\n{{\n" + "\n".join(body) + "\n}")
+    # Py = A' P A (upper triangles), through PA = P A
+    need = {(r, c) for a_ in range(nx) for c in range(a_, nx) for r in range(nx) if Anz[r, a_]}
+    body = []
+    for (r, c) in sorted(need):
+        body.append(f"    const real pa{r}_{c} = {_sum([a(k, c, P(r, k)) for k in range(nx) if Anz[k, c]])};")
+    for a_ in range(nx):
+        for c in range(a_, nx):
+            terms = [f"pa{r}_{c}" if ones[r, a_] else f"A[{r * nx + a_}] * pa{r}_{c}" for r in range(nx) if Anz[r, a_]]
+            body.append(f"    Py[{a_} * NXB + {c}] = {_sum(terms)};")
+    out.append(f"static void congruence_{s}(const real *A, const real *P, real *Py)\n{{\n" + "\n".join(body) + "\n}")
+    # P = P_y - P_y e_c e_c' P_y / pivot (the command row and column: P_y[c][.] G) + D + w Q (upper)
+    c = g["cmd"]
+    body = []
+    for r in range(nx):
+        for cc in range(r, nx):
+            v = f"Py[{r} * NXB + {cc}] * G" if c in (r, cc) else f"Py[{r} * NXB + {cc}] + K[{r}] * {P(c, cc).replace('P[', 'Py[')}"
+            if r == cc:
+                v += f" + diag[{r}]"
+            if Qnz[r, cc]:
+                v += f" + w * Q[{r * nx + cc}]"
+            body.append(f"    P[{r} * NXB + {cc}] = {v};")
+    out.append(f"static void downdate_{s}(const real *Py, const real *K, real G, const real *diag, const real *Q, real w, real *P)\n{{\n"
+               "    (void)Q;\n    (void)w;\n" + "\n".join(body) + "\n}")
+    # P += w Q (upper triangle)
+    body = [f"    P[{r} * NXB + {c}] += w * Q[{r * nx + c}];" for r in range(nx) for c in range(r, nx) if Qnz[r, c]]
+    out.append(f"static void add_wQ_{s}(const real *Q, real w, real *P)\n{{\n    (void)Q;\n    (void)w;\n    (void)P;\n"
+               + "\n".join(body) + "\n}")
+    # g = w (Q x) + w (QC + QPOS r); *scale raised to the largest magnitude of the two terms
+    body = ["    (void)Q;", "    (void)QC;", "    (void)QPOS;", "    (void)ref;", "    (void)x;"]
+    for r in range(nx):
+        lin = [f"QC[{r}]"] * bool(qcnz[r]) + [f"QPOS[{r * NP + j}] * ref[{j}]" for j in range(NP) if qpnz[r, j]]
+        qx = [f"Q[{r * nx + c}] * x[{c}]" for c in range(nx) if Qnz[r, c]]
+        body.append(f"    lin[{r}] = w * ({_sum(lin)});" if lin else f"    lin[{r}] = ZERO;")
+        body.append(f"    qx[{r}] = w * ({_sum(qx)});" if qx else f"    qx[{r}] = ZERO;")
+    out.append(f"static void grad_{s}(const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,\n"
+               f"                   real *lin, real *qx)\n{{\n" + "\n".join(body) + "\n}")
+    return "\n".join(out)
+
+
+def kernels(pp: PlannerProblem) -> str:
+    """The C of the generated kernels and their dispatch on the block's shape (sp_plan_tables.h)."""
+    shp, _ = shapes(pp)
+    parts = [_kernels_of_shape(s, g) for s, g in enumerate(shp)]
+    # the last shape is the switch's default: every path through a dispatch writes the outputs
+    cases = lambda call: "\n".join(f"    {'default' if s == len(shp) - 1 else f'case {s}'}:\n        {call.format(s=s)};\n        break;"  # noqa: E731
+                                    for s in range(len(shp)))
+    parts.append(f"""static void kern_mul_A(int shape, const real *A, const real *x, real *y)
+{{
+    switch (shape) {{
+{cases("mul_A_{s}(A, x, y)")}
+    }}
+}}
+static void kern_mul_At(int shape, const real *A, const real *x, real *y)
+{{
+    switch (shape) {{
+{cases("mul_At_{s}(A, x, y)")}
+    }}
+}}
+static void kern_congruence(int shape, const real *A, const real *P, real *Py)
+{{
+    switch (shape) {{
+{cases("congruence_{s}(A, P, Py)")}
+    }}
+}}
+static void kern_downdate(int shape, const real *Py, const real *K, real G, const real *diag, const real *Q, real w, real *P)
+{{
+    switch (shape) {{
+{cases("downdate_{s}(Py, K, G, diag, Q, w, P)")}
+    }}
+}}
+static void kern_add_wQ(int shape, const real *Q, real w, real *P)
+{{
+    switch (shape) {{
+{cases("add_wQ_{s}(Q, w, P)")}
+    }}
+}}
+static void kern_grad(int shape, const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,
+                      real *lin, real *qx)
+{{
+    switch (shape) {{
+{cases("grad_{s}(Q, QC, QPOS, w, ref, x, lin, qx)")}
+    }}
+}}""")
+    return "\n\n".join(parts)
