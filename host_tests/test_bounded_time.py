@@ -102,16 +102,16 @@ def test_loop_keeps_flying_with_the_mpc_capped_at_one_iteration(default_cfg, gen
 
 
 def test_planner_cap_path_on_the_hardest_mission_solve(default_cfg, problem, gen_dirs, mission, tmp_path):
-    """The planner solve of the mission that needs the most interior-point iterations (11, measured),
-    with the cap at 70 % of that (8): ITER_LIMIT, a finite plan whose tilt commands exceed the hard
-    bound by at most 1e-4 rad (measured 1.0e-3 rad inside it), whose payload path is within 0.02 m
-    of the converged plan's (measured 0.011 m at cap 8; 0.037 m at 7, 0.33 m at 6, 1.25 m at 5: the
-    interior point converges superlinearly in its last iterations), and which the MPC tracks to a
-    usable command."""
+    """The planner solve of the mission that needs the most interior-point iterations (5, measured),
+    with the cap at 70 % of that (4): ITER_LIMIT, a finite plan whose tilt commands exceed the hard
+    bound by at most 1e-4 rad (measured 6e-8 rad inside it), whose payload path is within 0.02 m
+    of the converged plan's (measured 0.00013 m at cap 4; 0.0017 m at 3, 0.042 m at 2, 0.27 m at 1:
+    the interior point converges superlinearly in its last iterations), and which the MPC tracks to
+    a usable command."""
     full = Planner(gen_dirs["float"])
     its = [full.solve(xi0, wp)[1] for xi0, wp in mission["plan"]]
     k = int(np.argmax(its))
-    assert its[k] >= 8                                    # measured 11
+    assert its[k] >= 5                                    # measured 5
     xi0, wp = mission["plan"][k]
     assert full.solve(xi0, wp)[0] == full.lib.SP_PLAN_OPTIMAL
     best = full.payload.copy()

@@ -70,17 +70,17 @@ CASES = {
 # DAQP's active-set solution is exact up to round-off; the interior point stops when the average
 # complementarity is below MU_TOL = 1e-13 (its residual tests are then far below TOL = 1e-10).
 # Measured (the four CASES, host -O2):
-#   trajectory and du: 8.9e-8, all of it in theta_cmd where the tilt bound is weakly active (an
+#   trajectory and du: 8.6e-8, all of it in theta_cmd where the tilt bound is weakly active (an
 #     active row ends ~MU_TOL / lam from its bound: small lam, larger distance) -> TRAJ_TOL 5e-7;
-#   linearized payload position (what the MPC tracks): 7.4e-12 -> PAYLOAD_TOL 2e-11;
-#   exact cost of the plan, relative to the optimum: 7.6e-15 -> COST_TOL 1e-13;
+#   linearized payload position (what the MPC tracks): 4.5e-13 -> PAYLOAD_TOL 4e-12;
+#   exact cost of the plan, relative to the optimum: 7.1e-15 -> COST_TOL 1e-13;
 #   stage weights: 1.1e-16 -> WEIGHT_TOL 1e-14.
 # An unconverged iterate cannot meet these: stopping on the residuals alone (the complementarity
 # test dropped) ends at the first iterate (dynamically feasible, rows satisfied) with trajectory
 # errors of 3.7 to 49 and payload errors of 3 to 7.8 m; a complementarity tolerance of 1e-9
 # instead of 1e-13 gives trajectory errors up to 1.4e-5 and payload errors up to 4.3e-8 m.
 TRAJ_TOL = 5e-7
-PAYLOAD_TOL = 2e-11
+PAYLOAD_TOL = 4e-12
 COST_TOL = 1e-13
 WEIGHT_TOL = 1e-14
 
@@ -222,7 +222,7 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
         bnd_scale = max(1.0, np.abs(np.r_[lo_h, hi_h, lo_v, hi_v]).max())
         # the C evaluates the same sums in double: a residual within 1e-9 relative of its
         # threshold would be a tie the recomputation cannot resolve.  Measured: at the stop the
-        # residuals are at most 0.72 of their thresholds, one iteration earlier 30 to 2600 times above
+        # residuals are at most 0.72 of their thresholds, one iteration earlier 119 to 1650 times above
         return r["res_d"] <= tol * r["scale"] * (1 + 1e-9) and r["res_p"] <= tol * bnd_scale * (1 + 1e-9)
 
     p = generator.derive(small_cfg)
@@ -248,7 +248,7 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
             assert st == plc.lib.SP_PLAN_ITER_LIMIT and it == cap, (case, plc.status_names[st], it)
             qp = ref.build(small_cfg, xi0, wp, SMALL_N)
             assert not all(meets(r, qp) for r in recomputed_residuals(plc, capped.planner, qp, xi0, wp)), case
-    # the instances reach the stop at different iterates (measured: 4, 6 and 8 iterations), so the
+    # the instances reach the stop at different iterates (measured: 3, 6 and 7 iterations), so the
     # check above is not at one iterate only
     assert len(set(stops.values())) >= 2, stops
 
@@ -275,7 +275,7 @@ def test_against_dense_exact_solution(small, small_cfg, dense_refs, case):
     assert ref.dynamics_residual(qp, pl.traj, pl.du) <= 1e-13
     # the acceptance rule (the C's specification, not a measured bound), recomputed from the C's
     # last iterate: complementarity <= MU_TOL, row residuals <= TOL x max(1, |bounds|), t, lam > 0
-    # (measured per block: mu 1.0e-14 to 4.6e-14, row residuals <= 7.1e-15)
+    # (measured per block: mu 1.0e-14 to 4.4e-14, row residuals <= 7.1e-15)
     scale = max(1.0, max(float(np.abs(np.r_[b.bnd_lo, b.bnd_hi]).max()) for b in p.planner.blocks))
     for blk in final_iterate(pl, p.planner, xi0, wp):
         assert blk["mu"] <= PLAN_MU_TOL["double"], blk
@@ -341,12 +341,12 @@ def test_comparison_rejects_generator_errors(small_cfg, dense_refs, variant, mon
 #: and 4-6 in float; the first iterate under a stabilizing feedback and near-full steps near the
 #: end take 3 and 2-3, square_dt1.5 excepted.)
 ITERATIONS = {
-    "double": {"square_dt1.5": 9, "square_dt2": 3, "square_dt2.5": 3, "complex_dt2": 3, "complex_dt3": 3,
-               "square from hover": 11, "moving, swinging start": 21, "soft velocity row active": 21,
-               "start beyond the tilt bound": 19},
-    "float": {"square_dt1.5": 6, "square_dt2": 3, "square_dt2.5": 2, "complex_dt2": 3, "complex_dt3": 3,
-              "square from hover": 11, "moving, swinging start": 15, "soft velocity row active": 13,
-              "start beyond the tilt bound": 12},
+    "double": {"square_dt1.5": 8, "square_dt2": 3, "square_dt2.5": 3, "complex_dt2": 3, "complex_dt3": 3,
+               "square from hover": 11, "moving, swinging start": 20, "soft velocity row active": 23,
+               "start beyond the tilt bound": 20},
+    "float": {"square_dt1.5": 6, "square_dt2": 3, "square_dt2.5": 3, "complex_dt2": 3, "complex_dt3": 3,
+              "square from hover": 9, "moving, swinging start": 14, "soft velocity row active": 15,
+              "start beyond the tilt bound": 13},
 }
 ITER_MARGIN = 1
 
@@ -405,11 +405,11 @@ def test_against_hpipm_and_osqp_at_full_horizon(default_cfg, gen_dirs):
 #: (up to 5 m apart at weights of 0.5: 0.6 % apart in cost, though each is optimal for its own).  So
 #: the float plan is compared with the dense exact solution of its own problem (the reference's QP
 #: with the float planner's weights and references), and with the double plan where both have the
-#: same references.  Measured: relative cost -4.6e-7 to +1.4e-7 (negative: the float plan's states
+#: same references.  Measured: relative cost -2.1e-7 to +7.7e-8 (negative: the float plan's states
 #: are its inputs simulated in float, within float round-off of the exact dynamics and bounds) ->
-#: FLOAT_COST_TOL 1e-6; the payload 1.5e-5 m from the double plan where the references agree ->
-#: FLOAT_PAYLOAD_TOL 3e-5 m; the commands up to 2.4e-7 relative beyond the tilt bound (2 float
-#: ulps: the command is the float sum of its increments) -> FLOAT_BOUND_TOL 5e-7.
+#: FLOAT_COST_TOL 1e-6; the payload 1.3e-5 m from the double plan where the references agree ->
+#: FLOAT_PAYLOAD_TOL 3e-5 m; the commands up to 1.2e-7 relative beyond the tilt bound (1 float
+#: ulp: the command is the float sum of its increments) -> FLOAT_BOUND_TOL 5e-7.
 FLOAT_COST_TOL = 1e-6
 FLOAT_PAYLOAD_TOL = 3e-5
 FLOAT_BOUND_TOL = 5e-7
@@ -440,7 +440,7 @@ def test_float_against_double(small, small_cfg, dense_refs, case):
         assert abs(Jf - Jd) <= FLOAT_COST_TOL * Jd, (Jd, Jf)
         assert np.abs(d.payload - f.payload).max() <= FLOAT_PAYLOAD_TOL
     # the float plan satisfies the hard bounds and the reference's dynamics (float round-off over
-    # 40 stages, measured 3.9e-6 to 1.7e-5 absolute on states of up to 49 N)
+    # 40 stages, measured 2.2e-6 to 1.3e-5 absolute on states of up to 49 N)
     assert np.all(np.abs(f.traj[1:, 13:15]) <= qp.hard_hi[0] * (1 + FLOAT_BOUND_TOL))
     assert np.abs(ref.rollout(qp, f.du) - f.traj).max() <= 5e-5
 
@@ -550,9 +550,9 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
 def test_waypoints_beyond_reach(problem, gen_dirs, precision):
     """Waypoints no plan can reach (100 m, 1 km and 10 km away, 1 s apart): the planner's QP stays
     feasible (waypoints enter only the cost) and every solve returns OPTIMAL or ITER_LIMIT with a
-    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  Their z blocks need 54-83
+    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  Their z blocks need 49-110
     iterations against the cap of 25 (sized for the M7's 1 s period): an ITER_LIMIT iterate is
-    feasible in the hard rows only approximately (measured: at most 4.8e-7 rad beyond the 0.5 rad
+    feasible in the hard rows only approximately (measured: at most 4.2e-7 rad beyond the 0.5 rad
     tilt bound at 100 m to 10 km; 0.93 rad before the first iterate came from a stabilizing
     feedback), and the MPC
     tracking it still commands inside its own hard bounds.  Afterwards a normal mission is
@@ -601,11 +601,19 @@ def test_float_plan_from_an_offset_start_converges(problem, gen_dirs, offset):
     """The fuzzers' finding: from 5 m beside waypoints at the origin the float planner's dual
     residual stalled near 3e-4 against TOL x max(1, |linear term|) = TOL (the references are 0)
     and it ended in ERR_NUMERIC; the residual is now scaled by the quadratic gradient term too:
-    OPTIMAL in 11-21 iterations, within 0.05 m of the double plan (measured 0.0078 m)."""
+    OPTIMAL in 9-22 iterations, at the double plan's cost (measured within 1.9e-6 relative) and
+    within 0.005 m of its payload path up to a second after the last waypoint (measured 0.002 m).
+    Beyond that the stage weights fall below 3e-4 (below 1e-14 two seconds after): the cost is
+    flat there, and the paths drift apart with the dynamics (measured up to 0.56 m at the end of
+    the horizon, 9 s later), as any plan meeting a relative tolerance may."""
     xi0 = hover_state(problem.cfg)
     xi0[0:3] += offset
     wp = np.array([[float(k), 0.0, 0.0, 0.0] for k in range(1, 7)])
     pf, pd = Planner(gen_dirs["float"]), Planner(gen_dirs["double"])
     assert pf.solve(xi0, wp)[0] == pf.lib.SP_PLAN_OPTIMAL
     assert pd.solve(xi0, wp)[0] == pd.lib.SP_PLAN_OPTIMAL
-    assert np.linalg.norm(pf.payload - pd.payload, axis=1).max() < 0.05
+    qp = ref.build(problem.cfg, xi0, wp)
+    Jf, Jd = ref.objective(qp, pf.traj, pf.du), ref.objective(qp, pd.traj, pd.du)
+    assert abs(Jf - Jd) <= 1e-5 * Jd, (Jf, Jd)
+    k = int(np.ceil((wp[-1, 0] + 1.0) / problem.cfg.planner.sampling_time))
+    assert np.linalg.norm(pf.payload[:k + 1] - pd.payload[:k + 1], axis=1).max() < 0.005

@@ -25,19 +25,24 @@ PLAN_ROUNDOFF_FACTOR = 10
 UNIT_ROUNDOFF = {"double": 2.0 ** -53, "float": 2.0 ** -24}
 #: absolute tolerance on the average complementarity
 PLAN_MU_TOL = {"double": 1e-13, "float": 1e-6}
-#: fraction to the boundary of a step: alpha_b (F + (F_MAX - F) alpha_b) of the largest step alpha_b
-#: to the boundary (F for short steps, F_MAX near 1; the full step when alpha_b > 1 keeps every
-#: slack and multiplier positive).  Measured on the 16 planner problems of the issue-15 notes
-#: (docs/performance.md): F 0.99 / F_MAX 1 - 1e-7 take 239 block-iterations in double, F 0.995
-#: 241, 0.98 245; F_MAX 1 - 1e-3 245; the previous min(1, 0.995 alpha_b) 301 (with the start below)
-PLAN_STEP_FRACTION = 0.99
+#: fraction to the boundary of a step: alpha_b (F + (F_MAX - F) alpha_b^8) of the largest step alpha_b
+#: to the boundary (F for short and medium steps, F_MAX near 1; the full step when alpha_b > 1 keeps
+#: every slack and multiplier positive).  Measured on the 16 planner problems of the issue-15 notes
+#: (seven mission solves, the committed missions, the test cases at N = 300), block-iterations in
+#: double: F 0.95 216 (62 on the mission's seven), 0.93 222, 0.97 222, 0.9 227; alpha_b^16 222,
+#: alpha_b^4 218, alpha_b 221 (F 0.99: 234); the earlier min(1, 0.995 alpha_b) 301 (with the start below)
+PLAN_STEP_FRACTION = 0.95
 PLAN_STEP_FRACTION_MAX = 1.0 - 1e-7
-#: first iterate: per bounded component, lam = MU0 / max(cv_lo, cv_hi, T0) on both rows and
-#: t = max(cv + lam / rho (soft rows), T0), T0 = T0_FRACTION x (hi - lo).  Measured (same
-#: problems, double): MU0 0.1 239 block-iterations, 61-63 on the mission's seven; MU0 1 247 / 89,
-#: 0.03 257 / 61 (harder cases slower); T0_FRACTION 0.1 239, 0.25 239, 0.05 248; a fixed T0 = 1
-#: (the tilt rows, 1 rad wide, then start primal infeasible) 240 / 61
+#: first iterate: per bounded component, lam = MU0 / max(cv_lo, cv_hi, T0) on both rows (MU0_SOFT
+#: on the soft rows) and t = max(cv + lam / rho (soft rows), T0), T0 = T0_FRACTION x (hi - lo).
+#: Measured (same problems, double, F 0.99): MU0 0.1 239 block-iterations, 61-63 on the mission's
+#: seven; MU0 1 247 / 89, 0.03 257 / 61 (harder cases slower); T0_FRACTION 0.1 239, 0.25 239, 0.05
+#: 248; a fixed T0 = 1 (the tilt rows, 1 rad wide, then start primal infeasible) 240 / 61.  MU0_SOFT
+#: = MU0 / 100 (234): a soft row's complementarity after a full step is of second order (its slack
+#: moves with its multiplier, delta dlam^2), and a block whose start is optimal (the z block at
+#: hover) then converges in one iteration instead of two; 1e-4 x MU0 and 1e-6 x MU0 alike
 PLAN_MU0 = 0.1
+PLAN_MU0_SOFT = 1e-3
 PLAN_T0_FRACTION = 0.1
 #: the first iterate's inputs are du_i = -L x_i, L the LQR gain of the block for its output cost
 #: plus this weight on every state (the output cost alone does not see every state): the first

@@ -23,7 +23,7 @@ from . import discrete
 from . import model as mdl
 from .blocks import components
 from .config import Config
-from .constants import (PLAN_MU0, PLAN_MU_TOL, PLAN_ROUNDOFF_FACTOR, PLAN_START_STATE_WEIGHT, PLAN_STEP_FRACTION,
+from .constants import (PLAN_MU0, PLAN_MU0_SOFT, PLAN_MU_TOL, PLAN_ROUNDOFF_FACTOR, PLAN_START_STATE_WEIGHT, PLAN_STEP_FRACTION,
                         PLAN_STEP_FRACTION_MAX, PLAN_T0_FRACTION, PLAN_TOL, UNIT_ROUNDOFF)
 from .names import VEL_IDX
 from .literals import literal
@@ -184,7 +184,7 @@ def memory(pp: PlannerProblem, precision: str) -> dict:
     for b in pp.blocks:
         nbd = b.bnd_idx.size
         const += r * (2 * b.nx * b.nx + 2 * b.nx + NP * b.nx + b.nu + 6 * nbd) + b.nx + 2 * nbd
-    const += r * (NXA + NP * NXA + NP + 11)   # XI_HOVER, CY_POS, CY0, eleven scalars
+    const += r * (NXA + NP * NXA + NP + 12)   # XI_HOVER, CY_POS, CY0, twelve scalars
     return {"const_bytes": const, "workspace_bytes": work, "output_bytes": out, "total_bytes": const + work + out}
 
 
@@ -218,7 +218,7 @@ def context(pp: PlannerProblem, precision: str) -> dict:
         "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "sigma_repr": repr(pp.sigma),
         "kernels": kernels(pp), "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
         "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION),
-        "step_fraction_max": lit(PLAN_STEP_FRACTION_MAX), "mu0": lit(PLAN_MU0), "t0_fraction": lit(PLAN_T0_FRACTION), "exp": "exp" if precision == "double" else "expf",
+        "step_fraction_max": lit(PLAN_STEP_FRACTION_MAX), "mu0": lit(PLAN_MU0), "mu0_soft": lit(PLAN_MU0_SOFT), "t0_fraction": lit(PLAN_T0_FRACTION), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
     }
 

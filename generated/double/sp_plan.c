@@ -356,8 +356,9 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
     zero(dy, NXB);
     /* first iterate: the states under the stabilizing feedback du_i = -L x_i (dynamically feasible,
      * back to hover instead of drifting out of the bounds); per bounded component both rows get
-     * lam = MU0 / max(cv_lo, cv_hi, T0) (their gradients cancel: an optimal start stays optimal),
-     * t = max(cv + delta lam, T0) with T0 = T0_FRACTION (hi - lo) (interior: t = cv + delta lam) */
+     * lam = MU0 / max(cv_lo, cv_hi, T0) (their gradients cancel: an optimal start stays optimal;
+     * MU0_SOFT on soft rows, whose complementarity after a full step is of second order, delta
+     * dlam^2), t = max(cv + delta lam, T0) with T0 = T0_FRACTION (hi - lo) (interior: t = cv + delta lam) */
     for (a = 0; a < nx; ++a) {
         w->x[a] = xi0dev[B->states[a]];
     }
@@ -378,7 +379,7 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
             const real t0 = T0_FRACTION * (B->rsgb[j + 1] + B->rsgb[j]);
             const real clo = w->x[i * NXB + q] + B->rsgb[j], chi = B->rsgb[j + 1] - w->x[i * NXB + q];
             const real cmax = clo > chi ? clo : chi;
-            const real lam = MU0 / (cmax > t0 ? cmax : t0);
+            const real lam = (delta > ZERO ? MU0_SOFT : MU0) / (cmax > t0 ? cmax : t0);
             const int r = (i - 1) * NCB + j;
             w->lam[r] = lam;
             w->lam[r + 1] = lam;
@@ -422,8 +423,16 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
         (void)backward(B, w, wp, sm, 0);
         alpha = forward(B, w, sm, 1, &S1, &S2);
         /* the full step when it keeps every t, lam positive; else a fraction of the largest step
-         * alpha_b, from TAU (short steps) to TAU_MAX (steps near 1): alpha_b (TAU + (TAU_MAX - TAU) alpha_b) */
-        alpha = alpha > ONE ? ONE : alpha * (TAU + (TAU_MAX - TAU) * alpha);
+         * alpha_b, TAU for short and medium steps (they leave the blocking rows 5 % of their value:
+         * centred), up to TAU_MAX for steps near 1: alpha_b (TAU + (TAU_MAX - TAU) alpha_b^8) */
+        if (alpha > ONE) {
+            alpha = ONE;
+        } else {
+            real a8 = alpha * alpha;
+            a8 *= a8;
+            a8 *= a8;
+            alpha *= TAU + (TAU_MAX - TAU) * a8;
+        }
         /* update along the step (the forward recursion again, from the stored dy_c) */
         zero(dx, NXB);
         mu = ZERO;
