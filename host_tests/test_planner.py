@@ -617,3 +617,38 @@ def test_float_plan_from_an_offset_start_converges(problem, gen_dirs, offset):
     assert abs(Jf - Jd) <= 1e-5 * Jd, (Jf, Jd)
     k = int(np.ceil((wp[-1, 0] + 1.0) / problem.cfg.planner.sampling_time))
     assert np.linalg.norm(pf.payload[:k + 1] - pd.payload[:k + 1], axis=1).max() < 0.005
+
+
+def test_generator_rejects_blocks_the_solver_cannot_take(default_cfg):
+    """The solver assumes one input per block that increments the block's command state (B = the
+    column of A at that state): a block with two inputs, or whose B differs from that column, is
+    refused at generation time instead of producing a wrong planner."""
+    p = generator.derive(default_cfg)
+    Aa, Ba = p.augmented.Aa, p.augmented.Ba
+    b = p.planner.blocks[0]
+    gen_planner.check_block(Aa, Ba, b.states, b.inputs)                 # the real blocks pass
+    with pytest.raises(ValueError, match="inputs"):
+        gen_planner.check_block(Aa, Ba, np.r_[b.states, p.planner.blocks[1].states], np.r_[b.inputs, 1])
+    Bbad = Ba.copy()
+    Bbad[b.states[0], b.inputs[0]] += 1e-3
+    with pytest.raises(ValueError, match="column of A"):
+        gen_planner.check_block(Aa, Bbad, b.states, b.inputs)
+
+
+def test_solve_block_checks_its_arguments(gen_dirs, default_cfg):
+    """sp_plan_solve_block (one block, for diagnostics): the input checks of sp_plan_solve, and a
+    block index out of range is ERR_INPUT; a valid call converges and reports its iterations."""
+    pl = Planner(gen_dirs["double"])
+    pl.solve(hover_state(default_cfg), square_waypoints())        # fills the argument buffers
+    wp = pl.ffi.new("sp_plan_real[16]", list(square_waypoints().ravel()))
+    lib = pl.lib
+    assert lib.sp_plan_solve_block(pl.ffi.NULL, 0, pl._xi, wp, 4) == lib.SP_PLAN_ERR_NULL
+    assert lib.sp_plan_solve_block(pl.work, -1, pl._xi, wp, 4) == lib.SP_PLAN_ERR_INPUT
+    nb = len(pl.work.iterations)                                  # SP_PLAN_NB
+    assert lib.sp_plan_solve_block(pl.work, nb, pl._xi, wp, 4) == lib.SP_PLAN_ERR_INPUT
+    assert lib.sp_plan_solve_block(pl.work, 0, pl._xi, wp, 0) == lib.SP_PLAN_ERR_WAYPOINTS
+    its = []
+    for b in range(nb):
+        assert lib.sp_plan_solve_block(pl.work, b, pl._xi, wp, 4) == lib.SP_PLAN_OPTIMAL
+        its.append(pl.work.iterations[b])
+    assert pl.solve(hover_state(default_cfg), square_waypoints())[1] == max(its)
