@@ -1,6 +1,7 @@
 /*
  * sp_plan.c -- MPCC planner, primal-dual interior point with Riccati recursion (see sp_plan.h).
- * Plain C, the same for every configuration: the dimensions and the tables of a configuration are
+ * Plain C, the same for every configuration: the dimensions, the tables and the stage-wise kernels
+ * (A x, A' x, A' P A, ... as straight-line code over each block's nonzeros) of a configuration are
  * in the generated sp_plan_tables.h.
  *
  * Per block (states x in deviation from hover, input u = du, nx states, one input): du increments
@@ -18,7 +19,8 @@
  * Newton step, solved by a Riccati recursion.  With P the cost-to-go of x_{i+1} and P_y = A' P A
  * that of y = x_i + e_c u_i, the input's pivot is R + P_y[c][c] and the update of the command
  * state's row and column is a product (P_y[c][.] R / (R + P_y[c][c])), not a difference: the hard
- * rows' gam (up to 1e10 near the end) enters P_y[c][c] only, and float keeps its precision.
+ * rows' gam (lam / t, many orders of magnitude above the rest of P near the end) enters P_y[c][c]
+ * only, and float keeps its precision.
  *
  * Per interior-point iteration: one backward pass (factorization and predictor), a forward pass
  * (predictor step), a backward and a forward pass (Mehrotra corrector), a forward pass (update:
@@ -380,11 +382,11 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
             const real clo = w->x[i * NXB + q] + B->rsgb[j], chi = B->rsgb[j + 1] - w->x[i * NXB + q];
             const real cmax = clo > chi ? clo : chi;
             const real lam = (delta > ZERO ? MU0_SOFT : MU0) / (cmax > t0 ? cmax : t0);
-            const int r = (i - 1) * NCB + j;
-            w->lam[r] = lam;
-            w->lam[r + 1] = lam;
-            w->t[r] = clo + delta * lam > t0 ? clo + delta * lam : t0;
-            w->t[r + 1] = chi + delta * lam > t0 ? chi + delta * lam : t0;
+            const int k = (i - 1) * NCB + j;
+            w->lam[k] = lam;
+            w->lam[k + 1] = lam;
+            w->t[k] = clo + delta * lam > t0 ? clo + delta * lam : t0;
+            w->t[k + 1] = chi + delta * lam > t0 ? chi + delta * lam : t0;
         }
     }
     rows_measure(B, w, &mu, &res_p);
