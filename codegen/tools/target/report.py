@@ -91,8 +91,12 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
         fig["mpc_cap_ms_at_f_cpu"] = rc["mpc"]["stats"]["max"] / F_CPU_HZ * 1e3
         fig["cpu_share_loop_cap_max"] = cpu_share(rm["kf"]["stats"]["max"] + rc["mpc"]["stats"]["max"], LOOP_HZ)
         if key == "m7_float":
-            hard = int(np.argmax(rm["plan"]["iterations"]))
-            pc = planner_at_cap(cfg, out_dir / key, *mission["plan"][hard])
+            # waypoints 1 km away: every block iterates past the caps of the two builds (27 to 110
+            # iterations per block, host_tests/test_planner.py::test_waypoints_beyond_reach); the
+            # mission's solves converge in 3-4, the z block in 1-2
+            xi_h = np.concatenate([problem.model.x_hover, problem.model.u_hover])
+            far = np.array([[1.0, 1e3, 0.0, -2.0], [2.0, 1e3, 1e3, -2.0], [3.0, 0.0, 1e3, 1e3]])
+            pc = planner_at_cap(cfg, out_dir / key, xi_h, far)
             fig["planner_cap"] = pc
             fig["planner_cap_ms_at_f_cpu"] = pc["instructions_at_cap"] / F_CPU_HZ * 1e3
         fig["stack_static_bytes"] = max(v["chain_bytes"] + (v["harness_frame"] or 0) for v in st.values())
