@@ -224,7 +224,7 @@ def context(pp: PlannerProblem, precision: str) -> dict:
 
 
 # ---- generated kernels ------------------------------------------------------------------------
-# The stage-wise products of the interior point (A x, A' x, A' P A, the stage gradient, P += w Q)
+# The stage-wise products of the interior point (A x, A' x, A' P A, the stage gradient, P += w Q, ...)
 # as straight-line C over the nonzeros of each block's tables: one set per sparsity pattern (the
 # x and y blocks share theirs), reading the values from the block's tables (entries that are
 # exactly 1 in every block of the pattern are not multiplied).  P and Py are symmetric, stored in
@@ -263,9 +263,12 @@ def _kernels_of_shape(s: int, g: dict) -> str:
 
     P = lambda r, c: f"P[{min(r, c)} * NXB + {max(r, c)}]"   # noqa: E731
     out = [f"/* kernels of shape {s} ({nx} states, command state {g['cmd']}) */"]
-    # y = A x
-    body = [f"    y[{r}] = {_sum([a(r, c, f'x[{c}]') for c in range(nx) if Anz[r, c]])};" for r in range(nx)]
-    out.append(f"static void mul_A_{s}(const real *A, const real *x, real *y)\n{{\n" + "\n".join(body) + "\n}")
+    # y = A (x with its command entry replaced by xc), in place if y == x
+    c = g["cmd"]
+    xv = lambda k: "xc" if k == c else f"x[{k}]"   # noqa: E731
+    body = [f"    const real y{r} = {_sum([a(r, k, xv(k)) for k in range(nx) if Anz[r, k]])};" for r in range(nx)]
+    body += [f"    y[{r}] = y{r};" for r in range(nx)]
+    out.append(f"static void step_{s}(const real *A, const real *x, real xc, real *y)\n{{\n" + "\n".join(body) + "\n}")
     # y = A' x
     body = [f"    y[{c}] = {_sum([a(r, c, f'x[{r}]') for r in range(nx) if Anz[r, c]])};" for c in range(nx)]
     out.append(f"static void mul_At_{s}(const real *A, const real *x, real *y)\n{{\n" + "\n".join(body) + "\n}")
@@ -279,19 +282,27 @@ def _kernels_of_shape(s: int, g: dict) -> str:
             terms = [f"pa{r}_{c}" if ones[r, a_] else f"A[{r * nx + a_}] * pa{r}_{c}" for r in range(nx) if Anz[r, a_]]
             body.append(f"    Py[{a_} * NXB + {c}] = {_sum(terms)};")
     out.append(f"static void congruence_{s}(const real *A, const real *P, real *Py)\n{{\n" + "\n".join(body) + "\n}")
-    # P = P_y - P_y e_c e_c' P_y / pivot (the command row and column: P_y[c][.] G) + D + w Q (upper)
+    # P = P_y - P_y e_c e_c' P_y / pivot (the command row and column: P_y[c][.] G) + w Q (upper)
     c = g["cmd"]
     body = []
     for r in range(nx):
         for cc in range(r, nx):
             v = f"Py[{r} * NXB + {cc}] * G" if c in (r, cc) else f"Py[{r} * NXB + {cc}] + K[{r}] * {P(c, cc).replace('P[', 'Py[')}"
-            if r == cc:
-                v += f" + diag[{r}]"
             if Qnz[r, cc]:
                 v += f" + w * Q[{r * nx + cc}]"
             body.append(f"    P[{r} * NXB + {cc}] = {v};")
-    out.append(f"static void downdate_{s}(const real *Py, const real *K, real G, const real *diag, const real *Q, real w, real *P)\n{{\n"
+    out.append(f"static void downdate_{s}(const real *Py, const real *K, real G, const real *Q, real w, real *P)\n{{\n"
                "    (void)Q;\n    (void)w;\n" + "\n".join(body) + "\n}")
+    # the gain: K = -P_y[c][.] / pivot, the pivot's inverse in the command slot
+    body = [f"    K[{a_}] = -{P(c, a_).replace('P[', 'Py[')} * rinv;" for a_ in range(nx) if a_ != c] + [f"    K[{c}] = rinv;"]
+    out.append(f"static void gain_{s}(const real *Py, real rinv, real *K)\n{{\n" + "\n".join(body) + "\n}")
+    # the cost-to-go's linear term before the stage's terms: p = p_y + K s, command slot G p_y[c] - (1 - G) R u
+    body = [f"    p[{a_}] = py[{a_}] + K[{a_}] * s;" for a_ in range(nx) if a_ != c]
+    body.append(f"    p[{c}] = G * py[{c}] - (ONE - G) * Ru;")
+    out.append(f"static void ptogo_{s}(const real *py, const real *K, real s, real G, real Ru, real *p)\n{{\n" + "\n".join(body) + "\n}")
+    # the step of the command state after the input: k + G dx_c + sum_{a != c} K_a dx_a
+    terms = ["k", f"G * dx[{c}]"] + [f"K[{a_}] * dx[{a_}]" for a_ in range(nx) if a_ != c]
+    out.append(f"static real feedback_{s}(const real *K, real G, real k, const real *dx)\n{{\n    return {' + '.join(terms)};\n}}")
     # P += w Q (upper triangle)
     body = [f"    P[{r} * NXB + {c}] += w * Q[{r * nx + c}];" for r in range(nx) for c in range(r, nx) if Qnz[r, c]]
     out.append(f"static void add_wQ_{s}(const real *Q, real w, real *P)\n{{\n    (void)Q;\n    (void)w;\n    (void)P;\n"
@@ -305,6 +316,16 @@ def _kernels_of_shape(s: int, g: dict) -> str:
         body.append(f"    qx[{r}] = w * ({_sum(qx)});" if qx else f"    qx[{r}] = ZERO;")
     out.append(f"static void grad_{s}(const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,\n"
                f"                   real *lin, real *qx)\n{{\n" + "\n".join(body) + "\n}")
+    # g += w (Q x) + w (QC + QPOS r)
+    body = ["    (void)Q;", "    (void)QC;", "    (void)QPOS;", "    (void)ref;", "    (void)x;"]
+    for r in range(nx):
+        lin = [f"QC[{r}]"] * bool(qcnz[r]) + [f"QPOS[{r * NP + j}] * ref[{j}]" for j in range(NP) if qpnz[r, j]]
+        qx = [f"Q[{r * nx + c}] * x[{c}]" for c in range(nx) if Qnz[r, c]]
+        t = [f"w * ({_sum(lin)})"] * bool(lin) + [f"w * ({_sum(qx)})"] * bool(qx)
+        if t:
+            body.append(f"    g[{r}] += {' + '.join(t)};")
+    out.append(f"static void add_grad_{s}(const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,\n"
+               f"                       real *g)\n{{\n" + "\n".join(body) + "\n}")
     return "\n".join(out)
 
 
@@ -315,13 +336,7 @@ def kernels(pp: PlannerProblem) -> str:
     # the last shape is the switch's default: every path through a dispatch writes the outputs
     cases = lambda call: "\n".join(f"    {'default' if s == len(shp) - 1 else f'case {s}'}:\n        {call.format(s=s)};\n        break;"  # noqa: E731
                                     for s in range(len(shp)))
-    parts.append(f"""static void kern_mul_A(int shape, const real *A, const real *x, real *y)
-{{
-    switch (shape) {{
-{cases("mul_A_{s}(A, x, y)")}
-    }}
-}}
-static void kern_mul_At(int shape, const real *A, const real *x, real *y)
+    parts.append(f"""static void kern_mul_At(int shape, const real *A, const real *x, real *y)
 {{
     switch (shape) {{
 {cases("mul_At_{s}(A, x, y)")}
@@ -333,10 +348,41 @@ static void kern_congruence(int shape, const real *A, const real *P, real *Py)
 {cases("congruence_{s}(A, P, Py)")}
     }}
 }}
-static void kern_downdate(int shape, const real *Py, const real *K, real G, const real *diag, const real *Q, real w, real *P)
+static void kern_downdate(int shape, const real *Py, const real *K, real G, const real *Q, real w, real *P)
 {{
     switch (shape) {{
-{cases("downdate_{s}(Py, K, G, diag, Q, w, P)")}
+{cases("downdate_{s}(Py, K, G, Q, w, P)")}
+    }}
+}}
+static void kern_step(int shape, const real *A, const real *x, real xc, real *y)
+{{
+    switch (shape) {{
+{cases("step_{s}(A, x, xc, y)")}
+    }}
+}}
+static void kern_gain(int shape, const real *Py, real rinv, real *K)
+{{
+    switch (shape) {{
+{cases("gain_{s}(Py, rinv, K)")}
+    }}
+}}
+static void kern_ptogo(int shape, const real *py, const real *K, real s, real G, real Ru, real *p)
+{{
+    switch (shape) {{
+{cases("ptogo_{s}(py, K, s, G, Ru, p)")}
+    }}
+}}
+static real kern_feedback(int shape, const real *K, real G, real k, const real *dx)
+{{
+    switch (shape) {{
+{cases("return feedback_{s}(K, G, k, dx)")}
+    }}
+}}
+static void kern_add_grad(int shape, const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,
+                          real *g)
+{{
+    switch (shape) {{
+{cases("add_grad_{s}(Q, QC, QPOS, w, ref, x, g)")}
     }}
 }}
 static void kern_add_wQ(int shape, const real *Q, real w, real *P)

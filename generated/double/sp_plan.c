@@ -67,11 +67,6 @@ static void time_weights(const real *wp, int n_wp, real *weight, sp_plan_wpidx *
 
 /* The stage-wise products, generated per block shape in sp_plan_tables.h (straight-line code over
  * the nonzeros of the block's tables). */
-static void mul_A(const block_t *B, const real *x, real *y)
-{
-    kern_mul_A(B->shape, B->A, x, y);
-}
-
 static void mul_At(const block_t *B, const real *x, real *y)
 {
     kern_mul_At(B->shape, B->A, x, y);
@@ -105,10 +100,10 @@ static void stage_grad(const block_t *B, const sp_plan_workspace *w, const real 
 
 /*
  * The rows of stage i (1..N) in a Newton system with complementarity target sm - rdir (corrector)
- * or 0 (predictor): adds gam to diag (if not NULL) and sg (lam + gam e) to g, with
+ * or 0 (predictor): adds gam to the diagonal of P (if not NULL) and sg (lam + gam e) to g, with
  * gam e = target / (t + delta lam) - gam (cv + delta lam) (one division per row).
  */
-static void rows_newton(const block_t *B, const sp_plan_workspace *w, int i, real sm, int corrector, real *diag,
+static void rows_newton(const block_t *B, const sp_plan_workspace *w, int i, real sm, int corrector, real *P,
                         real *g)
 {
     const real *x = &w->x[i * NXB];
@@ -121,8 +116,8 @@ static void rows_newton(const block_t *B, const sp_plan_workspace *w, int i, rea
         const real inv = ONE / (t[r] + delta * lam[r]);
         const real gam = lam[r] * inv;
         const real ge = (corrector ? (sm - rdir[r]) * inv : ZERO) - gam * cvd;
-        if (diag != 0) {
-            diag[q] += gam;
+        if (P != 0) {
+            P[q * NXB + q] += gam;
         }
         g[q] += sg * (lam[r] + ge);
     }
@@ -136,28 +131,23 @@ static void rows_newton(const block_t *B, const sp_plan_workspace *w, int i, rea
  */
 static int backward(const block_t *B, sp_plan_workspace *w, const real *wp, real sm, int factor)
 {
-    const int nx = B->nx, c = B->cmd;
+    const int c = B->cmd;
     const real R = B->R[0];
-    real P[NXB * NXB], Py[NXB * NXB], p[NXB], py[NXB], g[NXB], diag[NXB];
-    int i, a;
-    if (nx > NXB || c >= nx) {
+    real P[NXB * NXB], Py[NXB * NXB], p[NXB], py[NXB];
+    int i;
+    if (B->nx > NXB || c >= B->nx) {
         return 0; /* never: the tables are generated within these sizes (tells the compiler the ranges) */
     }
     zero(P, NXB * NXB);
     zero(Py, NXB * NXB);
     zero(p, NXB);
     zero(py, NXB);
-    zero(g, NXB);
-    zero(diag, NXB);
     /* stage N: P = w_N Q + D_N, p = g_N + rows */
-    stage_grad(B, w, wp, N, &w->x[N * NXB], p, 0);
-    rows_newton(B, w, N, sm, !factor, factor ? diag : 0, p);
+    kern_add_grad(B->shape, B->Q, B->qc, B->qpos, w->weight[N], &wp[(int)w->wpk[N] * WP_STRIDE + 1], &w->x[N * NXB], p);
     if (factor) {
-        for (a = 0; a < nx; ++a) {
-            P[a * NXB + a] = diag[a];
-        }
         kern_add_wQ(B->shape, B->Q, w->weight[N], P);
     }
+    rows_newton(B, w, N, sm, !factor, factor ? P : 0, p);
     for (i = N - 1; i >= 0; --i) {
         real *K = &w->K[i * NXB];
         const real u = w->du[i * NU + B->input];
@@ -171,10 +161,7 @@ static int backward(const block_t *B, sp_plan_workspace *w, const real *wp, real
                 return 0;
             }
             rinv = ONE / piv;
-            for (a = 0; a < nx; ++a) {
-                K[a] = -UPPER(Py, c, a) * rinv;
-            }
-            K[c] = rinv;
+            kern_gain(B->shape, Py, rinv, K);
         } else {
             rinv = K[c];
         }
@@ -183,22 +170,16 @@ static int backward(const block_t *B, sp_plan_workspace *w, const real *wp, real
         if (i == 0) {
             break;
         }
-        /* cost-to-go of x_i before stage i's terms: p_x = p_y + K s (command slot: G p_y - (1 - G) R u) */
+        /* cost-to-go of x_i: p = p_y + K s (command slot: G p_y - (1 - G) R u) + g_i + rows; P_x = P_y
+         * - P_y e_c e_c' P_y / pivot (command row and column: P_y[c][.] G) + w_i Q + D_i */
         G = R * rinv;
-        for (a = 0; a < nx; ++a) {
-            p[a] = py[a] + K[a] * s;
-        }
-        p[c] = G * py[c] - (ONE - G) * (R * u);
-        stage_grad(B, w, wp, i, &w->x[i * NXB], g, 0);
-        for (a = 0; a < nx; ++a) {
-            p[a] += g[a];
-            diag[a] = ZERO;
-        }
-        rows_newton(B, w, i, sm, !factor, factor ? diag : 0, p);
+        kern_ptogo(B->shape, py, K, s, G, R * u, p);
+        kern_add_grad(B->shape, B->Q, B->qc, B->qpos, w->weight[i], &wp[(int)w->wpk[i] * WP_STRIDE + 1],
+                      &w->x[i * NXB], p);
         if (factor) {
-            /* P_x = P_y - P_y e_c e_c' P_y / pivot (command row and column: P_y[c][.] G), + D_i + w_i Q */
-            kern_downdate(B->shape, Py, K, G, diag, B->Q, w->weight[i], P);
+            kern_downdate(B->shape, Py, K, G, B->Q, w->weight[i], P);
         }
+        rows_newton(B, w, i, sm, !factor, factor ? P : 0, p);
     }
     return 1;
 }
@@ -215,27 +196,19 @@ static real forward(const block_t *B, sp_plan_workspace *w, real sm, int correct
 {
     const int nx = B->nx, c = B->cmd;
     const real R = B->R[0];
-    real dx[NXB], dy[NXB];
+    real dx[NXB];
     real alpha = ONE + ONE, S1 = ZERO, S2 = ZERO;
-    int i, a, r;
+    int i, r;
     if (nx > NXB || c >= nx) {
         return ZERO;
     }
     zero(dx, NXB);
-    zero(dy, NXB);
     for (i = 0; i < N; ++i) {
         const real *K = &w->K[i * NXB];
         const real *x = &w->x[(i + 1) * NXB];
-        real yc = w->kdu[i] + R * K[c] * dx[c];
-        for (a = 0; a < nx; ++a) {
-            if (a != c) {
-                yc += K[a] * dx[a];
-            }
-            dy[a] = dx[a];
-        }
+        const real yc = kern_feedback(B->shape, K, R * K[c], w->kdu[i], dx);
         w->kdu[i] = yc;
-        dy[c] = yc;
-        mul_A(B, dy, dx);
+        kern_step(B->shape, B->A, dx, yc, dx);   /* dx_{i+1} = A (dx_i + e_c ddu_i), dy_c = dx_c + ddu */
         for (r = 0; r < B->nrow; ++r) {
             const int q = B->rq[r], k = i * NCB + r;
             const real sg = B->rsg[r], delta = B->rdelta[r];
@@ -270,18 +243,12 @@ static real forward(const block_t *B, sp_plan_workspace *w, real sm, int correct
 static void simulate(const block_t *B, const real *du, real *x)
 {
     const int nx = B->nx, c = B->cmd;
-    real y[NXB];
-    int i, a;
+    int i;
     if (nx > NXB || c >= nx) {
         return;
     }
-    zero(y, NXB);
     for (i = 0; i < N; ++i) {
-        for (a = 0; a < nx; ++a) {
-            y[a] = x[i * NXB + a];
-        }
-        y[c] += du[i * NU];
-        mul_A(B, y, &x[(i + 1) * NXB]);
+        kern_step(B->shape, B->A, &x[i * NXB], x[i * NXB + c] + du[i * NU], &x[(i + 1) * NXB]);
     }
 }
 
@@ -347,7 +314,7 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
     const block_t *B = &BLOCKS[b];
     const int nx = B->nx, c = B->cmd;
     real *du = &w->du[B->input];
-    real dx[NXB], dy[NXB];
+    real dx[NXB];
     int i, a, j, r, it;
     real mu, res_p;
     if (nx > NXB || c >= nx) {
@@ -355,7 +322,6 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
         return SP_PLAN_ERR_NUMERIC; /* never: the tables are generated within these sizes */
     }
     zero(dx, NXB);
-    zero(dy, NXB);
     /* first iterate: the states under the stabilizing feedback du_i = -L x_i (dynamically feasible,
      * back to hover instead of drifting out of the bounds); per bounded component both rows get
      * lam = MU0 / max(cv_lo, cv_hi, T0) (their gradients cancel: an optimal start stays optimal;
@@ -368,11 +334,9 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
         real u = ZERO;
         for (a = 0; a < nx; ++a) {
             u -= B->L[a] * w->x[i * NXB + a];
-            dy[a] = w->x[i * NXB + a];
         }
         du[i * NU] = u;
-        dy[c] += u;
-        mul_A(B, dy, &w->x[(i + 1) * NXB]);
+        kern_step(B->shape, B->A, &w->x[i * NXB], w->x[i * NXB + c] + u, &w->x[(i + 1) * NXB]);
     }
     for (i = 1; i <= N; ++i) {
         for (j = 0; j < B->nrow; j += 2) {   /* rows j (lower: sg b = -lo) and j + 1 (upper: sg b = hi) */
@@ -441,12 +405,8 @@ static int solve_block(int b, sp_plan_workspace *w, const real *xi0dev, const re
         res_p = ZERO;
         for (i = 0; i < N; ++i) {
             real *x = &w->x[(i + 1) * NXB];
-            for (a = 0; a < nx; ++a) {
-                dy[a] = dx[a];
-            }
             du[i * NU] += alpha * (w->kdu[i] - dx[c]);
-            dy[c] = w->kdu[i];
-            mul_A(B, dy, dx);
+            kern_step(B->shape, B->A, dx, w->kdu[i], dx);
             for (r = 0; r < B->nrow; ++r) {
                 const int k = i * NCB + r;
                 const real sg = B->rsg[r], delta = B->rdelta[r];
