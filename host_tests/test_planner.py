@@ -73,7 +73,7 @@ CASES = {
 #   trajectory and du: 8.6e-8, all of it in theta_cmd where the tilt bound is weakly active (an
 #     active row ends ~MU_TOL / lam from its bound: small lam, larger distance) -> TRAJ_TOL 5e-7;
 #   linearized payload position (what the MPC tracks): 4.5e-13 -> PAYLOAD_TOL 4e-12;
-#   exact cost of the plan, relative to the optimum: 7.1e-15 -> COST_TOL 1e-13;
+#   exact cost of the plan, relative to the optimum: 6.9e-15 -> COST_TOL 1e-13;
 #   stage weights: 1.1e-16 -> WEIGHT_TOL 1e-14.
 # An unconverged iterate cannot meet these: stopping on the residuals alone (the complementarity
 # test dropped) ends at the first iterate (dynamically feasible, rows satisfied) with trajectory
@@ -268,8 +268,8 @@ def test_against_dense_exact_solution(small, small_cfg, dense_refs, case):
         assert ref.max_velocity_violation(qp, sol[0]) > 0.5      # measured 0.97 m/s: the soft row really is active
     if case == "start beyond the tilt bound":
         assert abs(xi0[13]) > qp.hard_hi[0]                      # the first stage's row starts violated
-    # the plan is feasible: hard bounds (tilt, thrust) within round-off (measured: on or inside
-    # every bound) and the reference's dynamics (measured 6.9e-15; the reference's own rollout 6e-15)
+    # the plan is feasible: hard bounds (tilt, thrust) within round-off (measured: at most 1.1e-16
+    # outside a bound) and the reference's dynamics (measured 7.1e-15; the reference's own rollout 6e-15)
     cmd, eps = pl.traj[1:, 13:16], 1e-15 * np.maximum(1.0, np.abs(qp.hard_hi))
     assert np.all(cmd <= qp.hard_hi + eps) and np.all(cmd >= qp.hard_lo - eps)
     assert ref.dynamics_residual(qp, pl.traj, pl.du) <= 1e-13
@@ -385,7 +385,7 @@ def test_against_hpipm_and_osqp_at_full_horizon(default_cfg, gen_dirs):
     assert info_h["status"] == 0
     assert ref.max_velocity_violation(qp, xi_h) < 0      # no velocity row active: hard = soft
     # HPIPM stops at residuals of 1e-10 (HPIPM_OPTIONS): measured 5.3e-11 on the trajectory,
-    # relative cost 9e-16 -> 3e-10 and 1e-13
+    # relative cost 1.5e-16 -> 3e-10 and 1e-13
     assert np.abs(pl.traj - xi_h).max() <= 3e-10
     assert abs(ref.objective(qp, pl.traj, pl.du) - info_h["objective"]) <= 1e-13 * info_h["objective"]
     xi_o, du_o, info_o = ref.solve_osqp(qp)
@@ -405,11 +405,11 @@ def test_against_hpipm_and_osqp_at_full_horizon(default_cfg, gen_dirs):
 #: (up to 5 m apart at weights of 0.5: 0.6 % apart in cost, though each is optimal for its own).  So
 #: the float plan is compared with the dense exact solution of its own problem (the reference's QP
 #: with the float planner's weights and references), and with the double plan where both have the
-#: same references.  Measured: relative cost -2.1e-7 to +7.7e-8 (negative: the float plan's states
+#: same references.  Measured: relative cost -4.8e-7 to +4.3e-7 (negative: the float plan's states
 #: are its inputs simulated in float, within float round-off of the exact dynamics and bounds) ->
-#: FLOAT_COST_TOL 1e-6; the payload 1.3e-5 m from the double plan where the references agree ->
-#: FLOAT_PAYLOAD_TOL 3e-5 m; the commands up to 1.2e-7 relative beyond the tilt bound (1 float
-#: ulp: the command is the float sum of its increments) -> FLOAT_BOUND_TOL 5e-7.
+#: FLOAT_COST_TOL 1e-6; the payload 1.6e-5 m from the double plan where the references agree ->
+#: FLOAT_PAYLOAD_TOL 3e-5 m; the commands up to 2.4e-7 relative beyond the tilt bound (2 float
+#: ulps: the command is the float sum of its increments) -> FLOAT_BOUND_TOL 5e-7.
 FLOAT_COST_TOL = 1e-6
 FLOAT_PAYLOAD_TOL = 3e-5
 FLOAT_BOUND_TOL = 5e-7
@@ -440,7 +440,7 @@ def test_float_against_double(small, small_cfg, dense_refs, case):
         assert abs(Jf - Jd) <= FLOAT_COST_TOL * Jd, (Jd, Jf)
         assert np.abs(d.payload - f.payload).max() <= FLOAT_PAYLOAD_TOL
     # the float plan satisfies the hard bounds and the reference's dynamics (float round-off over
-    # 40 stages, measured 2.2e-6 to 1.3e-5 absolute on states of up to 49 N)
+    # 40 stages, measured 3.7e-6 to 1.5e-5 absolute on states of up to 49 N)
     assert np.all(np.abs(f.traj[1:, 13:15]) <= qp.hard_hi[0] * (1 + FLOAT_BOUND_TOL))
     assert np.abs(ref.rollout(qp, f.du) - f.traj).max() <= 5e-5
 
@@ -550,9 +550,9 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
 def test_waypoints_beyond_reach(problem, gen_dirs, precision):
     """Waypoints no plan can reach (100 m, 1 km and 10 km away, 1 s apart): the planner's QP stays
     feasible (waypoints enter only the cost) and every solve returns OPTIMAL or ITER_LIMIT with a
-    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  Their z blocks need 49-110
+    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  Their z blocks need 50-110
     iterations against the cap of 25 (sized for the M7's 1 s period): an ITER_LIMIT iterate is
-    feasible in the hard rows only approximately (measured: at most 4.2e-7 rad beyond the 0.5 rad
+    feasible in the hard rows only approximately (measured: at most 1.8e-7 rad beyond the 0.5 rad
     tilt bound at 100 m to 10 km; 0.93 rad before the first iterate came from a stabilizing
     feedback), and the MPC
     tracking it still commands inside its own hard bounds.  Afterwards a normal mission is
@@ -601,7 +601,7 @@ def test_float_plan_from_an_offset_start_converges(problem, gen_dirs, offset):
     """The fuzzers' finding: from 5 m beside waypoints at the origin the float planner's dual
     residual stalled near 3e-4 against TOL x max(1, |linear term|) = TOL (the references are 0)
     and it ended in ERR_NUMERIC; the residual is now scaled by the quadratic gradient term too:
-    OPTIMAL in 9-22 iterations, at the double plan's cost (measured within 1.9e-6 relative) and
+    OPTIMAL in 9-22 iterations, at the double plan's cost (measured within 1.7e-6 relative) and
     within 0.005 m of its payload path up to a second after the last waypoint (measured 0.002 m).
     Beyond that the stage weights fall below 3e-4 (below 1e-14 two seconds after): the cost is
     flat there, and the paths drift apart with the dynamics (measured up to 0.56 m at the end of
