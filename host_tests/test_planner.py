@@ -70,14 +70,15 @@ CASES = {
 # DAQP's active-set solution is exact up to round-off; the interior point stops when the average
 # complementarity is below MU_TOL = 1e-13 (its residual tests are then far below TOL = 1e-10).
 # Measured (the four CASES, host -O2):
-#   trajectory and du: 1.0e-7, all of it in theta_cmd where the tilt bound is weakly active (an
+#   trajectory and du: 8.6e-8, all of it in theta_cmd where the tilt bound is weakly active (an
 #     active row ends ~MU_TOL / lam from its bound: small lam, larger distance) -> TRAJ_TOL 5e-7;
-#   linearized payload position (what the MPC tracks): 3.8e-13 -> PAYLOAD_TOL 4e-12;
-#   exact cost of the plan, relative to the optimum: 1.3e-14 -> COST_TOL 1e-13;
+#   linearized payload position (what the MPC tracks): 4.5e-13 -> PAYLOAD_TOL 4e-12;
+#   exact cost of the plan, relative to the optimum: 6.9e-15 -> COST_TOL 1e-13;
 #   stage weights: 1.1e-16 -> WEIGHT_TOL 1e-14.
 # An unconverged iterate cannot meet these: stopping on the residuals alone (the complementarity
-# test dropped or flipped) ends 5-15 iterations in with trajectory errors of 1e-4 to 2 and payload
-# errors of 7e-8 to 0.28 m; a complementarity tolerance of 1e-9 instead of 1e-13 gives 2e-5.
+# test dropped) ends at the first iterate (dynamically feasible, rows satisfied) with trajectory
+# errors of 3.7 to 49 and payload errors of 3 to 7.8 m; a complementarity tolerance of 1e-9
+# instead of 1e-13 gives trajectory errors up to 1.4e-5 and payload errors up to 4.3e-8 m.
 TRAJ_TOL = 5e-7
 PAYLOAD_TOL = 4e-12
 COST_TOL = 1e-13
@@ -119,54 +120,63 @@ def accepted(d) -> bool:
             and d["weight"] <= WEIGHT_TOL and d["cost"] <= COST_TOL)
 
 
-def final_iterate(pl, pp):
-    """The acceptance measures of the C's last iterate, recomputed here from its workspace per
-    block: average complementarity mean(t lam), largest row residual |sg (b - x_q) + s - t| and
-    largest soft-row residual |rho s - lam| (pp: the generator's block layout, used only to read
-    the workspace)."""
-    out = []
+def block_iterates(pl, pp, xi0, wp):
+    """Each block's final iterate, from a solve of that block alone (sp_plan_solve_block: the blocks
+    share one workspace, which keeps only the block solved last): per block the states x (N+1, nx),
+    inputs du (N), slacks t and multipliers lam (N, 2 nbnd: rows (j, lower), (j, upper)), its
+    status and iteration count (pp: the generator's block layout, used only to read the
+    workspace)."""
     NCB = 2 * max(b.bnd_idx.size for b in pp.blocks)
     NXB = max(b.nx for b in pp.blocks)
+    pl.solve(xi0, wp)                                   # fills the handle's argument buffers
+    w = np.ascontiguousarray(np.asarray(wp, dtype=pl.dtype).reshape(-1, 4))
+    buf = pl.ffi.new(f"sp_plan_real[{w.size}]", list(w.ravel()))
+    get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(pl.work, name)), dtype=pl.dtype).astype(float)  # noqa: E731
+    out = []
     for bi, b in enumerate(pp.blocks):
-        bw = pl.work.blk[bi]
-        get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(bw, name)), dtype=pl.dtype).astype(float)  # noqa: E731
-        t, lam, s = (get(k).reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size] for k in ("slack", "lam", "s"))
-        x = get("x").reshape(pp.N + 1, NXB)[1:, :b.nx]
-        xq = np.repeat(x[:, b.bnd_idx], 2, axis=1)                         # rows (j, lower), (j, upper)
+        st = pl.lib.sp_plan_solve_block(pl.work, bi, pl._xi, buf, w.shape[0])
+        out.append({"status": st, "iterations": pl.work.iterations[bi],
+                    "x": get("x").reshape(pp.N + 1, NXB)[:, :b.nx],
+                    "du": get("du").reshape(pp.N, -1)[:, int(b.inputs[0])],
+                    "t": get("t").reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size],
+                    "lam": get("lam").reshape(pp.N, NCB)[:, :2 * b.bnd_idx.size]})
+    return out
+
+
+def final_iterate(pl, pp, xi0, wp):
+    """The acceptance measures of the C's last iterate, recomputed here per block: average
+    complementarity mean(t lam) and largest row residual |sg (b - x_q) + s - t| (s = lam / rho on
+    the soft rows: the C keeps the soft rows' violation at its optimal value)."""
+    out = []
+    for b, it in zip(pp.blocks, block_iterates(pl, pp, xi0, wp)):
+        t, lam = it["t"], it["lam"]
+        xq = np.repeat(it["x"][1:, b.bnd_idx], 2, axis=1)                   # rows (j, lower), (j, upper)
         sg = np.tile([-1.0, 1.0], b.bnd_idx.size)
         bnd = np.ravel(np.column_stack([b.bnd_lo, b.bnd_hi]))
         soft = np.repeat(b.bnd_soft, 2)
-        r = sg * (bnd - xq) + np.where(soft, s, 0.0) - t
-        rs = np.abs(pp.rho * s - lam)[:, soft] if soft.any() else np.zeros(1)
-        out.append({"mu": float(np.mean(t * lam)), "res_p": float(np.abs(r).max()), "res_soft": float(rs.max()),
+        r = sg * (bnd - xq) + np.where(soft, lam / pp.rho, 0.0) - t
+        out.append({"mu": float(np.mean(t * lam)), "res_p": float(np.abs(r).max()),
                     "min_t_lam": float(min(t.min(), lam.min()))})
     return out
 
 
-def recomputed_residuals(pl, pp, qp):
+def recomputed_residuals(pl, pp, qp, xi0, wp):
     """The stopping test's measures of the C's last iterate, per block, recomputed here: the
-    largest row residual |sg (b - x_q) + s - t|, the largest stationarity residual (|R du_{i-1} +
-    B' nu_i| over all stages, nu_i = Q_i x_i + q_i + sum sg lam + A' nu_{i+1}, and |rho s - lam|
-    of the soft rows) and the scale of the stationarity (the largest |q_i| and |Q_i x_i|, at
-    least 1).  The cost, the dynamics and the bounds come from the reference's problem qp; the
-    iterate (x, du, t, lam, s) is read from the workspace (pp: the generator's block layout,
-    used only to read it)."""
+    largest row residual |sg (b - x_q) + s - t| (s = lam / rho on soft rows), the largest
+    stationarity residual |R du_{i-1} + B' nu_i| over all stages (nu_i = Q_i x_i + q_i + sum sg lam
+    + A' nu_{i+1}) and the scale of the stationarity (the largest |q_i| and |Q_i x_i|, at least 1).
+    The cost, the dynamics and the bounds come from the reference's problem qp; the iterate (x,
+    du, t, lam) is read from the workspace (pp: the generator's block layout, used only to read
+    it)."""
     out = []
-    NCB = 2 * max(b.bnd_idx.size for b in pp.blocks)
-    NXB = max(b.nx for b in pp.blocks)
-    NUB = max(b.inputs.size for b in pp.blocks)
     lo_h, hi_h = qp.hard_bounds_dev()
     lo_v, hi_v = qp.vel_bounds_dev()
     bound = {**{k: (lo_h[j], hi_h[j], False) for j, k in enumerate(ref.HARD_IDX)},
              **{k: (lo_v[j], hi_v[j], True) for j, k in enumerate(ref.VEL_IDX)}}
-    for bi, b in enumerate(pp.blocks):
-        bw = pl.work.blk[bi]
-        get = lambda name: np.frombuffer(pl.ffi.buffer(getattr(bw, name)), dtype=pl.dtype).astype(float)  # noqa: E731
+    for b, it in zip(pp.blocks, block_iterates(pl, pp, xi0, wp)):
         S, K = b.states, b.inputs
-        x = get("x").reshape(pp.N + 1, NXB)[:, :S.size]
-        du = get("du").reshape(pp.N, NUB)[:, :K.size]
-        t, lam, s = (get(k).reshape(pp.N, NCB) for k in ("slack", "lam", "s"))
-        A, B = qp.Aa[np.ix_(S, S)], qp.Ba[np.ix_(S, K)]
+        x, du, t, lam = it["x"], it["du"], it["t"], it["lam"]
+        A, B = qp.Aa[np.ix_(S, S)], qp.Ba[np.ix_(S, K)][:, 0]
         rp = rd = 0.0
         sc = 1.0
         nu = np.zeros(S.size)
@@ -179,14 +189,12 @@ def recomputed_residuals(pl, pp, qp):
                 blo, bhi, soft = bound[int(S[a])]
                 for sd, (sg, bb) in enumerate(((-1.0, blo), (1.0, bhi))):
                     c = 2 * j + sd
-                    r = sg * (bb - x[i, a]) - t[i - 1, c] + (s[i - 1, c] if soft else 0.0)
+                    r = sg * (bb - x[i, a]) - t[i - 1, c] + (lam[i - 1, c] / qp.rho if soft else 0.0)
                     rp = max(rp, abs(r))
-                    if soft:
-                        rd = max(rd, abs(qp.rho * s[i - 1, c] - lam[i - 1, c]))
                     g[a] += sg * lam[i - 1, c]
             nu = g + A.T @ nu
-            rd = max(rd, np.abs(qp.R[K] * du[i - 1] + B.T @ nu).max())
-        out.append({"res_p": rp, "res_d": rd, "scale": sc})
+            rd = max(rd, abs(qp.R[K[0]] * du[i - 1] + B @ nu))
+        out.append({"res_p": rp, "res_d": rd, "scale": sc, "iterations": it["iterations"]})
     return out
 
 
@@ -195,7 +203,7 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
     here (recomputed_residuals: the reference's cost, dynamics and bounds).  With the default
     tolerances the complementarity test (mu <= MU_TOL = 1e-13) is the last to be met, when every
     residual is already near round-off, so the residual terms never decide the stop; built with
-    MU_TOL = 1e3 (never binding: the start's average complementarity is 1-30) and TOL = 1e-2 the
+    MU_TOL = 1e3 (never binding: the start's average complementarity is about 0.1) and TOL = 1e-2 the
     residuals decide, at early iterates with short steps.  At the stop every block's recomputed
     residuals meet the test; one iteration earlier (a build capped there) some block's do not.
     Written for the survivors of the stopping residual (docs/verification.md, planner lines 375
@@ -214,8 +222,7 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
         bnd_scale = max(1.0, np.abs(np.r_[lo_h, hi_h, lo_v, hi_v]).max())
         # the C evaluates the same sums in double: a residual within 1e-9 relative of its
         # threshold would be a tie the recomputation cannot resolve.  Measured: at the stop the
-        # residuals are below 6.2e-11 of their thresholds (the stopping iterate follows a full
-        # step, which zeroes the linear residuals), one iteration earlier 1.3 to 507 times above
+        # residuals are at most 0.72 of their thresholds, one iteration earlier 119 to 1650 times above
         return r["res_d"] <= tol * r["scale"] * (1 + 1e-9) and r["res_p"] <= tol * bnd_scale * (1 + 1e-9)
 
     p = generator.derive(small_cfg)
@@ -225,8 +232,9 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
         st, it = pl.solve(xi0, wp)
         assert st == pl.lib.SP_PLAN_OPTIMAL, (case, pl.status_names[st])
         qp = ref.build(small_cfg, xi0, wp, SMALL_N)
-        res = recomputed_residuals(pl, p.planner, qp)
+        res = recomputed_residuals(pl, p.planner, qp, xi0, wp)
         assert all(meets(r, qp) for r in res), (case, it, res)
+        assert max(r["iterations"] for r in res) == it
         stops[case] = it
     # one iteration earlier: the blocks stop independently, the solve's count is the largest
     # block's, so the block(s) that took all `it` iterations fail the test at it - 1
@@ -239,8 +247,8 @@ def test_stopping_test_on_recomputed_residuals(small_cfg, monkeypatch, tmp_path)
             st, it = plc.solve(xi0, wp)
             assert st == plc.lib.SP_PLAN_ITER_LIMIT and it == cap, (case, plc.status_names[st], it)
             qp = ref.build(small_cfg, xi0, wp, SMALL_N)
-            assert not all(meets(r, qp) for r in recomputed_residuals(plc, capped.planner, qp)), case
-    # the instances reach the stop at different iterates (measured: 4 and 5 iterations), so the
+            assert not all(meets(r, qp) for r in recomputed_residuals(plc, capped.planner, qp, xi0, wp)), case
+    # the instances reach the stop at different iterates (measured: 3, 6 and 7 iterations), so the
     # check above is not at one iterate only
     assert len(set(stops.values())) >= 2, stops
 
@@ -260,18 +268,18 @@ def test_against_dense_exact_solution(small, small_cfg, dense_refs, case):
         assert ref.max_velocity_violation(qp, sol[0]) > 0.5      # measured 0.97 m/s: the soft row really is active
     if case == "start beyond the tilt bound":
         assert abs(xi0[13]) > qp.hard_hi[0]                      # the first stage's row starts violated
-    # the plan is feasible: hard bounds (tilt, thrust) within round-off (measured: on or inside
-    # every bound) and the reference's dynamics (measured 1.1e-14; the reference's own rollout 6e-15)
+    # the plan is feasible: hard bounds (tilt, thrust) within round-off (measured: at most 1.1e-16
+    # outside a bound) and the reference's dynamics (measured 7.1e-15; the reference's own rollout 6e-15)
     cmd, eps = pl.traj[1:, 13:16], 1e-15 * np.maximum(1.0, np.abs(qp.hard_hi))
     assert np.all(cmd <= qp.hard_hi + eps) and np.all(cmd >= qp.hard_lo - eps)
     assert ref.dynamics_residual(qp, pl.traj, pl.du) <= 1e-13
     # the acceptance rule (the C's specification, not a measured bound), recomputed from the C's
     # last iterate: complementarity <= MU_TOL, row residuals <= TOL x max(1, |bounds|), t, lam > 0
-    # (measured per block: mu 7e-16 to 5.2e-14, row residuals <= 7.1e-15, soft rows <= 6.2e-15)
+    # (measured per block: mu 1.0e-14 to 4.4e-14, row residuals <= 7.1e-15)
     scale = max(1.0, max(float(np.abs(np.r_[b.bnd_lo, b.bnd_hi]).max()) for b in p.planner.blocks))
-    for blk in final_iterate(pl, p.planner):
+    for blk in final_iterate(pl, p.planner, xi0, wp):
         assert blk["mu"] <= PLAN_MU_TOL["double"], blk
-        assert blk["res_p"] <= PLAN_TOL["double"] * scale and blk["res_soft"] <= PLAN_TOL["double"] * scale, blk
+        assert blk["res_p"] <= PLAN_TOL["double"] * scale, blk
         assert blk["min_t_lam"] > 0.0, blk
 
 
@@ -305,7 +313,7 @@ VARIANTS = {
 }
 #: Largest trajectory deviation over the CASES measured for each variant (the planner still
 #: reports OPTIMAL): weight 0.83, tilt 0.34, velocity 0.024 (only where the soft row is active),
-#: N - 1 1.7, time grid 0.53; DETECTED requires 1e-2, 2e4 x TRAJ_TOL.
+#: N - 1 2.1, time grid 0.53; DETECTED requires 1e-2, 2e4 x TRAJ_TOL.
 DETECTED = 1e-2
 
 
@@ -328,16 +336,17 @@ def test_comparison_rejects_generator_errors(small_cfg, dense_refs, variant, mon
 # ---- iteration counts --------------------------------------------------------------------------
 #: Interior-point iterations measured on representative problems (host build -O2; the C reports
 #: the largest count over its blocks): the first 15 s of the committed missions planned from hover
-#: at the default N = 300, and the CASES at N = 40.  Each may need at most ITER_MARGIN more: the
-#: step fraction 0.95 instead of 0.995 gives 12-13 (double) on the missions, 15 and 19 on the
-#: first and third CASES (double).
+#: at the default N = 300, and the CASES at N = 40.  Each may need at most ITER_MARGIN more.  (With
+#: du = 0 as the first iterate and the steps min(1, 0.995 alpha_b) the missions took 7-9 in double
+#: and 4-6 in float; the first iterate under a stabilizing feedback and near-full steps near the
+#: end take 3 and 2-3, square_dt1.5 excepted.)
 ITERATIONS = {
-    "double": {"square_dt1.5": 9, "square_dt2": 7, "square_dt2.5": 7, "complex_dt2": 8, "complex_dt3": 7,
-               "square from hover": 13, "moving, swinging start": 20, "soft velocity row active": 17,
-               "start beyond the tilt bound": 18},
-    "float": {"square_dt1.5": 6, "square_dt2": 5, "square_dt2.5": 4, "complex_dt2": 5, "complex_dt3": 5,
-              "square from hover": 10, "moving, swinging start": 13, "soft velocity row active": 10,
-              "start beyond the tilt bound": 11},
+    "double": {"square_dt1.5": 8, "square_dt2": 3, "square_dt2.5": 3, "complex_dt2": 3, "complex_dt3": 3,
+               "square from hover": 11, "moving, swinging start": 20, "soft velocity row active": 23,
+               "start beyond the tilt bound": 20},
+    "float": {"square_dt1.5": 6, "square_dt2": 3, "square_dt2.5": 3, "complex_dt2": 3, "complex_dt3": 3,
+              "square from hover": 9, "moving, swinging start": 14, "soft velocity row active": 15,
+              "start beyond the tilt bound": 13},
 }
 ITER_MARGIN = 1
 
@@ -375,8 +384,8 @@ def test_against_hpipm_and_osqp_at_full_horizon(default_cfg, gen_dirs):
     xi_h, du_h, info_h = ref.solve_hpipm(qp)
     assert info_h["status"] == 0
     assert ref.max_velocity_violation(qp, xi_h) < 0      # no velocity row active: hard = soft
-    # HPIPM stops at residuals of 1e-10 (HPIPM_OPTIONS): measured 4.5e-11 on the trajectory,
-    # relative cost 1e-15 -> 3e-10 and 1e-13
+    # HPIPM stops at residuals of 1e-10 (HPIPM_OPTIONS): measured 5.3e-11 on the trajectory,
+    # relative cost 1.5e-16 -> 3e-10 and 1e-13
     assert np.abs(pl.traj - xi_h).max() <= 3e-10
     assert abs(ref.objective(qp, pl.traj, pl.du) - info_h["objective"]) <= 1e-13 * info_h["objective"]
     xi_o, du_o, info_o = ref.solve_osqp(qp)
@@ -389,13 +398,21 @@ def test_against_hpipm_and_osqp_at_full_horizon(default_cfg, gen_dirs):
 
 
 # ---- float ---------------------------------------------------------------------------------------
-#: float: the interior point stops when its own float32 residuals reach 2e-5 relative, which can be
-#: a plan measurably above the optimal cost whose trajectory differs from the double plan where
-#: the cost is flat.  Measured per case (cost excess over the double plan, payload difference):
-#: square 3.5e-6 / 1.3e-3 m, moving 8.6e-4 / 0.24 m, soft velocity -4.8e-7 / 4.3e-6 m, beyond the
-#: tilt bound 5.7e-3 / 0.29 m.  Bounds: 2x the cost excess (at least 1e-6), 1.5x the payload.
-FLOAT_BOUNDS = {"square from hover": (1e-5, 2e-3), "moving, swinging start": (2e-3, 0.36),
-                "soft velocity row active": (1e-6, 1e-5), "start beyond the tilt bound": (1.2e-2, 0.45)}
+#: float against the exact optimum of the problem the float planner was given.  Three of the four
+#: CASES put a stage exactly midway between two waypoints (spacings of 0.6 and 0.7 s on the 0.05 s
+#: grid): there the nearest waypoint is decided by the rounding of t_i = i ts and of the waypoint
+#: times, which differs between float and double, and the two builds plan for different references
+#: (up to 5 m apart at weights of 0.5: 0.6 % apart in cost, though each is optimal for its own).  So
+#: the float plan is compared with the dense exact solution of its own problem (the reference's QP
+#: with the float planner's weights and references), and with the double plan where both have the
+#: same references.  Measured: relative cost -4.8e-7 to +4.3e-7 (negative: the float plan's states
+#: are its inputs simulated in float, within float round-off of the exact dynamics and bounds) ->
+#: FLOAT_COST_TOL 1e-6; the payload 1.6e-5 m from the double plan where the references agree ->
+#: FLOAT_PAYLOAD_TOL 3e-5 m; the commands up to 2.4e-7 relative beyond the tilt bound (2 float
+#: ulps: the command is the float sum of its increments) -> FLOAT_BOUND_TOL 5e-7.
+FLOAT_COST_TOL = 1e-6
+FLOAT_PAYLOAD_TOL = 3e-5
+FLOAT_BOUND_TOL = 5e-7
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -404,15 +421,27 @@ def test_float_against_double(small, small_cfg, dense_refs, case):
     d, f = Planner(gens["double"]), Planner(gens["float"])
     xi0, wp = CASES[case](small_cfg)
     assert d.solve(xi0, wp)[0] == 0 and f.solve(xi0, wp)[0] == 0
+    # the issue's bar: per block at most one iteration more in float than in double
+    assert all(a <= b + 1 for a, b in zip(f.work.iterations, d.work.iterations)), (list(f.work.iterations),
+                                                                                 list(d.work.iterations))
     qp, _ = dense_refs[case]
-    Jd, Jf = ref.objective(qp, d.traj, d.du), ref.objective(qp, f.traj, f.du)
-    cost_bound, payload_bound = FLOAT_BOUNDS[case]
-    # below: the float plan may sit up to float round-off outside the bounds, measured -4.8e-7
-    assert Jd * (1 - 1e-6) <= Jf <= Jd * (1 + cost_bound), (Jd, Jf)
-    assert np.abs(d.payload - f.payload).max() <= payload_bound
-    # the float plan satisfies the hard bounds (measured exactly) and the reference's dynamics
-    # (float round-off over 40 stages, measured 2.7e-6 to 1.2e-5 absolute on states of up to 49 N)
-    assert np.all(np.abs(f.traj[1:, 13:15]) <= qp.hard_hi[0] * (1 + 1e-7))
+    # where the references differ, the stage is a tie: its two nearest waypoints are equally far
+    # in exact arithmetic (within double round-off of the times)
+    for i in np.flatnonzero(np.any(f.ref != d.ref, axis=1)):
+        dist = np.sort(np.abs(wp[:, 0] - qp.times[i]))
+        assert dist[1] - dist[0] <= 1e-12, (i, dist[:2])
+    r = qp.r.copy()
+    r[:, 0:3] = f.ref
+    own = dataclasses.replace(qp, w=f.weight.copy(), r=r)
+    J_own = ref.solve_dense(own)[2]["objective"]
+    assert abs(ref.objective(own, f.traj, f.du) - J_own) <= FLOAT_COST_TOL * J_own
+    if np.array_equal(f.ref, d.ref):
+        Jd, Jf = ref.objective(qp, d.traj, d.du), ref.objective(qp, f.traj, f.du)
+        assert abs(Jf - Jd) <= FLOAT_COST_TOL * Jd, (Jd, Jf)
+        assert np.abs(d.payload - f.payload).max() <= FLOAT_PAYLOAD_TOL
+    # the float plan satisfies the hard bounds and the reference's dynamics (float round-off over
+    # 40 stages, measured 3.7e-6 to 1.5e-5 absolute on states of up to 49 N)
+    assert np.all(np.abs(f.traj[1:, 13:15]) <= qp.hard_hi[0] * (1 + FLOAT_BOUND_TOL))
     assert np.abs(ref.rollout(qp, f.du) - f.traj).max() <= 5e-5
 
 
@@ -475,7 +504,7 @@ def test_cost_linear_in_horizon(default_cfg, gen_dirs, small, tmp_path):
     st3, it3 = pl300.solve(hover_state(default_cfg), wp[wp[:, 0] < 15])
     st6, it6 = pl600.solve(hover_state(default_cfg), wp)
     assert st3 == 0 and st6 == 0
-    assert it6 <= it3 + 1                       # measured 7 and 8
+    assert it6 <= it3 + 1                       # measured 4 and 4
     sizes = {}
     for N, g in ((SMALL_N, small[1]["double"]), (300, gen_dirs["double"]), (600, g600)):
         L = cbuild.Loaded(g, "sp_plan")
@@ -484,10 +513,12 @@ def test_cost_linear_in_horizon(default_cfg, gen_dirs, small, tmp_path):
         s["total_bytes"] = sum(s.values())
         assert json.loads((g / "manifest.json").read_text())["memory"]["planner"] == s, N
         sizes[N] = s
-    for k in ("workspace_bytes", "output_bytes"):      # exactly affine: the same bytes per stage
-        assert (sizes[600][k] - sizes[300][k]) * (300 - SMALL_N) == (sizes[300][k] - sizes[SMALL_N][k]) * 300, k
+    for k in ("workspace_bytes", "output_bytes"):      # affine: the same bytes per stage
+        per_stage = (sizes[600][k] - sizes[300][k]) / 300
+        # up to the padding of the struct to its alignment (8 B in double) after the one-byte waypoint indices
+        assert abs((sizes[300][k] - sizes[SMALL_N][k]) - per_stage * (300 - SMALL_N)) < 8, k
     assert sizes[600]["const_bytes"] == sizes[300]["const_bytes"]
-    assert 1.95 < sizes[600]["total_bytes"] / sizes[300]["total_bytes"] < 2.0   # measured 1.990 (constants fixed)
+    assert 1.95 < sizes[600]["total_bytes"] / sizes[300]["total_bytes"] < 2.0   # measured 1.976 (constants fixed)
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
@@ -519,9 +550,11 @@ def test_open_loop_baseline_through_the_same_generator(default_cfg, tmp_path):
 def test_waypoints_beyond_reach(problem, gen_dirs, precision):
     """Waypoints no plan can reach (100 m, 1 km and 10 km away, 1 s apart): the planner's QP stays
     feasible (waypoints enter only the cost) and every solve returns OPTIMAL or ITER_LIMIT with a
-    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  These need 45-75 iterations
-    against the cap of 25 (sized for the M7's 1 s period): an ITER_LIMIT iterate is feasible in
-    the hard rows only approximately (measured: 0.93 rad tilt against 0.5 at 1 km), and the MPC
+    finite plan; OPTIMAL plans respect the tilt bound (to 1e-3 rad).  Their z blocks need 50-110
+    iterations against the cap of 25 (sized for the M7's 1 s period): an ITER_LIMIT iterate is
+    feasible in the hard rows only approximately (measured: at most 1.8e-7 rad beyond the 0.5 rad
+    tilt bound at 100 m to 10 km; 0.93 rad before the first iterate came from a stabilizing
+    feedback), and the MPC
     tracking it still commands inside its own hard bounds.  Afterwards a normal mission is
     planned to OPTIMAL with the same workspace."""
     from codegen.host.handles import Mpc
@@ -568,11 +601,54 @@ def test_float_plan_from_an_offset_start_converges(problem, gen_dirs, offset):
     """The fuzzers' finding: from 5 m beside waypoints at the origin the float planner's dual
     residual stalled near 3e-4 against TOL x max(1, |linear term|) = TOL (the references are 0)
     and it ended in ERR_NUMERIC; the residual is now scaled by the quadratic gradient term too:
-    OPTIMAL in 11-15 iterations, within 0.05 m of the double plan (measured 0.013 m)."""
+    OPTIMAL in 9-22 iterations, at the double plan's cost (measured within 1.7e-6 relative) and
+    within 0.005 m of its payload path up to a second after the last waypoint (measured 0.002 m).
+    Beyond that the stage weights fall below 3e-4 (below 1e-14 two seconds after): the cost is
+    flat there, and the paths drift apart with the dynamics (measured up to 0.56 m at the end of
+    the horizon, 9 s later), as any plan meeting a relative tolerance may."""
     xi0 = hover_state(problem.cfg)
     xi0[0:3] += offset
     wp = np.array([[float(k), 0.0, 0.0, 0.0] for k in range(1, 7)])
     pf, pd = Planner(gen_dirs["float"]), Planner(gen_dirs["double"])
     assert pf.solve(xi0, wp)[0] == pf.lib.SP_PLAN_OPTIMAL
     assert pd.solve(xi0, wp)[0] == pd.lib.SP_PLAN_OPTIMAL
-    assert np.linalg.norm(pf.payload - pd.payload, axis=1).max() < 0.05
+    qp = ref.build(problem.cfg, xi0, wp)
+    Jf, Jd = ref.objective(qp, pf.traj, pf.du), ref.objective(qp, pd.traj, pd.du)
+    assert abs(Jf - Jd) <= 1e-5 * Jd, (Jf, Jd)
+    k = int(np.ceil((wp[-1, 0] + 1.0) / problem.cfg.planner.sampling_time))
+    assert np.linalg.norm(pf.payload[:k + 1] - pd.payload[:k + 1], axis=1).max() < 0.005
+
+
+def test_generator_rejects_blocks_the_solver_cannot_take(default_cfg):
+    """The solver assumes one input per block that increments the block's command state (B = the
+    column of A at that state): a block with two inputs, or whose B differs from that column, is
+    refused at generation time instead of producing a wrong planner."""
+    p = generator.derive(default_cfg)
+    Aa, Ba = p.augmented.Aa, p.augmented.Ba
+    b = p.planner.blocks[0]
+    gen_planner.check_block(Aa, Ba, b.states, b.inputs)                 # the real blocks pass
+    with pytest.raises(ValueError, match="inputs"):
+        gen_planner.check_block(Aa, Ba, np.r_[b.states, p.planner.blocks[1].states], np.r_[b.inputs, 1])
+    Bbad = Ba.copy()
+    Bbad[b.states[0], b.inputs[0]] += 1e-3
+    with pytest.raises(ValueError, match="column of A"):
+        gen_planner.check_block(Aa, Bbad, b.states, b.inputs)
+
+
+def test_solve_block_checks_its_arguments(gen_dirs, default_cfg):
+    """sp_plan_solve_block (one block, for diagnostics): the input checks of sp_plan_solve, and a
+    block index out of range is ERR_INPUT; a valid call converges and reports its iterations."""
+    pl = Planner(gen_dirs["double"])
+    pl.solve(hover_state(default_cfg), square_waypoints())        # fills the argument buffers
+    wp = pl.ffi.new("sp_plan_real[16]", list(square_waypoints().ravel()))
+    lib = pl.lib
+    assert lib.sp_plan_solve_block(pl.ffi.NULL, 0, pl._xi, wp, 4) == lib.SP_PLAN_ERR_NULL
+    assert lib.sp_plan_solve_block(pl.work, -1, pl._xi, wp, 4) == lib.SP_PLAN_ERR_INPUT
+    nb = len(pl.work.iterations)                                  # SP_PLAN_NB
+    assert lib.sp_plan_solve_block(pl.work, nb, pl._xi, wp, 4) == lib.SP_PLAN_ERR_INPUT
+    assert lib.sp_plan_solve_block(pl.work, 0, pl._xi, wp, 0) == lib.SP_PLAN_ERR_WAYPOINTS
+    its = []
+    for b in range(nb):
+        assert lib.sp_plan_solve_block(pl.work, b, pl._xi, wp, 4) == lib.SP_PLAN_OPTIMAL
+        its.append(pl.work.iterations[b])
+    assert pl.solve(hover_state(default_cfg), square_waypoints())[1] == max(its)

@@ -23,7 +23,8 @@ from . import discrete
 from . import model as mdl
 from .blocks import components
 from .config import Config
-from .constants import PLAN_MU_TOL, PLAN_ROUNDOFF_FACTOR, PLAN_STEP_FRACTION, PLAN_TOL, UNIT_ROUNDOFF
+from .constants import (PLAN_MU0, PLAN_MU0_SOFT, PLAN_MU_TOL, PLAN_ROUNDOFF_FACTOR, PLAN_START_STATE_WEIGHT, PLAN_STEP_FRACTION,
+                        PLAN_STEP_FRACTION_MAX, PLAN_T0_FRACTION, PLAN_TOL, UNIT_ROUNDOFF)
 from .names import VEL_IDX
 from .literals import literal
 
@@ -49,6 +50,7 @@ class PlanBlock:
     bnd_lo: np.ndarray     # deviation bounds
     bnd_hi: np.ndarray
     bnd_soft: np.ndarray   # bool
+    start_gain: np.ndarray  # (nx) the interior point's first iterate: du_i = -start_gain x_i
 
     @property
     def nx(self) -> int:
@@ -57,6 +59,11 @@ class PlanBlock:
     @property
     def nu(self) -> int:
         return self.inputs.size
+
+    @property
+    def cmd(self) -> int:
+        """Local index of the command state that the block's input increments."""
+        return int(np.flatnonzero(self.states == CMD_IDX[int(self.inputs[0])])[0])
 
 
 @dataclass(frozen=True)
@@ -97,17 +104,43 @@ def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel, horizon
     blocks = split(aug.Aa, aug.Ba, Qfull, CW)
     out = []
     for states, inputs in blocks:
+        check_block(aug.Aa, aug.Ba, states, inputs)
         bidx = [j for j, s in enumerate(states) if np.isfinite(hi[s])]
         out.append(PlanBlock(
             states=states, inputs=inputs, A=aug.Aa[np.ix_(states, states)], B=aug.Ba[np.ix_(states, inputs)],
             Q=Qfull[np.ix_(states, states)], q_const=q_const_full[states], Q_pos=Qpos_full[states],
             R=np.array(p.input_rate_weights)[inputs], bnd_idx=np.array(bidx, dtype=int),
             bnd_lo=lo[states[bidx]] - xi_h[states[bidx]], bnd_hi=hi[states[bidx]] - xi_h[states[bidx]],
-            bnd_soft=soft[states[bidx]]))
+            bnd_soft=soft[states[bidx]], start_gain=start_gain(aug.Aa[np.ix_(states, states)], states, inputs,
+                                                               Qfull[np.ix_(states, states)],
+                                                               np.array(p.input_rate_weights)[inputs])))
     return PlannerProblem(N=horizon or p.horizon, ts=p.sampling_time, sigma=p.sigma, rho=m.slack_weight,
                           max_waypoints=max_waypoints or p.max_waypoints, max_iterations=p.max_iterations,
                           t_plan=p.t_plan, period=1.0 / p.rate,
                           xi_hover=xi_h, Cy=aug.Cy, cy=aug.cy, blocks=out)
+
+
+def check_block(Aa, Ba, states, inputs):
+    """The solver's structure assumption: a block has one input du, and du increments the block's
+    command state (the augmented model: B = the column of A at that state, exactly), so that
+    x_{i+1} = A (x_i + e_cmd du_i).  Raises ValueError otherwise."""
+    if inputs.size != 1:
+        raise ValueError(f"planner block {list(states)}: {inputs.size} inputs; the planner's solver takes one per block")
+    c = int(CMD_IDX[int(inputs[0])])
+    if c not in states or not np.array_equal(Ba[states, inputs[0]], Aa[states, c]):
+        raise ValueError(f"planner block {list(states)}: B is not the column of A at the command state {c}")
+
+
+def start_gain(A, states, inputs, Q, R) -> np.ndarray:
+    """A stabilizing feedback for the interior point's first iterate: the LQR gain of the block for
+    its output cost plus PLAN_START_STATE_WEIGHT on every state (the output cost alone does not see every
+    state), so that the first iterate returns to hover instead of drifting out of the bounds."""
+    import scipy.linalg
+    c = int(np.flatnonzero(states == CMD_IDX[int(inputs[0])])[0])
+    B = A[:, [c]]
+    Qs = Q + PLAN_START_STATE_WEIGHT * np.eye(A.shape[0])
+    P = scipy.linalg.solve_discrete_are(A, B, Qs, np.diag(R))
+    return np.linalg.solve(np.diag(R) + B.T @ P @ B, B.T @ P @ A).ravel()
 
 
 def split(Aa, Ba, Q, CW) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -128,24 +161,30 @@ def split(Aa, Ba, Q, CW) -> list[tuple[np.ndarray, np.ndarray]]:
     return res
 
 
+def wpidx_type(max_waypoints: int) -> str:
+    """C type of a waypoint index."""
+    return "unsigned char" if max_waypoints <= 256 else "unsigned short" if max_waypoints <= 65536 else "int"
+
+
 def memory(pp: PlannerProblem, precision: str) -> dict:
     """Static memory in bytes of the caller's workspace and output (checked against sizeof)."""
     r = 8 if precision == "double" else 4
     N = pp.N
     nb = len(pp.blocks)
     nx = max(b.nx for b in pp.blocks)
-    nu = max(b.nu for b in pp.blocks)
     nc = max(b.bnd_idx.size for b in pp.blocks) * 2
-    # per block and stage: x, dx (nx), du, ddu, k (nu), K (nu nx), L (nu nu), 7 arrays per row
-    blk = r * ((N + 1) * 2 * nx + N * (3 * nu + nu * nx + nu * nu) + N * nc * 7)
-    # P, PA (nx nx), p, pn, gx (nx), PB, Ge (nx nu), ge, tu (nu), ref (N+1 NP), weight (N+1)
-    work = r * (2 * nx * nx + 3 * nx + 2 * nx * nu + 2 * nu + (N + 1) * NP + (N + 1)) + nb * blk
+    wi = {"unsigned char": 1, "unsigned short": 2, "int": 4}[wpidx_type(pp.max_waypoints)]
+    # the block being solved: x (N+1 nx), K (N nx), kdu (N), t, lam, rdir (N nc);
+    # every block: du (N NU), weight (N+1), wpk (N+1 indices), iterations (nb ints)
+    work = r * ((N + 1) * nx + N * nx + N + 3 * N * nc + N * NU + (N + 1)) + wi * (N + 1)
+    work = -(-work // 4) * 4 + 4 * nb                         # the int array is 4-aligned
+    work = -(-work // r) * r                                  # struct size: a multiple of its alignment
     out = r * ((N + 1) * NXA + N * NU + (N + 1) * NP * 2 + (N + 1)) + 4 * 4
     const = 0
     for b in pp.blocks:
         nbd = b.bnd_idx.size
-        const += r * (2 * b.nx * b.nx + b.nx * b.nu + b.nx + NP * b.nx + b.nu + 2 * nbd) + b.nx + b.nu + 2 * nbd
-    const += r * (NXA + NP * NXA + NP + 9)   # XI_HOVER, CY_POS, CY0, nine scalars
+        const += r * (2 * b.nx * b.nx + 2 * b.nx + NP * b.nx + b.nu + 6 * nbd) + b.nx + 2 * nbd
+    const += r * (NXA + NP * NXA + NP + 12)   # XI_HOVER, CY_POS, CY0, twelve scalars
     return {"const_bytes": const, "workspace_bytes": work, "output_bytes": out, "total_bytes": const + work + out}
 
 
@@ -158,21 +197,205 @@ def termination_tol(N: int, precision: str) -> float:
 def context(pp: PlannerProblem, precision: str) -> dict:
     lit = lambda v: literal(v, precision)  # noqa: E731
     blocks = []
-    for b in pp.blocks:
-        blocks.append({"nx": b.nx, "nu": b.nu, "nbnd": b.bnd_idx.size, "A": b.A, "B": b.B, "Q": b.Q,
-                       "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "inputs": b.inputs,
+    _, shape_idx = shapes(pp)
+    for b, shape in zip(pp.blocks, shape_idx):
+        blocks.append({"nx": b.nx, "nu": b.nu, "nbnd": b.bnd_idx.size, "A": b.A, "Q": b.Q,
+                       "q_const": b.q_const, "Q_pos": b.Q_pos, "R": b.R, "states": b.states, "cmd": b.cmd, "L": b.start_gain,
+                       "shape": shape, "row_q": np.repeat(b.bnd_idx, 2), "row_sg": np.tile([-1.0, 1.0], b.bnd_idx.size),
+                       "row_sgb": np.ravel(np.column_stack([-b.bnd_lo, b.bnd_hi])),
+                       "row_delta": np.repeat(np.where(b.bnd_soft, 1.0 / pp.rho, 0.0), 2),
+                       "input": int(b.inputs[0]),
                        "bnd_idx": b.bnd_idx, "bnd_lo": b.bnd_lo, "bnd_hi": b.bnd_hi,
                        "bnd_soft": b.bnd_soft.astype(int),
                        "names": ", ".join(discrete.STATE_NAMES[s] for s in b.states)})
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(), "N": pp.N, "ts": lit(pp.ts), "ts_repr": repr(pp.ts),
         "nxa": NXA, "nx": mdl.NX, "nu": NU, "nb": len(blocks), "blocks": blocks, "np": NP,
-        "nxb": max(b.nx for b in pp.blocks), "nub": max(b.nu for b in pp.blocks),
+        "nxb": max(b.nx for b in pp.blocks), "wpidx": wpidx_type(pp.max_waypoints),
         "ncb": 2 * max(b.bnd_idx.size for b in pp.blocks),
         "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,
         "t_plan": lit(pp.t_plan), "period": lit(pp.period),
-        "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "rho": lit(pp.rho), "sigma_repr": repr(pp.sigma),
-        "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
-        "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION), "exp": "exp" if precision == "double" else "expf",
+        "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "sigma_repr": repr(pp.sigma),
+        "kernels": kernels(pp), "xi_hover": pp.xi_hover, "Cy_pos": pp.Cy[:NP], "cy_pos": pp.cy[:NP],
+        "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION),
+        "step_fraction_max": lit(PLAN_STEP_FRACTION_MAX), "mu0": lit(PLAN_MU0), "mu0_soft": lit(PLAN_MU0_SOFT), "t0_fraction": lit(PLAN_T0_FRACTION), "exp": "exp" if precision == "double" else "expf",
         "bnd_scale": lit(max(1.0, max(float(np.abs(np.concatenate([b.bnd_lo, b.bnd_hi])).max()) for b in pp.blocks))),
     }
+
+
+# ---- generated kernels ------------------------------------------------------------------------
+# The stage-wise products of the interior point (A x, A' x, A' P A, the stage gradient, P += w Q, ...)
+# as straight-line C over the nonzeros of each block's tables: one set per sparsity pattern (the
+# x and y blocks share theirs), reading the values from the block's tables (entries that are
+# exactly 1 in every block of the pattern are not multiplied).  P and Py are symmetric, stored in
+# full NXB x NXB arrays of which only the upper triangle (row <= column) is read and written.
+
+def shapes(pp: PlannerProblem) -> tuple[list, list]:
+    """The blocks grouped by dimension, command state and sparsity of A (the x and y blocks share
+    one group): per group the nonzero patterns its kernels cover (A's; the union over its blocks of
+    Q's, QC's and QPOS's) and the entries of A that are exactly 1 in all its blocks; and each
+    block's group index."""
+    keys, groups, idx = [], [], []
+    for b in pp.blocks:
+        k = (b.nx, b.cmd, tuple((b.A != 0).ravel()))
+        if k not in keys:
+            keys.append(k)
+            groups.append({"nx": b.nx, "cmd": b.cmd, "A": b.A != 0, "ones": b.A == 1.0, "Q": b.Q != 0,
+                           "qc": b.q_const != 0, "qpos": b.Q_pos != 0})
+        g = groups[keys.index(k)]
+        g["ones"] = g["ones"] & (b.A == 1.0)
+        g["Q"] = g["Q"] | (b.Q != 0)
+        g["qc"] = g["qc"] | (b.q_const != 0)
+        g["qpos"] = g["qpos"] | (b.Q_pos != 0)
+        idx.append(keys.index(k))
+    return groups, idx
+
+
+def _sum(terms: list[str]) -> str:
+    return " + ".join(terms) if terms else "ZERO"
+
+
+def _kernels_of_shape(s: int, g: dict) -> str:
+    nx, ones, Anz, Qnz, qcnz, qpnz = g["nx"], g["ones"], g["A"], g["Q"], g["qc"], g["qpos"]
+
+    def a(r, c, v):   # A[r][c] * v
+        return v if ones[r, c] else f"A[{r * nx + c}] * {v}"
+
+    P = lambda r, c: f"P[{min(r, c)} * NXB + {max(r, c)}]"   # noqa: E731
+    out = [f"/* kernels of shape {s} ({nx} states, command state {g['cmd']}) */"]
+    # y = A (x with its command entry replaced by xc), in place if y == x
+    c = g["cmd"]
+    xv = lambda k: "xc" if k == c else f"x[{k}]"   # noqa: E731
+    body = [f"    const real y{r} = {_sum([a(r, k, xv(k)) for k in range(nx) if Anz[r, k]])};" for r in range(nx)]
+    body += [f"    y[{r}] = y{r};" for r in range(nx)]
+    out.append(f"static void step_{s}(const real *A, const real *x, real xc, real *y)\n{{\n" + "\n".join(body) + "\n}")
+    # y = A' x
+    body = [f"    y[{c}] = {_sum([a(r, c, f'x[{r}]') for r in range(nx) if Anz[r, c]])};" for c in range(nx)]
+    out.append(f"static void mul_At_{s}(const real *A, const real *x, real *y)\n{{\n" + "\n".join(body) + "\n}")
+    # Py = A' P A (upper triangles), through PA = P A
+    need = {(r, c) for a_ in range(nx) for c in range(a_, nx) for r in range(nx) if Anz[r, a_]}
+    body = []
+    for (r, c) in sorted(need):
+        body.append(f"    const real pa{r}_{c} = {_sum([a(k, c, P(r, k)) for k in range(nx) if Anz[k, c]])};")
+    for a_ in range(nx):
+        for c in range(a_, nx):
+            terms = [f"pa{r}_{c}" if ones[r, a_] else f"A[{r * nx + a_}] * pa{r}_{c}" for r in range(nx) if Anz[r, a_]]
+            body.append(f"    Py[{a_} * NXB + {c}] = {_sum(terms)};")
+    out.append(f"static void congruence_{s}(const real *A, const real *P, real *Py)\n{{\n" + "\n".join(body) + "\n}")
+    # P = P_y - P_y e_c e_c' P_y / pivot (the command row and column: P_y[c][.] G) + w Q (upper)
+    c = g["cmd"]
+    body = []
+    for r in range(nx):
+        for cc in range(r, nx):
+            v = f"Py[{r} * NXB + {cc}] * G" if c in (r, cc) else f"Py[{r} * NXB + {cc}] + K[{r}] * {P(c, cc).replace('P[', 'Py[')}"
+            if Qnz[r, cc]:
+                v += f" + w * Q[{r * nx + cc}]"
+            body.append(f"    P[{r} * NXB + {cc}] = {v};")
+    out.append(f"static void downdate_{s}(const real *Py, const real *K, real G, const real *Q, real w, real *P)\n{{\n"
+               "    (void)Q;\n    (void)w;\n" + "\n".join(body) + "\n}")
+    # the gain: K = -P_y[c][.] / pivot, the pivot's inverse in the command slot
+    body = [f"    K[{a_}] = -{P(c, a_).replace('P[', 'Py[')} * rinv;" for a_ in range(nx) if a_ != c] + [f"    K[{c}] = rinv;"]
+    out.append(f"static void gain_{s}(const real *Py, real rinv, real *K)\n{{\n" + "\n".join(body) + "\n}")
+    # the cost-to-go's linear term before the stage's terms: p = p_y + K s, command slot G p_y[c] - (1 - G) R u
+    body = [f"    p[{a_}] = py[{a_}] + K[{a_}] * s;" for a_ in range(nx) if a_ != c]
+    body.append(f"    p[{c}] = G * py[{c}] - (ONE - G) * Ru;")
+    out.append(f"static void ptogo_{s}(const real *py, const real *K, real s, real G, real Ru, real *p)\n{{\n" + "\n".join(body) + "\n}")
+    # the step of the command state after the input: k + G dx_c + sum_{a != c} K_a dx_a
+    terms = ["k", f"G * dx[{c}]"] + [f"K[{a_}] * dx[{a_}]" for a_ in range(nx) if a_ != c]
+    out.append(f"static real feedback_{s}(const real *K, real G, real k, const real *dx)\n{{\n    return {' + '.join(terms)};\n}}")
+    # P += w Q (upper triangle)
+    body = [f"    P[{r} * NXB + {c}] += w * Q[{r * nx + c}];" for r in range(nx) for c in range(r, nx) if Qnz[r, c]]
+    out.append(f"static void add_wQ_{s}(const real *Q, real w, real *P)\n{{\n    (void)Q;\n    (void)w;\n    (void)P;\n"
+               + "\n".join(body) + "\n}")
+    # g = w (Q x) + w (QC + QPOS r); *scale raised to the largest magnitude of the two terms
+    body = ["    (void)Q;", "    (void)QC;", "    (void)QPOS;", "    (void)ref;", "    (void)x;"]
+    for r in range(nx):
+        lin = [f"QC[{r}]"] * bool(qcnz[r]) + [f"QPOS[{r * NP + j}] * ref[{j}]" for j in range(NP) if qpnz[r, j]]
+        qx = [f"Q[{r * nx + c}] * x[{c}]" for c in range(nx) if Qnz[r, c]]
+        body.append(f"    lin[{r}] = w * ({_sum(lin)});" if lin else f"    lin[{r}] = ZERO;")
+        body.append(f"    qx[{r}] = w * ({_sum(qx)});" if qx else f"    qx[{r}] = ZERO;")
+    out.append(f"static void grad_{s}(const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,\n"
+               f"                   real *lin, real *qx)\n{{\n" + "\n".join(body) + "\n}")
+    # g += w (Q x) + w (QC + QPOS r)
+    body = ["    (void)Q;", "    (void)QC;", "    (void)QPOS;", "    (void)ref;", "    (void)x;"]
+    for r in range(nx):
+        lin = [f"QC[{r}]"] * bool(qcnz[r]) + [f"QPOS[{r * NP + j}] * ref[{j}]" for j in range(NP) if qpnz[r, j]]
+        qx = [f"Q[{r * nx + c}] * x[{c}]" for c in range(nx) if Qnz[r, c]]
+        t = [f"w * ({_sum(lin)})"] * bool(lin) + [f"w * ({_sum(qx)})"] * bool(qx)
+        if t:
+            body.append(f"    g[{r}] += {' + '.join(t)};")
+    out.append(f"static void add_grad_{s}(const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,\n"
+               f"                       real *g)\n{{\n" + "\n".join(body) + "\n}")
+    return "\n".join(out)
+
+
+def kernels(pp: PlannerProblem) -> str:
+    """The C of the generated kernels and their dispatch on the block's shape (sp_plan_tables.h)."""
+    shp, _ = shapes(pp)
+    parts = [_kernels_of_shape(s, g) for s, g in enumerate(shp)]
+    # the last shape is the switch's default: every path through a dispatch writes the outputs
+    cases = lambda call: "\n".join(f"    {'default' if s == len(shp) - 1 else f'case {s}'}:\n        {call.format(s=s)};\n        break;"  # noqa: E731
+                                    for s in range(len(shp)))
+    parts.append(f"""static void kern_mul_At(int shape, const real *A, const real *x, real *y)
+{{
+    switch (shape) {{
+{cases("mul_At_{s}(A, x, y)")}
+    }}
+}}
+static void kern_congruence(int shape, const real *A, const real *P, real *Py)
+{{
+    switch (shape) {{
+{cases("congruence_{s}(A, P, Py)")}
+    }}
+}}
+static void kern_downdate(int shape, const real *Py, const real *K, real G, const real *Q, real w, real *P)
+{{
+    switch (shape) {{
+{cases("downdate_{s}(Py, K, G, Q, w, P)")}
+    }}
+}}
+static void kern_step(int shape, const real *A, const real *x, real xc, real *y)
+{{
+    switch (shape) {{
+{cases("step_{s}(A, x, xc, y)")}
+    }}
+}}
+static void kern_gain(int shape, const real *Py, real rinv, real *K)
+{{
+    switch (shape) {{
+{cases("gain_{s}(Py, rinv, K)")}
+    }}
+}}
+static void kern_ptogo(int shape, const real *py, const real *K, real s, real G, real Ru, real *p)
+{{
+    switch (shape) {{
+{cases("ptogo_{s}(py, K, s, G, Ru, p)")}
+    }}
+}}
+static real kern_feedback(int shape, const real *K, real G, real k, const real *dx)
+{{
+    switch (shape) {{
+{cases("return feedback_{s}(K, G, k, dx)")}
+    }}
+}}
+static void kern_add_grad(int shape, const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,
+                          real *g)
+{{
+    switch (shape) {{
+{cases("add_grad_{s}(Q, QC, QPOS, w, ref, x, g)")}
+    }}
+}}
+static void kern_add_wQ(int shape, const real *Q, real w, real *P)
+{{
+    switch (shape) {{
+{cases("add_wQ_{s}(Q, w, P)")}
+    }}
+}}
+static void kern_grad(int shape, const real *Q, const real *QC, const real *QPOS, real w, const real *ref, const real *x,
+                      real *lin, real *qx)
+{{
+    switch (shape) {{
+{cases("grad_{s}(Q, QC, QPOS, w, ref, x, lin, qx)")}
+    }}
+}}""")
+    return "\n\n".join(parts)
