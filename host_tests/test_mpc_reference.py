@@ -234,16 +234,14 @@ def _velocity_bound(orig, v):
 
 
 def _last_stage_untracked(orig):
-    """The cost condensed over stages 1..N-1 while the C declares and constrains N stages."""
+    """The cost over stages 1..N-1 while the C declares and constrains N stages: the last stage's
+    output weight zero (condense takes a weight per stage; the C's Riccati recursion and its dual
+    Hessian come from the same weights, and the generator checks the two against each other, so
+    the variant changes the stage weights rather than the condensed matrices)."""
     def condense(aug, N, W, R, rho, v_max, u_lo, u_hi, xi_hover):
-        c = orig(aug, N, W, R, rho, v_max, u_lo, u_hi, xi_hover)
-        w = np.diag(np.kron(np.r_[np.ones(N - 1), 0.0], np.asarray(W, float)))
-        Cbar = np.kron(np.eye(N), aug.Cy)
-        CG = Cbar @ c.Gamma
-        off = np.tile(aug.Cy @ xi_hover + aug.cy, N)
-        H = CG.T @ w @ CG + np.kron(np.eye(N), np.diag(R))
-        return dataclasses.replace(c, H=0.5 * (H + H.T), F_xi=CG.T @ w @ Cbar @ c.Phi, F_r=-CG.T @ w,
-                                   f_0=CG.T @ w @ off)
+        Ws = np.tile(np.asarray(W, float), (N, 1))
+        Ws[-1] = 0.0
+        return orig(aug, N, Ws, R, rho, v_max, u_lo, u_hi, xi_hover)
     return condense
 
 

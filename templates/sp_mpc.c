@@ -1,14 +1,18 @@
 /*
  * sp_mpc.c -- condensed incremental MPC, dual active-set solver (see sp_mpc.h for the problem).
- * Plain C, the same for every configuration: the dimensions and the tables of a configuration are
- * in the generated sp_mpc_tables.h.
+ * Plain C, the same for every configuration: the dimensions, the tables and the unrolled Riccati
+ * solve of each block (lq_block_*) of a configuration are in the generated sp_mpc_tables.h.
  *
  * Global constraint row i (0 <= i < NC): i < NH: command channel i % NU at stage i / NU + 1 (hard);
  * i >= NH: velocity axis (i - NH) % NV at stage (i - NH) / NV + 1 (soft).  Variables: du index
- * n * NU + k for stage n, channel k.  Each block holds a subset of variables and rows (its tables
- * use block-local indices).  Least-distance form per block: v(lambda) = vu - G[:, W] lambda for the
- * row values, vu the values at the unconstrained optimum zu; an active member meets its bound
- * exactly (soft members: bound + lambda / rho).
+ * n * NU + k for stage n, channel k.  Each block holds a subset of the channels, the states they
+ * drive and the rows on them (its tables use block-local row indices: the block's hard rows
+ * stage-major over its m channels, then its soft rows stage-major over its nvb velocity axes).
+ * Least-distance form per block: v(lambda) = vu - G[:, W] lambda for the row values, vu the
+ * values at the unconstrained optimum zu; an active member meets its bound exactly (soft
+ * members: bound + lambda / rho).  The primal solution for the working set is the optimum with
+ * the multipliers as linear costs on the rows' states (z = zu - H^-1 A_W' lambda), from the same
+ * Riccati recursion as zu.
  */
 #include "sp_mpc.h"
 #include "sp_mpc_tables.h"
@@ -20,15 +24,16 @@
 #if UINT_MAX < 4294967295U
 #error "the work counter (MAX_WORK) needs a 32-bit unsigned int"
 #endif
-/* The products with the tables run four columns per pass: NXA must be a multiple of 4, and the
- * generator pads each block's reference columns (RCOLS) to a multiple of PASS. */
-#define PASS 4
-#if NXA % PASS != 0
-#error "the zu product runs four state columns per pass: NXA must be a multiple of 4"
-#endif
-#if RCOLS_PAD != PASS
-#error "the tables' reference columns are padded for another pass width"
-#endif
+/* A block's stream k: its bounds, and the stream of block-local row r. */
+#define S_HI(B, k) ((B)->bounds[(k)])
+#define S_LO(B, k) ((B)->bounds[(B)->nstr + (k)])
+#define S_HI_TOL(B, k) ((B)->bounds[2 * (B)->nstr + (k)])
+#define S_LO_TOL(B, k) ((B)->bounds[3 * (B)->nstr + (k)])
+
+static int row_stream(const block_t *B, int r)
+{
+    return r < B->nh ? r % B->m : B->m + (r - B->nh) % B->nvb;
+}
 
 /* Strictly lower part of a block's working-set factor: element (r, c), c < r. */
 #define LW(bm, r, c) ((bm)->Lw[(r) * ((r) - 1) / 2 + (c)])
@@ -77,22 +82,47 @@ static void simulate(const real *xi0, real *z, int clip, real *traj)
     }
 }
 
-/* Row values (physical units) of the command sequence z, from its trajectory traj. */
-static void constraint_values(const real *u_last, const real *z, const real *traj, real *v)
+/*
+ * Column c of a block's symmetric G (its lower triangle by rows: row i holds G[i, 0..i] from
+ * i (i + 1) / 2): rows 0..c are row c of the triangle, rows i > c lie down column c, i + 1 apart.
+ * gcol_set: t = G[:, c] l; gcol_add: t += G[:, c] l; gcol_sub: t -= G[:, c] l.
+ */
+static void gcol_set(const real *g, int nc, int c, real l, real *t)
 {
-    int n, k;
-    real u[NU];
-    for (k = 0; k < NU; ++k) {
-        u[k] = u_last[k];
+    const real *row = &g[c * (c + 1) / 2], *p = &row[2 * c + 1];
+    int i;
+    for (i = 0; i <= c; ++i) {
+        t[i] = row[i] * l;
     }
-    for (n = 0; n < N; ++n) {
-        for (k = 0; k < NU; ++k) {
-            u[k] += z[n * NU + k];
-            v[n * NU + k] = u[k];
-        }
-        for (k = 0; k < NV; ++k) {
-            v[NH + n * NV + k] = traj[(n + 1) * NXA + VEL_IDX[k]];
-        }
+    for (i = c + 1; i < nc; ++i) {
+        t[i] = *p * l;
+        p += i + 1;
+    }
+}
+
+static void gcol_add(const real *g, int nc, int c, real l, real *t)
+{
+    const real *row = &g[c * (c + 1) / 2], *p = &row[2 * c + 1];
+    int i;
+    for (i = 0; i <= c; ++i) {
+        t[i] += row[i] * l;
+    }
+    for (i = c + 1; i < nc; ++i) {
+        t[i] += *p * l;
+        p += i + 1;
+    }
+}
+
+static void gcol_sub(const real *g, int nc, int c, real l, real *t)
+{
+    const real *row = &g[c * (c + 1) / 2], *p = &row[2 * c + 1];
+    int i;
+    for (i = 0; i <= c; ++i) {
+        t[i] -= row[i] * l;
+    }
+    for (i = c + 1; i < nc; ++i) {
+        t[i] -= *p * l;
+        p += i + 1;
     }
 }
 
@@ -121,10 +151,11 @@ static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
 static int ws_add(const block_t *B, sp_mpc_block_memory *bm, real *y, int j, int up)
 {
     int k, i, m = bm->nw;
-    const real *gj = &B->g[j * B->nc];
+    const real *gj = &B->g[j * (j + 1) / 2]; /* G[j, 0..j] */
     real d = gj[j];
     for (k = 0; k < m; ++k) { /* forward solve L y = G[W, j] */
-        real acc = gj[bm->widx[k]];
+        const int c = bm->widx[k];
+        real acc = c <= j ? gj[c] : B->g[c * (c + 1) / 2 + j];
         for (i = 0; i < k; ++i) {
             acc -= LW(bm, k, i) * y[i];
         }
@@ -195,11 +226,11 @@ static int solve_block(const block_t *B, int b, sp_mpc_block_memory *bm, sp_mpc_
 {
     int i, k, it;
     real *lam = w->lam[b];
+    const real *vub = &w->vu[B->row0];
     const int nc = B->nc;
     int status = SP_MPC_ITER_LIMIT;
 
     for (i = 0; i < nc; ++i) {
-        w->vub[i] = w->vu[B->cons[i]];
         w->in_w[i] = 0;
         w->adds[i] = 0;
     }
@@ -218,7 +249,8 @@ static int solve_block(const block_t *B, int b, sp_mpc_block_memory *bm, sp_mpc_
         /* equality-constrained dual: G_WW lstar = vu_W - b_W */
         for (i = 0; i < m; ++i) {
             const int c = bm->widx[i];
-            w->tmp[i] = w->vub[c] - (bm->wup[i] ? B->hi[c] : B->lo[c]);
+            const int ks = row_stream(B, c);
+            w->tmp[i] = vub[c] - (bm->wup[i] ? S_HI(B, ks) : S_LO(B, ks));
         }
         ldl_solve(bm, w->tmp, w->lstar);
         /* dual feasibility (upper: lambda >= 0, lower: lambda <= 0); blocking step otherwise */
@@ -247,39 +279,40 @@ static int solve_block(const block_t *B, int b, sp_mpc_block_memory *bm, sp_mpc_
         for (i = 0; i < m; ++i) {
             lam[i] = w->lstar[i];
         }
-        /* primal: v = vu - G[:, W] lambda (four members per pass) */
+        /* primal: v = vu - G[:, W] lambda, four members at a time (v -= (g0 l0 + g1 l1 + g2 l2 + g3 l3)) */
         for (i = 0; i < nc; ++i) {
-            w->v[i] = w->vub[i];
+            w->v[i] = vub[i];
         }
         for (k = 0; k + 3 < m; k += 4) {
-            const real *g0 = &B->g[bm->widx[k] * nc], *g1 = &B->g[bm->widx[k + 1] * nc];
-            const real *g2 = &B->g[bm->widx[k + 2] * nc], *g3 = &B->g[bm->widx[k + 3] * nc];
-            const real l0 = lam[k], l1 = lam[k + 1], l2 = lam[k + 2], l3 = lam[k + 3];
+            gcol_set(B->g, nc, bm->widx[k], lam[k], w->t);
+            gcol_add(B->g, nc, bm->widx[k + 1], lam[k + 1], w->t);
+            gcol_add(B->g, nc, bm->widx[k + 2], lam[k + 2], w->t);
+            gcol_add(B->g, nc, bm->widx[k + 3], lam[k + 3], w->t);
             for (i = 0; i < nc; ++i) {
-                w->v[i] -= g0[i] * l0 + g1[i] * l1 + g2[i] * l2 + g3[i] * l3;
+                w->v[i] -= w->t[i];
             }
         }
         for (; k < m; ++k) {
-            const real *gk = &B->g[bm->widx[k] * nc];
-            const real lk = lam[k];
-            for (i = 0; i < nc; ++i) {
-                w->v[i] -= gk[i] * lk;
-            }
+            gcol_sub(B->g, nc, bm->widx[k], lam[k], w->v);
         }
-        /* the most violated row outside W, by distance in the least-distance space */
+        /* the most violated row outside W, by distance in the least-distance space (rows
+         * stage by stage, stream by stream: the hard ones, then the soft ones) */
         {
-            int j = -1, up = 0;
+            int j = -1, up = 0, n, ks;
             real worst = ZERO;
-            for (i = 0; i < nc; ++i) {
-                const real vh = w->v[i] - B->hi_tol[i];
-                const real vl = B->lo_tol[i] - w->v[i];
-                if ((vh > ZERO || vl > ZERO) && !w->in_w[i]) {
-                    const int is_up = vh > ZERO;
-                    const real d = (is_up ? w->v[i] - B->hi[i] : B->lo[i] - w->v[i]) * B->inv_norm[i];
-                    if (d > worst) {
-                        worst = d;
-                        j = i;
-                        up = is_up;
+            for (i = 0, n = 0; n < 2 * N; ++n) {
+                const int k0 = n < N ? 0 : B->m, k1 = n < N ? B->m : B->nstr;
+                for (ks = k0; ks < k1; ++ks, ++i) {
+                    const real vh = w->v[i] - S_HI_TOL(B, ks);
+                    const real vl = S_LO_TOL(B, ks) - w->v[i];
+                    if ((vh > ZERO || vl > ZERO) && !w->in_w[i]) {
+                        const int is_up = vh > ZERO;
+                        const real d = (is_up ? w->v[i] - S_HI(B, ks) : S_LO(B, ks) - w->v[i]) * B->inv_norm[i];
+                        if (d > worst) {
+                            worst = d;
+                            j = i;
+                            up = is_up;
+                        }
                     }
                 }
             }
@@ -335,8 +368,8 @@ int sp_mpc_init(sp_mpc_memory *mem)
 int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], const real u_last[NU],
                        const real ref[N * NYT], sp_mpc_output *out)
 {
-    int i, k, b, status = SP_MPC_OPTIMAL, budget = SP_MPC_MAX_ITER, n_active = 0, g_end = 0;
-    unsigned int work = SP_MPC_MAX_WORK;
+    int i, k, b, status = SP_MPC_OPTIMAL, budget = SP_MPC_MAX_ITER, n_active = 0, nonfinite;
+    unsigned int work = SP_MPC_MAX_WORK, flags[NB], all = 0U;
 
     if (mem == 0 || w == 0 || x == 0 || u_last == 0 || ref == 0 || out == 0) {
         return SP_MPC_ERR_NULL;
@@ -359,41 +392,19 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
         return SP_MPC_ERR_INPUT;
     }
 
-    /* ---- unconstrained optimum zu (block by block) and its row values vu ---- */
+    /* ---- unconstrained optimum zu, its trajectory and row values vu (block by block) ---- */
     for (i = 0; i < NX; ++i) {
         w->xi0[i] = x[i] - XI_HOVER[i];
     }
     for (k = 0; k < NU; ++k) {
         w->xi0[NX + k] = u_last[k] - XI_HOVER[NX + k];
     }
-    for (b = 0; b < NB; ++b) {
-        const block_t *B = &BLOCKS[b];
-        const int nz = B->nz;
-        for (i = 0; i < nz; ++i) {
-            w->zb[i] = B->z0[i];
-        }
-        /* four columns per pass: one load and store of zb per pass */
-        for (k = 0; k < NXA; k += 4) {
-            const real *c0 = &B->zt_xi[k * nz], *c1 = c0 + nz, *c2 = c1 + nz, *c3 = c2 + nz;
-            const real a0 = w->xi0[k], a1 = w->xi0[k + 1], a2 = w->xi0[k + 2], a3 = w->xi0[k + 3];
-            for (i = 0; i < nz; ++i) {
-                w->zb[i] += c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
-            }
-        }
-        for (k = 0; k < B->nrw; k += 4) {
-            const real *c0 = &B->zt_r[k * nz], *c1 = c0 + nz, *c2 = c1 + nz, *c3 = c2 + nz;
-            const real a0 = ref[B->rcols[k]], a1 = ref[B->rcols[k + 1]];
-            const real a2 = ref[B->rcols[k + 2]], a3 = ref[B->rcols[k + 3]];
-            for (i = 0; i < nz; ++i) {
-                w->zb[i] += c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
-            }
-        }
-        for (i = 0; i < nz; ++i) {
-            w->zu[B->vars[i]] = w->zb[i];
-        }
+    for (i = 0; i < NXA; ++i) {
+        out->traj[i] = w->xi0[i] + XI_HOVER[i];
     }
-    simulate(w->xi0, w->zu, 0, out->traj);
-    constraint_values(u_last, w->zu, out->traj, w->vu);
+    for (b = 0; b < NB; ++b) {
+        flags[b] = BLOCKS[b].lq(w->xi0, ref, 0, w->z, out->traj, &w->vu[BLOCKS[b].row0]);
+    }
 
     /* ---- dual active-set iterations per block, warm-started from mem ---- */
     for (b = 0; b < NB; ++b) {
@@ -408,8 +419,15 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
              * carries thrust); what a block leaves passes on */
             const unsigned int reserve = (SP_MPC_MAX_WORK / (2U * (unsigned int)NB)) * (unsigned int)(NB - 1 - b);
             const unsigned int share = work > reserve ? work - reserve : 0U;
+            const unsigned int first = (unsigned int)BLOCKS[b].nc; /* work of an iteration on an empty set */
             unsigned int left = share;
-            st = solve_block(&BLOCKS[b], b, bm, w, &budget, &left);
+            if (bm->nw == 0 && !(flags[b] & LQ_VIOLATED) && budget > 0 && first <= left) {
+                /* what the first iteration would find: no member, no row violated at zu */
+                left -= first;
+                st = SP_MPC_OPTIMAL;
+            } else {
+                st = solve_block(&BLOCKS[b], b, bm, w, &budget, &left);
+            }
             work -= share - left;
         }
         if (st > status) {
@@ -418,120 +436,53 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
         n_active += bm->nw;
     }
 
-    /* ---- primal recovery: z = zu - H^-1 A_W' lambda (z = zu when no row is active) ---- */
-    if (n_active == 0) {
-        for (i = 0; i < NZ; ++i) {
-            w->z[i] = w->zu[i];
+    /* ---- primal recovery: z = zu - H^-1 A_W' lambda, the Riccati solve of each block with a
+     * working set, its multipliers as linear costs on the rows' states (z = zu elsewhere) ---- */
+    for (b = 0; b < NB; ++b) {
+        const block_t *B = &BLOCKS[b];
+        const sp_mpc_block_memory *bm = &mem->blk[b];
+        if (bm->nw > 0) {
+            for (i = 0; i < N * B->nstr; ++i) {
+                w->lq[i] = ZERO;
+            }
+            for (k = 0; k < bm->nw; ++k) {
+                const int r = bm->widx[k];
+                const int at = r < B->nh ? (r / B->m) * B->nstr + r % B->m
+                                         : ((r - B->nh) / B->nvb) * B->nstr + B->m + (r - B->nh) % B->nvb;
+                w->lq[at] = w->lam[b][k];
+            }
+            flags[b] = B->lq(w->xi0, ref, w->lq, w->z, out->traj, &w->vu[B->row0]);
         }
-    } else {
-        for (i = 0; i < NZ; ++i) {
-            w->g[i] = ZERO;
-        }
-        {
-            int any_soft = 0, n;
-            for (b = 0; b < NB; ++b) {
-                const sp_mpc_block_memory *bm = &mem->blk[b];
-                for (k = 0; k < bm->nw; ++k) {
-                    const int c = BLOCKS[b].cons[bm->widx[k]];
-                    if (c < NH) {
-                        w->g[c] += w->lam[b][k]; /* row c: ones at du_m for m <= c / NU, suffix-summed below */
-                        if (c + 1 > g_end) {
-                            g_end = c + 1;
-                        }
-                    } else {
-                        const int stage_end = ((c - NH) / NV + 1) * NU;
-                        any_soft = 1;
-                        if (stage_end > g_end) {
-                            g_end = stage_end;
-                        }
-                    }
-                }
-            }
-            for (i = NZ - 1 - NU; i >= 0; --i) {
-                w->g[i] += w->g[i + NU];
-            }
-            if (any_soft) {
-                /* adjoint of v_n = E xi_n: g_{n-1} += Ba' mu_n, mu_{n-1} = Aa' mu_n + E' lambda_{n-1} */
-                real tmpx[NXA];
-                for (i = 0; i < NXA; ++i) {
-                    w->mu[i] = ZERO;
-                }
-                for (n = N; n >= 1; --n) {
-                    for (b = 0; b < NB; ++b) {
-                        const sp_mpc_block_memory *bm = &mem->blk[b];
-                        for (k = 0; k < bm->nw; ++k) {
-                            const int c = BLOCKS[b].cons[bm->widx[k]] - NH;
-                            if (c >= 0 && c / NV == n - 1) {
-                                w->mu[VEL_IDX[c % NV]] += w->lam[b][k];
-                            }
-                        }
-                    }
-                    adjoint_step(w->mu, tmpx, &w->g[(n - 1) * NU]);
-                    for (i = 0; i < NXA; ++i) {
-                        w->mu[i] = tmpx[i];
-                    }
-                }
-            }
-        }
-        for (b = 0; b < NB; ++b) {
-            const block_t *B = &BLOCKS[b];
-            const int nz = B->nz;
-            int kend = 0;
-            while (kend < nz && B->vars[kend] < g_end) { /* g[vars[k]] = 0 for k >= kend (vars ascending) */
-                ++kend;
-            }
-            for (i = 0; i < nz; ++i) {
-                w->zb[i] = w->zu[B->vars[i]];
-            }
-            for (k = 0; k + 3 < kend; k += 4) {
-                const real *c0 = &B->hinv[k * nz], *c1 = c0 + nz, *c2 = c1 + nz, *c3 = c2 + nz;
-                const real a0 = w->g[B->vars[k]], a1 = w->g[B->vars[k + 1]];
-                const real a2 = w->g[B->vars[k + 2]], a3 = w->g[B->vars[k + 3]];
-                for (i = 0; i < nz; ++i) {
-                    w->zb[i] -= c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
-                }
-            }
-            for (; k < kend; ++k) {
-                const real *col = &B->hinv[k * nz];
-                const real a = w->g[B->vars[k]];
-                for (i = 0; i < nz; ++i) {
-                    w->zb[i] -= col[i] * a;
-                }
-            }
-            for (i = 0; i < nz; ++i) {
-                w->z[B->vars[i]] = w->zb[i];
-            }
-        }
+        all |= flags[b];
     }
-    if (n_active > 0 || status != SP_MPC_OPTIMAL) {
-        simulate(w->xi0, w->z, status != SP_MPC_OPTIMAL, out->traj);
-    } /* else z = zu and out->traj already holds its trajectory */
-    if (status == SP_MPC_OPTIMAL) {
+    if (status != SP_MPC_OPTIMAL) {
+        /* not a KKT point: each command of the sequence clipped to its hard bounds */
+        simulate(w->xi0, w->z, 1, out->traj);
+        nonfinite = !sp_all_finite(out->traj, (N + 1) * NXA);
+    } else if (all & LQ_OUTSIDE) {
         /* guard: every command of the sequence inside its hard bounds.  An OPTIMAL sequence is
          * inside up to a tolerance (then clipped exactly); beyond it (U_LO_TOL, U_HI_TOL: the guard
          * tolerance of the generator's constants.py times (1 + |bound|))
          * the arithmetic could not resolve the problem (float with references kilometres away):
          * clipped, ERR_NUMERIC */
-        int outside = 0, excess = 0;
+        int excess = 0;
         for (i = 1; i <= N; ++i) {
             for (k = 0; k < NU; ++k) {
                 const real u = out->traj[i * NXA + NX + k];
-                if (u > U_HI[k] || u < U_LO[k]) {
-                    outside = 1;
-                    if (u > U_HI_TOL[k] || u < U_LO_TOL[k]) {
-                        excess = 1;
-                    }
+                if (u > U_HI_TOL[k] || u < U_LO_TOL[k]) {
+                    excess = 1;
                 }
             }
         }
-        if (outside) {
-            simulate(w->xi0, w->z, 1, out->traj);
-            if (excess) {
-                status = SP_MPC_ERR_NUMERIC;
-            }
+        simulate(w->xi0, w->z, 1, out->traj);
+        if (excess) {
+            status = SP_MPC_ERR_NUMERIC;
         }
+        nonfinite = !sp_all_finite(out->traj, (N + 1) * NXA);
+    } else {
+        nonfinite = (all & LQ_NONFINITE) != 0U; /* stage 0 is the (accepted) input */
     }
-    if (!sp_all_finite(out->traj, (N + 1) * NXA)) {
+    if (nonfinite) {
         /* never reached with inputs inside INPUT_MAX; kept so that no output can be NaN: the
          * last command clipped to its bounds, the hover trajectory, and a cold start next time */
         for (i = 0; i < (N + 1) * NXA; ++i) {
@@ -565,11 +516,16 @@ int sp_mpc_active_set(const sp_mpc_memory *mem, const sp_mpc_workspace *w, unsig
     }
     for (b = 0; b < NB; ++b) {
         const sp_mpc_block_memory *bm = &mem->blk[b];
+        const block_t *B = &BLOCKS[b];
         for (k = 0; k < bm->nw && n < cap; ++k, ++n) {
-            idx[n] = BLOCKS[b].cons[bm->widx[k]];
-            side[n] = (signed char)(bm->wup[k] ? 1 : -1);
+            /* the global row, and the side and multiplier of the physical row (the tables'
+             * coordinates flip the sign of some rows) */
+            const int r = bm->widx[k], ks = row_stream(B, r);
+            const int stage = r < B->nh ? r / B->m : (r - B->nh) / B->nvb;
+            idx[n] = (unsigned short)(B->grow0[ks] + stage * B->stride[ks]);
+            side[n] = (signed char)((bm->wup[k] ? 1 : -1) * B->sign[ks]);
             if (w != 0 && lam != 0) {
-                lam[n] = w->lam[b][k];
+                lam[n] = B->sign[ks] < 0 ? -w->lam[b][k] : w->lam[b][k];
             }
         }
     }

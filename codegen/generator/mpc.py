@@ -17,12 +17,18 @@ every last command.
 
 The dual active-set solver works on the least-distance form: with z = z_unc - H^-1 A_W' lambda,
 the constraint values are v = v_unc - G[:, W] lambda with the dual Hessian G = A H^-1 A'
-(+ 1/rho on the diagonal of soft constraints).  G, H^-1 and the maps from (xi_0, r) to
-z_unc = -H^-1 f are constant and emitted as tables, one set per independent block of the QP
-(split_blocks: at hover the three command channels and their rows decouple exactly).
+(+ 1/rho on the diagonal of soft constraints), constant and emitted (its lower triangle), one per
+independent block of the QP (split_blocks: at hover the three command channels, the states they
+drive and their rows decouple exactly).  The unconstrained optimum z_unc and the optimum for a
+working set's multipliers (z = -H^-1 (f + A_W' lambda): the multipliers are linear costs on the
+rows' states) are not products with condensed tables but the finite-horizon Riccati recursion of
+each block (its gains are the tables): a backward pass for the costate, a forward pass that gives
+du, the predicted trajectory and the row values at once.  The generator checks the recursion
+against the condensed QP (riccati_matches_condensed).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +48,6 @@ TEMPLATES = (("sp_mpc.h.j2", "sp_mpc.h"), ("sp_mpc_tables.h.j2", "sp_mpc_tables.
 VERBATIM = ("sp_mpc.c", "sp_linalg.h")   # plain C, copied as they are
 
 NXA, NU, NYT = discrete.NXA, mdl.NU, discrete.NYT
-RCOLS_PAD = 4   # the C's zu product runs four reference columns per pass (checked there by #error)
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,8 @@ class Condensed:
     rho: float            # slack weight
     xi_hover: np.ndarray  # (16)
     aug: discrete.Augmented
+    W: np.ndarray         # (N x 6)      output weight of each stage 1..N
+    R: np.ndarray         # (3)          input-rate weight
 
     @property
     def nz(self) -> int:
@@ -118,7 +125,12 @@ class Condensed:
 
 def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
              u_lo, u_hi, xi_hover) -> Condensed:
+    """W: the output weight (6), the same at every stage, or one row per stage 1..N (N x 6)."""
     Aa, Ba, Cy, cy = aug.Aa, aug.Ba, aug.Cy, aug.cy
+    W = np.asarray(W, float)
+    Ws = np.tile(W, (N, 1)) if W.ndim == 1 else W.copy()
+    if Ws.shape != (N, NYT):
+        raise ValueError(f"W: expected {NYT} or {N} x {NYT} weights, got shape {W.shape}")
     nz = NU * N
     Phi = np.zeros((NXA * N, NXA))
     Gamma = np.zeros((NXA * N, nz))
@@ -132,7 +144,7 @@ def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
         for m in range(n):
             Gamma[NXA * (n - 1):NXA * n, NU * m:NU * (m + 1)] = powers[n - 1 - m] @ Ba
     Cbar = np.kron(np.eye(N), Cy)
-    Wbar = np.kron(np.eye(N), np.diag(W))
+    Wbar = np.diag(Ws.ravel())
     Rbar = np.kron(np.eye(N), np.diag(R))
     off = np.tile(Cy @ xi_hover + cy, N)           # output of the hover point
     CG = Cbar @ Gamma
@@ -159,7 +171,7 @@ def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
     hi = np.concatenate([np.tile(u_hi, N), np.full(len(VEL_IDX) * N, v_max)])
     soft = np.concatenate([np.zeros(NU * N, bool), np.ones(len(VEL_IDX) * N, bool)])
     return Condensed(N, Phi, Gamma, H, F_xi, F_r, f_0, A, A_xi, a_0, lo, hi, soft, float(rho),
-                     np.asarray(xi_hover, float), aug)
+                     np.asarray(xi_hover, float), aug, Ws, np.asarray(R, float).copy())
 
 
 def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel) -> Condensed:
@@ -184,8 +196,12 @@ def sparse_products(M: np.ndarray, x: str, lit) -> list[str]:
 
 @dataclass(frozen=True)
 class Block:
-    """One independent sub-QP: its variables and rows (global indices, ascending) and tables."""
+    """One independent sub-QP: its command channels and the augmented states they drive, its
+    variables and rows (global indices, ascending), the Riccati tables of its unconstrained
+    optimum and its dual Hessian.  The condensed maps (Hinv, Z_xi, Z_r, z_0) are not emitted: the
+    generator checks the Riccati recursion against them (riccati_matches_condensed)."""
     channels: tuple
+    states: np.ndarray     # augmented-state indices of the block (ascending)
     vars: np.ndarray
     cons: np.ndarray
     Hinv: np.ndarray
@@ -195,6 +211,18 @@ class Block:
     r_cols: np.ndarray
     G: np.ndarray
     inv_norm: np.ndarray
+    sign: np.ndarray       # (s) +-1: the block's states in its tables' coordinates are sign * xi[states]
+    A: np.ndarray          # (s x s) the block's rows and columns of Aa, in those coordinates
+    B: np.ndarray          # (s x m) and of Ba
+    Cs: np.ndarray         # (6 x s) and of Cy
+    K: np.ndarray          # (N, m, s) feedback: du_n = -K_n xi_n - k_n
+    Kh: np.ndarray         # (N, s, m) A' P_{n+1} B (= K_n' (R + B' P_{n+1} B))
+    Hdinv: np.ndarray      # (N, m, m) (R + B' P_{n+1} B)^-1
+    outputs: tuple         # tracked outputs with a weight on the block's states
+    streams: tuple         # local state index of each row stream: the m hard ones, then the soft ones
+    axes: tuple            # velocity axes (index into VEL_IDX) of the soft streams
+    bounds: np.ndarray     # (4 x len(streams)) hi, lo, hi_tol, lo_tol of each stream's rows, in the
+                           # tables' coordinates (a stream of sign -1 has (-hi, -lo) of its rows)
 
     @property
     def nz(self) -> int:
@@ -204,67 +232,497 @@ class Block:
     def nc(self) -> int:
         return self.cons.size
 
+    @property
+    def m(self) -> int:
+        return len(self.channels)
+
+    @property
+    def s(self) -> int:
+        return self.states.size
+
+
+def _state_blocks(c: Condensed) -> list[tuple[list[int], list[int]]]:
+    """(channels, states) of each independent block: the connected components of the graph on
+    the augmented states and the command channels with an edge for every structural nonzero of
+    Aa and Ba and between the states of every weighted tracked output (exact zeros decide)."""
+    aug = c.aug
+    edges = [(i, j) for i, j in zip(*np.nonzero(aug.Aa)) if i != j]
+    edges += [(i, NXA + k) for i, k in zip(*np.nonzero(aug.Ba))]
+    for o in range(NYT):
+        if np.any(c.W[:, o] != 0.0):
+            st = np.flatnonzero(aug.Cy[o])
+            edges += [(st[0], j) for j in st[1:]]
+    out = []
+    for comp in components(NXA + NU, edges):
+        chans = [v - NXA for v in comp if v >= NXA]
+        states = [v for v in comp if v < NXA]
+        if not chans:
+            raise ValueError(f"augmented states {states} are driven by no command: the MPC's Riccati "
+                             "blocks need every state in a block with a channel")
+        out.append((chans, states))
+    return out
+
+
+def canonical_signs(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Signs D (+-1 per state) that make the block's model D A D, D B canonical: the first
+    channel's nonzeros in B positive, then, in breadth-first order over A's nonzeros, each newly
+    reached state's coupling entry positive.  Two blocks that are mirror images (the x and y axes:
+    the same model up to the signs of some states) get the same canonical model, hence the same
+    Riccati gains, dual Hessian and bounds: the generator emits such tables once."""
+    s = A.shape[0]
+    D = np.zeros(s)
+    queue = []
+    for t in range(s):
+        nz = np.flatnonzero(B[t])
+        if nz.size:
+            D[t] = np.sign(B[t, nz[0]])
+            queue.append(t)
+    while queue:
+        t = queue.pop(0)
+        for u in range(s):
+            if D[u] == 0.0 and (A[t, u] != 0.0 or A[u, t] != 0.0):
+                e = A[t, u] if A[t, u] != 0.0 else A[u, t]
+                D[u] = D[t] * np.sign(e)
+                queue.append(u)
+    D[D == 0.0] = 1.0
+    return D
+
+
+def riccati(A, B, Qs, Rb):
+    """Finite-horizon Riccati recursion of min sum_{n=1..N} 1/2 xi_n' Q_n xi_n + sum_{n<N} 1/2
+    du_n' R du_n, xi_{n+1} = A xi_n + B du_n: (K, Kh, Hdinv) per stage n = 0..N-1 (Qs[n - 1] is
+    stage n's Q)."""
+    N = len(Qs)
+    s, m = B.shape
+    K, Kh, Hdi = np.zeros((N, m, s)), np.zeros((N, s, m)), np.zeros((N, m, m))
+    P = Qs[N - 1]
+    for n in range(N - 1, -1, -1):
+        Hd = Rb + B.T @ P @ B
+        Hdi[n] = np.linalg.inv(0.5 * (Hd + Hd.T))
+        Hdi[n] = 0.5 * (Hdi[n] + Hdi[n].T)
+        K[n] = Hdi[n] @ (B.T @ P @ A)
+        Kh[n] = A.T @ P @ B
+        if n >= 1:
+            P = Qs[n - 1] + A.T @ P @ A - Kh[n] @ K[n]
+            P = 0.5 * (P + P.T)
+    return K, Kh, Hdi
+
+
+def lq_solve(c: Condensed, b: Block, xi0, ref, lq=None):
+    """The block's optimum by the Riccati recursion as the C computes it (in double): du (N x m)
+    and the block's deviation states xi_1..xi_N (N x s).  lq: an extra linear cost on the row
+    streams' states in the tables' coordinates (sign * state), (N x len(streams)) per stage
+    1..N (the working set's multipliers)."""
+    aug, N = c.aug, c.N
+    S = list(b.states)
+    yh = aug.Cy @ c.xi_hover + aug.cy
+    ref = np.asarray(ref, float).reshape(N, NYT)
+    Cs = b.Cs
+
+    def q(n):   # stage n = 1..N
+        e = c.W[n - 1] * (yh - ref[n - 1])
+        v = Cs.T @ e
+        if lq is not None:
+            for k, st in enumerate(b.streams):
+                v[st] += lq[n - 1][k]
+        return v
+
+    p, kk = q(N), np.zeros((N, b.m))
+    for n in range(N - 1, -1, -1):
+        kk[n] = b.Hdinv[n] @ (b.B.T @ p)
+        if n >= 1:
+            p = b.A.T @ p - b.Kh[n] @ kk[n] + q(n)
+    x = b.sign * np.asarray(xi0, float)[S]
+    du, xs = np.zeros((N, b.m)), np.zeros((N, b.s))
+    for n in range(N):
+        du[n] = -(b.K[n] @ x) - kk[n]
+        x = b.A @ x + b.B @ du[n]
+        xs[n] = b.sign * x
+    return du, xs
+
+
+def _row_streams(b: Block) -> list[int]:
+    """The stream of each block-local row."""
+    nh = b.vars.size       # N m (the block's variables: m per stage)
+    nvb = len(b.axes)
+    return [r % b.m if r < nh else b.m + (r - nh) % nvb for r in range(b.nc)]
+
+
+def row_response(c: Condensed, b: Block) -> np.ndarray:
+    """A_b H_b^-1 A_b' by the Riccati recursion (in double, all columns at once): column j is
+    minus the change of the block's row values when row j's state gets a unit linear cost (no
+    tracking cost, xi_0 = 0), in the tables' coordinates (rows of a stream of sign -1 negated).  More accurate than the product with the condensed H^-1 (cond(H)
+    ~ 7.5e4 amplifies the round-off of condensing), and consistent with the C's primal solve,
+    which is the same recursion."""
+    N, m, nstr = c.N, b.m, len(b.streams)
+    nc = b.nc
+    nh = N * m
+    nvb = len(b.axes)
+    # lq[n, k, j]: the linear cost of column j on stream k at stage n + 1
+    lq = np.zeros((N, nstr, nc))
+    for j in range(nc):
+        if j < nh:
+            lq[j // m, j % m, j] = 1.0
+        else:
+            lq[(j - nh) // nvb, m + (j - nh) % nvb, j] = 1.0
+    st = np.array(b.streams)
+
+    def q(n):   # stage n = 1..N: only the multipliers
+        v = np.zeros((b.s, nc))
+        np.add.at(v, st, lq[n - 1])
+        return v
+
+    p, kk = q(N), np.zeros((N, m, nc))
+    for n in range(N - 1, -1, -1):
+        kk[n] = b.Hdinv[n] @ (b.B.T @ p)
+        if n >= 1:
+            p = b.A.T @ p - b.Kh[n] @ kk[n] + q(n)
+    x = np.zeros((b.s, nc))
+    rows = np.zeros((nc, nc))
+    for n in range(N):
+        d = -(b.K[n] @ x) - kk[n]
+        x = b.A @ x + b.B @ d
+        for k in range(nstr):       # the rows of stage n + 1
+            r = n * m + k if k < m else nh + n * nvb + (k - m)
+            rows[r] = x[st[k]]
+    return -rows
+
+
+def riccati_matches_condensed(c: Condensed, b: Block, trials: int = 3) -> float:
+    """Largest difference (relative to the largest |du|) between the Riccati optimum and the
+    condensed one, -H^-1 f, on a few deterministic random (xi_0, r)."""
+    rng = np.random.default_rng(12345)
+    worst = 0.0
+    for _ in range(trials):
+        xi0 = rng.standard_normal(NXA)
+        ref = rng.standard_normal((c.N, NYT)) + (c.aug.Cy @ c.xi_hover + c.aug.cy)
+        du, _ = lq_solve(c, b, xi0, ref)
+        zc = b.Z_xi @ xi0 + b.Z_r @ ref.ravel()[b.r_cols] + b.z_0
+        worst = max(worst, float(np.abs(du.ravel() - zc).max() / max(np.abs(zc).max(), 1e-300)))
+    return worst
+
+
+#: the Riccati and the condensed optimum agree to round-off (measured ~1e-10 on the default
+#: configuration: the condensed solve on cond(H) ~ 7.5e4 in double); a wrong weight, stage or
+#: model shows as an O(1) difference
+RICCATI_CHECK_TOL = 1e-6
+
 
 def split_blocks(c: Condensed) -> list[Block]:
-    """Group the command channels that H or a constraint row couples (exact zeros elsewhere:
-    at hover the x, y and z axes decouple), and build each group's tables."""
+    """The independent blocks (at hover the x, y and z axes decouple) and each one's tables."""
     chan = np.arange(c.nz) % NU
-    edges = []
-    for a in range(NU):
-        for b in range(a + 1, NU):
-            if np.any(c.H[np.ix_(chan == a, chan == b)] != 0.0):
-                edges.append((a, b))
-    for i in range(c.nc):
-        ks = sorted(set(chan[np.flatnonzero(c.A[i])]))
-        edges += [(ks[0], k) for k in ks[1:]]
+    N, NH = c.N, NU * c.N
+    NV = len(VEL_IDX)
     blocks = []
-    for chans in components(NU, edges):
+    for chans, states in _state_blocks(c):
         vars_ = np.flatnonzero(np.isin(chan, chans))
         rows = [i for i in range(c.nc) if np.isin(chan[np.flatnonzero(c.A[i])], chans).all()]
         cons = np.array(rows, dtype=int)
         Hb = c.H[np.ix_(vars_, vars_)]
+        if np.any(c.H[np.ix_(vars_, np.setdiff1d(np.arange(c.nz), vars_))] != 0.0):
+            raise ValueError(f"channels {chans}: H couples them to other channels though the model does not")
         L = np.linalg.cholesky(Hb)
         Hinv = scipy.linalg.cho_solve((L, True), np.eye(vars_.size))
         Hinv = 0.5 * (Hinv + Hinv.T)
         Fr = c.F_r[vars_]
         used = np.flatnonzero(np.any(Fr != 0.0, axis=0))
-        pad = (-used.size) % RCOLS_PAD  # the zu product runs RCOLS_PAD columns per pass
-        Z_r = np.hstack([-Hinv @ Fr[:, used], np.zeros((vars_.size, pad))])
-        r_cols = np.concatenate([used, np.zeros(pad, dtype=int)])
+        Z_r = -Hinv @ Fr[:, used]
         Ab = c.A[np.ix_(cons, vars_)]
         G = Ab @ Hinv @ Ab.T
         G = 0.5 * (G + G.T)
         inv_norm = 1.0 / np.sqrt(np.diag(G).copy())
         G[np.diag_indices_from(G)] += np.where(c.soft[cons], 1.0 / c.rho, 0.0)
-        blocks.append(Block(tuple(chans), vars_, cons, Hinv, -Hinv @ c.F_xi[vars_], Z_r,
-                            -Hinv @ c.f_0[vars_], r_cols, G, inv_norm))
-    # every row and variable belongs to exactly one block, and nothing couples two blocks
+        # the Riccati blocks: the block's part of the model and of the stage cost
+        S = list(states)
+        A, B = c.aug.Aa[np.ix_(S, S)], c.aug.Ba[np.ix_(S, chans)]
+        D = canonical_signs(A, B)
+        A, B = D[:, None] * A * D[None, :], D[:, None] * B
+        Cs = c.aug.Cy[:, S] * D[None, :]
+        Qs = [Cs.T @ np.diag(c.W[n]) @ Cs for n in range(N)]
+        K, Kh, Hdi = riccati(A, B, Qs, np.diag(c.R[chans]))
+        outputs = tuple(o for o in range(NYT) if np.any(c.W[:, o] != 0.0) and np.any(Cs[o] != 0.0))
+        # row streams: block-local rows are the hard rows stage-major over the channels, then
+        # the soft rows stage-major over the block's velocity axes (the C relies on this layout)
+        axes = tuple(a for a in range(NV) if VEL_IDX[a] in S)
+        want = [n * NU + k for n in range(N) for k in chans] + [NH + n * NV + a for n in range(N) for a in axes]
+        if list(cons) != want:
+            raise ValueError(f"block {chans}: rows {list(cons)[:8]}... are not the layout the C assumes")
+        streams = tuple(S.index(mdl.NX + k) for k in chans) + tuple(S.index(VEL_IDX[a]) for a in axes)
+        bounds = np.zeros((4, len(streams)))
+        for k, st in enumerate(streams):
+            rows = cons[k:N * len(chans):len(chans)] if k < len(chans) else cons[N * len(chans) + k - len(chans)::len(axes)]
+            hi, lo = c.hi[rows], c.lo[rows]
+            if np.any(hi != hi[0]) or np.any(lo != lo[0]):
+                raise ValueError(f"block {chans}: the bounds of a row stream vary over the stages")
+            bounds[:2, k] = (hi[0], lo[0]) if D[st] > 0 else (-lo[0], -hi[0])
+        b = Block(tuple(chans), np.array(S), vars_, cons, Hinv, -Hinv @ c.F_xi[vars_], Z_r,
+                  -Hinv @ c.f_0[vars_], used, G, inv_norm, D, A, B, Cs, K, Kh, Hdi, outputs, streams, axes,
+                  bounds)
+        err = riccati_matches_condensed(c, b)
+        if not err <= RICCATI_CHECK_TOL:
+            raise ValueError(f"block {chans}: the Riccati optimum differs from the condensed QP's by "
+                             f"{err:.3g} (relative): the cost or the model differ between the two")
+        # the dual Hessian from the recursion the C's primal solve uses (checked against the
+        # condensed one, which it replaces: see row_response)
+        Gr = row_response(c, b)
+        Gr = 0.5 * (Gr + Gr.T)
+        E = D[np.array([streams[k] for k in _row_streams(b)])]   # the sign of each row
+        G0 = E[:, None] * (G - np.diag(np.where(c.soft[cons], 1.0 / c.rho, 0.0))) * E[None, :]
+        gerr = float(np.abs(Gr - G0).max() / np.abs(G0).max())
+        if not gerr <= RICCATI_CHECK_TOL:
+            raise ValueError(f"block {chans}: A H^-1 A' by the Riccati recursion differs from the condensed one by {gerr:.3g}")
+        inv_norm = 1.0 / np.sqrt(np.diag(Gr).copy())
+        Gr[np.diag_indices_from(Gr)] += np.where(c.soft[cons], 1.0 / c.rho, 0.0)
+        b = dataclasses.replace(b, G=Gr, inv_norm=inv_norm)
+        blocks.append(b)
+    # every row and variable belongs to exactly one block
     assert sorted(np.concatenate([b.cons for b in blocks])) == list(range(c.nc))
+    assert sorted(np.concatenate([b.vars for b in blocks])) == list(range(c.nz))
     return blocks
+
+
+def _lin(terms, lit) -> str:
+    """C text of sum(coef * var) over (coef, var) pairs, without the zero coefficients
+    (1 and -1 as the variable itself)."""
+    parts = []
+    for coef, var in terms:
+        coef = float(coef)
+        if coef == 0.0:
+            continue
+        mag = var if abs(coef) == 1.0 else f"{lit(abs(coef))} * {var}"
+        parts.append(("-" if coef < 0 else "+", mag))
+    if not parts:
+        return lit(0.0)
+    text = ("-" if parts[0][0] == "-" else "") + parts[0][1]
+    for sign, mag in parts[1:]:
+        text += f" {sign} {mag}"
+    return text
+
+
+def lq_code(c: Condensed, b: Block, idx: int, precision: str, names: dict) -> str:
+    """The block's Riccati solve in C, unrolled over its states (the model's nonzeros as
+    literals, the time-varying gains from the tables named in names: KF, KH, HDI, WQ), in the
+    tables' coordinates (sign * state): see the comment emitted with it."""
+    lit = lambda v: literal(v, precision)  # noqa: E731
+    N, s, m = c.N, b.s, b.m
+    S = list(b.states)
+    aug = c.aug
+    yh = aug.Cy @ c.xi_hover + aug.cy
+    tol = MPC_PRIMAL_TOL[precision]
+    nstr = len(b.streams)
+    const_w = bool(np.all(c.W == c.W[0]))
+    P = [f"p{i}" for i in range(s)]
+    X = [f"x{i}" for i in range(s)]
+    L = []
+    a = L.append
+    a(f"static unsigned int lq_block_{idx}(const real xi0[NXA], const real *ref, const real *lq, real *z, real *traj, real *vu)")
+    a("{")
+    a("    const real *r = &ref[(N - 1) * NYT];")
+    a(f"    real {', '.join(P)};")
+    a(f"    real {', '.join(X)};")
+    a("    real fin = ZERO;")
+    a("    unsigned int flags = 0U;")
+    a("    int n;")
+
+    def stage_cost(indent: str, wexpr):
+        """declarations of e_o = W_o (yh_o - r_o) and the expressions q_i = sum_o Cs[o, i] e_o"""
+        for o in b.outputs:
+            w = wexpr(o)
+            if yh[o] == 0.0:
+                a(f"{indent}const real e{o} = -({w} * r[{o}]);")
+            else:
+                a(f"{indent}const real e{o} = {w} * ({lit(yh[o])} - r[{o}]);")
+        return [_lin([(b.Cs[o, i], f"e{o}") for o in b.outputs], lit) for i in range(s)]
+
+    def wexpr_at(n_expr):
+        if const_w:
+            return lambda o: lit(c.W[0, o])
+        return lambda o: f"{names['WQ']}[({n_expr}) * NYT + {o}]"
+
+    def add_lq(indent: str, n_expr: str):
+        a(f"{indent}if (lq != 0) {{")
+        a(f"{indent}    const real *l = &lq[({n_expr}) * {nstr}];")
+        for k, st in enumerate(b.streams):
+            a(f"{indent}    {P[st]} += l[{k}];")
+        a(f"{indent}}}")
+
+    # backward: the costate p_n of stage n, from p_N = q_N
+    a("    /* backward: p_N = q_N; k_n = Hd_n^-1 B' p_{n+1} (kept in z); p_n = A' p_{n+1} - Kh_n k_n + q_n */")
+    a("    {")
+    qs = stage_cost("        ", wexpr_at("N - 1"))
+    for i in range(s):
+        a(f"        {P[i]} = {qs[i]};")
+    a("    }")
+    add_lq("    ", "N - 1")
+    a("    for (n = N - 1; n >= 0; --n) {")
+    a(f"        const real *h = &{names['HDI']}[n * {m * m}];")
+    for j in range(m):
+        a(f"        const real b{j} = {_lin([(b.B[i, j], P[i]) for i in range(s)], lit)};")
+    for j in range(m):
+        hk = " + ".join(f"h[{j * m + jj}] * b{jj}" for jj in range(m))
+        a(f"        const real k{j} = {hk};")
+    for j, ch in enumerate(b.channels):
+        a(f"        z[n * NU + {ch}] = k{j};")
+    a("        if (n == 0) {")
+    a("            break;")
+    a("        }")
+    a("        {")
+    a(f"            const real *kh = &{names['KH']}[n * {s * m}];")
+    a("            r = &ref[(n - 1) * NYT];")
+    a("            {")
+    qs = stage_cost("                ", wexpr_at("n - 1"))
+    for i in range(s):
+        atp = _lin([(b.A[jj, i], P[jj]) for jj in range(s)], lit)
+        khk = " + ".join(f"kh[{i * m + j}] * k{j}" for j in range(m))
+        qterm = f" + ({qs[i]})" if qs[i] != lit(0.0) else ""
+        a(f"                const real t{i} = {atp} - ({khk}){qterm};")
+    for i in range(s):
+        a(f"                {P[i]} = t{i};")
+    a("            }")
+    a("        }")
+    add_lq("        ", "n - 1")
+    a("    }")
+    # forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n
+    a("    /* forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n; the absolute states into traj,")
+    a("     * the row values into vu, and the flags */")
+    for i in range(s):
+        a(f"    {X[i]} = {'-' if b.sign[i] < 0 else ''}xi0[{S[i]}];")
+    a("    for (n = 0; n < N; ++n) {")
+    a(f"        const real *kf = &{names['KF']}[n * {m * s}];")
+    a("        real *row = &traj[(n + 1) * NXA];")
+    for j, ch in enumerate(b.channels):
+        kx = " + ".join(f"kf[{j * s + i}] * {X[i]}" for i in range(s))
+        a(f"        const real d{j} = -({kx}) - z[n * NU + {ch}];")
+    for i in range(s):
+        ax = _lin([(b.A[i, jj], X[jj]) for jj in range(s)] + [(b.B[i, j], f"d{j}") for j in range(m)], lit)
+        a(f"        const real y{i} = {ax};")
+    # the absolute state (traj) and, for the rows, the value in the tables' coordinates
+    absolute, decl = [], []
+    for i in range(s):
+        h = c.xi_hover[S[i]]
+        e = ("-" if b.sign[i] < 0 else "") + f"y{i}" + (f" + {lit(h)}" if h != 0.0 else "")
+        if e == f"y{i}":
+            absolute.append(e)
+        else:
+            decl.append(f"        const real a{i} = {e};")
+            absolute.append(f"a{i}")
+    rowval = {}
+    for k, st in enumerate(b.streams):
+        h = b.sign[st] * c.xi_hover[S[st]]
+        if h == 0.0:
+            rowval[k] = f"y{st}"
+        elif b.sign[st] > 0:
+            rowval[k] = absolute[st]
+        else:
+            decl.append(f"        const real v{k} = y{st} + {lit(h)};")
+            rowval[k] = f"v{k}"
+    L.extend(decl)
+    for j, ch in enumerate(b.channels):
+        a(f"        z[n * NU + {ch}] = d{j};")
+    for i in range(s):
+        a(f"        {X[i]} = y{i};")
+    for i in range(s):
+        a(f"        row[{S[i]}] = {absolute[i]};")
+    a("        fin += " + " + ".join(f"({v} - {v})" for v in absolute) + ";")
+    nh = N * m
+    for k in range(nstr):
+        hi, lo = b.bounds[0, k], b.bounds[1, k]
+        hi_t, lo_t = hi + tol * (1.0 + abs(hi)), lo - tol * (1.0 + abs(lo))
+        v = rowval[k]
+        if k < m:
+            a(f"        vu[n * {m} + {k}] = {v};")
+            a(f"        if ({v} > {lit(hi)} || {v} < {lit(lo)}) {{")
+            a("            flags |= LQ_OUTSIDE;")
+            a(f"            if ({v} > {lit(hi_t)} || {v} < {lit(lo_t)}) {{")
+            a("                flags |= LQ_VIOLATED;")
+            a("            }")
+            a("        }")
+        else:
+            a(f"        vu[{nh} + n * {len(b.axes)} + {k - m}] = {v};")
+            a(f"        if ({v} > {lit(hi_t)} || {v} < {lit(lo_t)}) {{")
+            a("            flags |= LQ_VIOLATED;")
+            a("        }")
+    a("    }")
+    a("    if (!(fin == ZERO)) {")
+    a("        flags |= LQ_NONFINITE;")
+    a("    }")
+    a("    return flags;")
+    a("}")
+    return "\n".join(L)
+
+
+def packed_lower(G: np.ndarray) -> np.ndarray:
+    """The lower triangle of a symmetric matrix by rows: G[0, 0], G[1, 0..1], G[2, 0..2], ..."""
+    return np.concatenate([G[i, :i + 1] for i in range(G.shape[0])])
+
+
+def _stream_bounds(b: Block, precision: str) -> np.ndarray:
+    """(4 x streams): hi, lo and the two widened by the primal tolerance (1 + |bound|)."""
+    tol = MPC_PRIMAL_TOL[precision]
+    hi, lo = b.bounds[0], b.bounds[1]
+    return np.vstack([hi, lo, hi + tol * (1.0 + np.abs(hi)), lo - tol * (1.0 + np.abs(lo))])
+
+
+def tables(c: Condensed, blocks: list[Block], precision: str) -> tuple[list[dict], list[dict]]:
+    """The constant tables, each distinct one once (mirror-image blocks share theirs), and the
+    name of each block's: ([{name, ctype, values, comment}], [{kind: name}] per block)."""
+    lit = lambda v: literal(v, precision)  # noqa: E731
+    out, seen, names = [], {}, []
+    const_w = bool(np.all(c.W == c.W[0]))
+    for i, b in enumerate(blocks):
+        kinds = [("KF", "real", b.K.ravel(), f"K_n ({b.m} x {b.s}) per stage n = 0..N-1: du_n = -K_n xi_n - k_n"),
+                 ("KH", "real", b.Kh.ravel(), f"Kh_n = A' P_{{n+1}} B ({b.s} x {b.m}) per stage"),
+                 ("HDI", "real", b.Hdinv.ravel(), f"(R + B' P_{{n+1}} B)^-1 ({b.m} x {b.m}) per stage"),
+                 ("G", "real", packed_lower(b.G), "dual Hessian A H^-1 A' + diag(1/rho on soft rows): its lower triangle by rows"),
+                 ("INV_NORM", "real", b.inv_norm, "1 / ||row of A L^-T||: violations scaled to distances in the least-distance space"),
+                 ("BOUNDS", "real", _stream_bounds(b, precision).ravel(),
+                  f"per row stream: hi, lo, hi + tol (1 + |hi|), lo - tol (1 + |lo|) (tol {MPC_PRIMAL_TOL[precision]!r})")]
+        if not const_w:
+            kinds.append(("WQ", "real", c.W.ravel(), "output weight of each stage 1..N (N x NYT)"))
+        mine = {}
+        for kind, ctype, values, comment in kinds:
+            key = (kind, tuple(lit(v) for v in values))
+            if key not in seen:
+                name = f"{kind}_{i}"
+                seen[key] = name
+                out.append({"name": name, "ctype": ctype, "values": values, "comment": comment,
+                            "blocks": [i]})
+            else:
+                next(t for t in out if t["name"] == seen[key])["blocks"].append(i)
+            mine[kind] = seen[key]
+        names.append(mine)
+    return out, names
 
 
 def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, precision: str, max_work: int) -> dict:
     lit = lambda v: literal(v, precision)  # noqa: E731
     tol = MPC_PRIMAL_TOL[precision]
+    tabs, names = tables(c, blocks, precision)
+    NH, NV = NU * c.N, len(VEL_IDX)
     bctx = []
-    for b in blocks:
-        hi, lo = c.hi[b.cons], c.lo[b.cons]
+    row0 = 0
+    for i, b in enumerate(blocks):
+        grow0 = [int(k) for k in b.channels] + [NH + a for a in b.axes]
         bctx.append({"channels": ", ".join(("theta", "phi", "F")[k] for k in b.channels),
-                     "nz": b.nz, "nc": b.nc, "nrw": b.r_cols.size, "Hinv": b.Hinv, "Z_xi": b.Z_xi,
-                     "Z_r": b.Z_r, "z_0": b.z_0, "r_cols": b.r_cols, "G": b.G, "inv_norm": b.inv_norm,
-                     "hi": hi, "lo": lo, "hi_tol": hi + tol * (1.0 + np.abs(hi)),
-                     "lo_tol": lo - tol * (1.0 + np.abs(lo)), "vars": b.vars, "cons": b.cons})
+                     "states": ", ".join(str(int(v)) for v in b.states),
+                     "signs": ", ".join("+" if v > 0 else "-" for v in b.sign),
+                     "nz": b.nz, "nc": b.nc, "m": b.m, "s": b.s, "nh": c.N * b.m, "nvb": len(b.axes),
+                     "nstr": len(b.streams), "row0": row0, "names": names[i],
+                     "grow0": grow0, "stride": [NU] * b.m + [NV] * len(b.axes),
+                     "ssign": [int(b.sign[st]) for st in b.streams],
+                     "code": lq_code(c, b, i, precision, names[i])})
+        row0 += b.nc
     ncb_max = max(b.nc for b in blocks)
     return {
         "prefix": PREFIX, "PREFIX": PREFIX.upper(),
         "nx": mdl.NX, "nu": NU, "nxa": NXA, "nyt": NYT, "N": c.N, "ts": repr(c.aug.ts), "ts_literal": lit(c.aug.ts),
         "nz": c.nz, "nc": c.nc, "nc_hard": int(np.sum(~c.soft)), "nb": len(blocks),
         "nzb_max": max(b.nz for b in blocks), "ncb_max": ncb_max, "nwb": min(nw_cap, ncb_max),
+        "nstr_max": max(len(b.streams) for b in blocks), "tables": tabs,
         "max_iter": max_iter, "max_work": int(max_work), "max_adds": MPC_MAX_ADDS, "blocks": bctx, "xi_hover": c.xi_hover,
         "cy_x": [f"{r} + {lit(v)}" if v != 0.0 else r for r, v in zip(sparse_products(c.aug.Cy, "xi", lit), c.aug.cy)],
         "aa_x": sparse_products(c.aug.Aa, "xi", lit), "ba_du": sparse_products(c.aug.Ba, "du", lit),
-        "aat_mu": sparse_products(c.aug.Aa.T, "mu", lit), "bat_mu": sparse_products(c.aug.Ba.T, "mu", lit),
-        "vel_idx": list(VEL_IDX), "nv": len(VEL_IDX), "hover_nz": [int(i) for i in np.flatnonzero(c.xi_hover)], "rcols_pad": RCOLS_PAD, "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
+        "nv": NV, "hover_nz": [int(i) for i in np.flatnonzero(c.xi_hover)], "u_lo": c.lo[:NU], "u_hi": c.hi[:NU],
         "u_lo_tol": c.lo[:NU] - MPC_GUARD_TOL[precision] * (1.0 + np.abs(c.lo[:NU])),
         "u_hi_tol": c.hi[:NU] + MPC_GUARD_TOL[precision] * (1.0 + np.abs(c.hi[:NU])),
         "guard_tol": repr(MPC_GUARD_TOL[precision]), "input_max_literal": lit(MPC_INPUT_MAX),
@@ -277,21 +735,19 @@ def memory(c: Condensed, blocks: list[Block], nw_cap: int, precision: str) -> di
     const_bytes counts the tables (not the NB-entry descriptor of pointers to them)."""
     r = 8 if precision == "double" else 4
     NB = len(blocks)
-    nzb = max(b.nz for b in blocks)
     ncb = max(b.nc for b in blocks)
     nw = min(nw_cap, ncb)
+    nstr = max(len(b.streams) for b in blocks)
 
     def align(n, a):
         return (n + a - 1) // a * a
 
-    const = 0
-    for b in blocks:
-        const += r * (b.nz * b.nz + NXA * b.nz + b.r_cols.size * b.nz + b.nz + b.nc * b.nc + 5 * b.nc)
-        const += 2 * (b.r_cols.size + b.nz + b.nc)
-    const += r * (NXA + 4 * NU + 4) + len(VEL_IDX) + int(np.count_nonzero(c.xi_hover))   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars, VEL_IDX, HOVER_NZ
+    tabs, _ = tables(c, blocks, precision)
+    const = sum(r * len(t["values"]) for t in tabs)
+    const += r * (NXA + 4 * NU + 4) + int(np.count_nonzero(c.xi_hover))   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars, HOVER_NZ
     block_mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + 1 + nw)
     mem = NB * block_mem
-    work = align(r * (NXA + 3 * c.nz + c.nc + nzb + 2 * ncb + NB * nw + 2 * nw + NXA) + 2 * ncb, r)
+    work = align(r * (NXA + c.nz + c.nc + 2 * ncb + c.N * nstr + NB * nw + 2 * nw) + 2 * ncb, r)
     out = align(r * (NU + (c.N + 1) * NXA) + 4 * 4, r)   # + status, iterations, work, n_active
     return {"const_bytes": const, "memory_bytes": mem, "workspace_bytes": work, "output_bytes": out,
             "total_bytes": const + mem + work + out}
