@@ -747,7 +747,7 @@ def memory(c: Condensed, blocks: list[Block], nw_cap: int, precision: str) -> di
     const += r * (NXA + 4 * NU + 4) + int(np.count_nonzero(c.xi_hover))   # XI_HOVER, U_LO, U_HI, U_LO_TOL, U_HI_TOL, scalars, HOVER_NZ
     block_mem = align(4 + 2 * nw + nw, r) + r * (nw * (nw - 1) // 2 + 1 + nw)
     mem = NB * block_mem
-    work = align(r * (NXA + c.nz + c.nc + 2 * ncb + c.N * nstr + NB * nw + 2 * nw) + 2 * ncb, r)
+    work = align(r * (NXA + c.nz + c.nc + ncb + c.N * nstr + NB * nw + 2 * nw) + 2 * ncb, r)
     out = align(r * (NU + (c.N + 1) * NXA) + 4 * 4, r)   # + status, iterations, work, n_active
     return {"const_bytes": const, "memory_bytes": mem, "workspace_bytes": work, "output_bytes": out,
             "total_bytes": const + mem + work + out}

@@ -83,57 +83,81 @@ static void simulate(const real *xi0, real *z, int clip, real *traj)
 }
 
 /*
- * Column c of a block's symmetric G (its lower triangle by rows: row i holds G[i, 0..i] from
- * i (i + 1) / 2): rows 0..c are row c of the triangle, rows i > c lie down column c, i + 1 apart.
- * gcol_set: t = G[:, c] l; gcol_add: t += G[:, c] l; gcol_sub: t -= G[:, c] l.
+ * A block's symmetric G is stored as its lower triangle by rows (row i holds G[i, 0..i] from
+ * i (i + 1) / 2).  Column c of G: rows 0..c are row c of the triangle (contiguous), rows i > c
+ * lie down column c of the triangle, i + 1 apart (from 2 c + 1 past the start of row c).
  */
-static void gcol_set(const real *g, int nc, int c, real l, real *t)
+
+/* v -= G[:, c] l */
+static void gcol_sub(const real *g, int nc, int c, real l, real *v)
 {
     const real *row = &g[c * (c + 1) / 2], *p = &row[2 * c + 1];
     int i;
     for (i = 0; i <= c; ++i) {
-        t[i] = row[i] * l;
+        v[i] -= row[i] * l;
     }
     for (i = c + 1; i < nc; ++i) {
-        t[i] = *p * l;
+        v[i] -= *p * l;
         p += i + 1;
     }
 }
 
-static void gcol_add(const real *g, int nc, int c, real l, real *t)
+/* v -= G[:, c0] l0 + G[:, c1] l1 + G[:, c2] l2 + G[:, c3] l3 for c0 < c1 < c2 < c3: five stretches
+ * of rows, in each a fixed set of the four columns on their rows of the triangle (contiguous),
+ * the others down their columns. */
+static void gcols4_sub(const real *g, int nc, const int c[4], const real l[4], real *v)
 {
-    const real *row = &g[c * (c + 1) / 2], *p = &row[2 * c + 1];
+    const real *p0 = &g[c[0] * (c[0] + 1) / 2], *p1 = &g[c[1] * (c[1] + 1) / 2];
+    const real *p2 = &g[c[2] * (c[2] + 1) / 2], *p3 = &g[c[3] * (c[3] + 1) / 2];
+    const real l0 = l[0], l1 = l[1], l2 = l[2], l3 = l[3];
     int i;
-    for (i = 0; i <= c; ++i) {
-        t[i] += row[i] * l;
+    for (i = 0; i <= c[0]; ++i) {
+        v[i] -= p0[i] * l0 + p1[i] * l1 + p2[i] * l2 + p3[i] * l3;
     }
-    for (i = c + 1; i < nc; ++i) {
-        t[i] += *p * l;
-        p += i + 1;
+    p0 += 2 * c[0] + 1;
+    for (; i <= c[1]; ++i) {
+        v[i] -= *p0 * l0 + p1[i] * l1 + p2[i] * l2 + p3[i] * l3;
+        p0 += i + 1;
+    }
+    p1 += 2 * c[1] + 1;
+    for (; i <= c[2]; ++i) {
+        v[i] -= *p0 * l0 + *p1 * l1 + p2[i] * l2 + p3[i] * l3;
+        p0 += i + 1;
+        p1 += i + 1;
+    }
+    p2 += 2 * c[2] + 1;
+    for (; i <= c[3]; ++i) {
+        v[i] -= *p0 * l0 + *p1 * l1 + *p2 * l2 + p3[i] * l3;
+        p0 += i + 1;
+        p1 += i + 1;
+        p2 += i + 1;
+    }
+    p3 += 2 * c[3] + 1;
+    for (; i < nc; ++i) {
+        v[i] -= *p0 * l0 + *p1 * l1 + *p2 * l2 + *p3 * l3;
+        p0 += i + 1;
+        p1 += i + 1;
+        p2 += i + 1;
+        p3 += i + 1;
     }
 }
 
-static void gcol_sub(const real *g, int nc, int c, real l, real *t)
-{
-    const real *row = &g[c * (c + 1) / 2], *p = &row[2 * c + 1];
-    int i;
-    for (i = 0; i <= c; ++i) {
-        t[i] -= row[i] * l;
-    }
-    for (i = c + 1; i < nc; ++i) {
-        t[i] -= *p * l;
-        p += i + 1;
-    }
-}
-
-/* Solve (L D L') x = b for a block's working set (x and b may alias). */
+/* Solve (L D L') x = b for a block's working set (x and b may alias).  The inner loops run four
+ * terms per pass, in the order of the plain loops (the same rounding). */
 static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
 {
     int i, k, m = bm->nw;
     for (i = 0; i < m; ++i) {
+        const real *li = &LW(bm, i, 0);
         real acc = b[i];
-        for (k = 0; k < i; ++k) {
-            acc -= LW(bm, i, k) * x[k];
+        for (k = 0; k + 3 < i; k += 4) {
+            acc -= li[k] * x[k];
+            acc -= li[k + 1] * x[k + 1];
+            acc -= li[k + 2] * x[k + 2];
+            acc -= li[k + 3] * x[k + 3];
+        }
+        for (; k < i; ++k) {
+            acc -= li[k] * x[k];
         }
         x[i] = acc;
     }
@@ -141,8 +165,16 @@ static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
         x[i] /= bm->Dw[i];
     }
     for (i = m - 1; i > 0; --i) {
-        for (k = 0; k < i; ++k) {
-            x[k] -= LW(bm, i, k) * x[i];
+        const real *li = &LW(bm, i, 0);
+        const real xi = x[i];
+        for (k = 0; k + 3 < i; k += 4) {
+            x[k] -= li[k] * xi;
+            x[k + 1] -= li[k + 1] * xi;
+            x[k + 2] -= li[k + 2] * xi;
+            x[k + 3] -= li[k + 3] * xi;
+        }
+        for (; k < i; ++k) {
+            x[k] -= li[k] * xi;
         }
     }
 }
@@ -155,9 +187,16 @@ static int ws_add(const block_t *B, sp_mpc_block_memory *bm, real *y, int j, int
     real d = gj[j];
     for (k = 0; k < m; ++k) { /* forward solve L y = G[W, j] */
         const int c = bm->widx[k];
+        const real *lk = &LW(bm, k, 0);
         real acc = c <= j ? gj[c] : B->g[c * (c + 1) / 2 + j];
-        for (i = 0; i < k; ++i) {
-            acc -= LW(bm, k, i) * y[i];
+        for (i = 0; i + 3 < k; i += 4) { /* four terms per pass, in the plain loop's order */
+            acc -= lk[i] * y[i];
+            acc -= lk[i + 1] * y[i + 1];
+            acc -= lk[i + 2] * y[i + 2];
+            acc -= lk[i + 3] * y[i + 3];
+        }
+        for (; i < k; ++i) {
+            acc -= lk[i] * y[i];
         }
         y[k] = acc;
     }
@@ -279,18 +318,24 @@ static int solve_block(const block_t *B, int b, sp_mpc_block_memory *bm, sp_mpc_
         for (i = 0; i < m; ++i) {
             lam[i] = w->lstar[i];
         }
-        /* primal: v = vu - G[:, W] lambda, four members at a time (v -= (g0 l0 + g1 l1 + g2 l2 + g3 l3)) */
+        /* primal: v = vu - G[:, W] lambda, four members at a time (in ascending row order) */
         for (i = 0; i < nc; ++i) {
             w->v[i] = vub[i];
         }
         for (k = 0; k + 3 < m; k += 4) {
-            gcol_set(B->g, nc, bm->widx[k], lam[k], w->t);
-            gcol_add(B->g, nc, bm->widx[k + 1], lam[k + 1], w->t);
-            gcol_add(B->g, nc, bm->widx[k + 2], lam[k + 2], w->t);
-            gcol_add(B->g, nc, bm->widx[k + 3], lam[k + 3], w->t);
-            for (i = 0; i < nc; ++i) {
-                w->v[i] -= w->t[i];
+            int c[4], q, r;
+            real l[4];
+            for (q = 0; q < 4; ++q) { /* insertion sort of the four by row */
+                const int cq = bm->widx[k + q];
+                const real lq = lam[k + q];
+                for (r = q; r > 0 && c[r - 1] > cq; --r) {
+                    c[r] = c[r - 1];
+                    l[r] = l[r - 1];
+                }
+                c[r] = cq;
+                l[r] = lq;
             }
+            gcols4_sub(B->g, nc, c, l, w->v);
         }
         for (; k < m; ++k) {
             gcol_sub(B->g, nc, bm->widx[k], lam[k], w->v);
@@ -403,7 +448,7 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
         out->traj[i] = w->xi0[i] + XI_HOVER[i];
     }
     for (b = 0; b < NB; ++b) {
-        flags[b] = BLOCKS[b].lq(w->xi0, ref, 0, w->z, out->traj, &w->vu[BLOCKS[b].row0]);
+        flags[b] = lq_block(b, w->xi0, ref, 0, w->z, out->traj, &w->vu[BLOCKS[b].row0]);
     }
 
     /* ---- dual active-set iterations per block, warm-started from mem ---- */
@@ -451,7 +496,7 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
                                          : ((r - B->nh) / B->nvb) * B->nstr + B->m + (r - B->nh) % B->nvb;
                 w->lq[at] = w->lam[b][k];
             }
-            flags[b] = B->lq(w->xi0, ref, w->lq, w->z, out->traj, &w->vu[B->row0]);
+            flags[b] = lq_block(b, w->xi0, ref, w->lq, w->z, out->traj, &w->vu[B->row0]);
         }
         all |= flags[b];
     }
