@@ -27,12 +27,37 @@
 /* A block's stream k: its bounds, and the stream of block-local row r. */
 #define S_HI(B, k) ((B)->bounds[(k)])
 #define S_LO(B, k) ((B)->bounds[(B)->nstr + (k)])
-#define S_HI_TOL(B, k) ((B)->bounds[2 * (B)->nstr + (k)])
-#define S_LO_TOL(B, k) ((B)->bounds[3 * (B)->nstr + (k)])
 
 static int row_stream(const block_t *B, int r)
 {
     return r < B->nh ? r % B->m : B->m + (r - B->nh) % B->nvb;
+}
+
+/*
+ * Rows i0..i1-1 of a block, the stream of row i0 being k0 and the streams cycling through k0..k0+nk-1
+ * (stage-major rows): the row outside the working set with the largest violation beyond the
+ * primal tolerance, scaled to a distance (d > *worst replaces *j, *up, *worst).
+ */
+static void most_violated(const block_t *B, const real *v, const unsigned char *in_w, int i0, int i1,
+                          int k0, int nk, int *j, int *up, real *worst)
+{
+    const real *hi = B->bounds, *lo = hi + B->nstr, *hi_tol = lo + B->nstr, *lo_tol = hi_tol + B->nstr;
+    int i, k = k0;
+    for (i = i0; i < i1; ++i) {
+        const real vi = v[i];
+        if ((vi > hi_tol[k] || vi < lo_tol[k]) && !in_w[i]) {
+            const int is_up = vi > hi_tol[k];
+            const real d = (is_up ? vi - hi[k] : lo[k] - vi) * B->inv_norm[i];
+            if (d > *worst) {
+                *worst = d;
+                *j = i;
+                *up = is_up;
+            }
+        }
+        if (++k == k0 + nk) {
+            k = k0;
+        }
+    }
 }
 
 /* Strictly lower part of a block's working-set factor: element (r, c), c < r. */
@@ -340,27 +365,13 @@ static int solve_block(const block_t *B, int b, sp_mpc_block_memory *bm, sp_mpc_
         for (; k < m; ++k) {
             gcol_sub(B->g, nc, bm->widx[k], lam[k], w->v);
         }
-        /* the most violated row outside W, by distance in the least-distance space (rows
-         * stage by stage, stream by stream: the hard ones, then the soft ones) */
+        /* the most violated row outside W, by distance in the least-distance space: the hard
+         * rows, then the soft ones, in row order (the first of equal distances wins) */
         {
-            int j = -1, up = 0, n, ks;
+            int j = -1, up = 0;
             real worst = ZERO;
-            for (i = 0, n = 0; n < 2 * N; ++n) {
-                const int k0 = n < N ? 0 : B->m, k1 = n < N ? B->m : B->nstr;
-                for (ks = k0; ks < k1; ++ks, ++i) {
-                    const real vh = w->v[i] - S_HI_TOL(B, ks);
-                    const real vl = S_LO_TOL(B, ks) - w->v[i];
-                    if ((vh > ZERO || vl > ZERO) && !w->in_w[i]) {
-                        const int is_up = vh > ZERO;
-                        const real d = (is_up ? w->v[i] - S_HI(B, ks) : S_LO(B, ks) - w->v[i]) * B->inv_norm[i];
-                        if (d > worst) {
-                            worst = d;
-                            j = i;
-                            up = is_up;
-                        }
-                    }
-                }
-            }
+            most_violated(B, w->v, w->in_w, 0, B->nh, 0, B->m, &j, &up, &worst);
+            most_violated(B, w->v, w->in_w, B->nh, nc, B->m, B->nvb, &j, &up, &worst);
             if (j < 0) {
                 status = SP_MPC_OPTIMAL;
                 break;
