@@ -223,6 +223,10 @@ class Block:
     axes: tuple            # velocity axes (index into VEL_IDX) of the soft streams
     bounds: np.ndarray     # (4 x len(streams)) hi, lo, hi_tol, lo_tol of each stream's rows, in the
                            # tables' coordinates (a stream of sign -1 has (-hi, -lo) of its rows)
+    shifts: tuple          # (state, output) pairs: the state is an integrator (no other state
+                           # depends on it, no row on it) with a unit weight in one tracked output;
+                           # the C solves for it relative to the position where that output meets
+                           # its reference at stage N (shift_origin)
 
     @property
     def nz(self) -> int:
@@ -327,18 +331,43 @@ def lq_solve(c: Condensed, b: Block, xi0, ref, lq=None):
                 v[st] += lq[n - 1][k]
         return v
 
+    # the shifted integrators: x_i = x''_i + c_i (translation-invariant: the optimum is the same)
+    shift = np.zeros(b.s)
+    for i, o in b.shifts:
+        shift[i] = b.Cs[o, i] * (ref[N - 1, o] - yh[o])
+    yh = yh + Cs @ shift
     p, kk = q(N), np.zeros((N, b.m))
     for n in range(N - 1, -1, -1):
         kk[n] = b.Hdinv[n] @ (b.B.T @ p)
         if n >= 1:
             p = b.A.T @ p - b.Kh[n] @ kk[n] + q(n)
-    x = b.sign * np.asarray(xi0, float)[S]
+    x = b.sign * np.asarray(xi0, float)[S] - shift
     du, xs = np.zeros((N, b.m)), np.zeros((N, b.s))
     for n in range(N):
         du[n] = -(b.K[n] @ x) - kk[n]
         x = b.A @ x + b.B @ du[n]
-        xs[n] = b.sign * x
+        xs[n] = b.sign * (x + shift)
     return du, xs
+
+
+def shiftable(A: np.ndarray, Cs: np.ndarray, W: np.ndarray, streams) -> tuple:
+    """(state, output) of the block's integrators that the C solves for relative to a reference
+    point: column i of A is the unit vector e_i (x_i feeds only itself, with weight 1: adding a
+    constant to it changes no other state), no row stream is on it, and exactly one tracked
+    output with a weight has it, with coefficient +-1.  Solving relative to the reference keeps
+    the costate small: the sum of the tracking errors of the stages, not of the positions (a
+    float build with absolute positions rounds the feedforward of metres of reference)."""
+    out = []
+    weighted = [o for o in range(NYT) if np.any(W[:, o] != 0.0)]
+    for i in range(A.shape[0]):
+        e = np.zeros(A.shape[0])
+        e[i] = 1.0
+        if not np.array_equal(A[:, i], e) or i in streams:
+            continue
+        outs = [o for o in weighted if Cs[o, i] != 0.0]
+        if len(outs) == 1 and abs(Cs[outs[0], i]) == 1.0 and not any(o == outs[0] for _, o in out):
+            out.append((i, outs[0]))
+    return tuple(out)
 
 
 def _row_streams(b: Block) -> list[int]:
@@ -457,7 +486,7 @@ def split_blocks(c: Condensed) -> list[Block]:
             bounds[:2, k] = (hi[0], lo[0]) if D[st] > 0 else (-lo[0], -hi[0])
         b = Block(tuple(chans), np.array(S), vars_, cons, Hinv, -Hinv @ c.F_xi[vars_], Z_r,
                   -Hinv @ c.f_0[vars_], used, G, inv_norm, D, A, B, Cs, K, Kh, Hdi, outputs, streams, axes,
-                  bounds)
+                  bounds, shiftable(A, Cs, c.W, streams))
         err = riccati_matches_condensed(c, b)
         if not err <= RICCATI_CHECK_TOL:
             raise ValueError(f"block {chans}: the Riccati optimum differs from the condensed QP's by "
@@ -523,12 +552,20 @@ def lq_code(c: Condensed, b: Block, idx: int, precision: str, names: dict) -> st
     a("    real fin = ZERO;")
     a("    unsigned int flags = 0U;")
     a("    int n;")
+    shifted = {o: i for i, o in b.shifts}
+    for i, o in b.shifts:
+        # c_i: the integrator's value (tables' coordinates) where output o meets its stage-N reference
+        a(f"    const real cr{o} = ref[(N - 1) * NYT + {o}];")
+        d = f"cr{o}" if yh[o] == 0.0 else (f"(cr{o} - {lit(yh[o])})" if yh[o] > 0 else f"(cr{o} + {lit(-yh[o])})")
+        a(f"    const real c{i} = {'-' if b.Cs[o, i] < 0 else ''}{d};")
 
     def stage_cost(indent: str, wexpr):
         """declarations of e_o = W_o (yh_o - r_o) and the expressions q_i = sum_o Cs[o, i] e_o"""
         for o in b.outputs:
             w = wexpr(o)
-            if yh[o] == 0.0:
+            if o in shifted:   # yh_o + Cs[o, i] c_i = r_N,o
+                a(f"{indent}const real e{o} = {w} * (cr{o} - r[{o}]);")
+            elif yh[o] == 0.0:
                 a(f"{indent}const real e{o} = -({w} * r[{o}]);")
             else:
                 a(f"{indent}const real e{o} = {w} * ({lit(yh[o])} - r[{o}]);")
@@ -585,8 +622,9 @@ def lq_code(c: Condensed, b: Block, idx: int, precision: str, names: dict) -> st
     # forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n
     a("    /* forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n; the absolute states into traj,")
     a("     * the row values into vu, and the flags */")
+    shifts = {i for i, _ in b.shifts}
     for i in range(s):
-        a(f"    {X[i]} = {'-' if b.sign[i] < 0 else ''}xi0[{S[i]}];")
+        a(f"    {X[i]} = {'-' if b.sign[i] < 0 else ''}xi0[{S[i]}]{f' - c{i}' if i in shifts else ''};")
     a("    for (n = 0; n < N; ++n) {")
     a(f"        const real *kf = &{names['KF']}[n * {m * s}];")
     a("        real *row = &traj[(n + 1) * NXA];")
@@ -600,7 +638,8 @@ def lq_code(c: Condensed, b: Block, idx: int, precision: str, names: dict) -> st
     absolute, decl = [], []
     for i in range(s):
         h = c.xi_hover[S[i]]
-        e = ("-" if b.sign[i] < 0 else "") + f"y{i}" + (f" + {lit(h)}" if h != 0.0 else "")
+        e = f"(y{i} + c{i})" if i in shifts else f"y{i}"
+        e = ("-" if b.sign[i] < 0 else "") + e + (f" + {lit(h)}" if h != 0.0 else "")
         if e == f"y{i}":
             absolute.append(e)
         else:

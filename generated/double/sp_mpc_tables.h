@@ -1533,9 +1533,11 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
     real fin = ZERO;
     unsigned int flags = 0U;
     int n;
+    const real cr0 = ref[(N - 1) * NYT + 0];
+    const real c0 = cr0;
     /* backward: p_N = q_N; k_n = Hd_n^-1 B' p_{n+1} (kept in z); p_n = A' p_{n+1} - Kh_n k_n + q_n */
     {
-        const real e0 = -(10.0 * r[0]);
+        const real e0 = 10.0 * (cr0 - r[0]);
         p0 = e0;
         p1 = -2.0 * e0;
         p2 = 0.0;
@@ -1560,7 +1562,7 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
             const real *kh = &KH_0[n * 6];
             r = &ref[(n - 1) * NYT];
             {
-                const real e0 = -(10.0 * r[0]);
+                const real e0 = 10.0 * (cr0 - r[0]);
                 const real t0 = p0 - (kh[0] * k0) + (e0);
                 const real t1 = -0.005245194502457018 * p0 + 0.9912618939848122 * p1 - 0.20945163276059417 * p2 - 0.3488531938334751 * p3 - (kh[1] * k0) + (-2.0 * e0);
                 const real t2 = 0.04996428189838409 * p0 + 2.3737081296165485e-05 * p1 + 0.9985707841648002 * p2 + 0.000947343262472858 * p3 - (kh[2] * k0);
@@ -1583,7 +1585,7 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
     }
     /* forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n; the absolute states into traj,
      * the row values into vu, and the flags */
-    x0 = xi0[0];
+    x0 = xi0[0] - c0;
     x1 = xi0[3];
     x2 = xi0[5];
     x3 = xi0[8];
@@ -1599,6 +1601,7 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
         const real y3 = -0.3488531938334751 * x1 + 0.000947343262472858 * x2 + 0.9879438188580276 * x3 + 0.3088041978974983 * x4 + 0.04028185670349186 * x5 + 0.04028185670349186 * d0;
         const real y4 = 0.7788007830714049 * x4 + 0.22119921692859512 * x5 + 0.22119921692859512 * d0;
         const real y5 = x5 + d0;
+        const real a0 = (y0 + c0);
         z[n * NU + 0] = d0;
         x0 = y0;
         x1 = y1;
@@ -1606,13 +1609,13 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
         x3 = y3;
         x4 = y4;
         x5 = y5;
-        row[0] = y0;
+        row[0] = a0;
         row[3] = y1;
         row[5] = y2;
         row[8] = y3;
         row[10] = y4;
         row[13] = y5;
-        fin += (y0 - y0) + (y1 - y1) + (y2 - y2) + (y3 - y3) + (y4 - y4) + (y5 - y5);
+        fin += (a0 - a0) + (y1 - y1) + (y2 - y2) + (y3 - y3) + (y4 - y4) + (y5 - y5);
         vu[n * 1 + 0] = y5;
         if (y5 > 0.75 || y5 < -0.75) {
             flags |= LQ_OUTSIDE;
@@ -1648,9 +1651,11 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
     real fin = ZERO;
     unsigned int flags = 0U;
     int n;
+    const real cr1 = ref[(N - 1) * NYT + 1];
+    const real c0 = -cr1;
     /* backward: p_N = q_N; k_n = Hd_n^-1 B' p_{n+1} (kept in z); p_n = A' p_{n+1} - Kh_n k_n + q_n */
     {
-        const real e1 = -(10.0 * r[1]);
+        const real e1 = 10.0 * (cr1 - r[1]);
         p0 = -e1;
         p1 = 2.0 * e1;
         p2 = 0.0;
@@ -1675,7 +1680,7 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
             const real *kh = &KH_0[n * 6];
             r = &ref[(n - 1) * NYT];
             {
-                const real e1 = -(10.0 * r[1]);
+                const real e1 = 10.0 * (cr1 - r[1]);
                 const real t0 = p0 - (kh[0] * k0) + (-e1);
                 const real t1 = -0.005245194502457018 * p0 + 0.9912618939848122 * p1 - 0.20945163276059417 * p2 - 0.3488531938334751 * p3 - (kh[1] * k0) + (2.0 * e1);
                 const real t2 = 0.04996428189838409 * p0 + 2.3737081296165485e-05 * p1 + 0.9985707841648002 * p2 + 0.000947343262472858 * p3 - (kh[2] * k0);
@@ -1698,7 +1703,7 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
     }
     /* forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n; the absolute states into traj,
      * the row values into vu, and the flags */
-    x0 = -xi0[1];
+    x0 = -xi0[1] - c0;
     x1 = xi0[4];
     x2 = -xi0[6];
     x3 = xi0[9];
@@ -1714,7 +1719,7 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
         const real y3 = -0.3488531938334751 * x1 + 0.000947343262472858 * x2 + 0.9879438188580276 * x3 + 0.3088041978974983 * x4 + 0.04028185670349186 * x5 + 0.04028185670349186 * d0;
         const real y4 = 0.7788007830714049 * x4 + 0.22119921692859512 * x5 + 0.22119921692859512 * d0;
         const real y5 = x5 + d0;
-        const real a0 = -y0;
+        const real a0 = -(y0 + c0);
         const real a2 = -y2;
         z[n * NU + 1] = d0;
         x0 = y0;
@@ -1765,9 +1770,11 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
     real fin = ZERO;
     unsigned int flags = 0U;
     int n;
+    const real cr2 = ref[(N - 1) * NYT + 2];
+    const real c0 = (cr2 + 2.0);
     /* backward: p_N = q_N; k_n = Hd_n^-1 B' p_{n+1} (kept in z); p_n = A' p_{n+1} - Kh_n k_n + q_n */
     {
-        const real e2 = 10000.0 * (-2.0 - r[2]);
+        const real e2 = 10000.0 * (cr2 - r[2]);
         const real e5 = 0.05 * (49.050000000000004 - r[5]);
         p0 = e2;
         p1 = 0.0;
@@ -1791,7 +1798,7 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
             const real *kh = &KH_2[n * 4];
             r = &ref[(n - 1) * NYT];
             {
-                const real e2 = 10000.0 * (-2.0 - r[2]);
+                const real e2 = 10000.0 * (cr2 - r[2]);
                 const real e5 = 0.05 * (49.050000000000004 - r[5]);
                 const real t0 = p0 - (kh[0] * k0) + (e2);
                 const real t1 = 0.049950033316673345 * p0 + 0.9980019986673331 * p1 - (kh[1] * k0);
@@ -1811,7 +1818,7 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
     }
     /* forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n; the absolute states into traj,
      * the row values into vu, and the flags */
-    x0 = xi0[2];
+    x0 = xi0[2] - c0;
     x1 = xi0[7];
     x2 = xi0[12];
     x3 = xi0[15];
@@ -1823,6 +1830,7 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
         const real y1 = 0.9980019986673331 * x1 + 0.006313853281521953 * x2 + 0.0036761533818127153 * x3 + 0.0036761533818127153 * d0;
         const real y2 = 0.36787944117144233 * x2 + 0.6321205588285577 * x3 + 0.6321205588285577 * d0;
         const real y3 = x3 + d0;
+        const real a0 = (y0 + c0);
         const real a2 = y2 + 49.050000000000004;
         const real a3 = y3 + 49.050000000000004;
         z[n * NU + 2] = d0;
@@ -1830,11 +1838,11 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
         x1 = y1;
         x2 = y2;
         x3 = y3;
-        row[2] = y0;
+        row[2] = a0;
         row[7] = y1;
         row[12] = a2;
         row[15] = a3;
-        fin += (y0 - y0) + (y1 - y1) + (a2 - a2) + (a3 - a3);
+        fin += (a0 - a0) + (y1 - y1) + (a2 - a2) + (a3 - a3);
         vu[n * 1 + 0] = a3;
         if (a3 > 98.10000000000001 || a3 < 12.262500000000001) {
             flags |= LQ_OUTSIDE;

@@ -1533,9 +1533,11 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
     real fin = ZERO;
     unsigned int flags = 0U;
     int n;
+    const real cr0 = ref[(N - 1) * NYT + 0];
+    const real c0 = cr0;
     /* backward: p_N = q_N; k_n = Hd_n^-1 B' p_{n+1} (kept in z); p_n = A' p_{n+1} - Kh_n k_n + q_n */
     {
-        const real e0 = -(1e1f * r[0]);
+        const real e0 = 1e1f * (cr0 - r[0]);
         p0 = e0;
         p1 = -2.0f * e0;
         p2 = 0.0f;
@@ -1560,7 +1562,7 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
             const real *kh = &KH_0[n * 6];
             r = &ref[(n - 1) * NYT];
             {
-                const real e0 = -(1e1f * r[0]);
+                const real e0 = 1e1f * (cr0 - r[0]);
                 const real t0 = p0 - (kh[0] * k0) + (e0);
                 const real t1 = -5.2451943e-3f * p0 + 9.912619e-1f * p1 - 2.0945163e-1f * p2 - 3.488532e-1f * p3 - (kh[1] * k0) + (-2.0f * e0);
                 const real t2 = 4.9964283e-2f * p0 + 2.373708e-5f * p1 + 9.985708e-1f * p2 + 9.4734324e-4f * p3 - (kh[2] * k0);
@@ -1583,7 +1585,7 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
     }
     /* forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n; the absolute states into traj,
      * the row values into vu, and the flags */
-    x0 = xi0[0];
+    x0 = xi0[0] - c0;
     x1 = xi0[3];
     x2 = xi0[5];
     x3 = xi0[8];
@@ -1599,6 +1601,7 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
         const real y3 = -3.488532e-1f * x1 + 9.4734324e-4f * x2 + 9.879438e-1f * x3 + 3.0880418e-1f * x4 + 4.028186e-2f * x5 + 4.028186e-2f * d0;
         const real y4 = 7.788008e-1f * x4 + 2.2119921e-1f * x5 + 2.2119921e-1f * d0;
         const real y5 = x5 + d0;
+        const real a0 = (y0 + c0);
         z[n * NU + 0] = d0;
         x0 = y0;
         x1 = y1;
@@ -1606,13 +1609,13 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
         x3 = y3;
         x4 = y4;
         x5 = y5;
-        row[0] = y0;
+        row[0] = a0;
         row[3] = y1;
         row[5] = y2;
         row[8] = y3;
         row[10] = y4;
         row[13] = y5;
-        fin += (y0 - y0) + (y1 - y1) + (y2 - y2) + (y3 - y3) + (y4 - y4) + (y5 - y5);
+        fin += (a0 - a0) + (y1 - y1) + (y2 - y2) + (y3 - y3) + (y4 - y4) + (y5 - y5);
         vu[n * 1 + 0] = y5;
         if (y5 > 7.5e-1f || y5 < -7.5e-1f) {
             flags |= LQ_OUTSIDE;
@@ -1648,9 +1651,11 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
     real fin = ZERO;
     unsigned int flags = 0U;
     int n;
+    const real cr1 = ref[(N - 1) * NYT + 1];
+    const real c0 = -cr1;
     /* backward: p_N = q_N; k_n = Hd_n^-1 B' p_{n+1} (kept in z); p_n = A' p_{n+1} - Kh_n k_n + q_n */
     {
-        const real e1 = -(1e1f * r[1]);
+        const real e1 = 1e1f * (cr1 - r[1]);
         p0 = -e1;
         p1 = 2.0f * e1;
         p2 = 0.0f;
@@ -1675,7 +1680,7 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
             const real *kh = &KH_0[n * 6];
             r = &ref[(n - 1) * NYT];
             {
-                const real e1 = -(1e1f * r[1]);
+                const real e1 = 1e1f * (cr1 - r[1]);
                 const real t0 = p0 - (kh[0] * k0) + (-e1);
                 const real t1 = -5.2451943e-3f * p0 + 9.912619e-1f * p1 - 2.0945163e-1f * p2 - 3.488532e-1f * p3 - (kh[1] * k0) + (2.0f * e1);
                 const real t2 = 4.9964283e-2f * p0 + 2.373708e-5f * p1 + 9.985708e-1f * p2 + 9.4734324e-4f * p3 - (kh[2] * k0);
@@ -1698,7 +1703,7 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
     }
     /* forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n; the absolute states into traj,
      * the row values into vu, and the flags */
-    x0 = -xi0[1];
+    x0 = -xi0[1] - c0;
     x1 = xi0[4];
     x2 = -xi0[6];
     x3 = xi0[9];
@@ -1714,7 +1719,7 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
         const real y3 = -3.488532e-1f * x1 + 9.4734324e-4f * x2 + 9.879438e-1f * x3 + 3.0880418e-1f * x4 + 4.028186e-2f * x5 + 4.028186e-2f * d0;
         const real y4 = 7.788008e-1f * x4 + 2.2119921e-1f * x5 + 2.2119921e-1f * d0;
         const real y5 = x5 + d0;
-        const real a0 = -y0;
+        const real a0 = -(y0 + c0);
         const real a2 = -y2;
         z[n * NU + 1] = d0;
         x0 = y0;
@@ -1765,9 +1770,11 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
     real fin = ZERO;
     unsigned int flags = 0U;
     int n;
+    const real cr2 = ref[(N - 1) * NYT + 2];
+    const real c0 = (cr2 + 2.0f);
     /* backward: p_N = q_N; k_n = Hd_n^-1 B' p_{n+1} (kept in z); p_n = A' p_{n+1} - Kh_n k_n + q_n */
     {
-        const real e2 = 1e4f * (-2.0f - r[2]);
+        const real e2 = 1e4f * (cr2 - r[2]);
         const real e5 = 5e-2f * (4.905e1f - r[5]);
         p0 = e2;
         p1 = 0.0f;
@@ -1791,7 +1798,7 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
             const real *kh = &KH_2[n * 4];
             r = &ref[(n - 1) * NYT];
             {
-                const real e2 = 1e4f * (-2.0f - r[2]);
+                const real e2 = 1e4f * (cr2 - r[2]);
                 const real e5 = 5e-2f * (4.905e1f - r[5]);
                 const real t0 = p0 - (kh[0] * k0) + (e2);
                 const real t1 = 4.9950033e-2f * p0 + 9.98002e-1f * p1 - (kh[1] * k0);
@@ -1811,7 +1818,7 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
     }
     /* forward: du_n = -K_n xi_n - k_n, xi_{n+1} = A xi_n + B du_n; the absolute states into traj,
      * the row values into vu, and the flags */
-    x0 = xi0[2];
+    x0 = xi0[2] - c0;
     x1 = xi0[7];
     x2 = xi0[12];
     x3 = xi0[15];
@@ -1823,6 +1830,7 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
         const real y1 = 9.98002e-1f * x1 + 6.3138534e-3f * x2 + 3.6761535e-3f * x3 + 3.6761535e-3f * d0;
         const real y2 = 3.6787945e-1f * x2 + 6.3212055e-1f * x3 + 6.3212055e-1f * d0;
         const real y3 = x3 + d0;
+        const real a0 = (y0 + c0);
         const real a2 = y2 + 4.905e1f;
         const real a3 = y3 + 4.905e1f;
         z[n * NU + 2] = d0;
@@ -1830,11 +1838,11 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
         x1 = y1;
         x2 = y2;
         x3 = y3;
-        row[2] = y0;
+        row[2] = a0;
         row[7] = y1;
         row[12] = a2;
         row[15] = a3;
-        fin += (y0 - y0) + (y1 - y1) + (a2 - a2) + (a3 - a3);
+        fin += (a0 - a0) + (y1 - y1) + (a2 - a2) + (a3 - a3);
         vu[n * 1 + 0] = a3;
         if (a3 > 9.81e1f || a3 < 1.22625e1f) {
             flags |= LQ_OUTSIDE;
