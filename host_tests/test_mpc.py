@@ -121,8 +121,9 @@ def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
         n_soft += any(i >= NH for i in act)
     # double: DAQP is solved to 1e-12; the C stops when every row is within 1e-9 (1 + |bound|), and
     # a weakly active row accepted at that tolerance moves du by ~1e-10 on a QP with cond(H) ~ 7.5e4.
-    # Measured: 2.8e-10 in du, 5.0e-8 of the largest multiplier (the multipliers of rows in both
-    # sets absorb a weakly active row's); the bounds are ~4x the measurements.
+    # Measured: 5.7e-11 in du (7.0e-10 with the condensed tables the C used before its Riccati
+    # solves), 4.2e-8 of the largest multiplier (the multipliers of rows in both sets absorb a
+    # weakly active row's); the bounds are ~4x the measurements with the condensed tables.
     assert worst <= 1e-9, worst
     assert worst_lam <= 2e-7, worst_lam
     assert n_soft > 0, "some instances must activate the soft velocity rows"
@@ -148,7 +149,7 @@ def test_against_casadi_solvers(problem, uncapped, loop_instances, solver):
         Hs, fs, As, ls, us = problem.mpc_qp.slack_qp(*inst)
         z = np.array(S(h=Hs, g=fs, a=As, lba=ls, uba=us)["x"]).ravel()[:NH]
         worst = max(worst, np.abs(mpc.z - z).max())
-    # qpOASES is an exact active-set method: measured 8.5e-11 (round-off of both solvers on
+    # qpOASES is an exact active-set method: measured 1.2e-10 (round-off of both solvers on
     # cond(H) ~ 7.5e4), bound 5e-10.  OSQP's polished ADMM solution at eps 1e-10: measured 2.1e-6
     # (polishing does not run when OSQP's iterate has no active set), bound 1e-5.
     assert worst <= (5e-10 if solver == "qpoases" else 1e-5), worst
@@ -174,8 +175,8 @@ def test_float_build_against_double(problem, gen_dirs, loop_instances):
         # 64 of 250 instances differ, all in rows below 1e-3 of the largest multiplier)
         for i in set(a) ^ set(b):
             assert abs(lam.get(i, 0.0)) <= 1e-2 * scale
-    # measured: 3.8e-7 rad on the tilt commands, 1.3e-5 N on thrust, 1.5e-5 on du; the bound
-    # 1e-4 (in rad and N) is 6x the worst seen and far below what the flight controller resolves
+    # measured: 5.4e-6 on the commands (thrust), 1.8e-5 on du; the bound 1e-4 (in rad and N) is
+    # 6x the worst seen and far below what the flight controller resolves
     assert worst_z <= 1e-4, worst_z
     assert worst_u <= 1e-4, worst_u
 
@@ -209,10 +210,12 @@ def test_kkt_residuals(problem, uncapped, loop_instances):
         stat, prim, dual, gap = kkt_residuals(problem, inst, mpc)
         # stationarity relative to |f| (~1e5 here: weights 1e4 on z_l)
         worst = np.maximum(worst, [stat / max(1.0, np.abs(problem.mpc_qp.qp(*inst)[1]).max()), prim, dual, gap])
-    # measured: stationarity 6.6e-10 relative, primal excess 7e-15 (round-off: an ulp of the
-    # thrust values near 49 N) and complementarity 1.0e-12 in physical units (rad, N, m/s), no
-    # multiplier of the wrong sign.  Bounds: 5x, ~50 ulp of the 98 N thrust bound, 10x; the C's
-    # own acceptance (1e-9 (1 + |bound|) per row) is the ceiling a failure would approach.
+    # measured: stationarity 1.6e-13 relative, primal excess 1.4e-14 (round-off: an ulp of the
+    # thrust values near 98 N) and complementarity 5.1e-13 in physical units (rad, N, m/s), no
+    # multiplier of the wrong sign (with the condensed tables the C used before its Riccati
+    # solves: 1.3e-9, 1.4e-14, 1.0e-12; the bounds are from then: 2x, ~70 ulp of the 98 N thrust
+    # bound, 10x); the C's own acceptance (1e-9 (1 + |bound|) per row) is the ceiling a failure
+    # would approach.
     assert worst[0] <= 3e-9, worst
     assert worst[1] <= 1e-12 and worst[2] == 0.0 and worst[3] <= 1e-11, worst
 
@@ -226,8 +229,9 @@ def test_unconstrained_case_is_closed_form(problem, gen_dirs):
     mpc.step(x, u, ref)
     assert mpc.out.n_active == 0
     H, f, *_ = problem.mpc_qp.qp(x, u, ref)
-    # measured 9.1e-12 in du (the C's tables H^-1 F against numpy's solve, cond(H) ~ 7.5e4) and
-    # 1.3e-11 in the trajectory; bounds ~3-4x above
+    # measured 1.0e-15 in du and 3.1e-15 in the trajectory (the C's Riccati recursion against
+    # numpy's solve); with the condensed tables H^-1 F the C used before, 5.3e-12 and 1.2e-11 on
+    # cond(H) ~ 7.5e4: the bounds are ~4-6x those
     np.testing.assert_allclose(mpc.z, np.linalg.solve(H, -f), rtol=0, atol=3e-11)
     # and the predicted trajectory is the (generator's) model's
     np.testing.assert_allclose(mpc.traj, problem.mpc_qp.predict(x, u, np.linalg.solve(H, -f)), rtol=0, atol=5e-11)

@@ -30,14 +30,15 @@ UNCAPPED = 2**31 - 1
 #: Tolerances (see Comparison: relative to 1 + |value| per command channel, and per state
 #: against its range over the horizon), measured on the 1,000 instances of
 #: test_generated_mpc_matches_the_reference:
-#: double: at most 2.7e-12 on the command (9e-11 N on the thrust of a random state) and 1.0e-11 on
-#: the trajectory: the condensed solve (the C's tables H^-1, G = A H^-1 A') and the sparse one
-#: (DAQP on the stage-wise problem) round differently on a Hessian with cond(H) ~ 7.5e4.  The
-#: bounds are ~4-5x the worst seen; the C's primal tolerance (a row counts as satisfied within
-#: 1e-9 (1 + |bound|)) is the ceiling of what an accepted KKT point may legitimately differ by.
-#: float: at most 1.6e-5 on the command (2.2e-4 N on the thrust of a cold jump) and 5.5e-5 on the
-#: trajectory: float32 eps 6e-8 x cond(G) ~ 1.3e5 is ~1e-2 relative in the multipliers and
-#: ~1e-5..1e-4 in the solution; the bounds are ~3x the worst seen.
+#: double: at most 1.4e-13 on the command (2.4e-12 N on the thrust of a cold jump) and 5.8e-13 on
+#: the trajectory since the C solves by each block's Riccati recursion (with the condensed tables
+#: H^-1 F and G = A H^-1 A' it was 2.8e-12 and 1.3e-11: the condensed solve rounds on a Hessian
+#: with cond(H) ~ 7.5e4, the stage-wise ones do not).  The bounds are kept from then (~4x that
+#: worst); the C's primal tolerance (a row counts as satisfied within 1e-9 (1 + |bound|)) is the
+#: ceiling of what an accepted KKT point may legitimately differ by.
+#: float: at most 1.1e-5 on the command (1.5e-4 N on the thrust of a cold jump) and 2.0e-5 on the
+#: trajectory (condensed tables: 1.6e-5 and 5.5e-5): float32 eps 6e-8 x cond(G) ~ 1.3e5 is ~1e-2
+#: relative in the multipliers and ~1e-5..1e-4 in the solution; the bounds are 3-7x the worst seen.
 TOL = {"double": {"u": 1e-11, "traj": 5e-11}, "float": {"u": 5e-5, "traj": 1.5e-4}}
 
 N_LOOP, N_JUMP, N_RANDOM = 500, 200, 300
