@@ -43,6 +43,22 @@ static void most_violated(const block_t *B, const real *v, const unsigned char *
 {
     const real *hi = B->bounds, *lo = hi + B->nstr, *hi_tol = lo + B->nstr, *lo_tol = hi_tol + B->nstr;
     int i, k = k0;
+    if (nk == 1) { /* one stream: its bounds held through the loop (the same test) */
+        const real h = hi[k0], l = lo[k0], ht = hi_tol[k0], lt = lo_tol[k0];
+        for (i = i0; i < i1; ++i) {
+            const real vi = v[i];
+            if ((vi > ht || vi < lt) && !in_w[i]) {
+                const int is_up = vi > ht;
+                const real d = (is_up ? vi - h : l - vi) * B->inv_norm[i];
+                if (d > *worst) {
+                    *worst = d;
+                    *j = i;
+                    *up = is_up;
+                }
+            }
+        }
+        return;
+    }
     for (i = i0; i < i1; ++i) {
         const real vi = v[i];
         if ((vi > hi_tol[k] || vi < lo_tol[k]) && !in_w[i]) {
