@@ -710,3 +710,53 @@ def test_huge_finite_input_is_rejected_and_keeps_warm_start(problem, gen_dirs, l
         assert np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(traj))
         if rejected:
             assert mpc.memory_snapshot() == before
+
+
+def test_coupled_channels_share_a_block(tmp_path):
+    """The blocks follow the model's coupling: with a (fictitious) coupling of the x and y axes in
+    the model (the y velocity driven by the x tilt), the generator merges their channels into one
+    block of two channels and twelve states (its Riccati gains 2 x 12 per stage, four row streams:
+    two hard, two soft), keeps z apart, and the C solves the condensed QP of that model like DAQP
+    does: the same du, active set and multipliers as in test_against_daqp_on_1000_instances
+    (tolerances as there) on 30 random states, a third of them beyond the velocity bound, the
+    first 20 cold, the last 10 each from the previous one's working set (members leave and
+    enter).  The generic code of blocks with several channels runs nowhere else: at hover the
+    axes decouple exactly."""
+    import dataclasses
+    cfg = small_config(max_work=2**31 - 1, max_iterations=1000, working_set_capacity=200)   # the merged block has 200 rows
+    p = generator.derive(cfg)
+    aug = p.augmented
+    Aa = aug.Aa.copy()
+    Aa[6, 10] = 0.05 * Aa[5, 10]          # vy from theta, a twentieth of vx's
+    aug2 = dataclasses.replace(aug, Aa=Aa)
+    m = cfg.mpc
+    qp = gen_mpc.condense(aug2, m.horizon, m.output_weights, m.input_rate_weights, m.slack_weight,
+                          m.velocity_bound, p.mpc_qp.lo[:3], p.mpc_qp.hi[:3], p.mpc_qp.xi_hover)
+    blocks = gen_mpc.split_blocks(qp)
+    assert [b.channels for b in blocks] == [(0, 1), (2,)]
+    assert blocks[0].s == 12 and len(blocks[0].streams) == 4 and blocks[0].K.shape == (50, 2, 12)
+    p2 = dataclasses.replace(p, mpc_qp=qp, mpc_blocks=blocks)
+    mpc = Mpc(render_to_dir(p2, "double", tmp_path))
+    insts = random_instances(p2, 30, seed=7)
+    for k, (x, _, _) in enumerate(insts[::3]):   # a third flying beyond the 10 m/s bound
+        x[5:7] = [12.0, -11.0] if k % 2 else [-11.5, 12.5]
+    kinds = set()
+    for k, inst in enumerate(insts):
+        if k < 20:
+            mpc.reset()
+        _, _, st, _ = mpc.step(*inst)
+        assert st == 0
+        z_ref, act_ref, mult_ref = reference_solution(qp, inst)
+        assert np.abs(mpc.z - z_ref).max() <= 1e-9
+        act = mpc.active_set()
+        lam = dict(zip(act, mpc.lam))
+        scale = max([1.0] + [abs(v) for v in mult_ref.values()])
+        for i in set(act) ^ set(act_ref):
+            assert abs(lam.get(i, 0.0)) <= 2e-7 * scale and abs(mult_ref.get(i, 0.0)) <= 2e-7 * scale
+        for i in set(act) & set(act_ref):
+            assert act[i] == act_ref[i] and abs(lam[i] - mult_ref[i]) <= 2e-7 * scale
+        for i in act:   # which kinds of rows of the coupled block were active
+            kinds.add(("hard", i % 3) if i < NH else ("soft", (i - NH) % 3))
+    # the coupled block's two channels and two velocity axes all had active rows (measured:
+    # every kind of row of both blocks)
+    assert {("hard", 0), ("hard", 1), ("soft", 0), ("soft", 1)} <= kinds, kinds
