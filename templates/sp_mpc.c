@@ -14,12 +14,12 @@
  * the multipliers as linear costs on the rows' states (z = zu - H^-1 A_W' lambda), from the same
  * Riccati recursion as zu.
  */
+#include <math.h> /* isfinite (a macro), fabs/fabsf in the tables (GCC's builtins: no libm call) */
+#include <limits.h>
+
 #include "sp_mpc.h"
 #include "sp_mpc_tables.h"
 #include "sp_linalg.h"
-
-#include <math.h> /* isfinite (a macro; no libm call) */
-#include <limits.h>
 
 #if UINT_MAX < 4294967295U
 #error "the work counter (MAX_WORK) needs a 32-bit unsigned int"
@@ -418,7 +418,7 @@ static int all_plausible(const real *v, int n)
 {
     int i;
     for (i = 0; i < n; ++i) {
-        if (!(v[i] <= INPUT_MAX && v[i] >= -INPUT_MAX)) {
+        if (!(RABS(v[i]) <= INPUT_MAX)) { /* NaN fails too */
             return 0;
         }
     }

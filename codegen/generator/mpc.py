@@ -431,9 +431,9 @@ def riccati_matches_condensed(c: Condensed, b: Block, trials: int = 3) -> float:
     return worst
 
 
-#: the Riccati and the condensed optimum agree to round-off (measured ~1e-10 on the default
-#: configuration: the condensed solve on cond(H) ~ 7.5e4 in double); a wrong weight, stage or
-#: model shows as an O(1) difference
+#: the Riccati and the condensed optimum (and A H^-1 A') agree to round-off (measured at most
+#: 1.2e-12 relative on the default configuration's blocks: the condensed solve on cond(H) ~ 7.5e4
+#: in double); a wrong weight, stage or model shows as an O(1) difference
 RICCATI_CHECK_TOL = 1e-6
 
 
@@ -664,21 +664,28 @@ def lq_code(c: Condensed, b: Block, idx: int, precision: str, names: dict) -> st
         a(f"        row[{S[i]}] = {absolute[i]};")
     a("        fin += " + " + ".join(f"({v} - {v})" for v in absolute) + ";")
     nh = N * m
+
+    def beyond(v, h, l_):
+        """C test of v > h || v < l_; for l_ = -h (as the literals print) the exact |v| > h"""
+        if lit(l_) == lit(-h):
+            return f"RABS({v}) > {lit(h)}"
+        return f"{v} > {lit(h)} || {v} < {lit(l_)}"
+
     for k in range(nstr):
         hi, lo = b.bounds[0, k], b.bounds[1, k]
         hi_t, lo_t = hi + tol * (1.0 + abs(hi)), lo - tol * (1.0 + abs(lo))
         v = rowval[k]
         if k < m:
             a(f"        vu[n * {m} + {k}] = {v};")
-            a(f"        if ({v} > {lit(hi)} || {v} < {lit(lo)}) {{")
+            a(f"        if ({beyond(v, hi, lo)}) {{")
             a("            flags |= LQ_OUTSIDE;")
-            a(f"            if ({v} > {lit(hi_t)} || {v} < {lit(lo_t)}) {{")
+            a(f"            if ({beyond(v, hi_t, lo_t)}) {{")
             a("                flags |= LQ_VIOLATED;")
             a("            }")
             a("        }")
         else:
             a(f"        vu[{nh} + n * {len(b.axes)} + {k - m}] = {v};")
-            a(f"        if ({v} > {lit(hi_t)} || {v} < {lit(lo_t)}) {{")
+            a(f"        if ({beyond(v, hi_t, lo_t)}) {{")
             a("            flags |= LQ_VIOLATED;")
             a("        }")
     a("    }")
