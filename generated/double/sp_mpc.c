@@ -129,23 +129,24 @@ static void simulate(const real *xi0, real *z, int clip, real *traj)
  * lie down column c of the triangle, i + 1 apart (from 2 c + 1 past the start of row c).
  */
 
-/* v -= G[:, c] l */
+/* v -= G[:, c] l.  Down the column, the pointer moves before each access (from G[i - 1, c] to
+ * G[i, c]: i further), so that none points past the table. */
 static void gcol_sub(const real *g, int nc, int c, real l, real *v)
 {
-    const real *row = &g[c * (c + 1) / 2], *p = &row[2 * c + 1];
+    const real *row = &g[c * (c + 1) / 2], *p = &row[c];
     int i;
     for (i = 0; i <= c; ++i) {
         v[i] -= row[i] * l;
     }
     for (i = c + 1; i < nc; ++i) {
+        p += i;
         v[i] -= *p * l;
-        p += i + 1;
     }
 }
 
 /* v -= G[:, c0] l0 + G[:, c1] l1 + G[:, c2] l2 + G[:, c3] l3 for c0 < c1 < c2 < c3: five stretches
  * of rows, in each a fixed set of the four columns on their rows of the triangle (contiguous),
- * the others down their columns. */
+ * the others down their columns (as in gcol_sub). */
 static void gcols4_sub(const real *g, int nc, const int c[4], const real l[4], real *v)
 {
     const real *p0 = &g[c[0] * (c[0] + 1) / 2], *p1 = &g[c[1] * (c[1] + 1) / 2];
@@ -155,31 +156,31 @@ static void gcols4_sub(const real *g, int nc, const int c[4], const real l[4], r
     for (i = 0; i <= c[0]; ++i) {
         v[i] -= p0[i] * l0 + p1[i] * l1 + p2[i] * l2 + p3[i] * l3;
     }
-    p0 += 2 * c[0] + 1;
+    p0 += c[0];
     for (; i <= c[1]; ++i) {
+        p0 += i;
         v[i] -= *p0 * l0 + p1[i] * l1 + p2[i] * l2 + p3[i] * l3;
-        p0 += i + 1;
     }
-    p1 += 2 * c[1] + 1;
+    p1 += c[1];
     for (; i <= c[2]; ++i) {
+        p0 += i;
+        p1 += i;
         v[i] -= *p0 * l0 + *p1 * l1 + p2[i] * l2 + p3[i] * l3;
-        p0 += i + 1;
-        p1 += i + 1;
     }
-    p2 += 2 * c[2] + 1;
+    p2 += c[2];
     for (; i <= c[3]; ++i) {
+        p0 += i;
+        p1 += i;
+        p2 += i;
         v[i] -= *p0 * l0 + *p1 * l1 + *p2 * l2 + p3[i] * l3;
-        p0 += i + 1;
-        p1 += i + 1;
-        p2 += i + 1;
     }
-    p3 += 2 * c[3] + 1;
+    p3 += c[3];
     for (; i < nc; ++i) {
+        p0 += i;
+        p1 += i;
+        p2 += i;
+        p3 += i;
         v[i] -= *p0 * l0 + *p1 * l1 + *p2 * l2 + *p3 * l3;
-        p0 += i + 1;
-        p1 += i + 1;
-        p2 += i + 1;
-        p3 += i + 1;
     }
 }
 
