@@ -756,6 +756,7 @@ def context(c: Condensed, blocks: list[Block], max_iter: int, nw_cap: int, preci
                      "nstr": len(b.streams), "row0": row0, "names": names[i],
                      "grow0": grow0, "stride": [NU] * b.m + [NV] * len(b.axes),
                      "ssign": [int(b.sign[st]) for st in b.streams],
+                     "shifted": [str(int(b.states[i])) for i, _ in b.shifts],
                      "code": lq_code(c, b, i, precision, names[i])})
         row0 += b.nc
     ncb_max = max(b.nc for b in blocks)
