@@ -121,8 +121,9 @@ def test_against_daqp_on_1000_instances(problem, uncapped, loop_instances):
         n_soft += any(i >= NH for i in act)
     # double: DAQP is solved to 1e-12; the C stops when every row is within 1e-9 (1 + |bound|), and
     # a weakly active row accepted at that tolerance moves du by ~1e-10 on a QP with cond(H) ~ 7.5e4.
-    # Measured: 2.8e-10 in du, 5.0e-8 of the largest multiplier (the multipliers of rows in both
-    # sets absorb a weakly active row's); the bounds are ~4x the measurements.
+    # Measured: 5.7e-11 in du (7.0e-10 with the condensed tables the C used before its Riccati
+    # solves), 4.2e-8 of the largest multiplier (the multipliers of rows in both sets absorb a
+    # weakly active row's); the bounds are ~4x the measurements with the condensed tables.
     assert worst <= 1e-9, worst
     assert worst_lam <= 2e-7, worst_lam
     assert n_soft > 0, "some instances must activate the soft velocity rows"
@@ -148,7 +149,7 @@ def test_against_casadi_solvers(problem, uncapped, loop_instances, solver):
         Hs, fs, As, ls, us = problem.mpc_qp.slack_qp(*inst)
         z = np.array(S(h=Hs, g=fs, a=As, lba=ls, uba=us)["x"]).ravel()[:NH]
         worst = max(worst, np.abs(mpc.z - z).max())
-    # qpOASES is an exact active-set method: measured 8.5e-11 (round-off of both solvers on
+    # qpOASES is an exact active-set method: measured 1.2e-10 (round-off of both solvers on
     # cond(H) ~ 7.5e4), bound 5e-10.  OSQP's polished ADMM solution at eps 1e-10: measured 2.1e-6
     # (polishing does not run when OSQP's iterate has no active set), bound 1e-5.
     assert worst <= (5e-10 if solver == "qpoases" else 1e-5), worst
@@ -174,8 +175,8 @@ def test_float_build_against_double(problem, gen_dirs, loop_instances):
         # 64 of 250 instances differ, all in rows below 1e-3 of the largest multiplier)
         for i in set(a) ^ set(b):
             assert abs(lam.get(i, 0.0)) <= 1e-2 * scale
-    # measured: 3.8e-7 rad on the tilt commands, 1.3e-5 N on thrust, 1.5e-5 on du; the bound
-    # 1e-4 (in rad and N) is 6x the worst seen and far below what the flight controller resolves
+    # measured: 5.4e-6 on the commands (thrust), 1.8e-5 on du; the bound 1e-4 (in rad and N) is
+    # 6x the worst seen and far below what the flight controller resolves
     assert worst_z <= 1e-4, worst_z
     assert worst_u <= 1e-4, worst_u
 
@@ -209,10 +210,12 @@ def test_kkt_residuals(problem, uncapped, loop_instances):
         stat, prim, dual, gap = kkt_residuals(problem, inst, mpc)
         # stationarity relative to |f| (~1e5 here: weights 1e4 on z_l)
         worst = np.maximum(worst, [stat / max(1.0, np.abs(problem.mpc_qp.qp(*inst)[1]).max()), prim, dual, gap])
-    # measured: stationarity 6.6e-10 relative, primal excess 7e-15 (round-off: an ulp of the
-    # thrust values near 49 N) and complementarity 1.0e-12 in physical units (rad, N, m/s), no
-    # multiplier of the wrong sign.  Bounds: 5x, ~50 ulp of the 98 N thrust bound, 10x; the C's
-    # own acceptance (1e-9 (1 + |bound|) per row) is the ceiling a failure would approach.
+    # measured: stationarity 1.6e-13 relative, primal excess 1.4e-14 (round-off: an ulp of the
+    # thrust values near 98 N) and complementarity 5.1e-13 in physical units (rad, N, m/s), no
+    # multiplier of the wrong sign (with the condensed tables the C used before its Riccati
+    # solves: 1.3e-9, 1.4e-14, 1.0e-12; the bounds are from then: 2x, ~70 ulp of the 98 N thrust
+    # bound, 10x); the C's own acceptance (1e-9 (1 + |bound|) per row) is the ceiling a failure
+    # would approach.
     assert worst[0] <= 3e-9, worst
     assert worst[1] <= 1e-12 and worst[2] == 0.0 and worst[3] <= 1e-11, worst
 
@@ -226,8 +229,9 @@ def test_unconstrained_case_is_closed_form(problem, gen_dirs):
     mpc.step(x, u, ref)
     assert mpc.out.n_active == 0
     H, f, *_ = problem.mpc_qp.qp(x, u, ref)
-    # measured 9.1e-12 in du (the C's tables H^-1 F against numpy's solve, cond(H) ~ 7.5e4) and
-    # 1.3e-11 in the trajectory; bounds ~3-4x above
+    # measured 1.0e-15 in du and 3.1e-15 in the trajectory (the C's Riccati recursion against
+    # numpy's solve); with the condensed tables H^-1 F the C used before, 5.3e-12 and 1.2e-11 on
+    # cond(H) ~ 7.5e4: the bounds are ~4-6x those
     np.testing.assert_allclose(mpc.z, np.linalg.solve(H, -f), rtol=0, atol=3e-11)
     # and the predicted trajectory is the (generator's) model's
     np.testing.assert_allclose(mpc.traj, problem.mpc_qp.predict(x, u, np.linalg.solve(H, -f)), rtol=0, atol=5e-11)
@@ -706,3 +710,53 @@ def test_huge_finite_input_is_rejected_and_keeps_warm_start(problem, gen_dirs, l
         assert np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(traj))
         if rejected:
             assert mpc.memory_snapshot() == before
+
+
+def test_coupled_channels_share_a_block(tmp_path):
+    """The blocks follow the model's coupling: with a (fictitious) coupling of the x and y axes in
+    the model (the y velocity driven by the x tilt), the generator merges their channels into one
+    block of two channels and twelve states (its Riccati gains 2 x 12 per stage, four row streams:
+    two hard, two soft), keeps z apart, and the C solves the condensed QP of that model like DAQP
+    does: the same du, active set and multipliers as in test_against_daqp_on_1000_instances
+    (tolerances as there) on 30 random states, a third of them beyond the velocity bound, the
+    first 20 cold, the last 10 each from the previous one's working set (members leave and
+    enter).  The generic code of blocks with several channels runs nowhere else: at hover the
+    axes decouple exactly."""
+    import dataclasses
+    cfg = small_config(max_work=2**31 - 1, max_iterations=1000, working_set_capacity=200)   # the merged block has 200 rows
+    p = generator.derive(cfg)
+    aug = p.augmented
+    Aa = aug.Aa.copy()
+    Aa[6, 10] = 0.05 * Aa[5, 10]          # vy from theta, a twentieth of vx's
+    aug2 = dataclasses.replace(aug, Aa=Aa)
+    m = cfg.mpc
+    qp = gen_mpc.condense(aug2, m.horizon, m.output_weights, m.input_rate_weights, m.slack_weight,
+                          m.velocity_bound, p.mpc_qp.lo[:3], p.mpc_qp.hi[:3], p.mpc_qp.xi_hover)
+    blocks = gen_mpc.split_blocks(qp)
+    assert [b.channels for b in blocks] == [(0, 1), (2,)]
+    assert blocks[0].s == 12 and len(blocks[0].streams) == 4 and blocks[0].K.shape == (50, 2, 12)
+    p2 = dataclasses.replace(p, mpc_qp=qp, mpc_blocks=blocks)
+    mpc = Mpc(render_to_dir(p2, "double", tmp_path))
+    insts = random_instances(p2, 30, seed=7)
+    for k, (x, _, _) in enumerate(insts[::3]):   # a third flying beyond the 10 m/s bound
+        x[5:7] = [12.0, -11.0] if k % 2 else [-11.5, 12.5]
+    kinds = set()
+    for k, inst in enumerate(insts):
+        if k < 20:
+            mpc.reset()
+        _, _, st, _ = mpc.step(*inst)
+        assert st == 0
+        z_ref, act_ref, mult_ref = reference_solution(qp, inst)
+        assert np.abs(mpc.z - z_ref).max() <= 1e-9
+        act = mpc.active_set()
+        lam = dict(zip(act, mpc.lam))
+        scale = max([1.0] + [abs(v) for v in mult_ref.values()])
+        for i in set(act) ^ set(act_ref):
+            assert abs(lam.get(i, 0.0)) <= 2e-7 * scale and abs(mult_ref.get(i, 0.0)) <= 2e-7 * scale
+        for i in set(act) & set(act_ref):
+            assert act[i] == act_ref[i] and abs(lam[i] - mult_ref[i]) <= 2e-7 * scale
+        for i in act:   # which kinds of rows of the coupled block were active
+            kinds.add(("hard", i % 3) if i < NH else ("soft", (i - NH) % 3))
+    # the coupled block's two channels and two velocity axes all had active rows (measured:
+    # every kind of row of both blocks)
+    assert {("hard", 0), ("hard", 1), ("soft", 0), ("soft", 1)} <= kinds, kinds

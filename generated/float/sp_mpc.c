@@ -1,34 +1,80 @@
 /*
  * sp_mpc.c -- condensed incremental MPC, dual active-set solver (see sp_mpc.h for the problem).
- * Plain C, the same for every configuration: the dimensions and the tables of a configuration are
- * in the generated sp_mpc_tables.h.
+ * Plain C, the same for every configuration: the dimensions, the tables and the unrolled Riccati
+ * solve of each block (lq_block_*) of a configuration are in the generated sp_mpc_tables.h.
  *
  * Global constraint row i (0 <= i < NC): i < NH: command channel i % NU at stage i / NU + 1 (hard);
  * i >= NH: velocity axis (i - NH) % NV at stage (i - NH) / NV + 1 (soft).  Variables: du index
- * n * NU + k for stage n, channel k.  Each block holds a subset of variables and rows (its tables
- * use block-local indices).  Least-distance form per block: v(lambda) = vu - G[:, W] lambda for the
- * row values, vu the values at the unconstrained optimum zu; an active member meets its bound
- * exactly (soft members: bound + lambda / rho).
+ * n * NU + k for stage n, channel k.  Each block holds a subset of the channels, the states they
+ * drive and the rows on them (its tables use block-local row indices: the block's hard rows
+ * stage-major over its m channels, then its soft rows stage-major over its nvb velocity axes).
+ * Least-distance form per block: v(lambda) = vu - G[:, W] lambda for the row values, vu the
+ * values at the unconstrained optimum zu; an active member meets its bound exactly (soft
+ * members: bound + lambda / rho).  The primal solution for the working set is the optimum with
+ * the multipliers as linear costs on the rows' states (z = zu - H^-1 A_W' lambda), from the same
+ * Riccati recursion as zu.
  */
+#include <math.h> /* isfinite (a macro), fabs/fabsf in the tables (GCC's builtins: no libm call) */
+#include <limits.h>
+
 #include "sp_mpc.h"
 #include "sp_mpc_tables.h"
 #include "sp_linalg.h"
 
-#include <math.h> /* isfinite (a macro; no libm call) */
-#include <limits.h>
-
 #if UINT_MAX < 4294967295U
 #error "the work counter (MAX_WORK) needs a 32-bit unsigned int"
 #endif
-/* The products with the tables run four columns per pass: NXA must be a multiple of 4, and the
- * generator pads each block's reference columns (RCOLS) to a multiple of PASS. */
-#define PASS 4
-#if NXA % PASS != 0
-#error "the zu product runs four state columns per pass: NXA must be a multiple of 4"
-#endif
-#if RCOLS_PAD != PASS
-#error "the tables' reference columns are padded for another pass width"
-#endif
+/* A block's stream k: its bounds, and the stream of block-local row r. */
+#define S_HI(B, k) ((B)->bounds[(k)])
+#define S_LO(B, k) ((B)->bounds[(B)->nstr + (k)])
+
+static int row_stream(const block_t *B, int r)
+{
+    return r < B->nh ? r % B->m : B->m + (r - B->nh) % B->nvb;
+}
+
+/*
+ * Rows i0..i1-1 of a block, the stream of row i0 being k0 and the streams cycling through k0..k0+nk-1
+ * (stage-major rows): the row outside the working set with the largest violation beyond the
+ * primal tolerance, scaled to a distance (d > *worst replaces *j, *up, *worst).
+ */
+static void most_violated(const block_t *B, const real *v, const unsigned char *in_w, int i0, int i1,
+                          int k0, int nk, int *j, int *up, real *worst)
+{
+    const real *hi = B->bounds, *lo = hi + B->nstr, *hi_tol = lo + B->nstr, *lo_tol = hi_tol + B->nstr;
+    int i, k = k0;
+    if (nk == 1) { /* one stream: its bounds held through the loop (the same test) */
+        const real h = hi[k0], l = lo[k0], ht = hi_tol[k0], lt = lo_tol[k0];
+        for (i = i0; i < i1; ++i) {
+            const real vi = v[i];
+            if ((vi > ht || vi < lt) && !in_w[i]) {
+                const int is_up = vi > ht;
+                const real d = (is_up ? vi - h : l - vi) * B->inv_norm[i];
+                if (d > *worst) {
+                    *worst = d;
+                    *j = i;
+                    *up = is_up;
+                }
+            }
+        }
+        return;
+    }
+    for (i = i0; i < i1; ++i) {
+        const real vi = v[i];
+        if ((vi > hi_tol[k] || vi < lo_tol[k]) && !in_w[i]) {
+            const int is_up = vi > hi_tol[k];
+            const real d = (is_up ? vi - hi[k] : lo[k] - vi) * B->inv_norm[i];
+            if (d > *worst) {
+                *worst = d;
+                *j = i;
+                *up = is_up;
+            }
+        }
+        if (++k == k0 + nk) {
+            k = k0;
+        }
+    }
+}
 
 /* Strictly lower part of a block's working-set factor: element (r, c), c < r. */
 #define LW(bm, r, c) ((bm)->Lw[(r) * ((r) - 1) / 2 + (c)])
@@ -77,33 +123,83 @@ static void simulate(const real *xi0, real *z, int clip, real *traj)
     }
 }
 
-/* Row values (physical units) of the command sequence z, from its trajectory traj. */
-static void constraint_values(const real *u_last, const real *z, const real *traj, real *v)
+/*
+ * A block's symmetric G is stored as its lower triangle by rows (row i holds G[i, 0..i] from
+ * i (i + 1) / 2).  Column c of G: rows 0..c are row c of the triangle (contiguous), rows i > c
+ * lie down column c of the triangle, i + 1 apart (from 2 c + 1 past the start of row c).
+ */
+
+/* v -= G[:, c] l.  Down the column, the pointer moves before each access (from G[i - 1, c] to
+ * G[i, c]: i further), so that none points past the table. */
+static void gcol_sub(const real *g, int nc, int c, real l, real *v)
 {
-    int n, k;
-    real u[NU];
-    for (k = 0; k < NU; ++k) {
-        u[k] = u_last[k];
+    const real *row = &g[c * (c + 1) / 2], *p = &row[c];
+    int i;
+    for (i = 0; i <= c; ++i) {
+        v[i] -= row[i] * l;
     }
-    for (n = 0; n < N; ++n) {
-        for (k = 0; k < NU; ++k) {
-            u[k] += z[n * NU + k];
-            v[n * NU + k] = u[k];
-        }
-        for (k = 0; k < NV; ++k) {
-            v[NH + n * NV + k] = traj[(n + 1) * NXA + VEL_IDX[k]];
-        }
+    for (i = c + 1; i < nc; ++i) {
+        p += i;
+        v[i] -= *p * l;
     }
 }
 
-/* Solve (L D L') x = b for a block's working set (x and b may alias). */
+/* v -= G[:, c0] l0 + G[:, c1] l1 + G[:, c2] l2 + G[:, c3] l3 for c0 < c1 < c2 < c3: five stretches
+ * of rows, in each a fixed set of the four columns on their rows of the triangle (contiguous),
+ * the others down their columns (as in gcol_sub). */
+static void gcols4_sub(const real *g, int nc, const int c[4], const real l[4], real *v)
+{
+    const real *p0 = &g[c[0] * (c[0] + 1) / 2], *p1 = &g[c[1] * (c[1] + 1) / 2];
+    const real *p2 = &g[c[2] * (c[2] + 1) / 2], *p3 = &g[c[3] * (c[3] + 1) / 2];
+    const real l0 = l[0], l1 = l[1], l2 = l[2], l3 = l[3];
+    int i;
+    for (i = 0; i <= c[0]; ++i) {
+        v[i] -= p0[i] * l0 + p1[i] * l1 + p2[i] * l2 + p3[i] * l3;
+    }
+    p0 += c[0];
+    for (; i <= c[1]; ++i) {
+        p0 += i;
+        v[i] -= *p0 * l0 + p1[i] * l1 + p2[i] * l2 + p3[i] * l3;
+    }
+    p1 += c[1];
+    for (; i <= c[2]; ++i) {
+        p0 += i;
+        p1 += i;
+        v[i] -= *p0 * l0 + *p1 * l1 + p2[i] * l2 + p3[i] * l3;
+    }
+    p2 += c[2];
+    for (; i <= c[3]; ++i) {
+        p0 += i;
+        p1 += i;
+        p2 += i;
+        v[i] -= *p0 * l0 + *p1 * l1 + *p2 * l2 + p3[i] * l3;
+    }
+    p3 += c[3];
+    for (; i < nc; ++i) {
+        p0 += i;
+        p1 += i;
+        p2 += i;
+        p3 += i;
+        v[i] -= *p0 * l0 + *p1 * l1 + *p2 * l2 + *p3 * l3;
+    }
+}
+
+/* Solve (L D L') x = b for a block's working set (x and b may alias).  The inner loops run four
+ * terms per pass, in the order of the plain loops (the same rounding). */
 static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
 {
     int i, k, m = bm->nw;
     for (i = 0; i < m; ++i) {
+        const real *li = &LW(bm, i, 0);
         real acc = b[i];
-        for (k = 0; k < i; ++k) {
-            acc -= LW(bm, i, k) * x[k];
+        for (k = 0; k + 3 < i; k += 4) {
+            acc -= li[k] * x[k];
+            acc -= li[k + 1] * x[k + 1];
+            acc -= li[k + 2] * x[k + 2];
+            acc -= li[k + 3] * x[k + 3];
+        }
+        for (; k < i; ++k) {
+            acc -= li[k] * x[k];
         }
         x[i] = acc;
     }
@@ -111,8 +207,16 @@ static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
         x[i] /= bm->Dw[i];
     }
     for (i = m - 1; i > 0; --i) {
-        for (k = 0; k < i; ++k) {
-            x[k] -= LW(bm, i, k) * x[i];
+        const real *li = &LW(bm, i, 0);
+        const real xi = x[i];
+        for (k = 0; k + 3 < i; k += 4) {
+            x[k] -= li[k] * xi;
+            x[k + 1] -= li[k + 1] * xi;
+            x[k + 2] -= li[k + 2] * xi;
+            x[k + 3] -= li[k + 3] * xi;
+        }
+        for (; k < i; ++k) {
+            x[k] -= li[k] * xi;
         }
     }
 }
@@ -121,12 +225,20 @@ static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
 static int ws_add(const block_t *B, sp_mpc_block_memory *bm, real *y, int j, int up)
 {
     int k, i, m = bm->nw;
-    const real *gj = &B->g[j * B->nc];
+    const real *gj = &B->g[j * (j + 1) / 2]; /* G[j, 0..j] */
     real d = gj[j];
     for (k = 0; k < m; ++k) { /* forward solve L y = G[W, j] */
-        real acc = gj[bm->widx[k]];
-        for (i = 0; i < k; ++i) {
-            acc -= LW(bm, k, i) * y[i];
+        const int c = bm->widx[k];
+        const real *lk = &LW(bm, k, 0);
+        real acc = c <= j ? gj[c] : B->g[c * (c + 1) / 2 + j];
+        for (i = 0; i + 3 < k; i += 4) { /* four terms per pass, in the plain loop's order */
+            acc -= lk[i] * y[i];
+            acc -= lk[i + 1] * y[i + 1];
+            acc -= lk[i + 2] * y[i + 2];
+            acc -= lk[i + 3] * y[i + 3];
+        }
+        for (; i < k; ++i) {
+            acc -= lk[i] * y[i];
         }
         y[k] = acc;
     }
@@ -195,11 +307,11 @@ static int solve_block(const block_t *B, int b, sp_mpc_block_memory *bm, sp_mpc_
 {
     int i, k, it;
     real *lam = w->lam[b];
+    const real *vub = &w->vu[B->row0];
     const int nc = B->nc;
     int status = SP_MPC_ITER_LIMIT;
 
     for (i = 0; i < nc; ++i) {
-        w->vub[i] = w->vu[B->cons[i]];
         w->in_w[i] = 0;
         w->adds[i] = 0;
     }
@@ -218,7 +330,8 @@ static int solve_block(const block_t *B, int b, sp_mpc_block_memory *bm, sp_mpc_
         /* equality-constrained dual: G_WW lstar = vu_W - b_W */
         for (i = 0; i < m; ++i) {
             const int c = bm->widx[i];
-            w->tmp[i] = w->vub[c] - (bm->wup[i] ? B->hi[c] : B->lo[c]);
+            const int ks = row_stream(B, c);
+            w->tmp[i] = vub[c] - (bm->wup[i] ? S_HI(B, ks) : S_LO(B, ks));
         }
         ldl_solve(bm, w->tmp, w->lstar);
         /* dual feasibility (upper: lambda >= 0, lower: lambda <= 0); blocking step otherwise */
@@ -247,42 +360,35 @@ static int solve_block(const block_t *B, int b, sp_mpc_block_memory *bm, sp_mpc_
         for (i = 0; i < m; ++i) {
             lam[i] = w->lstar[i];
         }
-        /* primal: v = vu - G[:, W] lambda (four members per pass) */
+        /* primal: v = vu - G[:, W] lambda, four members at a time (in ascending row order) */
         for (i = 0; i < nc; ++i) {
-            w->v[i] = w->vub[i];
+            w->v[i] = vub[i];
         }
         for (k = 0; k + 3 < m; k += 4) {
-            const real *g0 = &B->g[bm->widx[k] * nc], *g1 = &B->g[bm->widx[k + 1] * nc];
-            const real *g2 = &B->g[bm->widx[k + 2] * nc], *g3 = &B->g[bm->widx[k + 3] * nc];
-            const real l0 = lam[k], l1 = lam[k + 1], l2 = lam[k + 2], l3 = lam[k + 3];
-            for (i = 0; i < nc; ++i) {
-                w->v[i] -= g0[i] * l0 + g1[i] * l1 + g2[i] * l2 + g3[i] * l3;
+            int c[4], q, r;
+            real l[4];
+            for (q = 0; q < 4; ++q) { /* insertion sort of the four by row */
+                const int cq = bm->widx[k + q];
+                const real lq = lam[k + q];
+                for (r = q; r > 0 && c[r - 1] > cq; --r) {
+                    c[r] = c[r - 1];
+                    l[r] = l[r - 1];
+                }
+                c[r] = cq;
+                l[r] = lq;
             }
+            gcols4_sub(B->g, nc, c, l, w->v);
         }
         for (; k < m; ++k) {
-            const real *gk = &B->g[bm->widx[k] * nc];
-            const real lk = lam[k];
-            for (i = 0; i < nc; ++i) {
-                w->v[i] -= gk[i] * lk;
-            }
+            gcol_sub(B->g, nc, bm->widx[k], lam[k], w->v);
         }
-        /* the most violated row outside W, by distance in the least-distance space */
+        /* the most violated row outside W, by distance in the least-distance space: the hard
+         * rows, then the soft ones, in row order (the first of equal distances wins) */
         {
             int j = -1, up = 0;
             real worst = ZERO;
-            for (i = 0; i < nc; ++i) {
-                const real vh = w->v[i] - B->hi_tol[i];
-                const real vl = B->lo_tol[i] - w->v[i];
-                if ((vh > ZERO || vl > ZERO) && !w->in_w[i]) {
-                    const int is_up = vh > ZERO;
-                    const real d = (is_up ? w->v[i] - B->hi[i] : B->lo[i] - w->v[i]) * B->inv_norm[i];
-                    if (d > worst) {
-                        worst = d;
-                        j = i;
-                        up = is_up;
-                    }
-                }
-            }
+            most_violated(B, w->v, w->in_w, 0, B->nh, 0, B->m, &j, &up, &worst);
+            most_violated(B, w->v, w->in_w, B->nh, nc, B->m, B->nvb, &j, &up, &worst);
             if (j < 0) {
                 status = SP_MPC_OPTIMAL;
                 break;
@@ -313,7 +419,7 @@ static int all_plausible(const real *v, int n)
 {
     int i;
     for (i = 0; i < n; ++i) {
-        if (!(v[i] <= INPUT_MAX && v[i] >= -INPUT_MAX)) {
+        if (!(RABS(v[i]) <= INPUT_MAX)) { /* NaN fails too */
             return 0;
         }
     }
@@ -335,8 +441,8 @@ int sp_mpc_init(sp_mpc_memory *mem)
 int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], const real u_last[NU],
                        const real ref[N * NYT], sp_mpc_output *out)
 {
-    int i, k, b, status = SP_MPC_OPTIMAL, budget = SP_MPC_MAX_ITER, n_active = 0, g_end = 0;
-    unsigned int work = SP_MPC_MAX_WORK;
+    int i, k, b, status = SP_MPC_OPTIMAL, budget = SP_MPC_MAX_ITER, n_active = 0, nonfinite;
+    unsigned int work = SP_MPC_MAX_WORK, flags[NB], all = 0U;
 
     if (mem == 0 || w == 0 || x == 0 || u_last == 0 || ref == 0 || out == 0) {
         return SP_MPC_ERR_NULL;
@@ -359,41 +465,19 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
         return SP_MPC_ERR_INPUT;
     }
 
-    /* ---- unconstrained optimum zu (block by block) and its row values vu ---- */
+    /* ---- unconstrained optimum zu, its trajectory and row values vu (block by block) ---- */
     for (i = 0; i < NX; ++i) {
         w->xi0[i] = x[i] - XI_HOVER[i];
     }
     for (k = 0; k < NU; ++k) {
         w->xi0[NX + k] = u_last[k] - XI_HOVER[NX + k];
     }
-    for (b = 0; b < NB; ++b) {
-        const block_t *B = &BLOCKS[b];
-        const int nz = B->nz;
-        for (i = 0; i < nz; ++i) {
-            w->zb[i] = B->z0[i];
-        }
-        /* four columns per pass: one load and store of zb per pass */
-        for (k = 0; k < NXA; k += 4) {
-            const real *c0 = &B->zt_xi[k * nz], *c1 = c0 + nz, *c2 = c1 + nz, *c3 = c2 + nz;
-            const real a0 = w->xi0[k], a1 = w->xi0[k + 1], a2 = w->xi0[k + 2], a3 = w->xi0[k + 3];
-            for (i = 0; i < nz; ++i) {
-                w->zb[i] += c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
-            }
-        }
-        for (k = 0; k < B->nrw; k += 4) {
-            const real *c0 = &B->zt_r[k * nz], *c1 = c0 + nz, *c2 = c1 + nz, *c3 = c2 + nz;
-            const real a0 = ref[B->rcols[k]], a1 = ref[B->rcols[k + 1]];
-            const real a2 = ref[B->rcols[k + 2]], a3 = ref[B->rcols[k + 3]];
-            for (i = 0; i < nz; ++i) {
-                w->zb[i] += c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
-            }
-        }
-        for (i = 0; i < nz; ++i) {
-            w->zu[B->vars[i]] = w->zb[i];
-        }
+    for (i = 0; i < NXA; ++i) {
+        out->traj[i] = w->xi0[i] + XI_HOVER[i];
     }
-    simulate(w->xi0, w->zu, 0, out->traj);
-    constraint_values(u_last, w->zu, out->traj, w->vu);
+    for (b = 0; b < NB; ++b) {
+        flags[b] = lq_block(b, w->xi0, ref, 0, w->z, out->traj, &w->vu[BLOCKS[b].row0]);
+    }
 
     /* ---- dual active-set iterations per block, warm-started from mem ---- */
     for (b = 0; b < NB; ++b) {
@@ -408,8 +492,15 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
              * carries thrust); what a block leaves passes on */
             const unsigned int reserve = (SP_MPC_MAX_WORK / (2U * (unsigned int)NB)) * (unsigned int)(NB - 1 - b);
             const unsigned int share = work > reserve ? work - reserve : 0U;
+            const unsigned int first = (unsigned int)BLOCKS[b].nc; /* work of an iteration on an empty set */
             unsigned int left = share;
-            st = solve_block(&BLOCKS[b], b, bm, w, &budget, &left);
+            if (bm->nw == 0 && !(flags[b] & LQ_VIOLATED) && budget > 0 && first <= left) {
+                /* what the first iteration would find: no member, no row violated at zu */
+                left -= first;
+                st = SP_MPC_OPTIMAL;
+            } else {
+                st = solve_block(&BLOCKS[b], b, bm, w, &budget, &left);
+            }
             work -= share - left;
         }
         if (st > status) {
@@ -418,120 +509,53 @@ int sp_mpc_solve(sp_mpc_memory *mem, sp_mpc_workspace *w, const real x[NX], cons
         n_active += bm->nw;
     }
 
-    /* ---- primal recovery: z = zu - H^-1 A_W' lambda (z = zu when no row is active) ---- */
-    if (n_active == 0) {
-        for (i = 0; i < NZ; ++i) {
-            w->z[i] = w->zu[i];
+    /* ---- primal recovery: z = zu - H^-1 A_W' lambda, the Riccati solve of each block with a
+     * working set, its multipliers as linear costs on the rows' states (z = zu elsewhere) ---- */
+    for (b = 0; b < NB; ++b) {
+        const block_t *B = &BLOCKS[b];
+        const sp_mpc_block_memory *bm = &mem->blk[b];
+        if (bm->nw > 0) {
+            for (i = 0; i < N * B->nstr; ++i) {
+                w->lq[i] = ZERO;
+            }
+            for (k = 0; k < bm->nw; ++k) {
+                const int r = bm->widx[k];
+                const int at = r < B->nh ? (r / B->m) * B->nstr + r % B->m
+                                         : ((r - B->nh) / B->nvb) * B->nstr + B->m + (r - B->nh) % B->nvb;
+                w->lq[at] = w->lam[b][k];
+            }
+            flags[b] = lq_block(b, w->xi0, ref, w->lq, w->z, out->traj, &w->vu[B->row0]);
         }
-    } else {
-        for (i = 0; i < NZ; ++i) {
-            w->g[i] = ZERO;
-        }
-        {
-            int any_soft = 0, n;
-            for (b = 0; b < NB; ++b) {
-                const sp_mpc_block_memory *bm = &mem->blk[b];
-                for (k = 0; k < bm->nw; ++k) {
-                    const int c = BLOCKS[b].cons[bm->widx[k]];
-                    if (c < NH) {
-                        w->g[c] += w->lam[b][k]; /* row c: ones at du_m for m <= c / NU, suffix-summed below */
-                        if (c + 1 > g_end) {
-                            g_end = c + 1;
-                        }
-                    } else {
-                        const int stage_end = ((c - NH) / NV + 1) * NU;
-                        any_soft = 1;
-                        if (stage_end > g_end) {
-                            g_end = stage_end;
-                        }
-                    }
-                }
-            }
-            for (i = NZ - 1 - NU; i >= 0; --i) {
-                w->g[i] += w->g[i + NU];
-            }
-            if (any_soft) {
-                /* adjoint of v_n = E xi_n: g_{n-1} += Ba' mu_n, mu_{n-1} = Aa' mu_n + E' lambda_{n-1} */
-                real tmpx[NXA];
-                for (i = 0; i < NXA; ++i) {
-                    w->mu[i] = ZERO;
-                }
-                for (n = N; n >= 1; --n) {
-                    for (b = 0; b < NB; ++b) {
-                        const sp_mpc_block_memory *bm = &mem->blk[b];
-                        for (k = 0; k < bm->nw; ++k) {
-                            const int c = BLOCKS[b].cons[bm->widx[k]] - NH;
-                            if (c >= 0 && c / NV == n - 1) {
-                                w->mu[VEL_IDX[c % NV]] += w->lam[b][k];
-                            }
-                        }
-                    }
-                    adjoint_step(w->mu, tmpx, &w->g[(n - 1) * NU]);
-                    for (i = 0; i < NXA; ++i) {
-                        w->mu[i] = tmpx[i];
-                    }
-                }
-            }
-        }
-        for (b = 0; b < NB; ++b) {
-            const block_t *B = &BLOCKS[b];
-            const int nz = B->nz;
-            int kend = 0;
-            while (kend < nz && B->vars[kend] < g_end) { /* g[vars[k]] = 0 for k >= kend (vars ascending) */
-                ++kend;
-            }
-            for (i = 0; i < nz; ++i) {
-                w->zb[i] = w->zu[B->vars[i]];
-            }
-            for (k = 0; k + 3 < kend; k += 4) {
-                const real *c0 = &B->hinv[k * nz], *c1 = c0 + nz, *c2 = c1 + nz, *c3 = c2 + nz;
-                const real a0 = w->g[B->vars[k]], a1 = w->g[B->vars[k + 1]];
-                const real a2 = w->g[B->vars[k + 2]], a3 = w->g[B->vars[k + 3]];
-                for (i = 0; i < nz; ++i) {
-                    w->zb[i] -= c0[i] * a0 + c1[i] * a1 + c2[i] * a2 + c3[i] * a3;
-                }
-            }
-            for (; k < kend; ++k) {
-                const real *col = &B->hinv[k * nz];
-                const real a = w->g[B->vars[k]];
-                for (i = 0; i < nz; ++i) {
-                    w->zb[i] -= col[i] * a;
-                }
-            }
-            for (i = 0; i < nz; ++i) {
-                w->z[B->vars[i]] = w->zb[i];
-            }
-        }
+        all |= flags[b];
     }
-    if (n_active > 0 || status != SP_MPC_OPTIMAL) {
-        simulate(w->xi0, w->z, status != SP_MPC_OPTIMAL, out->traj);
-    } /* else z = zu and out->traj already holds its trajectory */
-    if (status == SP_MPC_OPTIMAL) {
+    if (status != SP_MPC_OPTIMAL) {
+        /* not a KKT point: each command of the sequence clipped to its hard bounds */
+        simulate(w->xi0, w->z, 1, out->traj);
+        nonfinite = !sp_all_finite(out->traj, (N + 1) * NXA);
+    } else if (all & LQ_OUTSIDE) {
         /* guard: every command of the sequence inside its hard bounds.  An OPTIMAL sequence is
          * inside up to a tolerance (then clipped exactly); beyond it (U_LO_TOL, U_HI_TOL: the guard
          * tolerance of the generator's constants.py times (1 + |bound|))
          * the arithmetic could not resolve the problem (float with references kilometres away):
          * clipped, ERR_NUMERIC */
-        int outside = 0, excess = 0;
+        int excess = 0;
         for (i = 1; i <= N; ++i) {
             for (k = 0; k < NU; ++k) {
                 const real u = out->traj[i * NXA + NX + k];
-                if (u > U_HI[k] || u < U_LO[k]) {
-                    outside = 1;
-                    if (u > U_HI_TOL[k] || u < U_LO_TOL[k]) {
-                        excess = 1;
-                    }
+                if (u > U_HI_TOL[k] || u < U_LO_TOL[k]) {
+                    excess = 1;
                 }
             }
         }
-        if (outside) {
-            simulate(w->xi0, w->z, 1, out->traj);
-            if (excess) {
-                status = SP_MPC_ERR_NUMERIC;
-            }
+        simulate(w->xi0, w->z, 1, out->traj);
+        if (excess) {
+            status = SP_MPC_ERR_NUMERIC;
         }
+        nonfinite = !sp_all_finite(out->traj, (N + 1) * NXA);
+    } else {
+        nonfinite = (all & LQ_NONFINITE) != 0U; /* stage 0 is the (accepted) input */
     }
-    if (!sp_all_finite(out->traj, (N + 1) * NXA)) {
+    if (nonfinite) {
         /* never reached with inputs inside INPUT_MAX; kept so that no output can be NaN: the
          * last command clipped to its bounds, the hover trajectory, and a cold start next time */
         for (i = 0; i < (N + 1) * NXA; ++i) {
@@ -565,11 +589,16 @@ int sp_mpc_active_set(const sp_mpc_memory *mem, const sp_mpc_workspace *w, unsig
     }
     for (b = 0; b < NB; ++b) {
         const sp_mpc_block_memory *bm = &mem->blk[b];
+        const block_t *B = &BLOCKS[b];
         for (k = 0; k < bm->nw && n < cap; ++k, ++n) {
-            idx[n] = BLOCKS[b].cons[bm->widx[k]];
-            side[n] = (signed char)(bm->wup[k] ? 1 : -1);
+            /* the global row, and the side and multiplier of the physical row (the tables'
+             * coordinates flip the sign of some rows) */
+            const int r = bm->widx[k], ks = row_stream(B, r);
+            const int stage = r < B->nh ? r / B->m : (r - B->nh) / B->nvb;
+            idx[n] = (unsigned short)(B->grow0[ks] + stage * B->stride[ks]);
+            side[n] = (signed char)((bm->wup[k] ? 1 : -1) * B->sign[ks]);
             if (w != 0 && lam != 0) {
-                lam[n] = w->lam[b][k];
+                lam[n] = B->sign[ks] < 0 ? -w->lam[b][k] : w->lam[b][k];
             }
         }
     }
