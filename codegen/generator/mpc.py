@@ -689,7 +689,7 @@ def lq_code(c: Condensed, b: Block, idx: int, precision: str, names: dict) -> st
             a("            flags |= LQ_VIOLATED;")
             a("        }")
     a("    }")
-    a("    if (!(fin == ZERO)) {")
+    a("    if (isnan(fin)) {   /* (v - v) is +0 for every finite v, NaN for an infinity or a NaN */")
     a("        flags |= LQ_NONFINITE;")
     a("    }")
     a("    return flags;")

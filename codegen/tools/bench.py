@@ -593,7 +593,7 @@ class _PlannerBench:
                     "int, int *, int *, double *);")
         pl.lib = self.lib = pl.ffi.dlopen(str(lib_path))
         self.ffi = pl.ffi
-        self.nb = len(pl.work.blk)
+        self.nb = len(pl.work.iterations)
 
     def _args(self, xi0, wp):
         pl = self.handle

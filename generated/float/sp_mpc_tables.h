@@ -1632,7 +1632,7 @@ static unsigned int lq_block_0(const real xi0[NXA], const real *ref, const real 
             flags |= LQ_VIOLATED;
         }
     }
-    if (!(fin == ZERO)) {
+    if (isnan(fin)) {   /* (v - v) is +0 for every finite v, NaN for an infinity or a NaN */
         flags |= LQ_NONFINITE;
     }
     return flags;
@@ -1754,7 +1754,7 @@ static unsigned int lq_block_1(const real xi0[NXA], const real *ref, const real 
             flags |= LQ_VIOLATED;
         }
     }
-    if (!(fin == ZERO)) {
+    if (isnan(fin)) {   /* (v - v) is +0 for every finite v, NaN for an infinity or a NaN */
         flags |= LQ_NONFINITE;
     }
     return flags;
@@ -1865,7 +1865,7 @@ static unsigned int lq_block_2(const real xi0[NXA], const real *ref, const real 
             flags |= LQ_VIOLATED;
         }
     }
-    if (!(fin == ZERO)) {
+    if (isnan(fin)) {   /* (v - v) is +0 for every finite v, NaN for an infinity or a NaN */
         flags |= LQ_NONFINITE;
     }
     return flags;

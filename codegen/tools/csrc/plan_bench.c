@@ -6,15 +6,12 @@
  *   sp_bench_plan: runs sp_plan_solve `reps` times on one problem and returns the fastest
  *   repetition in nanoseconds (timed in C: no cffi overhead in the figure).
  *
- *   sp_bench_plan_blocks: the same solve split at its blocks: the steps of sp_plan_solve before the
- *   blocks (deviation of xi0 from hover, the time weights), then each block's interior-point solve
- *   (solve_block) on its own, giving each block's iteration count, status and fastest time of
- *   `reps`.  sp_plan_solve reports only the largest iteration count of its blocks; the benchmark
+ *   sp_bench_plan_blocks: the same solve block by block (sp_plan_solve_block), giving each
+ *   block's iteration count, status and fastest time of `reps`.  sp_plan_solve reports only the largest iteration count of its blocks; the benchmark
  *   compares iterations per block with the peers.  The caller passes a valid problem (sp_plan_solve
  *   checks it) and checks that the largest count here equals sp_plan_solve's `iterations`.
  *
- * It relies on these names of sp_plan.c / sp_plan_tables.h: real, NB, NXA, XI_HOVER, BLOCKS,
- * time_weights(wp, n_wp, weight, ref) and solve_block(B, bw, w, xi0dev, &iters).
+ * It relies on NB of sp_plan.c and on the public API (sp_plan_solve_block, w->iterations).
  */
 #define _POSIX_C_SOURCE 199309L
 #include <time.h>
@@ -45,26 +42,22 @@ double sp_bench_plan(sp_plan_workspace *w, const sp_plan_real *xi0, const sp_pla
     return best;
 }
 
-/* iters, status, ns: NB entries each (block order of BLOCKS); returns NB. */
+/* iters, status, ns: NB entries each (block order of BLOCKS); returns NB.  Each block through the
+ * public sp_plan_solve_block, whose time includes the input checks and time weights that
+ * sp_plan_solve does once for all blocks (a few us: the per-block times are slightly high). */
 int sp_bench_plan_blocks(sp_plan_workspace *w, const sp_plan_real *xi0, const sp_plan_real *wp, int n_wp, int reps,
                          int *iters, int *status, double *ns)
 {
-    real xi0dev[NXA];
-    int a, b, r;
-    for (a = 0; a < NXA; ++a) {
-        xi0dev[a] = xi0[a] - XI_HOVER[a];
-    }
-    time_weights(wp, n_wp, w->weight, w->ref);
+    int b, r;
     for (b = 0; b < NB; ++b) {
         ns[b] = 1e30;
         for (r = 0; r < reps; ++r) {
             struct timespec t0, t1;
             double t;
-            int it = 0;
             clock_gettime(CLOCK_MONOTONIC, &t0);
-            status[b] = solve_block(&BLOCKS[b], &w->blk[b], w, xi0dev, &it);
+            status[b] = sp_plan_solve_block(w, b, xi0, wp, n_wp);
             clock_gettime(CLOCK_MONOTONIC, &t1);
-            iters[b] = it;
+            iters[b] = w->iterations[b];
             t = elapsed_ns(&t0, &t1);
             if (t < ns[b]) {
                 ns[b] = t;
