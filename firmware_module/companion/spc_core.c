@@ -22,7 +22,7 @@
 #error "the adapter's plan buffer (SP_AD_PLAN_MAX) is shorter than the planner's horizon: define SP_AD_PLAN_MAX >= SP_PLAN_N + 1"
 #endif
 
-static sp_plan_workspace g_plan_work; /* 216 KB (float): static storage, one planner per process */
+static sp_plan_workspace g_plan_work; /* 35 KB (float, with its output 66 KB): static storage, one planner per process */
 static sp_plan_output g_plan_out;
 
 #define HORIZON_S ((float)SP_PLAN_N * (float)SP_PLAN_TS)

@@ -11,7 +11,7 @@ ModuleBase::Descriptor PayloadMpc::desc{task_spawn, custom_command, print_usage}
 
 namespace
 {
-/* the planner's workspace and output in static storage (216 KB float: not on any stack, not in the object) */
+/* the planner's workspace and output in static storage (66 KB float, 133 KB double: not on any stack, not in the object) */
 sp_plan_workspace g_plan_work;
 sp_plan_output g_plan_out;
 PayloadMpc *g_instance = nullptr;
