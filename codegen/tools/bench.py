@@ -551,14 +551,16 @@ def main(args) -> int:
 #: generated planner: TOL = 1e-10 relative and average complementarity 1e-13; HPIPM:
 #: ref.HPIPM_OPTIONS, 1e-10; piqp: matched to the generated planner's, see below), so two plans
 #: differ by how far each stops from the optimum, most where the cost is flat.  Measured on the
-#: four problems (host -O2, the planner of issue 12): HPIPM on the blocks 3.7e-10 (trajectory),
-#: 2.2e-10 (du), 1.4e-14 (cost); HPIPM on the coupled problem 3.4e-11, 2.8e-11, 1.6e-14; piqp
-#: 1.1e-9, 2.0e-10, 7.0e-13.  Bounds: about 3x the largest.  A plan an iteration short of
+#: four problems (host -O2, the planner of issue 15): HPIPM on the blocks 3.7e-10 (trajectory),
+#: 2.8e-10 (du), 1.5e-13 (cost, square dt 1.5, where the tilt bound is active: there the cost is
+#: not stationary along the bound, so each solver's residual of about 1e-10 times the multiplier
+#: shows in it; 1.6e-15 elsewhere); HPIPM on the coupled problem 3.5e-10, 2.8e-10, 1.5e-13; piqp
+#: 1.1e-9, 2.1e-10, 5.6e-13.  Bounds: about 3x the largest.  A plan an iteration short of
 #: convergence differs by 1e-4 or more (host_tests/test_planner.py), far outside them.
 PLAN_AGREE = {
     # peer: (trajectory and du [units of the state], relative cost)
-    "casadi_hpipm_blocks": (1e-9, 5e-14),
-    "casadi_hpipm": (1e-9, 5e-14),
+    "casadi_hpipm_blocks": (1e-9, 5e-13),
+    "casadi_hpipm": (1e-9, 5e-13),
     "piqp_blocks": (3e-9, 2e-12),
 }
 #: piqp's termination matched to the generated planner's (double, N = 300): primal and dual
