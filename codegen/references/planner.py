@@ -447,6 +447,20 @@ def solve_osqp(qp: PlannerQP, eps=1e-10, max_iter=OSQP_MAX_ITER, escalate=True):
 
 
 # ---- 2. structured OCP QP, HPIPM ---------------------------------------------------------
+def _dynamics_rows(A_d, B_d, N: int):
+    """The equality rows x_{k+1} = A x_k + B u_k, k = 0..N-1, over the stacked [x_0; u_0; ...; x_N]
+    (stage k at (nx + nu) k; the last stage's input is not a variable), as a sparse CSC matrix."""
+    nx, nu = B_d.shape
+    blk = nx + nu
+    nz = blk * N + nx
+    AB = np.hstack([A_d, B_d])
+    A = sp.lil_matrix((nx * N, nz))
+    for k in range(N):
+        A[nx * k:nx * (k + 1), blk * k:blk * k + blk] = AB
+        A[nx * k:nx * (k + 1), blk * (k + 1):blk * (k + 1) + nx] = -np.eye(nx)
+    return A.tocsc()
+
+
 def hpipm_qp(qp: PlannerQP, with_velocity=True):
     """HPIPM's structured form over z = [x_0 u_0 x_1 u_1 ... x_{N-1} u_{N-1} x_N]
     (x = 16 deviation states, u = du, 3).  Returns (H, g, A, lba, uba, lbx, ubx, opts).
@@ -466,12 +480,7 @@ def hpipm_qp(qp: PlannerQP, with_velocity=True):
     g = np.zeros(nz)
     for k in range(1, N + 1):
         g[ox(k):ox(k) + NX] = qp.stage_q(k)
-    AB = np.hstack([qp.Aa, qp.Ba])
-    A = sp.lil_matrix((NX * N, nz))
-    for k in range(N):
-        A[NX * k:NX * (k + 1), ox(k):ox(k) + blk] = AB
-        A[NX * k:NX * (k + 1), ox(k + 1):ox(k + 1) + NX] = -np.eye(NX)
-    A = A.tocsc()
+    A = _dynamics_rows(qp.Aa, qp.Ba, N)
     lba = uba = np.zeros(NX * N)
     lbx, ubx = np.full(nz, -np.inf), np.full(nz, np.inf)
     lbx[:NX] = ubx[:NX] = qp.xi0
@@ -724,12 +733,7 @@ def hpipm_block_qp(b: BlockQP, with_velocity=True):
     g = np.zeros(nz)
     for k in range(1, N + 1):
         g[ox(k):ox(k) + nx] = b.q[k]
-    AB = np.hstack([b.A, b.B])
-    A = sp.lil_matrix((nx * N, nz))
-    for k in range(N):
-        A[nx * k:nx * (k + 1), ox(k):ox(k) + blk] = AB
-        A[nx * k:nx * (k + 1), ox(k + 1):ox(k + 1) + nx] = -np.eye(nx)
-    A = A.tocsc()
+    A = _dynamics_rows(b.A, b.B, N)
     lba = uba = np.zeros(nx * N)
     lbx, ubx = np.full(nz, -np.inf), np.full(nz, np.inf)
     lbx[:nx] = ubx[:nx] = b.x0

@@ -146,6 +146,18 @@ static void add_cols(double *y, const double *T, const int *idx, const double *v
 }
 
 /* f, bupper and blower of block B for the instance. */
+/* xi = [x (13); u_last (3)]: the columns the blocks' linear terms depend on, with ref */
+static void stack_xi(double *xi, const double *x, const double *u_last)
+{
+    int i;
+    for (i = 0; i < 13; ++i) {
+        xi[i] = x[i];
+    }
+    for (i = 0; i < 3; ++i) {
+        xi[13 + i] = u_last[i];
+    }
+}
+
 static void form(bd_block *B, const double *xi, const double *ref)
 {
     int i;
@@ -310,12 +322,7 @@ void sp_bd_form(bd_set *S, const double *x, const double *u_last, const double *
     int b, i;
     size_t oc = 0;
     double xi[BD_NXI];
-    for (i = 0; i < 13; ++i) {
-        xi[i] = x[i];
-    }
-    for (i = 0; i < 3; ++i) {
-        xi[13 + i] = u_last[i];
-    }
+    stack_xi(xi, x, u_last);
     for (b = 0; b < S->nb; ++b) {
         bd_block *B = &S->blk[b];
         form(B, xi, ref);
@@ -334,12 +341,7 @@ static int step(bd_set *S, const double *x, const double *u_last, const double *
 {
     int b, i, worst = 1000;
     double xi[BD_NXI];
-    for (i = 0; i < 13; ++i) {
-        xi[i] = x[i];
-    }
-    for (i = 0; i < 3; ++i) {
-        xi[13 + i] = u_last[i];
-    }
+    stack_xi(xi, x, u_last);
     *iters = 0;
     *n_active = 0;
     for (b = 0; b < S->nb; ++b) {
