@@ -5,10 +5,16 @@ start is the previous solve's working set, and its repetitions start from the sa
 timing is asserted."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
 pytest.importorskip("daqp")
+#: the benchmarks' own harnesses (peers built from source, timing code): nothing the shipped code
+#: runs, so the sanitized pass leaves them to the plain pass (CI's time)
+pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",
+                                reason="benchmark harnesses: the plain pass runs them")
 
 from codegen.host.handles import Mpc  # noqa: E402
 from codegen.tools import bench  # noqa: E402

@@ -4,6 +4,8 @@ and piqp on those blocks give the generated plan (bench.PLAN_AGREE), and the per
 counts are the generated planner's own.  No timing is asserted."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,10 @@ from codegen.tools import bench
 from conftest import casadi_plugins
 
 pytest.importorskip("piqp")
+#: the benchmarks' own harnesses (peers built from source, timing code): nothing the shipped code
+#: runs, so the sanitized pass leaves them to the plain pass (CI's time)
+pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",
+                                reason="benchmark harnesses: the plain pass runs them")
 
 
 def _square(problem):
