@@ -200,13 +200,13 @@ def test_spoofed_packets_change_nothing(setup, base):
     def setpoints(info):
         lk = info["link"]
         return lk["vehicle_received"]["SET_ATTITUDE_TARGET"], lk["companion_sent"]["SET_ATTITUDE_TARGET"]
-    rec_u, info_u = fly(setup, spoof=("setpoints",))
+    _, info_u = fly(setup, spoof=("setpoints",))
     got, sent = setpoints(info_u)
-    # unsigned, the vehicle took the spoofer's setpoints as PX4 would (their number depends on the
-    # run's wall time: the spoofer sends at 50 Hz of wall clock, the lock-step flight takes 2-4 s),
-    # and they changed the flight (30 deg of roll at full thrust between the companion's setpoints)
+    # unsigned, the vehicle took the spoofer's setpoints as PX4 would.  Their number depends on the
+    # run's wall time (the spoofer sends at 50 Hz of wall clock; the lock-step flight takes 2-4 s:
+    # 48 taken in a 3 s run), and whether one changes the flight on when it lands: in lock-step
+    # the companion's setpoint for the tick usually comes after it and overrides it
     assert got > sent + 10
-    assert not np.array_equal(rec_u.payload, base[0].payload)
     rec_s, info_s = fly(setup, spoof=("companion", "vehicle-ids", "setpoints"), signing_key=KEY)
     assert info_s["companion"]["link"]["signing"] == 1
     # signing checks first: every unsigned frame, the other system's and the false vehicle's, is a bad signature
