@@ -72,6 +72,9 @@ def test_the_module_object_holds_the_component_state(budget):
     b, _ = budget
     t = b["state_type_bytes"]
     members = sum(t[x] for c in ("kf", "mpc", "adapter") for x in bmod.STATE_TYPES[c])
-    assert members <= b["module_object_bytes"] < members + 16 * 1024
+    # the rest of the object is the module's own members (MPC references, waypoints, uORB handles,
+    # parameters): 9,640 B measured; 12 KB leaves room for alignment, not for a missed component
+    assert members <= b["module_object_bytes"] < members + 12 * 1024
     plan = t["sp_plan_workspace"] + t["sp_plan_output"]
-    assert plan <= b["static_ram_by_component"]["module"] < plan + 1024
+    # PayloadMpc.cpp's other statics: 28 B measured (its descriptor); 256 B would not hide a workspace
+    assert plan <= b["static_ram_by_component"]["module"] < plan + 256

@@ -168,7 +168,9 @@ def module_budget(gen_dir: Path, out_dir: Path, precision: str = "float") -> dic
     flash = {c: 0 for c in ("kf", "mpc", "plan", "adapter", "module")}
     static_ram = {c: 0 for c in flash}
     for k, v in linked.items():
-        c = comp_of.get(k, "adapter")
+        c = comp_of.get(k)
+        if c is None:   # a unit the module's CMakeLists.txt gained: say so rather than book it anywhere
+            raise px4_build.Px4BuildError(f"module budget: no component for the unit {k}; add it to comp_of")
         flash[c] += v["text"] + v["rodata"] + v["data"]
         static_ram[c] += v["data"] + v["bss"]
     for k in module:
