@@ -184,6 +184,22 @@ static void gcols4_sub(const real *g, int nc, const int c[4], const real l[4], r
     }
 }
 
+/* acc - a[0..n) . x[0..n), four terms per pass in the order of the plain loop (the same rounding) */
+static real sub_dot(real acc, const real *a, const real *x, int n)
+{
+    int k;
+    for (k = 0; k + 3 < n; k += 4) {
+        acc -= a[k] * x[k];
+        acc -= a[k + 1] * x[k + 1];
+        acc -= a[k + 2] * x[k + 2];
+        acc -= a[k + 3] * x[k + 3];
+    }
+    for (; k < n; ++k) {
+        acc -= a[k] * x[k];
+    }
+    return acc;
+}
+
 /* Solve (L D L') x = b for a block's working set (x and b may alias).  The inner loops run four
  * terms per pass, in the order of the plain loops (the same rounding). */
 static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
@@ -191,17 +207,7 @@ static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
     int i, k, m = bm->nw;
     for (i = 0; i < m; ++i) {
         const real *li = &LW(bm, i, 0);
-        real acc = b[i];
-        for (k = 0; k + 3 < i; k += 4) {
-            acc -= li[k] * x[k];
-            acc -= li[k + 1] * x[k + 1];
-            acc -= li[k + 2] * x[k + 2];
-            acc -= li[k + 3] * x[k + 3];
-        }
-        for (; k < i; ++k) {
-            acc -= li[k] * x[k];
-        }
-        x[i] = acc;
+        x[i] = sub_dot(b[i], li, x, i);
     }
     for (i = 0; i < m; ++i) {
         x[i] /= bm->Dw[i];
@@ -224,23 +230,13 @@ static void ldl_solve(const sp_mpc_block_memory *bm, const real *b, real *x)
 /* Append row j (side up) to the working set: one new row of L.  Returns 0 on a vanishing pivot. */
 static int ws_add(const block_t *B, sp_mpc_block_memory *bm, real *y, int j, int up)
 {
-    int k, i, m = bm->nw;
+    int k, m = bm->nw;
     const real *gj = &B->g[j * (j + 1) / 2]; /* G[j, 0..j] */
     real d = gj[j];
     for (k = 0; k < m; ++k) { /* forward solve L y = G[W, j] */
         const int c = bm->widx[k];
         const real *lk = &LW(bm, k, 0);
-        real acc = c <= j ? gj[c] : B->g[c * (c + 1) / 2 + j];
-        for (i = 0; i + 3 < k; i += 4) { /* four terms per pass, in the plain loop's order */
-            acc -= lk[i] * y[i];
-            acc -= lk[i + 1] * y[i + 1];
-            acc -= lk[i + 2] * y[i + 2];
-            acc -= lk[i + 3] * y[i + 3];
-        }
-        for (; i < k; ++i) {
-            acc -= lk[i] * y[i];
-        }
-        y[k] = acc;
+        y[k] = sub_dot(c <= j ? gj[c] : B->g[c * (c + 1) / 2 + j], lk, y, k);
     }
     for (k = 0; k < m; ++k) {
         const real l = y[k] / bm->Dw[k];
