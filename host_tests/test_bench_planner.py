@@ -1,10 +1,13 @@
 """`bench planner`'s peers solve the generated planner's problem: the reference's block split
 (codegen/references/planner.py, from the configuration and the model) is the generator's, HPIPM
-and piqp on those blocks give the generated plan (bench.PLAN_AGREE), and the per-block iteration
-counts are the generated planner's own.  No timing is asserted."""
+and piqp on those blocks give the generated plan (bench.PLAN_AGREE), in the paper's design and in
+the shipped default (planned under a disturbance d: xi0 = [x; d; u]), and the per-block iteration
+counts are the generated planner's own.  A peer given another problem makes the command fail
+without a ratio.  No timing is asserted."""
 from __future__ import annotations
 
 import os
+import re
 
 import numpy as np
 import pytest
@@ -51,8 +54,11 @@ def test_split_follows_the_couplings(default_cfg, problem):
 
 
 @casadi_plugins
-def test_hpipm_on_the_blocks_is_hpipm_on_the_coupled_problem(default_cfg, problem):
-    qp = ref.build(default_cfg, hover(problem), _square(problem), problem.planner.N)
+@pytest.mark.parametrize("d", [None, bench.PLAN_D])
+def test_hpipm_on_the_blocks_is_hpipm_on_the_coupled_problem(default_cfg, problem, d):
+    """The blocks with the disturbance's constant term (each block its rows of e) are the coupled
+    problem with it."""
+    qp = ref.build(default_cfg, hover(problem), _square(problem), problem.planner.N, d=d)
     xb, ub, ib = ref.solve_hpipm_blocks(qp)
     xc, uc, ic = ref.solve_hpipm(qp)
     assert ib["success"] and ic["success"] and len(ib["blocks"]) == 3
@@ -64,8 +70,13 @@ def test_hpipm_on_the_blocks_is_hpipm_on_the_coupled_problem(default_cfg, proble
 
 
 @casadi_plugins
-def test_bench_planner_peers_agree_with_the_generated_plan(default_cfg):
-    res = bench.bench_planner(default_cfg, reps=1, cases=("square_dt2",), context=False, progress=False)
+@pytest.mark.parametrize("which", ["paper", "shipped"])
+def test_bench_planner_peers_agree_with_the_generated_plan(default_cfg, shipped_cfg, which):
+    cfg = default_cfg if which == "paper" else shipped_cfg
+    res = bench.bench_planner(cfg, reps=1, cases=("square_dt2",), scaling=False, progress=False)
+    assert (res["config"], res["config_digest"]) == ("default", cfg.digest())
+    assert (res["state_size"], res["disturbance_states"]) == ((16, 0) if which == "paper" else (19, 3))
+    assert res["all_agree"] and all(a["agrees"] for a in res["peers"].values()) and bench.disagreements(res, "planner") == []
     r = res["problems"]["square_dt2"]
     assert r["generated"]["status"] == 0 and not r["velocity_bound_active"]
     assert r["casadi_hpipm_blocks"]["success"] and r["piqp_blocks"]["success"]
@@ -90,3 +101,28 @@ def test_agreement_check_rejects_a_perturbed_plan(default_cfg, problem):
     du2[10, 0] = 1e-6
     xi2 = ref.rollout(qp, du2)
     assert not bench._agreement(ref, qp, xi2, du2, sol, "casadi_hpipm_blocks")["agrees"]
+
+
+@casadi_plugins
+def test_a_peer_that_disagrees_fails_the_command(shipped_cfg, monkeypatch, capsys, tmp_path):
+    """`bench planner` whose peers are given the shipped default's problem without the disturbance
+    (the benchmark's error before its peers took d): exit status 2, one `error:` line per peer
+    naming it, the problems and the largest difference, no ratio printed, --json not written."""
+    import argparse
+    import functools
+    real = ref.build
+    monkeypatch.setattr(ref, "build", lambda cfg, xi0, wp, N=None, d=None: real(cfg, xi0, wp, N))
+    monkeypatch.setattr(bench, "bench_planner", functools.partial(bench.bench_planner, cases=("square_dt2",),
+                                                                  scaling=False, progress=False))
+    out = tmp_path / "planner.json"
+    args = argparse.Namespace(component="planner", config=None, reps=1, opt=None, json=out, duration=None)
+    assert bench.main(args) == 2
+    o, e = capsys.readouterr()
+    lines = e.strip().splitlines()
+    assert len(lines) == 2, e
+    for line, peer in zip(lines, bench.PLANNER_PEERS):
+        assert line.startswith(f"error: bench planner: {peer} disagrees with the generated plan on 1 of 1 problems"), line
+        big = float(line.split("largest |trajectory or du| difference ")[1].split(",")[0])
+        assert big > 1e3 * bench.PLAN_AGREE[peer][0], line      # measured: 4.1 (relative cost 0.35)
+    assert not re.search(r"\bratio", o, re.I) and "square_dt2" in o and "DIFFERS" in o
+    assert not out.exists()

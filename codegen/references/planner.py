@@ -62,8 +62,8 @@ steady-state command under d, r_i[3:6] = u_s(d) = u_hover + Tu d.  Written here 
 G = (df_dist/dw at hover, CasADi) x the split of a force on the vehicle (horizontal: the payload's
 share d_l / (d_uav + d_l), vertical: all on the UAV), Ea from one matrix exponential of
 [[A, B, G], [0, 0, 0]], (x_s, u_s) from the continuous equilibrium A x + B u + G d = 0 with the
-linearized payload position at its reference.  The per-block solvers (split_blocks and what uses
-it) are not extended for d and refuse it; OSQP, HPIPM and DAQP take it.
+linearized payload position at its reference.  Every solver takes it; the per-block ones give each
+block its rows of e (d enters no coupling: the blocks are those of the problem without d).
 
     disturbance(cfg, ts=None)                 -> (Ea (16,3), Tu (3,3), xs (16,3)) (deviation per N of d)
 
@@ -703,6 +703,7 @@ class BlockQP:
     restricted; row 0 unused).  R (nu,).  x0 (nx,): initial deviation state.
     hard_idx (local), hard_lo/hard_hi: deviation bounds of the block's tilt/thrust commands;
     vel_idx (local), vel_lo/vel_hi: the block's velocity components and their (soft) bounds.
+    e (nx,): the block's rows of the dynamics' constant term (qp.affine(): zeros without d).
     """
     qp: PlannerQP
     states: np.ndarray
@@ -719,6 +720,7 @@ class BlockQP:
     vel_idx: np.ndarray
     vel_lo: np.ndarray
     vel_hi: np.ndarray
+    e: np.ndarray
 
     @property
     def nx(self) -> int:
@@ -745,8 +747,6 @@ def split_blocks(qp: PlannerQP) -> list:
     G[NX:, :NX] = G[:NX, NX:].T
     ncomp, label = scipy.sparse.csgraph.connected_components(sp.csr_matrix(G), directed=False)
     groups = sorted((np.flatnonzero(label == c) for c in range(ncomp)), key=lambda g: g[0])
-    if qp.e is not None:
-        raise ValueError("split_blocks: the per-block problems are not extended for a disturbance")
     hlo, hhi = qp.hard_bounds_dev()
     vlo, vhi = qp.vel_bounds_dev()
     out = []
@@ -768,7 +768,8 @@ def split_blocks(qp: PlannerQP) -> list:
             qp=qp, states=st, inputs=inp, A=qp.Aa[np.ix_(st, st)].copy(), B=qp.Ba[np.ix_(st, inp)].copy(),
             Q=Qf[np.ix_(st, st)].copy(), q=q, R=qp.R[inp].copy(), x0=qp.xi0[st].copy(),
             hard_idx=np.array([loc[HARD_IDX[k]] for k in hk], dtype=int), hard_lo=hlo[hk], hard_hi=hhi[hk],
-            vel_idx=np.array([loc[VEL_IDX[k]] for k in vk], dtype=int), vel_lo=vlo[vk], vel_hi=vhi[vk]))
+            vel_idx=np.array([loc[VEL_IDX[k]] for k in vk], dtype=int), vel_lo=vlo[vk], vel_hi=vhi[vk],
+            e=qp.affine()[st].copy()))
     # the decomposition is exact: nothing of Aa, Ba, Cy' W Cy lies outside the blocks
     if np.any(qp.Aa[~cover_x] != 0) or np.any(Qf[~cover_x] != 0) or np.any(qp.Ba[~cover_u] != 0):
         raise ValueError("the blocks do not cover every coupling of the QP")
@@ -813,7 +814,7 @@ def hpipm_block_qp(b: BlockQP, with_velocity=True):
     for k in range(1, N + 1):
         g[ox(k):ox(k) + nx] = b.q[k]
     A = _dynamics_rows(b.A, b.B, N)
-    lba = uba = np.zeros(nx * N)
+    lba = uba = -np.tile(b.e, N)                     # A x_k + B u_k - x_{k+1} = -e
     lbx, ubx = np.full(nz, -np.inf), np.full(nz, np.inf)
     lbx[:nx] = ubx[:nx] = b.x0
     for k in range(1, N + 1):
@@ -861,8 +862,8 @@ def piqp_block_qp(b: BlockQP):
     """One block's exact problem (soft velocity bounds with explicit slacks) in piqp's form
     min 1/2 z'Pz + c'z s.t. A z = bv, h_l <= G z <= h_u, x_l <= z <= x_u, over the stage-ordered
     z = [u_0, x_1, s_1, u_1, x_2, s_2, ..., u_{N-1}, x_N, s_N] (s_i: nv upper then nv lower
-    slacks of the block's nv velocity components at stage i).  A: x_{i+1} - A x_i - B u_i = 0
-    (x_0 to the right-hand side); G: per stage the nv rows x_v - s^u <= vhi and the nv rows
+    slacks of the block's nv velocity components at stage i).  A: x_{i+1} - A x_i - B u_i = e
+    (x_0 and the constant term e to the right-hand side); G: per stage the nv rows x_v - s^u <= vhi and the nv rows
     x_v + s^l >= vlo; the tilt/thrust bounds and s >= 0 are simple bounds.
     Returns (P, c, A, bv, G, h_l, h_u, x_l, x_u, layout) with layout = (offset of u_i,
     offset of x_{i+1}, offset of s_{i+1}, stage size) for unpacking."""
@@ -891,7 +892,7 @@ def piqp_block_qp(b: BlockQP):
         if i > 0:
             put(nx * i, ox(i), -b.A)
     A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nx * N, nz))
-    bv = np.concatenate([b.A @ b.x0, np.zeros(nx * (N - 1))])
+    bv = np.concatenate([b.A @ b.x0, np.zeros(nx * (N - 1))]) + np.tile(b.e, N)   # x_{i+1} - A x_i - B u_i = e
     rows, cols, vals = [], [], []
     sel = np.zeros((nv, nx))
     sel[range(nv), b.vel_idx] = 1.0

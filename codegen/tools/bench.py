@@ -26,7 +26,10 @@ from ..sim import closedloop as cl
 
 
 def _instances(cfg, problem, gen_dir, seed: int):
-    """(closed-loop sequence, cold-start jump instances) as lists of (x, u_last, ref)."""
+    """(closed-loop sequence, cold-start jump instances) as lists of (x, u_last, ref): the jumps
+    from states of the loop, the payload reference 5 m from the payload in x or y, the command
+    columns those of the loop's reference at that step (the command target under the estimated
+    disturbance; the hover command without disturbance states)."""
     wp = cl.square_waypoints(2.0, steps=8)
     rec = cl.run(cfg, cl.step_reference(wp), float(wp[-1, 0]) + 2.0, problem=problem, gen_dir=gen_dir,
                  record_qp=True, seed=seed)
@@ -34,12 +37,12 @@ def _instances(cfg, problem, gen_dir, seed: int):
     rng = np.random.default_rng(seed)
     jumps = []
     for k in rng.choice(len(seq), size=200, replace=False):
-        x, u, _ = seq[k]
+        x, u, r = seq[k]
         ref = np.zeros((cfg.mpc.horizon, 6))
-        d = np.zeros(3)
-        d[rng.integers(0, 2)] = rng.choice([-5.0, 5.0])
-        ref[:, 0:3] = rec.payload[k] + d
-        ref[:, 5] = problem.model.u_hover[2]
+        step = np.zeros(3)
+        step[rng.integers(0, 2)] = rng.choice([-5.0, 5.0])
+        ref[:, 0:3] = rec.payload[k] + step
+        ref[:, 3:6] = np.asarray(r)[:, 3:6]
         jumps.append((x, u, ref))
     return seq, jumps
 
@@ -163,7 +166,7 @@ def _daqp_blocks_library(cflags=DAQP_CFLAGS) -> Path:
 
 _BD_CDEF = """
 typedef struct bd_set bd_set;
-bd_set *sp_bd_setup(int *status, int nb, int nref, int check_unconstrained, const int *nz, const int *nc,
+bd_set *sp_bd_setup(int *status, int nb, int nref, int nd, int check_unconstrained, const int *nz, const int *nc,
     const int *vars, const double *H, const double *A, const int *soft, const double *rho_w, double primal_tol,
     const int *nfx, const int *fx_idx, const double *fx, const int *nfr, const int *fr_idx, const double *fr,
     const double *f0, const int *ncx, const int *cx_idx, const double *cx, const double *hu, const double *hl);
@@ -180,9 +183,10 @@ class DaqpBlocks:
     generator's blocks; or a list of (vars, cons) index arrays, e.g. one block for the coupled QP).
 
     Each block's data comes from the condensed QP (problem.mpc_qp): H and A restricted to the
-    block, the linear term f = F_xi (xi - xi_hover) + F_r r + f_0 and the constraint offsets
-    c = A_xi (xi - xi_hover) + a_0 as tables over the columns of xi = [x; u_last] and of ref that
-    they depend on (the hover offsets folded into the constants), the velocity rows soft with the
+    block, the linear term f = F_xi (xi - xi_hover) + F_d d + F_r r + f_0 and the constraint
+    offsets c = A_xi (xi - xi_hover) + A_d d + a_0 as tables over the columns of xi = [x (13);
+    u_last; d] and of ref that they depend on (the hover offsets folded into the constants; d: the
+    disturbance states at the end of x, none without them), the velocity rows soft with the
     generated solver's penalty 1/2 rho s^2 (DAQP's per-row weight 1/rho)."""
 
     def __init__(self, problem, blocks=None, check_unconstrained: bool = True,
@@ -192,14 +196,18 @@ class DaqpBlocks:
         c = problem.mpc_qp
         if blocks is None:
             blocks = [(b.vars, b.cons) for b in problem.mpc_blocks]
-        self.nz, self.nc, self.nref = c.nz, c.nc, c.N * 6
-        xh = c.xi_hover
+        self.nz, self.nc, self.nref, self.nd = c.nz, c.nc, c.N * 6, c.nd
+        self.nx = c.xi_hover.size - 3 + c.nd      # the state x given to a solve: the model's, then d
+        # the columns of xi = [x (13); u_last (3); d (nd)]: d enters f and the velocity rows' offsets
+        F_xi = np.hstack([c.F_xi, c.F_d]) if c.nd else c.F_xi
+        A_xi = np.hstack([c.A_xi, c.A_d]) if c.nd else c.A_xi
+        xh = np.concatenate([c.xi_hover, np.zeros(c.nd)])
         arr = {k: [] for k in ("nz", "nc", "vars", "H", "A", "soft", "rho_w", "nfx", "fx_idx", "fx", "nfr",
                                "fr_idx", "fr", "f0", "ncx", "cx_idx", "cx", "hu", "hl")}
         self.cons = []
         for vars_, cons in blocks:
             vars_, cons = np.asarray(vars_, int), np.asarray(cons, int)
-            Fx, Fr, Cx = c.F_xi[vars_], c.F_r[vars_], c.A_xi[cons]
+            Fx, Fr, Cx = F_xi[vars_], c.F_r[vars_], A_xi[cons]
             fx_cols = np.flatnonzero(np.any(Fx != 0.0, axis=0))
             fr_cols = np.flatnonzero(np.any(Fr != 0.0, axis=0))
             cx_cols = np.flatnonzero(np.any(Cx != 0.0, axis=0))
@@ -237,7 +245,7 @@ class DaqpBlocks:
             self._keep[k] = a
         p = {k: self.ffi.cast("int *" if k in ints else "double *", a.ctypes.data) for k, a in self._keep.items()}
         status = self.ffi.new("int *")
-        self.set = self.lib.sp_bd_setup(status, len(blocks), self.nref, int(bool(check_unconstrained)), p["nz"],
+        self.set = self.lib.sp_bd_setup(status, len(blocks), self.nref, self.nd, int(bool(check_unconstrained)), p["nz"],
                                         p["nc"], p["vars"], p["H"], p["A"], p["soft"], p["rho_w"], float(primal_tol),
                                         p["nfx"], p["fx_idx"], p["fx"], p["nfr"], p["fr_idx"], p["fr"], p["f0"],
                                         p["ncx"], p["cx_idx"], p["cx"], p["hu"], p["hl"])
@@ -253,10 +261,12 @@ class DaqpBlocks:
     def _ptr(self, a):
         return self.ffi.cast("double *", a.ctypes.data)
 
-    @staticmethod
-    def _inst(x, u_last, ref):
-        return (np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(u_last, dtype=np.float64),
-                np.ascontiguousarray(np.asarray(ref, dtype=np.float64).ravel()))
+    def _inst(self, x, u_last, ref):
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        r = np.ascontiguousarray(np.asarray(ref, dtype=np.float64).ravel())
+        if x.size != self.nx or r.size != self.nref:   # the C reads exactly these many
+            raise ValueError(f"DaqpBlocks: x has {x.size} entries, ref {r.size} (expected {self.nx}, {self.nref})")
+        return x, np.ascontiguousarray(u_last, dtype=np.float64), r
 
     def form(self, x, u_last, ref):
         """(f, bupper, blower) that DAQP is given (f in du order; the bounds block after block, rows
@@ -318,68 +328,22 @@ def _time_side_by_side(mpc: Mpc, peer: DaqpBlocks, instances, warm: bool, reps: 
     return _columns([a for a, _ in rows]), _columns([b for _, b in rows])
 
 
-def _time_daqp(qp, instances, warm: bool, reps: int):
-    """DAQP's Python package on the coupled QP (context): its own solve_time, the Hessian set up
-    once; the velocity rows soft with DAQP's uniform weight (defined on its normalized rows, so not
-    the generated solver's penalty: solutions are compared where no soft row is active); warm
-    started from the previous solution's active set (side included)."""
-    check("bench", "daqp")
-    import daqp
-    H, f, A, lo, hi = qp.qp(*instances[0])
-    soft = np.where(qp.soft, 8, 0).astype(np.int32)          # DAQP_SOFT
-    model = daqp.Model()
-    model.setup(H, f, A, hi, lo, soft.copy())
-    model.settings = {"primal_tol": DAQP_PRIMAL_TOL}
-    times, iters, sols, flags = [], [], [], []
-    sense = soft.copy()
-    for inst in instances:
-        _, f, _, lo, hi = qp.qp(*inst)
-        best, res = np.inf, None
-        for _ in range(reps):
-            model.update(f=f, bupper=hi, blower=lo, sense=sense if warm else soft)
-            res = model.solve()
-            best = min(best, res[3]["solve_time"] * 1e6)
-        z, _, flag, info = res
-        times.append(best)
-        iters.append(info["iterations"])
-        sols.append(np.array(z))
-        flags.append(flag)
-        lam = np.asarray(info["lam"])
-        sense = (soft | np.where(lam != 0, 1, 0) | np.where(lam < 0, 2, 0)).astype(np.int32)  # ACTIVE, LOWER
-    return np.array(times), np.array(iters), sols, np.array(flags)
-
-
-def _time_casadi(qp, instances, solver: str):
-    import casadi as ca
-    H, f, A, lo, hi = qp.qp(*instances[0])
-    opts = {"printLevel": "none"} if solver == "qpoases" else {
-        "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000, "polish": True, "verbose": False}}
-    opts["error_on_fail"] = False   # the velocity rows are hard here: at the limits some instances are infeasible
-    S = ca.conic("s", solver, {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()}, opts)
-    times, iters, sols = [], [], []
-    for inst in instances:
-        _, f, _, lo, hi = qp.qp(*inst)
-        t0 = time.perf_counter()
-        r = S(h=H, g=f, a=A, lba=lo, uba=hi)
-        times.append((time.perf_counter() - t0) * 1e6)
-        st = S.stats()
-        iters.append(int(st.get("iter_count", st.get("n_iter", -1)) or -1))
-        sols.append(np.array(r["x"]).ravel())
-    return np.array(times), np.array(iters), sols
-
-
 def _summary(t, it):
     return {"median_us": float(np.median(t)), "max_us": float(np.max(t)),
             "iterations_median": float(np.median(it)), "iterations_max": int(np.max(it))}
 
 
 #: the largest |du| difference between DAQP on the blocks and the generated solver accepted as the
-#: same solution, where the generated solver reports OPTIMAL.  Both solve the same strictly convex
-#: QP (one solution) and stop when every row holds to a primal tolerance of 1e-9 (the generated
-#: solver's relative to 1 + |bound|, DAQP's on its normalized rows) with the multipliers of their
-#: working sets exact; measured on the three scenarios (6,300 instances): at most 4.6e-10
-#: (closed loop 2.8e-10, cold 2.3e-10, limits 4.6e-10), so 1e-9 is about twice that.
-DU_TOL = 1e-9
+#: same solution, where both report their optimum.  Both solve the same strictly convex QP (one
+#: solution) and stop when every row holds to a primal tolerance of 1e-9 (the generated solver's
+#: relative to 1 + |bound|, DAQP's on its normalized rows) with the multipliers of their working
+#: sets exact, so their du differ by round-off amplified by the block's conditioning.  Measured
+#: (double, -O2, every instance of the three scenarios), the largest: the shipped default (16
+#: states, d in the linear terms, which reach 3e5) 7.2e-10 on a cold jump (closed loop 1.5e-10,
+#: limits 1.9e-10); the paper's design (13 states) 3.6e-10.  2e-9 is about 3x the largest.  A
+#: wrong peer problem is far outside: the same QP without d is 4.5 off on the shipped default, one
+#: Hessian entry 1e-4 off moves du by far more (host_tests/test_bench_mpc.py).
+DU_TOL = 2e-9
 
 
 def _compare(z_o, z_b, ok):
@@ -389,51 +353,83 @@ def _compare(z_o, z_b, ok):
             float(d[~ok].max()) if (~ok).any() else None)
 
 
-def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: str = "-O2",
-              progress: bool = True) -> dict:
-    """The generated MPC against DAQP on the same blocks (its C library, timed in C around the same
-    step: codegen/tools/csrc/mpc_daqp_blocks.c), with DAQP's Python package, qpOASES and OSQP on
-    the coupled QP for context, in three scenarios: the closed loop on the square (warm), cold
-    starts after a 5 m jump, and a closed loop at the limits (warm)."""
+#: the scenarios of bench_mpc, in order: (name, warm-started)
+MPC_SCENARIOS = (("closed_loop", True), ("cold_jump", False), ("limits", True))
+
+
+def _machine() -> dict:
+    """What the timings ran on: the CPU, its cores and the load averages (1, 5, 15 min) now."""
+    import os
+    import platform
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "load_average": [round(v, 2) for v in os.getloadavg()]}
+
+
+def _config_ids(cfg) -> dict:
+    return {"config": cfg.name, "config_digest": cfg.digest()}
+
+
+def bench_mpc(cfg, reps: int = 15, seed: int = 0, opt: str = "-O2", progress: bool = True,
+              scenarios=tuple(n for n, _ in MPC_SCENARIOS), max_instances: int | None = None) -> dict:
+    """The generated MPC against DAQP's C library on the same blocks (timed in C around the same
+    step: codegen/tools/csrc/mpc_daqp_blocks.c) in three scenarios: the closed loop on the square
+    (warm), cold starts after a 5 m jump, and a closed loop at the limits (warm).  Every solution
+    DAQP returns is compared with the generated one (DU_TOL); res["peers"] says whether each peer
+    agrees (a peer that does not has no ratio in res).  scenarios: a subset of MPC_SCENARIOS'
+    names; max_instances: the first this many instances of each (None: all)."""
     import importlib.metadata
     check("bench", "tqdm", "daqp")
     from tqdm import tqdm
+    known = [n for n, _ in MPC_SCENARIOS]
+    if not scenarios or any(s not in known for s in scenarios):
+        raise ValueError(f"scenarios: expected a subset of {known}, got {list(scenarios)}")
+    machine_before = _machine()
     problem = derive(cfg)
     gen = render_to_dir(problem, "double")
-    seq, jumps = _instances(cfg, problem, gen, seed)
-    limits = _limits_instances(cfg, problem, gen, seed)
+    steps = []
+    if "closed_loop" in scenarios or "cold_jump" in scenarios:
+        seq, jumps = _instances(cfg, problem, gen, seed)
+        steps += [("closed_loop", seq, True)] if "closed_loop" in scenarios else []
+        steps += [("cold_jump", jumps, False)] if "cold_jump" in scenarios else []
+    if "limits" in scenarios:
+        steps.append(("limits", _limits_instances(cfg, problem, gen, seed), True))
+    if max_instances is not None:
+        steps = [(n, inst[:max_instances], w) for n, inst, w in steps]
     mpc = _MpcBench(gen, opt)
     target = [f for f in opt.split() if f.startswith("-m")]   # a target ISA given to the generated code applies to DAQP too
     daqp_flags = [*DAQP_CFLAGS, *target]
     peer = DaqpBlocks(problem, cflags=daqp_flags)
-    out = {"config": cfg.name, "opt_flags": opt, "reps": reps,
+    out = {"benchmark": "mpc", **_config_ids(cfg), "state_size": mpc.nx, "disturbance_states": mpc.nd,
+           "opt_flags": opt, "reps": reps,
+           "timing": "fastest of reps per instance, timed in C around one step from (x, u_last, ref) to du: the generated "
+                     "sp_mpc_solve; DAQP forming each block's linear term and bounds, daqp_update_ldp and daqp_solve",
            "daqp_blocks_build": {"version": importlib.metadata.version("daqp"), "cflags": " ".join(daqp_flags),
                                  "unconstrained_check": True},
-           "du_tolerance": DU_TOL, "scenarios": {}}
-    steps = [("closed_loop", seq, True), ("cold_jump", jumps, False), ("limits", limits, True)]
-    bar = tqdm(total=len(steps) * 4, desc="bench mpc", disable=not progress)
+           "du_tolerance": DU_TOL, "machine_before": machine_before, "scenarios": {}}
+    bar = tqdm(total=len(steps), desc="bench mpc", disable=not progress)
     pooled = {"generated": [], "daqp_blocks": []}
+    agree = {"compared": 0, "beyond_tolerance": 0, "not_solved": 0, "max_abs_du_diff": 0.0}
     for name, inst, warm in steps:
         (t_o, i_o, z_o, st_o, soft_o, hard_o), (t_b, i_b, z_b, fl_b) = _time_side_by_side(mpc, peer, inst, warm, reps)
-        bar.update(2)
-        t_d, i_d, z_d, fl_d = _time_daqp(problem.mpc_qp, inst, warm, reps)
-        bar.update()
-        sub = inst[:: max(1, len(inst) // casadi_subset)][:casadi_subset]
-        idx = list(range(0, len(inst), max(1, len(inst) // casadi_subset)))[:casadi_subset]
-        cas = {}
-        for solver in ("qpoases", "osqp"):
-            t_c, i_c, z_c = _time_casadi(problem.mpc_qp, sub, solver)
-            same = [k for k, j in enumerate(idx) if not soft_o[j] and st_o[j] == 0]
-            cas[solver] = dict(_summary(t_c, i_c), instances=len(sub),
-                               max_abs_du_diff=float(max(np.abs(z_c[k] - z_o[idx[k]]).max() for k in same)) if same else None)
         bar.update()
         opt_o = st_o == 0
         d_b, beyond, d_b_capped = _compare(z_o, z_b, opt_o & (fl_b > 0))
-        d_d, _, _ = _compare(z_o, z_d, opt_o & ~soft_o & (fl_d > 0))
-        s_o, s_b, s_d = _summary(t_o, i_o), _summary(t_b, i_b), _summary(t_d, i_d)
+        s_o, s_b = _summary(t_o, i_o), _summary(t_b, i_b)
         # the same work: the instances both solved to their optimum (a solve the generated solver
         # stopped at a cap, e.g. WORKSET_FULL at the configured working-set capacity, did less)
         same = opt_o & (fl_b > 0)
+        not_solved = int(np.sum(opt_o & (fl_b <= 0)))   # the generated solver's optimum, DAQP none
+        agree["compared"] += int(same.sum())
+        agree["beyond_tolerance"] += beyond
+        agree["not_solved"] += not_solved
+        agree["max_abs_du_diff"] = max(agree["max_abs_du_diff"], d_b or 0.0)
         pooled["generated"].append(t_o[same])
         pooled["daqp_blocks"].append(t_b[same])
         out["scenarios"][name] = {
@@ -445,31 +441,73 @@ def bench_mpc(cfg, reps: int = 15, casadi_subset: int = 60, seed: int = 0, opt: 
             "solvers": {
                 "generated": s_o,
                 "daqp_blocks": dict(s_b, exit_flags={str(int(k)): int(v) for k, v in zip(*np.unique(fl_b, return_counts=True))},
-                                    compared=int(np.sum(opt_o & (fl_b > 0))), max_abs_du_diff=d_b,
-                                    beyond_tolerance=beyond, max_abs_du_diff_not_optimal=d_b_capped),
-                "daqp": dict(s_d, exit_flags={str(int(k)): int(v) for k, v in zip(*np.unique(fl_d, return_counts=True))},
-                             compared=int(np.sum(opt_o & ~soft_o & (fl_d > 0))), max_abs_du_diff=d_d),
-                **cas},
-            "ratio_median_vs_daqp_blocks": float(np.median(t_o[same]) / np.median(t_b[same])),
-            "ratio_max_vs_daqp_blocks": float(t_o[same].max() / t_b[same].max()),
-            "ratio_instances": int(same.sum()),
+                                    compared=int(same.sum()), max_abs_du_diff=d_b,
+                                    beyond_tolerance=beyond, not_solved=not_solved,
+                                    max_abs_du_diff_not_optimal=d_b_capped)},
+            "ratio_median_vs_daqp_blocks": float(np.median(t_o[same]) / np.median(t_b[same])) if same.any() else None,
+            "ratio_max_vs_daqp_blocks": float(t_o[same].max() / t_b[same].max()) if same.any() else None,
+            "instances_both_optimal": int(same.sum()),
             # every instance, capped solves included
             "ratio_median_vs_daqp_blocks_all_instances": s_o["median_us"] / s_b["median_us"],
             "ratio_max_vs_daqp_blocks_all_instances": s_o["max_us"] / s_b["max_us"],
             # instance by instance (generated / DAQP on the blocks), and over the instances with a row active
             "ratio_per_instance_percentiles": {f"p{q}": float(np.percentile(t_o / t_b, q)) for q in (10, 50, 90, 99)},
             "active_instances": _active_summary(t_o, t_b, hard_o | soft_o),
-            "ratio_median_vs_daqp": s_o["median_us"] / s_d["median_us"],
-            "ratio_max_vs_daqp": s_o["max_us"] / s_d["max_us"],
         }
     bar.close()
     g, b = np.concatenate(pooled["generated"]), np.concatenate(pooled["daqp_blocks"])
     out["instances"] = int(g.size)
-    out["ratio_median_vs_daqp_blocks"] = float(np.median(g) / np.median(b))
-    out["ratio_max_vs_daqp_blocks"] = float(g.max() / b.max())
-    out["ratio_median_vs_daqp_blocks_worst_scenario"] = max(v["ratio_median_vs_daqp_blocks"] for v in out["scenarios"].values())
-    out["ratio_max_vs_daqp_blocks_worst_scenario"] = max(v["ratio_max_vs_daqp_blocks"] for v in out["scenarios"].values())
+    if g.size:
+        out["ratio_median_vs_daqp_blocks"] = float(np.median(g) / np.median(b))
+        out["ratio_max_vs_daqp_blocks"] = float(g.max() / b.max())
+        sc = [v for v in out["scenarios"].values() if v["ratio_median_vs_daqp_blocks"] is not None]
+        out["ratio_median_vs_daqp_blocks_worst_scenario"] = max(v["ratio_median_vs_daqp_blocks"] for v in sc)
+        out["ratio_max_vs_daqp_blocks_worst_scenario"] = max(v["ratio_max_vs_daqp_blocks"] for v in sc)
+    agree["agrees"] = agree["beyond_tolerance"] == 0 and agree["not_solved"] == 0 and agree["compared"] > 0
+    agree["tolerance"] = DU_TOL
+    out["peers"] = {"daqp_blocks": agree}
+    out["all_agree"] = agree["agrees"]
+    out["machine_after"] = _machine()
+    _drop_ratios(out, [p for p, a in out["peers"].items() if not a["agrees"]])
     return out
+
+
+def _drop_ratios(res: dict, peers):
+    """Remove every ratio against the given peers from res (their times compare other work)."""
+    def walk(d):
+        for k in list(d):
+            if k.startswith("ratio") and any(f"_vs_{p}" in k for p in peers):
+                del d[k]
+            elif k == "active_instances" and "daqp_blocks" in peers:
+                d[k] = None
+            elif isinstance(d[k], dict):
+                walk(d[k])
+    if peers:
+        walk(res)
+        for sc in res.get("scenarios", {}).values():   # MPC: the per-instance ratios are DAQP's
+            sc.pop("ratio_per_instance_percentiles", None)
+
+
+def disagreements(res: dict, what: str) -> list[str]:
+    """One `error:` line per peer of res["peers"] that does not agree with the generated code:
+    the peer, how many instances (of how many compared) and the largest difference."""
+    lines = []
+    for peer, a in res.get("peers", {}).items():
+        if a["agrees"]:
+            continue
+        if what == "mpc":
+            n = a["beyond_tolerance"] + a["not_solved"]
+            lines.append(f"error: bench mpc: {peer} disagrees with the generated MPC on {n} of {a['compared'] + a['not_solved']} "
+                         f"instances ({a['beyond_tolerance']} beyond |du| {a['tolerance']:.0e}, {a['not_solved']} not solved "
+                         f"where the generated solver is optimal; largest |du| difference {a['max_abs_du_diff']:.3g}): "
+                         f"no ratio against it")
+        else:
+            lines.append(f"error: bench planner: {peer} disagrees with the generated plan on {a['disagreeing']} of "
+                         f"{a['problems']} problems (largest |trajectory or du| difference {a['max_abs_diff']:.3g}, "
+                         f"bound {a['tolerance_traj_du']:.0e}; largest relative cost difference {a['max_rel_cost_diff']:.3g}, "
+                         f"bound {a['tolerance_rel_cost']:.0e}{'' if a['solved'] else '; not solved on every problem'}): "
+                         f"no ratio against it")
+    return lines
 
 
 def _active_summary(t_o, t_b, active):
@@ -490,13 +528,24 @@ def _longest_run(flags) -> int:
     return int(best)
 
 
+def _load_line(res: dict) -> str:
+    a, b = res.get("machine_before"), res.get("machine_after")
+    if not a:
+        return ""
+    la = lambda m: "/".join(f"{v:.2f}" for v in m["load_average"])   # noqa: E731
+    return f"machine: {a['cpu']}, {a['cores']} cores, load average (1/5/15 min) {la(a)} before" + \
+        (f", {la(b)} after" if b else "")
+
+
 def print_mpc(res: dict):
     bd = res["daqp_blocks_build"]
-    print(f"MPC benchmark (config {res['config']}, generated C built with {res['opt_flags']}, DAQP {bd['version']} "
-          f"built with {bd['cflags']}; fastest of {res['reps']} repetitions per instance)")
+    has = "ratio_median_vs_daqp_blocks" in res
+    print(f"MPC benchmark (config {res['config']} {res['config_digest'][:12]}, {res['state_size']} states, generated C "
+          f"built with {res['opt_flags']}, DAQP {bd['version']} built with {bd['cflags']}; fastest of {res['reps']} "
+          f"repetitions per instance)")
     print("  daqp_blocks: DAQP's C library on the same three blocks, timed in C around the same step "
-          "(linear terms and bounds formed in C);")
-    print("  daqp (Python package, its solve_time), qpoases, osqp (CasADi, wall time): the coupled QP, for context")
+          "(linear terms and bounds formed in C)")
+    print(f"  {_load_line(res)}")
     for name, sc in res["scenarios"].items():
         print(f"\n{name}: {sc['instances']} instances, warm start {sc['warm_start']}, hard rows active in "
               f"{sc['instances_with_hard_active']}, soft rows in {sc['instances_with_soft_active']} (longest run "
@@ -504,73 +553,83 @@ def print_mpc(res: dict):
         print(f"  {'solver':<12} {'median [us]':>12} {'max [us]':>10} {'it med':>7} {'it max':>7} {'max |du diff|':>14}")
         for s, v in sc["solvers"].items():
             d = v.get("max_abs_du_diff")
-            its = (f"{v['iterations_median']:7.1f} {v['iterations_max']:7d}" if v["iterations_max"] >= 0
-                   else f"{'n/a':>7} {'n/a':>7}")   # OSQP through CasADi reports no iteration count
-            print(f"  {s:<12} {v['median_us']:12.1f} {v['max_us']:10.1f} {its} {('' if d is None else f'{d:.2e}'):>14}")
+            print(f"  {s:<12} {v['median_us']:12.1f} {v['max_us']:10.1f} {v['iterations_median']:7.1f} "
+                  f"{v['iterations_max']:7d} {('' if d is None else f'{d:.2e}'):>14}")
         b = sc["solvers"]["daqp_blocks"]
         capped = b["max_abs_du_diff_not_optimal"]
-        print(f"  DAQP on the blocks vs generated: {b['compared']} instances compared (generated OPTIMAL), "
-              f"{b['beyond_tolerance']} beyond {res['du_tolerance']:.0e}"
+        print(f"  DAQP on the blocks vs generated: {b['compared']} instances compared (both optimal), "
+              f"{b['beyond_tolerance']} beyond {res['du_tolerance']:.0e}, {b['not_solved']} not solved by DAQP"
               + ("" if capped is None else f"; where the generated solver stopped at a cap: up to {capped:.2e}"))
-        print(f"  ratio generated / DAQP on the blocks ({sc['ratio_instances']} instances both solved to the optimum): "
-              f"median {sc['ratio_median_vs_daqp_blocks']:.3f}, max {sc['ratio_max_vs_daqp_blocks']:.3f}; every instance, "
-              f"capped ones included: median {sc['ratio_median_vs_daqp_blocks_all_instances']:.3f}, "
-              f"max {sc['ratio_max_vs_daqp_blocks_all_instances']:.3f}")
-        print(f"  context, the coupled QP and Python DAQP: median {sc['ratio_median_vs_daqp']:.3f}, "
-              f"max {sc['ratio_max_vs_daqp']:.3f}")
-        pr, act = sc["ratio_per_instance_percentiles"], sc["active_instances"]
-        print(f"  per instance: p10 {pr['p10']:.2f}, p50 {pr['p50']:.2f}, p90 {pr['p90']:.2f}, p99 {pr['p99']:.2f}"
-              + ("" if act is None else f"; the {act['instances']} with a row active: median {act['generated_median_us']:.1f} "
-                 f"vs {act['daqp_blocks_median_us']:.1f} us (ratio {act['ratio_median']:.3f})"))
-    print(f"\nall {res['instances']} instances: ratio generated / DAQP on the blocks: median "
-          f"{res['ratio_median_vs_daqp_blocks']:.3f}, max {res['ratio_max_vs_daqp_blocks']:.3f} (goals 0.7, 0.5); "
-          f"worst scenario: median {res['ratio_median_vs_daqp_blocks_worst_scenario']:.3f}, "
-          f"max {res['ratio_max_vs_daqp_blocks_worst_scenario']:.3f}")
+        if has and sc.get("ratio_median_vs_daqp_blocks") is not None:
+            print(f"  ratio generated / DAQP on the blocks ({sc['instances_both_optimal']} instances both solved to the optimum): "
+                  f"median {sc['ratio_median_vs_daqp_blocks']:.3f}, max {sc['ratio_max_vs_daqp_blocks']:.3f}; every instance, "
+                  f"capped ones included: median {sc['ratio_median_vs_daqp_blocks_all_instances']:.3f}, "
+                  f"max {sc['ratio_max_vs_daqp_blocks_all_instances']:.3f}")
+            pr, act = sc["ratio_per_instance_percentiles"], sc["active_instances"]
+            print(f"  per instance: p10 {pr['p10']:.2f}, p50 {pr['p50']:.2f}, p90 {pr['p90']:.2f}, p99 {pr['p99']:.2f}"
+                  + ("" if act is None else f"; the {act['instances']} with a row active: median {act['generated_median_us']:.1f} "
+                     f"vs {act['daqp_blocks_median_us']:.1f} us (ratio {act['ratio_median']:.3f})"))
+    if has:
+        print(f"\nall {res['instances']} instances both solved: ratio generated / DAQP on the blocks: median "
+              f"{res['ratio_median_vs_daqp_blocks']:.3f}, max {res['ratio_max_vs_daqp_blocks']:.3f}; "
+              f"worst scenario: median {res['ratio_median_vs_daqp_blocks_worst_scenario']:.3f}, "
+              f"max {res['ratio_max_vs_daqp_blocks_worst_scenario']:.3f}")
 
 
 def main(args) -> int:
     """`python -m codegen bench mpc|planner|soak`; cli.py has refused the options a component does
-    not use; None means the component's default (mpc: 15 reps, planner: 7, -O2; soak: 3600 s)."""
+    not use; None means the component's default (mpc: 15 reps, planner: 7, -O2; soak: 3600 s).
+    Exit status 2, one `error:` line per peer, if a peer's solutions differ from the generated
+    code's beyond the benchmark's tolerance: its times compare other work, so no ratio is printed
+    for it and --json is not written."""
+    import sys
     cfg = cfgmod.load(args.config)
     opt = "-O2" if args.opt is None else args.opt
-    status = 0
+    errors = []
     if args.component == "mpc":
         res = bench_mpc(cfg, reps=15 if args.reps is None else args.reps, opt=opt)
         print_mpc(res)
+        errors = disagreements(res, "mpc")
     elif args.component == "planner":
         res = bench_planner(cfg, reps=7 if args.reps is None else args.reps, opt=opt)
         print_planner(res)
-        status = 0 if res.get("all_agree", True) else 1   # a peer's plan differs: the times compare other work
+        errors = disagreements(res, "planner")
     elif args.component == "soak":
         res = bench_soak(cfg, duration=3600.0 if args.duration is None else args.duration)
         for k, v in res.items():
             print(f"  {k}: {v}")
     else:
         raise SystemExit(f"bench: unknown component {args.component!r}")
+    if errors:
+        sys.stdout.flush()
+        for line in errors:
+            print(line, file=sys.stderr)
+        return 2
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(res, indent=1) + "\n")
         print(f"\nwrote {args.json}")
-    return status
+    return 0
 
 
 #: Agreement of each peer's plan with the generated one (double), checked on every problem: the
-#: largest |difference| of the absolute augmented trajectory (16 components, stages 0..N: m, rad,
-#: m/s, rad/s, N) and of du, and the difference of the exact costs (ref.objective, slacks implied)
-#: relative to the generated plan's.  Every solver stops at residuals of about 1e-10 (the
+#: largest |difference| of the absolute augmented trajectory ([x; u], 16 components, stages 0..N:
+#: m, rad, m/s, rad/s, N) and of du, and the difference of the exact costs (ref.objective, slacks
+#: implied) relative to the generated plan's.  Every solver stops at residuals of about 1e-10 (the
 #: generated planner: TOL = 1e-10 relative and average complementarity 1e-13; HPIPM:
 #: ref.HPIPM_OPTIONS, 1e-10; piqp: matched to the generated planner's, see below), so two plans
 #: differ by how far each stops from the optimum, most where the cost is flat.  Measured on the
-#: four problems (host -O2, the planner of issue 15): HPIPM on the blocks 3.7e-10 (trajectory),
-#: 2.8e-10 (du), 1.5e-13 (cost, square dt 1.5, where the tilt bound is active: there the cost is
-#: not stationary along the bound, so each solver's residual of about 1e-10 times the multiplier
-#: shows in it; 1.6e-15 elsewhere); HPIPM on the coupled problem 3.5e-10, 2.8e-10, 1.5e-13; piqp
-#: 1.1e-9, 2.1e-10, 5.6e-13.  Bounds: about 3x the largest.  A plan an iteration short of
-#: convergence differs by 1e-4 or more (host_tests/test_planner.py), far outside them.
+#: four problems (host -O2), the largest: HPIPM on the blocks 6.2e-10 (trajectory, square dt 2.5,
+#: the shipped default under PLAN_D; the paper's design 3.7e-10), 2.8e-10 (du), 1.5e-13 (cost,
+#: square dt 1.5 in the paper's design, where the tilt bound is active: there the cost is not
+#: stationary along the bound, so each solver's residual of about 1e-10 times the multiplier shows
+#: in it; 1.6e-15 elsewhere); piqp 1.1e-9, 2.1e-10, 5.6e-13 (both designs).  Bounds: about 3x the
+#: largest.  A plan an iteration short of convergence differs by 1e-4 or more
+#: (host_tests/test_planner.py), the same problem planned without the disturbance by 4.1
+#: (host_tests/test_bench_planner.py): far outside them.
 PLAN_AGREE = {
     # peer: (trajectory and du [units of the state], relative cost)
-    "casadi_hpipm_blocks": (1e-9, 5e-13),
-    "casadi_hpipm": (1e-9, 5e-13),
+    "casadi_hpipm_blocks": (2e-9, 5e-13),
     "piqp_blocks": (3e-9, 2e-12),
 }
 #: piqp's termination matched to the generated planner's (double, N = 300): primal and dual
@@ -609,7 +668,10 @@ class _PlannerBench:
 
     def _args(self, xi0, wp):
         pl = self.handle
-        xi = self.ffi.new("sp_plan_real[16]", [float(v) for v in np.asarray(xi0, dtype=float)])
+        xi0 = np.asarray(xi0, dtype=float).ravel()
+        if xi0.size != pl.nxa:   # the C reads exactly this many: [x; u], or [x; d; u] with the disturbance
+            raise ValueError(f"xi0: expected {pl.nxa} entries, got {xi0.size}")
+        xi = self.ffi.new(f"sp_plan_real[{pl.nxa}]", [float(v) for v in xi0])
         wp = np.asarray(wp, dtype=float).reshape(-1, 4)
         buf = self.ffi.new(f"sp_plan_real[{max(1, wp.size)}]", [float(v) for v in wp.ravel()])
         return pl.work, xi, buf, int(wp.shape[0])
@@ -646,7 +708,8 @@ def _blocks_fastest(runs):
 
 
 def _agreement(ref, qp, traj, du, sol, peer: str) -> dict:
-    """The peer's plan against the generated one (PLAN_AGREE)."""
+    """The peer's plan against the generated one (PLAN_AGREE); traj: the generated plan's [x; u]
+    columns (the reference's 16, without the disturbance states)."""
     xi_p, du_p, info = sol
     j_gen = ref.objective(qp, traj, du)
     d = {"max_abs_traj_diff": float(np.abs(traj - xi_p).max()), "max_abs_du_diff": float(np.abs(du - du_p).max()),
@@ -657,24 +720,31 @@ def _agreement(ref, qp, traj, du, sol, peer: str) -> dict:
 
 
 PLANNER_CASES = ("square_dt1.5", "square_dt2", "square_dt2.5", "complex_dt2")
+#: the constant disturbance [N] the problems are planned under when the configuration estimates one
+#: (estimator.disturbance = "split": xi0 = [x; d; u]): a 3 m/s wind through both drags (0.6 N in
+#: x) with a side component and a 0.3 kg cable's weight (docs/notes/disturbance.md's conditions)
+PLAN_D = (0.6, 0.2, -2.94)
+#: the peers of bench_planner, each on the generated planner's three blocks
+PLANNER_PEERS = ("casadi_hpipm_blocks", "piqp_blocks")
 
 
 def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, cases=PLANNER_CASES,
-                  context: bool = True) -> dict:
+                  scaling: bool = True) -> dict:
     """The generated planner (double, its three independent blocks solved one after the other;
     timed in C, fastest of reps) against, on the same problems (the first 15 s of the square at dt
-    1.5, 2.0, 2.5 s and of the complex trajectory, planned from hover):
+    1.5, 2.0, 2.5 s and of the complex trajectory, planned from hover; under the disturbance
+    PLAN_D when the configuration estimates one):
 
     - casadi_hpipm_blocks: HPIPM through CasADi on the same blocks (each block's stage-wise QP
       its own OCP-structured problem, ref.solve_hpipm_blocks, options ref.HPIPM_OPTIONS), its
       t_wall_solver summed over the blocks, fastest of reps per block;
     - piqp_blocks: piqp (sparse interior point) on the same blocks, exact soft problem, its
       solve_time summed (setup excluded, reported apart), tolerances PIQP_* matched;
-    - context (context=True): casadi_hpipm, HPIPM on the coupled 16-state problem (fastest of
-      reps), and the scaling of the generated planner from N = 300 to 600.
+    - scaling (scaling=True): the generated planner's solve time from N = 300 to 600.
 
-    Every peer's plan is checked against the generated one (PLAN_AGREE); 'all_agree' is False if
-    any differs.  cases: a subset of PLANNER_CASES."""
+    Every peer's plan is checked against the generated one (PLAN_AGREE); res["peers"] says
+    whether each agrees on every problem (a peer that does not has no ratio in res).  cases: a
+    subset of PLANNER_CASES."""
     import dataclasses
     check("bench", "tqdm", "piqp")
     from tqdm import tqdm
@@ -682,41 +752,48 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
     from ..generator.constants import PLAN_MU_TOL
     from ..references import planner as ref
     from ..sim import waypoints as wpmod
+    if not cases or any(c not in PLANNER_CASES for c in cases):
+        raise ValueError(f"cases: expected a subset of {list(PLANNER_CASES)}, got {list(cases)}")
+    machine_before = _machine()
     problem = derive(cfg)
     N, horizon_s = problem.planner.N, problem.planner.N * problem.planner.ts
     tol = gen_planner.termination_tol(N, "double")
     piqp_tol = {"eps_abs": tol, "eps_rel": tol, "eps_gap_abs_per_row": PLAN_MU_TOL["double"], "eps_gap_rel": tol,
                 "kkt_solver": PIQP_KKT}
-    out = {"config": cfg.name, "opt_flags": opt, "reps": reps,
-           "timing": "fastest of reps, the solvers interleaved (one repetition of each per round): generated sp_plan_solve timed in C; HPIPM its t_wall_solver; piqp its "
-                     "solve_time; block peers summed over the blocks",
-           "agreement_tolerances": {k: {"traj_du": v[0], "rel_cost": v[1]} for k, v in PLAN_AGREE.items()},
-           "piqp_settings": piqp_tol, "problems": {}}
     gen = render_to_dir(problem, "double")
     bench = _PlannerBench(gen, opt)
     pl = bench.handle
-    xi0 = np.concatenate([problem.model.x_hover, problem.model.u_hover])
+    nd = pl.nd
+    d = np.array(PLAN_D) if nd else None
+    xi0_16 = np.concatenate([problem.model.x_hover, problem.model.u_hover])   # the reference's [x; u]
+    xi0 = np.concatenate([problem.model.x_hover, d, problem.model.u_hover]) if nd else xi0_16
+    xu = list(range(13)) + list(range(13 + nd, 16 + nd))    # the [x; u] columns of the generated plan
+    out = {"benchmark": "planner", **_config_ids(cfg), "state_size": int(pl.nxa), "disturbance_states": int(nd),
+           "disturbance_N": None if d is None else d.tolist(), "opt_flags": opt, "reps": reps,
+           "timing": "fastest of reps, the solvers interleaved (one repetition of each per round): generated sp_plan_solve "
+                     "timed in C (from xi0 and the waypoints to the plan); HPIPM its t_wall_solver; piqp its solve_time "
+                     "(setup apart); the peers' times summed over the blocks",
+           "agreement_tolerances": {k: {"traj_du": v[0], "rel_cost": v[1]} for k, v in PLAN_AGREE.items()},
+           "piqp_settings": piqp_tol, "machine_before": machine_before, "problems": {}}
     all_cases = {f"square_dt{dt:g}": ("square", dt) for dt in (1.5, 2.0, 2.5)}
     all_cases["complex_dt2"] = ("complex", 2.0)
-    bar = tqdm(total=len(cases) + int(context), desc="bench planner", disable=not progress)
+    bar = tqdm(total=len(cases) + int(scaling), desc="bench planner", disable=not progress)
     for name in cases:
         wp = wpmod.builtin(*all_cases[name])
         wp = wp[wp[:, 0] <= horizon_s]
-        qp = ref.build(cfg, xi0, wp, N)   # from the configuration and the model, not the tables
+        qp = ref.build(cfg, xi0_16, wp, N, d=d)   # from the configuration and the model, not the tables
         # the repetitions interleave the solvers (one of each per round, fastest kept), so that a
         # busy spell of the machine slows every solver's repetitions alike
-        gen_runs, blk_runs, hb_runs, pq_runs, hp = [], [], [], [], []
+        gen_runs, blk_runs, hb_runs, pq_runs = [], [], [], []
         for _ in range(reps):
             gen_runs.append(bench.solve(xi0, wp, 1))
             blk_runs.append(bench.blocks(xi0, wp, 1))
             hb_runs.append(ref.solve_hpipm_blocks(qp))
             pq_runs.append(ref.solve_piqp_blocks(qp, tol, tol, lambda m: m * PLAN_MU_TOL["double"], tol,
                                                  kkt_solver=PIQP_KKT))
-            if context:
-                hp.append(ref.solve_hpipm(qp))
         t_ms = min(g[0] for g in gen_runs)
         _, st, it = gen_runs[-1]
-        traj, du = pl.traj.copy(), pl.du.copy()
+        traj, du = pl.traj[:, xu].copy(), pl.du.copy()
         blk = [(b[0], b[1], min(r[k][2] for r in blk_runs)) for k, b in enumerate(blk_runs[-1])]
         if len({g[1:] for g in gen_runs}) != 1 or len({tuple(b[:2] for b in r) for r in blk_runs}) != 1:
             raise RuntimeError(f"{name}: the generated planner's statuses or iterations differ between repetitions")
@@ -742,25 +819,30 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
                                        "casadi_hpipm": [b["iterations"] for b in hb_blocks],
                                        "piqp": [b["iterations"] for b in pq_blocks]}
         res["ratio_vs_casadi_hpipm_blocks"] = t_ms / t_hb
-        res["ratio_per_block_vs_casadi_hpipm"] = [g["time_ms"] / h["time_ms"] for g, h in zip(gen_blocks, hb_blocks)]
+        res["ratio_per_block_vs_casadi_hpipm_blocks"] = [g["time_ms"] / h["time_ms"] for g, h in zip(gen_blocks, hb_blocks)]
         res["ratio_vs_piqp_blocks"] = t_ms / t_pq
-        if context:
-            t_h = 1e3 * min(h[2]["t_wall_solver"] for h in hp)
-            res["casadi_hpipm"] = {"time_ms": t_h, "iterations": hp[-1][2]["iterations"], "status": hp[-1][2]["status"],
-                                   **_agreement(ref, qp, traj, du, hp[-1], "casadi_hpipm")}
-            res["ratio_vs_casadi_hpipm"] = t_ms / t_h
-        peers = [k for k in PLAN_AGREE if k in res]
-        res["all_agree"] = all(res[k]["agrees"] for k in peers)
+        res["all_agree"] = all(res[k]["agrees"] and res[k]["success"] for k in PLANNER_PEERS)
         out["problems"][name] = res
         bar.update()
     probs = out["problems"].values()
     out["ratio_vs_casadi_hpipm_blocks"] = float(np.median([r["ratio_vs_casadi_hpipm_blocks"] for r in probs]))
+    out["ratio_max_vs_casadi_hpipm_blocks"] = float(max(r["ratio_vs_casadi_hpipm_blocks"] for r in probs))
     out["ratio_vs_piqp_blocks"] = float(np.median([r["ratio_vs_piqp_blocks"] for r in probs]))
+    out["ratio_max_vs_piqp_blocks"] = float(max(r["ratio_vs_piqp_blocks"] for r in probs))
     out["iterations_per_block_within_hpipm"] = all(
         g <= h for r in probs for g, h in zip(r["iterations_per_block"]["generated"], r["iterations_per_block"]["casadi_hpipm"]))
-    out["all_agree"] = all(r["all_agree"] for r in probs)
-    if context:
-        out["ratio_vs_casadi_hpipm"] = float(np.median([r["ratio_vs_casadi_hpipm"] for r in probs]))
+    out["peers"] = {}
+    for peer in PLANNER_PEERS:
+        rs = [r[peer] for r in probs]
+        out["peers"][peer] = {
+            "problems": len(rs), "disagreeing": sum(not (r["agrees"] and r["success"]) for r in rs),
+            "solved": all(r["success"] for r in rs),
+            "max_abs_diff": max(max(r["max_abs_traj_diff"], r["max_abs_du_diff"]) for r in rs),
+            "max_rel_cost_diff": max(r["rel_cost_diff"] for r in rs),
+            "tolerance_traj_du": PLAN_AGREE[peer][0], "tolerance_rel_cost": PLAN_AGREE[peer][1]}
+        out["peers"][peer]["agrees"] = out["peers"][peer]["disagreeing"] == 0
+    out["all_agree"] = all(a["agrees"] for a in out["peers"].values())
+    if scaling:
         # linear cost in N: the same generator at N = 600 on a trajectory twice as long
         p600 = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, horizon=2 * cfg.planner.horizon,
                                                                     max_waypoints=2 * cfg.planner.max_waypoints))
@@ -776,45 +858,49 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
     for prec in ("double", "float"):
         man = json.loads(render_all(problem, prec)["manifest.json"])
         out[f"memory_bytes_{prec}"] = man["memory"]["planner"]["total_bytes"]
+    out["machine_after"] = _machine()
+    _drop_ratios(out, [p for p, a in out["peers"].items() if not a["agrees"]])
     return out
 
 
 def print_planner(res: dict):
-    print(f"Planner benchmark (config {res['config']}, generated C built with {res['opt_flags']}, fastest of "
-          f"{res['reps']} interleaved repetitions; generated: sp_plan_solve timed in C; HPIPM (CasADi): its "
-          f"t_wall_solver; piqp: its solve_time; the block peers' times summed over the three blocks)")
-    print(f"  {'problem':<14} {'wp':>3} {'generated [ms]':>15} {'HPIPM blocks':>13} {'piqp blocks':>12} "
-          f"{'ratio':>6} {'ratio piqp':>10}   iterations per block: generated / HPIPM / piqp")
+    peers = {"casadi_hpipm_blocks": "HPIPM blocks", "piqp_blocks": "piqp blocks"}
+    ok = {p: f"ratio_vs_{p}" in res for p in peers}
+    print(f"Planner benchmark (config {res['config']} {res['config_digest'][:12]}, {res['state_size']} states"
+          + ("" if not res["disturbance_states"] else f", planned under d = {res['disturbance_N']} N")
+          + f", generated C built with {res['opt_flags']}, fastest of {res['reps']} interleaved repetitions; generated: "
+          f"sp_plan_solve timed in C; HPIPM (CasADi): its t_wall_solver; piqp: its solve_time; the peers' times summed "
+          f"over the three blocks)")
+    print(f"  {_load_line(res)}")
+    head = "".join(f" {'ratio ' + peers[p].split()[0]:>12}" for p in peers if ok[p])
+    print(f"  {'problem':<14} {'wp':>3} {'generated [ms]':>15} {'HPIPM blocks':>13} {'piqp blocks':>12}{head}"
+          f"   iterations per block: generated / HPIPM / piqp")
     for name, r in res["problems"].items():
         g, h, q, ib = r["generated"], r["casadi_hpipm_blocks"], r["piqp_blocks"], r["iterations_per_block"]
         its = " / ".join(",".join(str(v) for v in ib[k]) for k in ("generated", "casadi_hpipm", "piqp"))
-        print(f"  {name:<14} {r['waypoints']:3d} {g['time_ms']:15.2f} {h['time_ms']:13.2f} {q['time_ms']:12.2f} "
-              f"{r['ratio_vs_casadi_hpipm_blocks']:6.3f} {r['ratio_vs_piqp_blocks']:10.3f}   {its}")
-    print(f"  ratio generated / CasADi-HPIPM on the blocks (median over problems): {res['ratio_vs_casadi_hpipm_blocks']:.3f}")
-    print(f"  ratio generated / piqp on the blocks (median over problems): {res['ratio_vs_piqp_blocks']:.3f}")
+        cells = "".join(f" {r[f'ratio_vs_{p}']:12.3f}" for p in peers if ok[p])
+        print(f"  {name:<14} {r['waypoints']:3d} {g['time_ms']:15.2f} {h['time_ms']:13.2f} {q['time_ms']:12.2f}{cells}   {its}")
+    for p, label in peers.items():
+        if ok[p]:
+            print(f"  ratio generated / {label.replace(' blocks', '')} on the blocks: median over problems "
+                  f"{res[f'ratio_vs_{p}']:.3f}, max {res[f'ratio_max_vs_{p}']:.3f}")
     print(f"  iterations per block no more than HPIPM's on every problem: {res['iterations_per_block_within_hpipm']}")
-    print("  per block [ms] (generated / HPIPM), ratio:")
-    for name, r in res["problems"].items():
-        cells = [f"{g['time_ms']:.2f} / {h['time_ms']:.2f} ({x:.2f})" for g, h, x in
-                 zip(r["generated"]["blocks"], r["casadi_hpipm_blocks"]["blocks"], r["ratio_per_block_vs_casadi_hpipm"])]
-        print(f"    {name:<14} " + "   ".join(cells))
-    if "ratio_vs_casadi_hpipm" in res:
-        print("  context, the coupled 16-state problem:")
-        print(f"    {'problem':<14} {'HPIPM [ms]':>11} {'it':>3} {'ratio':>6}")
+    if ok["casadi_hpipm_blocks"]:
+        print("  per block [ms] (generated / HPIPM), ratio:")
         for name, r in res["problems"].items():
-            print(f"    {name:<14} {r['casadi_hpipm']['time_ms']:11.2f} {r['casadi_hpipm']['iterations']!s:>3} "
-                  f"{r['ratio_vs_casadi_hpipm']:6.3f}")
-        print(f"    ratio generated / CasADi-HPIPM coupled (median): {res['ratio_vs_casadi_hpipm']:.3f}")
+            cells = [f"{g['time_ms']:.2f} / {h['time_ms']:.2f} ({x:.2f})" for g, h, x in
+                     zip(r["generated"]["blocks"], r["casadi_hpipm_blocks"]["blocks"], r["ratio_per_block_vs_casadi_hpipm_blocks"])]
+            print(f"    {name:<14} " + "   ".join(cells))
+    if "scaling_600_over_300" in res:
         print(f"  scaling: solve time at N = 600 over N = 300: {res['scaling_600_over_300']:.2f} "
               f"(iterations {res['scaling_iterations']['N300']} -> {res['scaling_iterations']['N600']})")
     print("  agreement with the generated plan (max |traj diff|, max |du diff|, relative cost diff; bound):")
     for name, r in res["problems"].items():
-        for peer in PLAN_AGREE:
-            if peer in r:
-                a = r[peer]
-                tx, tj = res["agreement_tolerances"][peer]["traj_du"], res["agreement_tolerances"][peer]["rel_cost"]
-                print(f"    {name:<14} {peer:<20} {a['max_abs_traj_diff']:.1e} {a['max_abs_du_diff']:.1e} "
-                      f"{a['rel_cost_diff']:.1e}  ({tx:.0e}, {tj:.0e}) {'ok' if a['agrees'] else 'DIFFERS'}")
+        for peer in PLANNER_PEERS:
+            a = r[peer]
+            tx, tj = res["agreement_tolerances"][peer]["traj_du"], res["agreement_tolerances"][peer]["rel_cost"]
+            print(f"    {name:<14} {peer:<20} {a['max_abs_traj_diff']:.1e} {a['max_abs_du_diff']:.1e} "
+                  f"{a['rel_cost_diff']:.1e}  ({tx:.0e}, {tj:.0e}) {'ok' if a['agrees'] and a['success'] else 'DIFFERS'}")
         if r["velocity_bound_active"]:
             print(f"    {name:<14} a velocity bound is active in the plan: HPIPM's hard-bound problem differs")
     print(f"  all peers agree: {res['all_agree']}")

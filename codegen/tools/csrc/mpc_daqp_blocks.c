@@ -3,7 +3,9 @@
  *
  * The peer is given the same work as the generated solver: for each instance, from x, u_last and
  * ref, the linear term f and the bounds of each of the independent blocks are formed here in C
- * (from the condensed QP's block rows, handed over by codegen/tools/bench.py), and DAQP's C
+ * (from the condensed QP's block rows, handed over by codegen/tools/bench.py; with the disturbance
+ * states of estimator.disturbance = "split", x ends with d and the rows' d columns are among them),
+ * and DAQP's C
  * library (built from its source distribution) solves each block:
  *
  *   min 1/2 z' H_b z + f_b' z   s.t.  blower_b <= A_b z <= bupper_b,
@@ -29,7 +31,9 @@
 #include "utils.h"
 
 #define BD_MAX_BLOCKS 8
-#define BD_NXI 16 /* [x (13); u_last (3)] */
+#define BD_NX 13     /* the model's state, first in x */
+#define BD_MAX_ND 3  /* disturbance states after it in x (0 without) */
+#define BD_NXI_MAX (BD_NX + 3 + BD_MAX_ND) /* xi = [x (13); u_last (3); d (nd)] */
 
 /* One buffer of a DAQP workspace that a solve changes, and its saved contents. */
 typedef struct {
@@ -65,7 +69,7 @@ typedef struct {
 
 /* A set of blocks solved together (the MPC's blocks, or the coupled QP as one block). */
 typedef struct bd_set {
-    int nb, nz_total, mask;
+    int nb, nz_total, mask, nd;
     double *z_first;
     bd_block blk[BD_MAX_BLOCKS];
 } bd_set;
@@ -145,19 +149,23 @@ static void add_cols(double *y, const double *T, const int *idx, const double *v
     }
 }
 
-/* f, bupper and blower of block B for the instance. */
-/* xi = [x (13); u_last (3)]: the columns the blocks' linear terms depend on, with ref */
-static void stack_xi(double *xi, const double *x, const double *u_last)
+/* xi = [x (13); u_last (3); d (nd)] (x holds the model's 13 states, then d): the columns the
+ * blocks' linear terms and constraint offsets depend on, with ref */
+static void stack_xi(double *xi, const double *x, const double *u_last, int nd)
 {
     int i;
-    for (i = 0; i < 13; ++i) {
+    for (i = 0; i < BD_NX; ++i) {
         xi[i] = x[i];
     }
     for (i = 0; i < 3; ++i) {
-        xi[13 + i] = u_last[i];
+        xi[BD_NX + i] = u_last[i];
+    }
+    for (i = 0; i < nd; ++i) {
+        xi[BD_NX + 3 + i] = x[BD_NX + i];
     }
 }
 
+/* f, bupper and blower of block B for the instance. */
 static void form(bd_block *B, const double *xi, const double *ref)
 {
     int i;
@@ -176,13 +184,13 @@ static void form(bd_block *B, const double *xi, const double *ref)
 
 /*
  * Set up nb blocks (arrays concatenated block after block; matrices row-major, tables column by
- * column; ref has nref entries).  The tables are referenced, not copied: the caller keeps them
+ * column; ref has nref entries; x has 13 + nd entries, d last).  The tables are referenced, not copied: the caller keeps them
  * alive.  Returns the set, or NULL with *status < 0 (bad arguments, a DAQP setup failure, a path
  * this harness does not save; a failed setup's memory is not freed).  check_unconstrained: each
  * update asks DAQP to test the unconstrained optimum first (DAQP_UPDATE_unconstrained; DAQP uses it
  * only when no constraint is in the working set).
  */
-bd_set *sp_bd_setup(int *status, int nb, int nref, int check_unconstrained, const int *nz, const int *nc, const int *vars,
+bd_set *sp_bd_setup(int *status, int nb, int nref, int nd, int check_unconstrained, const int *nz, const int *nc, const int *vars,
                 const double *H, const double *A, const int *soft, const double *rho_w, double primal_tol,
                 const int *nfx, const int *fx_idx, const double *fx, const int *nfr, const int *fr_idx,
                 const double *fr, const double *f0, const int *ncx, const int *cx_idx, const double *cx,
@@ -191,15 +199,16 @@ bd_set *sp_bd_setup(int *status, int nb, int nref, int check_unconstrained, cons
     int b, i;
     size_t oz = 0, oc = 0, ozz = 0, ocz = 0, ofx = 0, ofr = 0, ocx = 0, ofxt = 0, ofrt = 0, ocxt = 0;
     double *zero_ref;
-    static const double zero_xi[BD_NXI] = {0};
+    static const double zero_xi[BD_NXI_MAX] = {0};
     bd_set *S;
     *status = -100;
-    if (nb < 1 || nb > BD_MAX_BLOCKS || nref < 1) {
+    if (nb < 1 || nb > BD_MAX_BLOCKS || nref < 1 || nd < 0 || nd > BD_MAX_ND) {
         return NULL;
     }
     S = calloc(1, sizeof(bd_set));
     zero_ref = calloc((size_t)nref, sizeof(double));
     S->nb = nb;
+    S->nd = nd;
     S->nz_total = 0;
     S->mask = DAQP_UPDATE_v | DAQP_UPDATE_d | (check_unconstrained ? DAQP_UPDATE_unconstrained : 0);
     for (b = 0; b < nb; ++b) {
@@ -242,12 +251,12 @@ bd_set *sp_bd_setup(int *status, int nb, int nref, int check_unconstrained, cons
             }
         }
         for (i = 0; i < B->nfx; ++i) {
-            if (B->fx_idx[i] < 0 || B->fx_idx[i] >= BD_NXI) {
+            if (B->fx_idx[i] < 0 || B->fx_idx[i] >= BD_NX + 3 + nd) {
                 return NULL;
             }
         }
         for (i = 0; i < B->ncx; ++i) {
-            if (B->cx_idx[i] < 0 || B->cx_idx[i] >= BD_NXI) {
+            if (B->cx_idx[i] < 0 || B->cx_idx[i] >= BD_NX + 3 + nd) {
                 return NULL;
             }
         }
@@ -321,8 +330,8 @@ void sp_bd_form(bd_set *S, const double *x, const double *u_last, const double *
 {
     int b, i;
     size_t oc = 0;
-    double xi[BD_NXI];
-    stack_xi(xi, x, u_last);
+    double xi[BD_NXI_MAX];
+    stack_xi(xi, x, u_last, S->nd);
     for (b = 0; b < S->nb; ++b) {
         bd_block *B = &S->blk[b];
         form(B, xi, ref);
@@ -340,8 +349,8 @@ void sp_bd_form(bd_set *S, const double *x, const double *u_last, const double *
 static int step(bd_set *S, const double *x, const double *u_last, const double *ref, double *z, int *iters, int *n_active)
 {
     int b, i, worst = 1000;
-    double xi[BD_NXI];
-    stack_xi(xi, x, u_last);
+    double xi[BD_NXI_MAX];
+    stack_xi(xi, x, u_last, S->nd);
     *iters = 0;
     *n_active = 0;
     for (b = 0; b < S->nb; ++b) {

@@ -26,6 +26,7 @@ class Diff:
         self.values = 0
         self.differing = 0
         self.int_mismatches = 0
+        self.status_mismatches = 0
 
     def add(self, target: np.ndarray, host: np.ndarray):
         t, h = np.asarray(target, dtype=np.float64).ravel(), np.asarray(host, dtype=np.float64).ravel()
@@ -37,12 +38,15 @@ class Diff:
             scale = float(np.abs(h).max())
             self.max_rel = max(self.max_rel, d / scale if scale > 0 else (0.0 if d == 0 else np.inf))
 
-    def add_int(self, target: int, host: int):
+    def add_int(self, target: int, host: int, status: bool = False):
+        """A status (status=True) or a count (iterations, working-set size)."""
         self.int_mismatches += int(target != host)
+        self.status_mismatches += int(status and target != host)
 
     def to_dict(self) -> dict:
         return {"values": self.values, "differing_values": self.differing, "max_abs": self.max_abs,
                 "max_rel": self.max_rel, "status_or_count_mismatches": self.int_mismatches,
+                "status_mismatches": self.status_mismatches,
                 "bit_identical": self.differing == 0 and self.int_mismatches == 0}
 
 
@@ -168,11 +172,11 @@ def replay(elf: Path, inputs: dict, count: str = "code", progress=None) -> dict:
     if inputs.get("kf"):
         host = KalmanFilter(gen)
         diff, ins, stk, secs = Diff(), [], 0, 0.0
-        diff.add_int(tc.kf_init(), 0)
+        diff.add_int(tc.kf_init(), 0, status=True)
         for dt, u, y, mask in inputs["kf"]:
             m = (3 if y is not None else 0) if mask is None else int(mask)
             st, r = tc.kf_step(dt, u, np.zeros(5) if y is None else y, m)
-            diff.add_int(st, host.step(dt, u, y, m))
+            diff.add_int(st, host.step(dt, u, y, m), status=True)
             ts = tc.ffi.new("sp_kf_state *")
             tc.ffi.memmove(ts, tc.kf_state_bytes(), tc.ffi.sizeof("sp_kf_state"))
             diff.add(_as_array(tc.ffi, ts.x, tc.dtype), host.x)
@@ -186,12 +190,12 @@ def replay(elf: Path, inputs: dict, count: str = "code", progress=None) -> dict:
     if inputs.get("mpc"):
         host = Mpc(gen)
         diff, ins, its, stk, secs, stats = Diff(), [], [], 0, 0.0, []
-        diff.add_int(tc.mpc_init(), 0)
+        diff.add_int(tc.mpc_init(), 0, status=True)
         for x, u_last, ref in inputs["mpc"]:
             st, r = tc.mpc_step(x, u_last, ref)
             _, _, hs, hit = host.step(x, u_last, ref)
             o = tc.mpc_out()
-            diff.add_int(st, hs)
+            diff.add_int(st, hs, status=True)
             diff.add_int(o.iterations, hit)
             diff.add_int(o.n_active, host.out.n_active)
             diff.add(_as_array(tc.ffi, o.u_cmd, tc.dtype), host.u_cmd)
@@ -213,7 +217,7 @@ def replay(elf: Path, inputs: dict, count: str = "code", progress=None) -> dict:
             st, r = tc.plan_solve(xi0, wp)
             hs, hit = host.solve(xi0, wp)
             o = tc.plan_out()
-            diff.add_int(st, hs)
+            diff.add_int(st, hs, status=True)
             diff.add_int(o.iterations, hit)
             for name, ref in (("traj", host.traj), ("du", host.du), ("payload", host.payload),
                               ("weight", host.weight)):

@@ -18,6 +18,40 @@ from .build import F_CPU_HZ, LOOP_HZ, PLANNER_HZ, build, build_info, toolchain_m
 from .elf import heap_symbols, size_report, stack_report, undefined_references
 from .replay import adversarial_mpc_instances, planner_at_cap, record_loop, record_stress, replay
 
+#: What the emulated target must reproduce of the host build of the same generated code (the peer
+#: of `bench target`), per compared sequence.  The filter and the MPC call no libm function (only
+#: memcpy, memmove, memset), and both builds compute in IEEE single or double precision with
+#: round-to-nearest and without contraction (-ffp-contract=off here, ISO C on the host), so their
+#: outputs are bit-identical: any difference is a fault (measured: bit-identical on every build).
+#: The planner's time weights are exp() values from each side's libm (newlib on the target,
+#: glibc on the host: up to 1 ulp apart), so its plans may differ by how far each interior-point
+#: run stops from the optimum, an iteration more or less included: bounded by the planner's own
+#: relative termination tolerance (termination_tol: 1.8e-4 in float at N = 300, 1e-10 in double;
+#: measured 1.4e-5 on the Cortex-M4 float build, bit-identical on the M7 builds), with the same
+#: statuses.
+BIT_IDENTICAL = ("kf", "mpc", "mpc_stress", "mpc_cap")
+
+
+def target_disagreements(res: dict) -> list[str]:
+    """One `error:` line per build and sequence whose emulated outputs differ from the host
+    build's beyond what is stated above (empty if none)."""
+    lines = []
+    for key, fig in res["per_build"].items():
+        tol = res["plan_rel_tolerance"][res["build"][key]["precision"]]
+        for comp, d in fig["emulation_vs_host"].items():
+            if comp in BIT_IDENTICAL:
+                bad = not d["bit_identical"]
+                why = f"{d['differing_values']} of {d['values']} values differ (largest {d['max_abs']:.3g}), " \
+                      f"{d['status_or_count_mismatches']} status or count mismatches; expected bit-identical"
+            else:
+                bad = d["max_rel"] > tol or d["status_mismatches"] > 0
+                why = f"largest relative difference {d['max_rel']:.3g} (bound {tol:.1e}), " \
+                      f"{d['status_mismatches']} status mismatches, {d['differing_values']} of {d['values']} values differ"
+            if bad:
+                lines.append(f"error: bench target: the emulated {key} build disagrees with the host build on {comp}: {why}")
+    return lines
+
+
 def cpu_share(instructions: float, rate_hz: float, f_cpu: float = F_CPU_HZ) -> float:
     """Fraction of the CPU at f_cpu for `instructions` per call at rate_hz, one instruction per cycle."""
     return float(instructions) * rate_hz / f_cpu
@@ -62,7 +96,9 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
     from ... import generator
     from ...generator import render_to_dir
 
+    from ..bench import _machine
     t_start = time.perf_counter()
+    machine_before = _machine()
     out_dir = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="sp_target_"))
     problem = generator.derive(cfg)
     gens = {p: render_to_dir(problem, p, out_dir / f"gen_{p}") for p in ("float", "double")}
@@ -88,6 +124,7 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
         if bar:
             bar.close()
         fig = _figures(rm, rs, cfg.planner.t_plan)
+        fig["emulation_vs_host"]["mpc_cap"] = rc["mpc"]["diff"]
         fig["mpc_cap_instructions_max"] = int(rc["mpc"]["stats"]["max"])
         fig["mpc_cap_statuses"] = rc["mpc"]["statuses"]
         fig["mpc_cap_ms_at_f_cpu"] = rc["mpc"]["stats"]["max"] / F_CPU_HZ * 1e3
@@ -110,8 +147,11 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
     budget = module_budget(gens["float"], out_dir / "budget", "float")
     head_key = "m7_float" if "m7_float" in per_build else next(iter(per_build))
     head = per_build[head_key]
+    from ...generator import planner as gen_planner
     out = {
-        "config": cfg.name, "headline_build": head_key, "cpu_model": head["cpu_model"], "uc_mode": head["uc_mode"],
+        "benchmark": "target", "config": cfg.name, "config_digest": cfg.digest(),
+        "state_size": 13 + problem.mpc_qp.nd, "disturbance_states": problem.mpc_qp.nd,
+        "headline_build": head_key, "cpu_model": head["cpu_model"], "uc_mode": head["uc_mode"],
         "counter": head["counter"], "f_cpu_hz": F_CPU_HZ, "t_plan_s": cfg.planner.t_plan,
         "mission": mission["name"], "stress": stress["name"],
         "mission_steps": len(mission["kf"]), "planner_solves": len(mission["plan"]), "stress_steps": len(stress["mpc"]),
@@ -127,13 +167,15 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
         "library_calls": head["library_calls"],
         "build": {k: v["build"] for k, v in per_build.items()},
         "per_build": {k: v["figures"] for k, v in per_build.items()},
+        "plan_rel_tolerance": {p: gen_planner.termination_tol(problem.planner.N, p) for p in ("float", "double")},
+        "machine_before": machine_before, "machine_after": _machine(),
         "seconds": round(time.perf_counter() - t_start, 1),
     }
     return out
 
 
 def print_report(res: dict):
-    print(f"Target report (config {res['config']}; unicorn {res['cpu_model']} in {res['uc_mode']}; "
+    print(f"Target report (config {res['config']} {res['config_digest'][:12]}, {res['state_size']} states; unicorn {res['cpu_model']} in {res['uc_mode']}; "
           f"instructions counted by {res['counter']})")
     print(f"  {res['mission']}: {res['mission_steps']} steps, {res['planner_solves']} planner solves")
     print(f"  {res['stress']}: {res['stress_steps']} steps")
@@ -206,11 +248,15 @@ def print_report(res: dict):
         print(f"  {k:<10} " + "; ".join(parts) +
               (f" (time weights: {w['weights_differing']} differ, by at most {w['weight_ulp_max']} ulp)"
                if w["weights_differing"] else ""))
-    print(f"\n({res['seconds']:.0f} s)")
+    m0, m1 = res["machine_before"], res["machine_after"]
+    print(f"\n({res['seconds']:.0f} s; {m0['cpu']}, {m0['cores']} cores, load average (1/5/15 min) "
+          f"{'/'.join(f'{v:.2f}' for v in m0['load_average'])} before, {'/'.join(f'{v:.2f}' for v in m1['load_average'])} after)")
 
 
 def main(args) -> int:
-    """`args.config`: TOML configuration (None: the default); `args.json`: write the result there."""
+    """`args.config`: TOML configuration (None: the default); `args.json`: write the result there.
+    Exit status 2, one `error:` line per build and sequence, if an emulated build disagrees with
+    the host build beyond target_disagreements' bounds (--json then not written)."""
     from ...generator import config as cfgmod
     cfg = cfgmod.load(getattr(args, "config", None))
     why = toolchain_missing()
@@ -219,6 +265,12 @@ def main(args) -> int:
         return 2
     res = bench_target(cfg)
     print_report(res)
+    errors = target_disagreements(res)
+    if errors:
+        sys.stdout.flush()
+        for line in errors:
+            print(line, file=sys.stderr)
+        return 2
     path = getattr(args, "json", None)
     if path:
         path = Path(path)
