@@ -218,3 +218,57 @@ def test_emulator_rejects_a_runaway_call(elfs):
     emu = target.Emulator(elfs["m7_float"])
     with pytest.raises(target.TargetError):
         emu.call("Default_Handler", timeout_s=0.2)   # bkpt: never returns to the halt address
+
+
+# ---- `bench target` on the shipped default, and a target that disagrees with the host ----------------
+@pytest.fixture(scope="module")
+def shipped_report(shipped_cfg, tmp_path_factory):
+    """`bench target`'s result at a reduced size: the shipped default (16 states), the Cortex-M7
+    float build only, a 0.3 s mission (30 steps, one plan) and stress run."""
+    return target.bench_target(shipped_cfg, tmp_path_factory.mktemp("bench_target"), duration=0.3,
+                               builds=("m7_float",), progress=False)
+
+
+def test_bench_target_runs_on_the_shipped_default(shipped_report, shipped_cfg):
+    r = shipped_report
+    assert (r["benchmark"], r["config"], r["config_digest"]) == ("target", "default", shipped_cfg.digest())
+    assert (r["state_size"], r["disturbance_states"]) == (16, 3)
+    assert r["mission_steps"] == 30 and r["planner_solves"] >= 1 and r["kf_instructions"] > 0
+    assert r["mpc_instructions_median"] > 0 and r["planner_instructions"] > 0
+    assert 0 < r["flash_bytes"] and 0 < r["ram_bytes"]
+    assert all(d["bit_identical"] for d in r["per_build"]["m7_float"]["emulation_vs_host"].values())
+    assert target.report.target_disagreements(r) == []
+
+
+@pytest.mark.parametrize("case", ["mpc value", "kf status", "plan beyond the tolerance", "plan status"])
+def test_a_target_that_disagrees_fails_the_command(shipped_report, monkeypatch, capsys, tmp_path, case):
+    """An emulated build whose outputs differ from the host build's (the filter and the MPC in one
+    value or status, the planner beyond its termination tolerance or in a status): exit status 2,
+    one `error:` line naming the build and the sequence, --json not written."""
+    import argparse
+    import copy
+    r = copy.deepcopy(shipped_report)
+    ev = r["per_build"]["m7_float"]["emulation_vs_host"]
+    comp = case.split()[0]
+    if case == "mpc value":
+        ev["mpc"].update(differing_values=1, max_abs=1e-30, bit_identical=False)
+    elif case == "kf status":
+        ev["kf"].update(status_or_count_mismatches=1, status_mismatches=1, bit_identical=False)
+    elif case == "plan beyond the tolerance":
+        ev["plan"].update(max_rel=2.0 * r["plan_rel_tolerance"]["float"], differing_values=5, bit_identical=False)
+    else:
+        ev["plan"].update(status_mismatches=1, status_or_count_mismatches=1, bit_identical=False)
+    monkeypatch.setattr(target.report, "bench_target", lambda cfg: r)
+    monkeypatch.setattr(target.report, "print_report", lambda res: print("report"))
+    out = tmp_path / "target.json"
+    assert target.report.main(argparse.Namespace(config=None, json=out)) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: bench target: the emulated m7_float build disagrees "
+                                                   f"with the host build on {comp}:"), lines
+    assert not out.exists()
+    # within the planner's tolerance and with the same statuses, a plan that differs is accepted
+    ok = copy.deepcopy(shipped_report)
+    ok["per_build"]["m7_float"]["emulation_vs_host"]["plan"].update(
+        max_rel=0.5 * ok["plan_rel_tolerance"]["float"], differing_values=5, status_or_count_mismatches=1,
+        bit_identical=False)
+    assert target.report.target_disagreements(ok) == []

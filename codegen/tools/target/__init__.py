@@ -11,4 +11,4 @@ from .elf import heap_symbols, size_report, stack_report, undefined_references  
 from .emulator import CallResult, Emulator, TargetComponents  # noqa: F401
 from .replay import (Diff, adversarial_mpc_instances, planner_at_cap, record_loop, record_stress,  # noqa: F401
                      replay)
-from .report import bench_target, cpu_share, main, print_report  # noqa: F401
+from .report import bench_target, cpu_share, main, print_report, target_disagreements  # noqa: F401
