@@ -51,13 +51,20 @@ PLAN_T0_FRACTION = 0.1
 PLAN_START_STATE_WEIGHT = 1e-2
 
 # ---- filter (the exact prediction's tables, fitted at generation time) -------------------------
-#: truncation tolerance of each tabulated entry over (0, dt_max], relative to the largest entry of
-#: its block (D/h, Bd/h or Qd/h of one block) over the interval.  double 4e-15: evaluating the
-#: series in double rounds at ~2e-15 of that (measured: a fit of exact long-double samples of the
-#: default z block, evaluated in double, is off by 1.95e-15 at best; scipy's expm, the reference of
-#: the check, is off by 3.5e-16), so 4e-15 is twice the floor.  float 1e-8, below float32's
+#: the accuracy each tabulated entry is fitted to over (0, dt_max], relative to the largest entry of
+#: its block (D/h, Bd/h or Qd/h of one block) over the interval: the entry takes the fewest terms
+#: that meet it on the check grid.  double 4e-15, about 3x the check's round-off floor (the error
+#: with FIT_MAX_TERMS terms, where truncation is gone: the series evaluated in double against
+#: numerics.expm), measured 7.1e-16 (D, Bd) and 1.4e-15 (Qd) on the default, paper and holdout
+#: configurations, the same bits on every machine (numerics.py).  float 1e-8, below float32's
 #: resolution (6e-8): the rounding of the coefficients to float dominates.
 FIT_TOL = {"double": 4e-15, "float": 1e-8}
+#: acceptance: an entry that cannot meet FIT_TOL within FIT_MAX_TERMS terms takes its most
+#: accurate length, and the configuration is refused only when that is worse than this.  double
+#: 2e-13 is 140x the round-off floor above, so that no configuration is refused for round-off (the
+#: paper's configuration, whose Qd reached 8.6e-15 at best before the Van Loan integral was scaled,
+#: was); float as FIT_TOL (7,000x the floor).
+FIT_ACCEPT = {"double": 2e-13, "float": 1e-8}
 #: Chebyshev nodes of the fit (the interpolant has FIT_NODES terms; entries use the first few)
 FIT_NODES = 40
 #: most terms an entry may use: a configuration whose prediction needs more is refused

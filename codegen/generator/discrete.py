@@ -17,9 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from . import model as mdl
+from .blocks import reach
+from .numerics import expm, solve
 
 NXA = mdl.NX + mdl.NU
 NYT = 6
@@ -56,8 +57,17 @@ def zoh(A: np.ndarray, B: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray
     blk = np.zeros((n + m, n + m))
     blk[:n, :n] = A
     blk[:n, n:] = B
-    e = scipy.linalg.expm(blk * ts)
-    return e[:n, :n].copy(), e[:n, n:].copy()
+    e = expm(blk * ts)
+    Ad, Bd = e[:n, :n].copy(), e[:n, n:].copy()
+    # the model's structure, exactly: no path in A's graph from state j (input k) to state i, a zero;
+    # a state that no state depends on (a zero column of A: the positions) keeps its unit column
+    R = reach(A) | np.eye(n, dtype=bool)
+    Ad[~R] = 0.0
+    Bd[~((R.astype(int) @ (B != 0).astype(int)) > 0)] = 0.0
+    for j in np.flatnonzero(~np.any(A != 0.0, axis=0)):
+        Ad[:, j] = 0.0
+        Ad[j, j] = 1.0
+    return Ad, Bd
 
 
 
@@ -85,5 +95,5 @@ def disturbance(model: mdl.PayloadModel, G: np.ndarray, Cp: np.ndarray, ts: floa
     _, Gd = zoh(A, G, ts)
     E = np.vstack([Gd, np.zeros((nu, nd))])
     M = np.block([[A, B], [Cp, np.zeros((npos, nu))]])
-    XS = np.linalg.solve(M, np.vstack([-G, np.zeros((npos, nd))]))
+    XS = solve(M, np.vstack([-G, np.zeros((npos, nd))]))
     return E, XS

@@ -10,8 +10,9 @@ The prediction is the exact zero-order hold of the linearized model for the meas
 produces over one nominal step, to first order; Qd is its exact integral, Van Loan).  D(h)/h,
 Bd(h)/h and Qd(h)/h are entire functions of h; each structurally nonzero entry is tabulated as a
 Chebyshev series in t = 2 h / dt_max - 1 on [0, dt_max], with as many terms as that entry needs
-for the truncation error, checked here on a dense grid against scipy's expm, to stay below
-FIT_TOL (relative to the largest entry of its block over the interval).  Dividing by h makes the
+for the truncation error, checked here on a dense grid against the exact matrix exponential
+(numerics.expm), to stay below FIT_TOL (relative to the largest entry of its block over the
+interval; a configuration is refused only beyond FIT_ACCEPT, clear of round-off).  Dividing by h makes the
 tabulated change accurate relative to its own size however small h is.
 
 The structure comes from exact zeros: the state blocks are the connected components of A's
@@ -41,9 +42,10 @@ import numpy as np
 import scipy.linalg
 
 from . import model as mdl
-from .blocks import components
+from .numerics import cos_pi, expm, matmul
+from .blocks import canonical_signs, components, mirror_of, reach
 from .config import MAX_GAP_STEPS, Config, ConfigError
-from .constants import CHECK_POINTS, FIT_MAX_TERMS, FIT_NODES, FIT_TOL, JACOBIAN_ZERO
+from .constants import CHECK_POINTS, FIT_ACCEPT, FIT_MAX_TERMS, FIT_NODES, FIT_TOL, JACOBIAN_ZERO
 from .literals import literal
 from .names import MEAS_GROUP_BITS, MEAS_GROUPS, MEAS_ROW_GROUP, filter_state
 
@@ -121,16 +123,6 @@ def noise_blocks(A: np.ndarray, Q: np.ndarray) -> list[list[int]]:
     return components(A.shape[0], _edges(A) + _edges(Q))
 
 
-def reach(A: np.ndarray) -> np.ndarray:
-    """R[i, j]: x_j influences x_i' through a path of length >= 1 in A's graph (A[i, k] != 0 is
-    the edge i <- k); boolean, by repeated squaring of the adjacency."""
-    n = A.shape[0]
-    R = A != 0
-    for _ in range(max(1, math.ceil(math.log2(n)) + 1)):
-        R = R | ((R.astype(int) @ R.astype(int)) > 0)
-    return R
-
-
 def patterns(A: np.ndarray, B: np.ndarray, Qc: np.ndarray):
     """Structural nonzeros of D = Ad - I (paths of length >= 1), Bd (a reachable state is driven)
     and Qd (both ends reach a coupled pair of states), as boolean matrices."""
@@ -142,7 +134,7 @@ def patterns(A: np.ndarray, B: np.ndarray, Qc: np.ndarray):
     return pd, pb, pq
 
 
-# ---- exact functions (scipy expm, batched over h) ----------------------------------------------
+# ---- exact functions (numerics.expm, batched over h) ----------------------------------------------
 
 def phi_functions(Ab: np.ndarray, Bb: np.ndarray, hs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """D(h)/h and Bd(h)/h for every h of hs, from expm([[A, I], [0, 0]] h) = [[Ad, Phi1], [0, I]]
@@ -151,21 +143,28 @@ def phi_functions(Ab: np.ndarray, Bb: np.ndarray, hs: np.ndarray) -> tuple[np.nd
     M = np.zeros((2 * n, 2 * n))
     M[:n, :n] = Ab
     M[:n, n:] = np.eye(n)
-    F = scipy.linalg.expm(M[None] * hs[:, None, None])
+    F = expm(M[None] * hs[:, None, None])
     phi1 = F[:, :n, n:] / hs[:, None, None]
-    return Ab @ phi1, phi1 @ Bb
+    return matmul(Ab, phi1), matmul(phi1, Bb)
 
 
 def qd_function(Ab: np.ndarray, Qb: np.ndarray, hs: np.ndarray) -> np.ndarray:
-    """Qd(h)/h (Van Loan: expm([[-A, Qc], [0, A']] h) = [[., F12], [0, F22]], Qd = F22' F12)."""
+    """Qd(h)/h (Van Loan: expm([[-A, Qc], [0, A']] h) = [[., F12], [0, F22]], Qd = F22' F12).
+
+    Qd is linear in Qc: the exponential is taken of Qc / sq, sq the power of two nearest to Qc's
+    largest entry (exact), and the result multiplied back.  A Qc much larger than A (the paper's
+    1e5 on vz) otherwise sets the exponential's norm and with it its round-off (measured on the
+    paper's configuration: 1.2e-13 of Qd's largest entry unscaled, against 1e-15 scaled)."""
     n = Ab.shape[0]
+    qmax = float(np.abs(Qb).max())
+    sq = math.ldexp(1.0, math.frexp(qmax)[1] - 1) if qmax > 0.0 else 1.0
     M = np.zeros((2 * n, 2 * n))
     M[:n, :n] = -Ab
-    M[:n, n:] = Qb
+    M[:n, n:] = Qb / sq
     M[n:, n:] = Ab.T
-    F = scipy.linalg.expm(M[None] * hs[:, None, None])
-    Qd = np.swapaxes(F[:, n:, n:], 1, 2) @ F[:, :n, n:]
-    return 0.5 * (Qd + np.swapaxes(Qd, 1, 2)) / hs[:, None, None]
+    F = expm(M[None] * hs[:, None, None])
+    Qd = matmul(np.swapaxes(F[:, n:, n:], 1, 2), F[:, :n, n:])
+    return (0.5 * sq) * (Qd + np.swapaxes(Qd, 1, 2)) / hs[:, None, None]
 
 
 # ---- Chebyshev fit ---------------------------------------------------------------------------------
@@ -183,7 +182,8 @@ def chebyshev_T(t: np.ndarray, n: int) -> np.ndarray:
 
 def _nodes(dt_max: float) -> tuple[np.ndarray, np.ndarray]:
     theta = np.pi * (np.arange(FIT_NODES) + 0.5) / FIT_NODES
-    return theta, 0.5 * dt_max * (np.cos(theta) + 1.0)
+    cos = np.array([cos_pi(2 * k + 1, 2 * FIT_NODES) for k in range(FIT_NODES)])
+    return theta, 0.5 * dt_max * (cos + 1.0)
 
 
 def _check_grid(dt_max: float) -> np.ndarray:
@@ -195,7 +195,10 @@ def _interpolate(theta: np.ndarray, samples: np.ndarray) -> np.ndarray:
     """Chebyshev coefficients (FIT_NODES x m) of the interpolant through samples at the nodes;
     each sum exactly rounded (math.fsum): a plain dot product leaves ~1e-15 of noise."""
     n, m = samples.shape
-    cosm = np.cos(np.outer(np.arange(n), theta))
+    if n != FIT_NODES or theta.size != FIT_NODES:
+        raise ValueError("_interpolate: samples at the FIT_NODES nodes expected")
+    # cos(j theta_k), theta_k = pi (2 k + 1) / (2 n), correctly rounded
+    cosm = np.array([[cos_pi(j * (2 * k + 1), 2 * n) for k in range(n)] for j in range(n)])
     c = np.array([[math.fsum(samples[:, e] * cosm[j]) for e in range(m)] for j in range(n)]) * (2.0 / n)
     c[0] *= 0.5
     return c
@@ -211,14 +214,14 @@ def _fit_group(theta, node_vals, grid_T, grid_vals, entries, group: str, tols: d
     lengths, errors = {}, {}
     for prec, tol in tols.items():
         ok = err[:FIT_MAX_TERMS] <= tol
-        if not ok.any(axis=0).all():
-            worst = float(err[:FIT_MAX_TERMS].min(axis=0).max())
-            raise ConfigError(
-                f"estimator.dt_max: the exact prediction cannot be tabulated over (0, dt_max] to {tol:g} "
-                f"({prec}) with {FIT_MAX_TERMS} Chebyshev terms ({group}: best {worst:.2g}); the model's "
-                f"fastest rate times dt_max is too large: reduce estimator.dt_max")
-        lengths[prec] = ok.argmax(axis=0) + 1
+        # the fewest terms that meet the tolerance, else the most accurate length (FIT_ACCEPT)
+        lengths[prec] = np.where(ok.any(axis=0), ok.argmax(axis=0), err[:FIT_MAX_TERMS].argmin(axis=0)) + 1
         errors[prec] = float(err[lengths[prec] - 1, np.arange(len(entries))].max())
+        if not errors[prec] <= FIT_ACCEPT[prec]:
+            raise ConfigError(
+                f"estimator.dt_max: the exact prediction cannot be tabulated over (0, dt_max] to "
+                f"{FIT_ACCEPT[prec]:g} ({prec}) with {FIT_MAX_TERMS} Chebyshev terms ({group}: best "
+                f"{errors[prec]:.2g}); the model's fastest rate times dt_max is too large: reduce estimator.dt_max")
     return c, lengths, errors
 
 
@@ -242,17 +245,50 @@ def tabulate(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, dt_max: float) -> dic
         for k, (a, b) in enumerate(ent):
             parts[kind].append((idx_rows[a], idx_cols[b], c[:, k], {p: int(lengths[p][k]) for p in FIT_TOL}))
 
+    # Mirror-image blocks (the x and y axes: the same model up to the signs of some states, within
+    # blocks.MIRROR_TOL in the coordinates of blocks.canonical_signs) take the earlier block's
+    # samples with those signs: computed once, their entries' series are then equal up to sign
+    # exactly and the C evaluates each once (series).
+    sign = np.ones(A.shape[0])
+    seen, samples = [], []
     for I in state_blocks(A):
         Ab, Bb = A[np.ix_(I, I)], B[I, :]
-        Dn, Gn = phi_functions(Ab, Bb, nodes)
-        Dg, Gg = phi_functions(Ab, Bb, grid)
+        used = np.flatnonzero(np.any(Bb != 0.0, axis=0))
+        D = canonical_signs(Ab, Bb[:, used])
+        sign[I] = D
+        structure = (len(I), used.size, pd[np.ix_(I, I)].tobytes(), pb[np.ix_(I, used)].tobytes())
+        j = mirror_of(seen, structure, (D[:, None] * Ab * D[None, :], D[:, None] * Bb[:, used]))
+        seen.append((structure, (D[:, None] * Ab * D[None, :], D[:, None] * Bb[:, used])))
+        if j >= 0:
+            DJ, usedJ, (Dn, Gn, Dg, Gg) = samples[j]
+            s2, s1 = np.outer(D * DJ, D * DJ), (D * DJ)[:, None]
+            Dn, Dg = s2 * Dn, s2 * Dg
+            Gn2, Gg2 = np.zeros_like(Gn), np.zeros_like(Gg)
+            Gn2[:, :, used], Gg2[:, :, used] = s1 * Gn[:, :, usedJ], s1 * Gg[:, :, usedJ]
+            Gn, Gg = Gn2, Gg2
+        else:
+            Dn, Gn = phi_functions(Ab, Bb, nodes)
+            Dg, Gg = phi_functions(Ab, Bb, grid)
+        samples.append((D, used, (Dn, Gn, Dg, Gg)))
         m = len(I)
         add("D", I, I, pd[np.ix_(I, I)], Dn.reshape(FIT_NODES, -1), Dg.reshape(grid.size, -1), m)
         cols = list(range(B.shape[1]))
         add("Bd", I, cols, pb[I, :], Gn.reshape(FIT_NODES, -1), Gg.reshape(grid.size, -1), len(cols))
+    seen, samples = [], []
     for J in noise_blocks(A, Qc):
         Ab, Qb = A[np.ix_(J, J)], Qc[np.ix_(J, J)]
-        Qn, Qg = qd_function(Ab, Qb, nodes), qd_function(Ab, Qb, grid)
+        D = sign[J]
+        structure = (len(J), pq[np.ix_(J, J)].tobytes())
+        data = (D[:, None] * Ab * D[None, :], D[:, None] * Qb * D[None, :])
+        j = mirror_of(seen, structure, data)
+        seen.append((structure, data))
+        if j >= 0:
+            DJ, (Qn, Qg) = samples[j]
+            s2 = np.outer(D * DJ, D * DJ)
+            Qn, Qg = s2 * Qn, s2 * Qg
+        else:
+            Qn, Qg = qd_function(Ab, Qb, nodes), qd_function(Ab, Qb, grid)
+        samples.append((D, (Qn, Qg)))
         m = len(J)
         upper = pq[np.ix_(J, J)] & np.triu(np.ones((m, m), dtype=bool))
         add("Qd", J, J, upper, Qn.reshape(FIT_NODES, -1), Qg.reshape(grid.size, -1), m)
@@ -314,7 +350,7 @@ def disturbance_input(cfg: Config, model: mdl.PayloadModel) -> np.ndarray | None
         return None
     if cfg.estimator.disturbance != "split":
         raise ConfigError(f"estimator.disturbance: unknown model {cfg.estimator.disturbance!r}")
-    G = mdl.force_jacobian(model) @ split_map(cfg)
+    G = matmul(mdl.force_jacobian(model), split_map(cfg))
     G[np.abs(G) < JACOBIAN_ZERO * np.abs(G).max()] = 0.0
     return G
 

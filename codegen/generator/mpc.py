@@ -35,8 +35,9 @@ import numpy as np
 import scipy.linalg
 
 from . import discrete, kf
+from .numerics import matmul, mm, spd_inv, inv
 from . import model as mdl
-from .blocks import components
+from .blocks import canonical_signs, components, mirror_of
 from .config import Config
 from .constants import (JACOBIAN_ZERO, MPC_GUARD_TOL, MPC_INPUT_MAX, MPC_MAX_ADDS, MPC_PIVOT_TOL,
                         MPC_PRIMAL_TOL)
@@ -157,22 +158,23 @@ def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
     P = np.eye(NXA)
     powers = [np.eye(NXA)]
     for n in range(1, N + 1):
-        P = Aa @ P
+        P = matmul(Aa, P)
         powers.append(P)
         Phi[NXA * (n - 1):NXA * n] = P
     for n in range(1, N + 1):           # xi_n = sum_{m<n} Aa^{n-1-m} Ba du_m
         for m in range(n):
-            Gamma[NXA * (n - 1):NXA * n, NU * m:NU * (m + 1)] = powers[n - 1 - m] @ Ba
+            Gamma[NXA * (n - 1):NXA * n, NU * m:NU * (m + 1)] = matmul(powers[n - 1 - m], Ba)
     Cbar = np.kron(np.eye(N), Cy)
     Wbar = np.diag(Ws.ravel())
     Rbar = np.kron(np.eye(N), np.diag(R))
-    off = np.tile(Cy @ xi_hover + cy, N)           # output of the hover point
-    CG = Cbar @ Gamma
-    H = CG.T @ Wbar @ CG + Rbar
+    off = np.tile(matmul(Cy, xi_hover) + cy, N)           # output of the hover point
+    CG = matmul(Cbar, Gamma)
+    CGW = CG.T * Ws.ravel()[None, :]               # CG' Wbar (Wbar diagonal)
+    H = matmul(CGW, CG) + Rbar
     H = 0.5 * (H + H.T)
-    F_xi = CG.T @ Wbar @ Cbar @ Phi
-    F_r = -CG.T @ Wbar
-    f_0 = CG.T @ Wbar @ off
+    F_xi = matmul(CGW, matmul(Cbar, Phi))
+    F_r = -CGW
+    f_0 = matmul(CGW, off)
 
     # constraints: hard on u_n (n = 1..N), soft on velocities of xi_n (n = 1..N)
     S = np.kron(np.tril(np.ones((N, N))), np.eye(NU))        # u_n - u_last = sum_{m<n} du_m
@@ -181,8 +183,8 @@ def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
     sel = np.zeros((len(VEL_IDX), NXA))
     sel[np.arange(len(VEL_IDX)), list(VEL_IDX)] = 1.0
     Sel = np.kron(np.eye(N), sel)
-    A_v = Sel @ Gamma
-    A_v_xi = Sel @ Phi
+    A_v = matmul(Sel, Gamma)
+    A_v_xi = matmul(Sel, Phi)
     a_v_0 = np.tile(xi_hover[list(VEL_IDX)], N)
     A = np.vstack([S, A_v])
     A_xi = np.vstack([A_h_xi, A_v_xi])
@@ -194,10 +196,10 @@ def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
     Phi_d = np.zeros((NXA * N, Ed.shape[1]))
     acc = np.zeros_like(Ed)
     for n in range(1, N + 1):            # xi_n gets sum_{k<n} Aa^k Ed d
-        acc = Aa @ acc + Ed
+        acc = matmul(Aa, acc) + Ed
         Phi_d[NXA * (n - 1):NXA * n] = acc
-    F_d = CG.T @ Wbar @ Cbar @ Phi_d
-    A_d = np.vstack([np.zeros((S.shape[0], Ed.shape[1])), Sel @ Phi_d])
+    F_d = matmul(CGW, matmul(Cbar, Phi_d))
+    A_d = np.vstack([np.zeros((S.shape[0], Ed.shape[1])), matmul(Sel, Phi_d)])
     return Condensed(N, Phi, Gamma, H, F_xi, F_r, f_0, A, A_xi, a_0, lo, hi, soft, float(rho),
                      np.asarray(xi_hover, float), aug, Ws, np.asarray(R, float).copy(), Ed, Phi_d, F_d, A_d)
 
@@ -287,6 +289,9 @@ class Block:
     E: np.ndarray = None   # (s) its input, in the tables' coordinates: x_{n+1} = A x_n + B du_n + E dv
     Kd: np.ndarray = None  # (N, m) du_n = -K_n x_n - k_n - Kd_n dv (disturbance_gains)
     Z_d: np.ndarray = None # (nz x nd) the condensed optimum's part in d, -H^-1 F_d (checked only)
+    mirror: int = -1       # the earlier block whose tables this one takes (blocks.mirror_of), or -1
+    structure: tuple = ()  # what mirror_of compares: the block's layout (exactly) ...
+    data: tuple = ()       # ... and the arrays its tables are computed from (within MIRROR_TOL)
 
     @property
     def nz(self) -> int:
@@ -327,31 +332,6 @@ def _state_blocks(c: Condensed) -> list[tuple[list[int], list[int]]]:
     return out
 
 
-def canonical_signs(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Signs D (+-1 per state) that make the block's model D A D, D B canonical: the first
-    channel's nonzeros in B positive, then, in breadth-first order over A's nonzeros, each newly
-    reached state's coupling entry positive.  Two blocks that are mirror images (the x and y axes:
-    the same model up to the signs of some states) get the same canonical model, hence the same
-    Riccati gains, dual Hessian and bounds: the generator emits such tables once."""
-    s = A.shape[0]
-    D = np.zeros(s)
-    queue = []
-    for t in range(s):
-        nz = np.flatnonzero(B[t])
-        if nz.size:
-            D[t] = np.sign(B[t, nz[0]])
-            queue.append(t)
-    while queue:
-        t = queue.pop(0)
-        for u in range(s):
-            if D[u] == 0.0 and (A[t, u] != 0.0 or A[u, t] != 0.0):
-                e = A[t, u] if A[t, u] != 0.0 else A[u, t]
-                D[u] = D[t] * np.sign(e)
-                queue.append(u)
-    D[D == 0.0] = 1.0
-    return D
-
-
 def riccati(A, B, Qs, Rb):
     """Finite-horizon Riccati recursion of min sum_{n=1..N} 1/2 xi_n' Q_n xi_n + sum_{n<N} 1/2
     du_n' R du_n, xi_{n+1} = A xi_n + B du_n: (K, Kh, Hdinv) per stage n = 0..N-1 (Qs[n - 1] is
@@ -368,13 +348,13 @@ def _riccati(A, B, Qs, Rb):
     P = Qs[N - 1]
     for n in range(N - 1, -1, -1):
         Ps[n] = P
-        Hd = Rb + B.T @ P @ B
-        Hdi[n] = np.linalg.inv(0.5 * (Hd + Hd.T))
+        Hd = Rb + mm(B.T, P, B)
+        Hdi[n] = inv(0.5 * (Hd + Hd.T))
         Hdi[n] = 0.5 * (Hdi[n] + Hdi[n].T)
-        K[n] = Hdi[n] @ (B.T @ P @ A)
-        Kh[n] = A.T @ P @ B
+        K[n] = matmul(Hdi[n], mm(B.T, P, A))
+        Kh[n] = mm(A.T, P, B)
         if n >= 1:
-            P = Qs[n - 1] + A.T @ P @ A - Kh[n] @ K[n]
+            P = Qs[n - 1] + mm(A.T, P, A) - matmul(Kh[n], K[n])
             P = 0.5 * (P + P.T)
     return K, Kh, Hdi, Ps
 
@@ -390,9 +370,9 @@ def disturbance_gains(A, B, E, Hdi, Kh, Ps) -> np.ndarray:
     Kd = np.zeros((N, m))
     pd = np.zeros(A.shape[0])
     for n in range(N - 1, -1, -1):
-        pt = pd + Ps[n] @ E
-        Kd[n] = Hdi[n] @ (B.T @ pt)
-        pd = A.T @ pt - Kh[n] @ Kd[n]
+        pt = pd + matmul(Ps[n], E)
+        Kd[n] = matmul(Hdi[n], matmul(B.T, pt))
+        pd = matmul(A.T, pt) - matmul(Kh[n], Kd[n])
     return Kd
 
 
@@ -403,13 +383,13 @@ def lq_solve(c: Condensed, b: Block, xi0, ref, lq=None, d=None):
     1..N (the working set's multipliers).  d: the disturbance (nd; None: zero)."""
     aug, N = c.aug, c.N
     S = list(b.states)
-    yh = aug.Cy @ c.xi_hover + aug.cy
+    yh = matmul(aug.Cy, c.xi_hover) + aug.cy
     ref = np.asarray(ref, float).reshape(N, NYT)
     Cs = b.Cs
 
     def q(n):   # stage n = 1..N
         e = c.W[n - 1] * (yh - ref[n - 1])
-        v = Cs.T @ e
+        v = matmul(Cs.T, e)
         if lq is not None:
             for k, st in enumerate(b.streams):
                 v[st] += lq[n - 1][k]
@@ -419,18 +399,18 @@ def lq_solve(c: Condensed, b: Block, xi0, ref, lq=None, d=None):
     shift = np.zeros(b.s)
     for i, o in b.shifts:
         shift[i] = b.Cs[o, i] * (ref[N - 1, o] - yh[o])
-    yh = yh + Cs @ shift
+    yh = yh + matmul(Cs, shift)
     p, kk = q(N), np.zeros((N, b.m))
     for n in range(N - 1, -1, -1):
-        kk[n] = b.Hdinv[n] @ (b.B.T @ p)
+        kk[n] = matmul(b.Hdinv[n], matmul(b.B.T, p))
         if n >= 1:
-            p = b.A.T @ p - b.Kh[n] @ kk[n] + q(n)
+            p = matmul(b.A.T, p) - matmul(b.Kh[n], kk[n]) + q(n)
     x = b.sign * np.asarray(xi0, float)[S] - shift
     dv = b.dsign * float(d[b.dsrc]) if (b.dsrc >= 0 and d is not None) else 0.0
     du, xs = np.zeros((N, b.m)), np.zeros((N, b.s))
     for n in range(N):
-        du[n] = -(b.K[n] @ x) - kk[n] - (b.Kd[n] * dv if b.dsrc >= 0 else 0.0)
-        x = b.A @ x + b.B @ du[n] + (b.E * dv if b.dsrc >= 0 else 0.0)
+        du[n] = -matmul(b.K[n], x) - kk[n] - (b.Kd[n] * dv if b.dsrc >= 0 else 0.0)
+        x = matmul(b.A, x) + matmul(b.B, du[n]) + (b.E * dv if b.dsrc >= 0 else 0.0)
         xs[n] = b.sign * (x + shift)
     return du, xs
 
@@ -488,14 +468,14 @@ def row_response(c: Condensed, b: Block) -> np.ndarray:
 
     p, kk = q(N), np.zeros((N, m, nc))
     for n in range(N - 1, -1, -1):
-        kk[n] = b.Hdinv[n] @ (b.B.T @ p)
+        kk[n] = matmul(b.Hdinv[n], matmul(b.B.T, p))
         if n >= 1:
-            p = b.A.T @ p - b.Kh[n] @ kk[n] + q(n)
+            p = matmul(b.A.T, p) - matmul(b.Kh[n], kk[n]) + q(n)
     x = np.zeros((b.s, nc))
     rows = np.zeros((nc, nc))
     for n in range(N):
-        d = -(b.K[n] @ x) - kk[n]
-        x = b.A @ x + b.B @ d
+        d = -matmul(b.K[n], x) - kk[n]
+        x = matmul(b.A, x) + matmul(b.B, d)
         for k in range(nstr):       # the rows of stage n + 1
             r = n * m + k if k < m else nh + n * nvb + (k - m)
             rows[r] = x[st[k]]
@@ -509,10 +489,10 @@ def riccati_matches_condensed(c: Condensed, b: Block, trials: int = 3) -> float:
     worst = 0.0
     for _ in range(trials):
         xi0 = rng.standard_normal(NXA)
-        ref = rng.standard_normal((c.N, NYT)) + (c.aug.Cy @ c.xi_hover + c.aug.cy)
+        ref = rng.standard_normal((c.N, NYT)) + (matmul(c.aug.Cy, c.xi_hover) + c.aug.cy)
         d = rng.standard_normal(c.nd)
         du, _ = lq_solve(c, b, xi0, ref, d=d)
-        zc = b.Z_xi @ xi0 + b.Z_r @ ref.ravel()[b.r_cols] + b.z_0 + b.Z_d @ d
+        zc = matmul(b.Z_xi, xi0) + matmul(b.Z_r, ref.ravel()[b.r_cols]) + b.z_0 + matmul(b.Z_d, d)
         worst = max(worst, float(np.abs(du.ravel() - zc).max() / max(np.abs(zc).max(), 1e-300)))
     return worst
 
@@ -524,7 +504,12 @@ RICCATI_CHECK_TOL = 1e-6
 
 
 def split_blocks(c: Condensed) -> list[Block]:
-    """The independent blocks (at hover the x, y and z axes decouple) and each one's tables."""
+    """The independent blocks (at hover the x, y and z axes decouple) and each one's tables.
+
+    A block whose model in its tables' coordinates (canonical_signs) is that of an earlier block
+    within MIRROR_TOL (blocks.mirror_of: the x and y axes) takes that block's tables as they are:
+    they are computed once, and the C holds them once.  The condensed maps (Hinv, Z_*) are the
+    block's own: they only check the recursion."""
     chan = np.arange(c.nz) % NU
     N, NH = c.N, NU * c.N
     NV = len(VEL_IDX)
@@ -536,25 +521,19 @@ def split_blocks(c: Condensed) -> list[Block]:
         Hb = c.H[np.ix_(vars_, vars_)]
         if np.any(c.H[np.ix_(vars_, np.setdiff1d(np.arange(c.nz), vars_))] != 0.0):
             raise ValueError(f"channels {chans}: H couples them to other channels though the model does not")
-        L = np.linalg.cholesky(Hb)
-        Hinv = scipy.linalg.cho_solve((L, True), np.eye(vars_.size))
-        Hinv = 0.5 * (Hinv + Hinv.T)
+        Hinv = spd_inv(Hb)
         Fr = c.F_r[vars_]
         used = np.flatnonzero(np.any(Fr != 0.0, axis=0))
-        Z_r = -Hinv @ Fr[:, used]
+        Z_r = -matmul(Hinv, Fr[:, used])
         Ab = c.A[np.ix_(cons, vars_)]
-        G = Ab @ Hinv @ Ab.T
+        G = mm(Ab, Hinv, Ab.T)
         G = 0.5 * (G + G.T)
-        inv_norm = 1.0 / np.sqrt(np.diag(G).copy())
-        G[np.diag_indices_from(G)] += np.where(c.soft[cons], 1.0 / c.rho, 0.0)
         # the Riccati blocks: the block's part of the model and of the stage cost
         S = list(states)
         A, B = c.aug.Aa[np.ix_(S, S)], c.aug.Ba[np.ix_(S, chans)]
         D = canonical_signs(A, B)
         A, B = D[:, None] * A * D[None, :], D[:, None] * B
         Cs = c.aug.Cy[:, S] * D[None, :]
-        Qs = [Cs.T @ np.diag(c.W[n]) @ Cs for n in range(N)]
-        K, Kh, Hdi, Ps = _riccati(A, B, Qs, np.diag(c.R[chans]))
         # the disturbance components whose input reaches this block's states (each in one block)
         dcols = [j for j in range(c.nd) if np.any(c.Ed[S, j] != 0.0)]
         if len(dcols) > 1:
@@ -562,13 +541,12 @@ def split_blocks(c: Condensed) -> list[Block]:
         for j in dcols:
             if np.any(np.delete(c.Ed[:, j], S) != 0.0):
                 raise ValueError(f"disturbance {j} enters more than one block of the MPC")
-        dsrc, dsign, Eb, Kd = -1, 1.0, None, None
+        dsrc, dsign, Eb = -1, 1.0, None
         if dcols:
             dsrc = dcols[0]
             Eb = D * c.Ed[S, dsrc]
             dsign = float(np.sign(Eb[np.flatnonzero(Eb)[0]]))
             Eb = dsign * Eb
-            Kd = disturbance_gains(A, B, Eb, Hdi, Kh, Ps)
         outputs = tuple(o for o in range(NYT) if np.any(c.W[:, o] != 0.0) and np.any(Cs[o] != 0.0))
         # row streams: block-local rows are the hard rows stage-major over the channels, then
         # the soft rows stage-major over the block's velocity axes (the C relies on this layout)
@@ -584,24 +562,50 @@ def split_blocks(c: Condensed) -> list[Block]:
             if np.any(hi != hi[0]) or np.any(lo != lo[0]):
                 raise ValueError(f"block {chans}: the bounds of a row stream vary over the stages")
             bounds[:2, k] = (hi[0], lo[0]) if D[st] > 0 else (-lo[0], -hi[0])
-        b = Block(tuple(chans), np.array(S), vars_, cons, Hinv, -Hinv @ c.F_xi[vars_], Z_r,
-                  -Hinv @ c.f_0[vars_], used, G, inv_norm, D, A, B, Cs, K, Kh, Hdi, outputs, streams, axes,
-                  bounds, shiftable(A, Cs, c.W, streams), dsrc, dsign, Eb, Kd, -Hinv @ c.F_d[vars_])
+        shifts = shiftable(A, Cs, c.W, streams)
+        # what the block's tables are computed from: the same within MIRROR_TOL, the same tables
+        # (block-local: the outputs by their position among the block's, the velocity axes by number)
+        structure = (len(chans), len(S), len(outputs), streams, tuple((i, outputs.index(o)) for i, o in shifts),
+                     len(axes), dsrc >= 0, tuple(bool(v) for v in c.soft[cons]))
+        # (each output's weight enters as W_o Cs_o' Cs_o: an output of opposite sign, as y_l to x_l, is
+        # the same cost)
+        Co = Cs[list(outputs)]
+        data = (A, B, Co[:, :, None] * Co[:, None, :], c.W[:, list(outputs)], c.R[chans], bounds) + \
+            ((Eb,) if dsrc >= 0 else ())
+        j = mirror_of([(blk.structure, blk.data) for blk in blocks], structure, data)
+        if j >= 0:
+            m_ = blocks[j]
+            A, B, bounds = m_.A, m_.B, m_.bounds      # (Cs stays the block's: its rows are its outputs)
+            K, Kh, Hdi, Kd, Eb = m_.K, m_.Kh, m_.Hdinv, m_.Kd, m_.E
+        else:
+            Qs = [matmul(Cs.T * c.W[n][None, :], Cs) for n in range(N)]
+            K, Kh, Hdi, Ps = _riccati(A, B, Qs, np.diag(c.R[chans]))
+            Kd = disturbance_gains(A, B, Eb, Hdi, Kh, Ps) if dsrc >= 0 else None
+        inv_norm = 1.0 / np.sqrt(np.diag(G).copy())
+        G[np.diag_indices_from(G)] += np.where(c.soft[cons], 1.0 / c.rho, 0.0)
+        b = Block(tuple(chans), np.array(S), vars_, cons, Hinv, -matmul(Hinv, c.F_xi[vars_]), Z_r,
+                  -matmul(Hinv, c.f_0[vars_]), used, G, inv_norm, D, A, B, Cs, K, Kh, Hdi, outputs, streams, axes,
+                  bounds, shifts, dsrc, dsign, Eb, Kd, -matmul(Hinv, c.F_d[vars_]), mirror=j,
+                  structure=structure, data=data)
         err = riccati_matches_condensed(c, b)
         if not err <= RICCATI_CHECK_TOL:
             raise ValueError(f"block {chans}: the Riccati optimum differs from the condensed QP's by "
                              f"{err:.3g} (relative): the cost or the model differ between the two")
         # the dual Hessian from the recursion the C's primal solve uses (checked against the
         # condensed one, which it replaces: see row_response)
-        Gr = row_response(c, b)
-        Gr = 0.5 * (Gr + Gr.T)
         E = D[np.array([streams[k] for k in _row_streams(b)])]   # the sign of each row
         G0 = E[:, None] * (G - np.diag(np.where(c.soft[cons], 1.0 / c.rho, 0.0))) * E[None, :]
-        gerr = float(np.abs(Gr - G0).max() / np.abs(G0).max())
+        if j >= 0:
+            Gr, inv_norm = blocks[j].G, blocks[j].inv_norm
+            gerr = float(np.abs(Gr - np.diag(np.where(c.soft[cons], 1.0 / c.rho, 0.0)) - G0).max() / np.abs(G0).max())
+        else:
+            Gr = row_response(c, b)
+            Gr = 0.5 * (Gr + Gr.T)
+            gerr = float(np.abs(Gr - G0).max() / np.abs(G0).max())
+            inv_norm = 1.0 / np.sqrt(np.diag(Gr).copy())
+            Gr[np.diag_indices_from(Gr)] += np.where(c.soft[cons], 1.0 / c.rho, 0.0)
         if not gerr <= RICCATI_CHECK_TOL:
             raise ValueError(f"block {chans}: A H^-1 A' by the Riccati recursion differs from the condensed one by {gerr:.3g}")
-        inv_norm = 1.0 / np.sqrt(np.diag(Gr).copy())
-        Gr[np.diag_indices_from(Gr)] += np.where(c.soft[cons], 1.0 / c.rho, 0.0)
         b = dataclasses.replace(b, G=Gr, inv_norm=inv_norm)
         blocks.append(b)
     # every row and variable belongs to exactly one block
@@ -636,7 +640,7 @@ def lq_code(c: Condensed, b: Block, idx: int, precision: str, names: dict) -> st
     N, s, m = c.N, b.s, b.m
     S = list(b.states)
     aug = c.aug
-    yh = aug.Cy @ c.xi_hover + aug.cy
+    yh = matmul(aug.Cy, c.xi_hover) + aug.cy
     tol = MPC_PRIMAL_TOL[precision]
     nstr = len(b.streams)
     const_w = bool(np.all(c.W == c.W[0]))
@@ -827,6 +831,10 @@ def _stream_bounds(b: Block, precision: str) -> np.ndarray:
     return np.vstack([hi, lo, hi + tol * (1.0 + np.abs(hi)), lo - tol * (1.0 + np.abs(lo))])
 
 
+#: the tables computed from a block's model (the rest are the configuration's bounds and weights)
+COMPUTED_TABLES = ("KF", "KH", "HDI", "G", "INV_NORM", "KD")
+
+
 def tables(c: Condensed, blocks: list[Block], precision: str) -> tuple[list[dict], list[dict]]:
     """The constant tables, each distinct one once (mirror-image blocks share theirs), and the
     name of each block's: ([{name, ctype, values, comment}], [{kind: name}] per block)."""
@@ -847,8 +855,11 @@ def tables(c: Condensed, blocks: list[Block], precision: str) -> tuple[list[dict
             kinds.append(("KD", "real", b.Kd.ravel(), f"Kd_n ({b.m}) per stage: du_n = -K_n xi_n - k_n - Kd_n dv, "
                           "dv the block's disturbance"))
         mine = {}
+        root = b.mirror if b.mirror >= 0 else i
         for kind, ctype, values, comment in kinds:
-            key = (kind, tuple(lit(v) for v in values))
+            # computed tables are shared by the mirror decision (split_blocks), never by comparing
+            # computed numbers; the configuration's own values (bounds, weights) by their literals
+            key = (kind, root) if kind in COMPUTED_TABLES else (kind, tuple(lit(v) for v in values))
             if key not in seen:
                 name = f"{kind}_{i}"
                 seen[key] = name

@@ -40,6 +40,7 @@ from .constants import (JACOBIAN_ZERO, PLAN_MU0, PLAN_MU0_SOFT, PLAN_MU_TOL, PLA
                         PLAN_STEP_FRACTION_MAX, PLAN_T0_FRACTION, PLAN_TOL, UNIT_ROUNDOFF)
 from .names import VEL_IDX
 from .literals import literal
+from .numerics import matmul, mm, solve, solve_discrete_are
 
 PREFIX = "sp_plan"
 TEMPLATES = (("sp_plan.h.j2", "sp_plan.h"), ("sp_plan_tables.h.j2", "sp_plan_tables.h"))
@@ -134,11 +135,11 @@ def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel, horizon
     p, m = cfg.planner, cfg.mpc
     xi_h = np.concatenate([model.x_hover, model.u_hover])
     W = np.diag(m.output_weights)
-    CW = aug.Cy.T @ W
-    Qfull = CW @ aug.Cy
+    CW = matmul(aug.Cy.T, W)
+    Qfull = matmul(CW, aug.Cy)
     F0 = model.u_hover[2]
     r_u = np.array([0.0, 0.0, F0])
-    q_const_full = CW @ (aug.Cy @ xi_h + aug.cy - np.concatenate([np.zeros(3), r_u]))
+    q_const_full = matmul(CW, matmul(aug.Cy, xi_h) + aug.cy - np.concatenate([np.zeros(3), r_u]))
     Qpos_full = -CW[:, :NP]
     lo = np.full(NXA, -np.inf)
     hi = np.full(NXA, np.inf)
@@ -153,7 +154,7 @@ def build(cfg: Config, aug: discrete.Augmented, model: mdl.PayloadModel, horizon
     E = XS = Tu = None
     if dist is not None:
         E, XS, Tu = dist
-        QD = -CW[:, NP:] @ Tu       # the command reference u_hover + Tu d: linear term -(Cy' W)[:, commands] Tu d
+        QD = -matmul(CW[:, NP:], Tu)       # the command reference u_hover + Tu d: linear term -(Cy' W)[:, commands] Tu d
     out = []
     for states, inputs in blocks:
         check_block(aug.Aa, aug.Ba, states, inputs)
@@ -189,12 +190,11 @@ def start_gain(A, states, inputs, Q, R) -> np.ndarray:
     """A stabilizing feedback for the interior point's first iterate: the LQR gain of the block for
     its output cost plus PLAN_START_STATE_WEIGHT on every state (the output cost alone does not see every
     state), so that the first iterate returns to hover instead of drifting out of the bounds."""
-    import scipy.linalg
     c = int(np.flatnonzero(states == CMD_IDX[int(inputs[0])])[0])
     B = A[:, [c]]
     Qs = Q + PLAN_START_STATE_WEIGHT * np.eye(A.shape[0])
-    P = scipy.linalg.solve_discrete_are(A, B, Qs, np.diag(R))
-    return np.linalg.solve(np.diag(R) + B.T @ P @ B, B.T @ P @ A).ravel()
+    P = solve_discrete_are(A, B, Qs, np.diag(R))
+    return solve(np.diag(R) + mm(B.T, P, B), mm(B.T, P, A)).ravel()
 
 
 def split(Aa, Ba, Q, CW) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -11,7 +11,6 @@ from .. import __version__
 from . import discrete, kf, mpc, planner
 from . import model as mdl
 from .config import Config
-from .numerics import single_threaded_blas
 
 
 @dataclass(frozen=True)
@@ -29,13 +28,8 @@ class Problem:
 
 
 def derive(cfg: Config) -> Problem:
-    """Everything derived from cfg, computed with single-threaded BLAS (numerics.py: the bytes of
-    the tables must not depend on the thread count)."""
-    with single_threaded_blas():
-        return _derive(cfg)
-
-
-def _derive(cfg: Config) -> Problem:
+    """Everything derived from cfg; its numbers come from numerics.py and elementwise arithmetic,
+    the same bits on every machine."""
     model = mdl.derive_from_config(cfg)
     A, B = mdl.linearize(model)
     aug = discrete.augmented(A, B, cfg.mpc.sampling_time, cfg.model.cable_length)

@@ -92,13 +92,17 @@ def template_names() -> list[str]:
 
 def stamp(cfg: Config, precision: str) -> str:
     """What identifies an output: SHA-256 over the generator version, the precision, the
-    configuration's values and the bytes of every template and verbatim source (the first 16 hex
-    digits in each generated file's header, in full in the manifest)."""
+    configuration's values, the bytes of every template and verbatim source and of the generator's
+    own Python sources (codegen/generator/*.py: what computes the numbers), so that the stamp
+    names the bytes it stands for (the first 16 hex digits in each generated file's header, in full
+    in the manifest).  The numbers are the same bits on every machine (numerics.py)."""
     h = hashlib.sha256()
     h.update(f"codegen {__version__} {precision}\n".encode())
     h.update(cfg.digest().encode())
     for name in template_names():
         h.update(name.encode() + b"\0" + (template_dir() / name).read_bytes())
+    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(path.name.encode() + b"\0" + path.read_bytes())
     return h.hexdigest()
 
 
