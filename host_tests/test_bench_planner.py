@@ -75,7 +75,7 @@ def test_bench_planner_peers_agree_with_the_generated_plan(default_cfg, shipped_
     cfg = default_cfg if which == "paper" else shipped_cfg
     res = bench.bench_planner(cfg, reps=1, cases=("square_dt2",), scaling=False, progress=False)
     assert (res["config"], res["config_digest"]) == ("default", cfg.digest())
-    assert (res["state_size"], res["disturbance_states"]) == ((16, 0) if which == "paper" else (19, 3))
+    assert (res["xi0_size"], res["disturbance_states"]) == ((16, 0) if which == "paper" else (19, 3))
     assert res["all_agree"] and all(a["agrees"] for a in res["peers"].values()) and bench.disagreements(res, "planner") == []
     r = res["problems"]["square_dt2"]
     assert r["generated"]["status"] == 0 and not r["velocity_bound_active"]

@@ -372,8 +372,11 @@ def _machine() -> dict:
     return {"cpu": cpu, "cores": os.cpu_count(), "load_average": [round(v, 2) for v in os.getloadavg()]}
 
 
-def _config_ids(cfg) -> dict:
-    return {"config": cfg.name, "config_digest": cfg.digest()}
+def _config_ids(cfg, gen_dirs: dict) -> dict:
+    """What was measured: the configuration (name, digest) and the generated code's stamp per
+    precision (manifest.json: the bytes it stands for)."""
+    stamps = {p: json.loads((Path(d) / "manifest.json").read_text())["stamp"] for p, d in gen_dirs.items()}
+    return {"config": cfg.name, "config_digest": cfg.digest(), "generated_stamp": stamps}
 
 
 def bench_mpc(cfg, reps: int = 15, seed: int = 0, opt: str = "-O2", progress: bool = True,
@@ -406,7 +409,7 @@ def bench_mpc(cfg, reps: int = 15, seed: int = 0, opt: str = "-O2", progress: bo
     target = [f for f in opt.split() if f.startswith("-m")]   # a target ISA given to the generated code applies to DAQP too
     daqp_flags = [*DAQP_CFLAGS, *target]
     peer = DaqpBlocks(problem, cflags=daqp_flags)
-    out = {"benchmark": "mpc", **_config_ids(cfg), "state_size": mpc.nx, "disturbance_states": mpc.nd,
+    out = {"benchmark": "mpc", **_config_ids(cfg, {"double": gen}), "state_size": mpc.nx, "disturbance_states": mpc.nd,
            "opt_flags": opt, "reps": reps,
            "timing": "fastest of reps per instance, timed in C around one step from (x, u_last, ref) to du: the generated "
                      "sp_mpc_solve; DAQP forming each block's linear term and bounds, daqp_update_ldp and daqp_solve",
@@ -768,7 +771,7 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
     xi0_16 = np.concatenate([problem.model.x_hover, problem.model.u_hover])   # the reference's [x; u]
     xi0 = np.concatenate([problem.model.x_hover, d, problem.model.u_hover]) if nd else xi0_16
     xu = list(range(13)) + list(range(13 + nd, 16 + nd))    # the [x; u] columns of the generated plan
-    out = {"benchmark": "planner", **_config_ids(cfg), "state_size": int(pl.nxa), "disturbance_states": int(nd),
+    out = {"benchmark": "planner", **_config_ids(cfg, {"double": gen}), "xi0_size": int(pl.nxa), "disturbance_states": int(nd),
            "disturbance_N": None if d is None else d.tolist(), "opt_flags": opt, "reps": reps,
            "timing": "fastest of reps, the solvers interleaved (one repetition of each per round): generated sp_plan_solve "
                      "timed in C (from xi0 and the waypoints to the plan); HPIPM its t_wall_solver; piqp its solve_time "
@@ -866,7 +869,7 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
 def print_planner(res: dict):
     peers = {"casadi_hpipm_blocks": "HPIPM blocks", "piqp_blocks": "piqp blocks"}
     ok = {p: f"ratio_vs_{p}" in res for p in peers}
-    print(f"Planner benchmark (config {res['config']} {res['config_digest'][:12]}, {res['state_size']} states"
+    print(f"Planner benchmark (config {res['config']} {res['config_digest'][:12]}, {res['xi0_size']} entries in xi0"
           + ("" if not res["disturbance_states"] else f", planned under d = {res['disturbance_N']} N")
           + f", generated C built with {res['opt_flags']}, fastest of {res['reps']} interleaved repetitions; generated: "
           f"sp_plan_solve timed in C; HPIPM (CasADi): its t_wall_solver; piqp: its solve_time; the peers' times summed "

@@ -96,7 +96,7 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
     from ... import generator
     from ...generator import render_to_dir
 
-    from ..bench import _machine
+    from ..bench import _config_ids, _machine
     t_start = time.perf_counter()
     machine_before = _machine()
     out_dir = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="sp_target_"))
@@ -149,7 +149,7 @@ def bench_target(cfg, out_dir: Path | None = None, duration: float = 6.0, trajec
     head = per_build[head_key]
     from ...generator import planner as gen_planner
     out = {
-        "benchmark": "target", "config": cfg.name, "config_digest": cfg.digest(),
+        "benchmark": "target", **_config_ids(cfg, gens),
         "state_size": 13 + problem.mpc_qp.nd, "disturbance_states": problem.mpc_qp.nd,
         "headline_build": head_key, "cpu_model": head["cpu_model"], "uc_mode": head["uc_mode"],
         "counter": head["counter"], "f_cpu_hz": F_CPU_HZ, "t_plan_s": cfg.planner.t_plan,
