@@ -42,9 +42,10 @@ Budget: the three fuzzers of a precision run concurrently (2 cores) for SP_FUZZ_
 (default 40 s for double, 15 s for float: 55 s of fuzzing, cut from 80 s to keep CI under 20 min
 when the MAVLink tests came; longer campaigns: SP_FUZZ_SECONDS),
 -seed=1, on a seed corpus of a few valid and malformed inputs written to tmp_path.  Each fuzzer must
-execute a minimum number of inputs (MIN_RUNS_PER_S, far below the measured rates), so a harness that
-exits early fails.  A missing clang-14 or fuzzer runtime skips the test (fails instead when CI is
-set).
+go on past its seeds (MIN_NEW_INPUTS executed beyond them; a count, not a rate, which the machine's
+load would decide), so a harness that stops after the seeds fails; one that exits or hangs is caught
+by libFuzzer itself (ERROR: libFuzzer, -timeout=10 per input).  A missing clang-14 or fuzzer runtime
+skips the test (fails instead when CI is set).
 """
 from __future__ import annotations
 
@@ -73,13 +74,13 @@ DEFAULT_SECONDS = {"double": 40, "float": 15}
 FUZZ_FLAGS = ["-seed=1", "-timeout=10", "-rss_limit_mb=2048", "-print_final_stats=1"]
 FAILURE_MARKERS = ("ERROR: AddressSanitizer", "ERROR: LeakSanitizer", "runtime error", "ERROR: libFuzzer",
                    "FUZZ VIOLATION")
-# Executed inputs per second of budget that each fuzzer must reach.  Measured on this 2-core machine
-# with the three fuzzers of a precision running concurrently at the default budget (runs / seconds):
-# double kf 53/s, mpc 69/s, plan 2.8/s; float kf 42/s, mpc 63/s, plan 4.0/s (a planner solve takes
-# ~0.2 s under ASan + UBSan + coverage); with the rest of the suite running beside it, 30-40 % less.
-# The floors are 1/5 to 1/10 of the quiet figures: they catch a harness that exits or hangs after
-# the seeds (at most 7 inputs), not a loaded or a slower CI machine.
-MIN_RUNS_PER_S = {"kf": 5.0, "mpc": 6.0, "plan": 0.4}
+# Inputs each fuzzer must execute beyond its seed corpus: it went on mutating after the seeds.  How
+# many it executes in its budget is the machine's speed and load (on this 2-core machine, the three of
+# a precision concurrently: double kf 53/s, mpc 69/s, plan 2.8/s; float kf 42/s, mpc 63/s, plan 4.0/s,
+# a planner solve taking ~0.2 s under ASan + UBSan + coverage; 30-40 % less with the rest of the suite
+# beside it): printed, not asserted.  Even the planner at a twentieth of its quiet rate executes more
+# than this in the 15 s float budget.
+MIN_NEW_INPUTS = 3
 
 
 @dataclass
@@ -340,7 +341,7 @@ def test_fuzz(gen_dirs, precision, tmp_path, capsys):
                 f"{stats.group(0) if stats else 'no status histogram'}")
         lines.append(line)
         found = [m for m in FAILURE_MARKERS if m in text]
-        floor = int(MIN_RUNS_PER_S[h] * seconds)
+        floor = len(seeds(h)) + MIN_NEW_INPUTS
         if procs[h].returncode != 0 or found or runs < floor or stats is None:
             crashes = sorted((tmp_path / f"artifacts_{h}").glob("*"))
             detail = "".join(f"\n  {c.name}: {c.read_bytes()[:2048].hex() or '(empty input)'}" for c in crashes)

@@ -111,8 +111,22 @@ def _companion(setup, *args):
     port = ml.free_ports(1)[0]
     p = subprocess.Popen([str(exe), "--listen", f"127.0.0.1:{port}", "--quiet", *args], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
-    time.sleep(0.1)
+    _wait_bound(port, p)
     return p, port
+
+
+def _wait_bound(port, proc, limit=30.0):
+    """Return once the companion has bound its UDP port (a datagram sent before would be lost), read
+    from the kernel's socket table (/proc/net/udp): not a sleep of a guessed length, which a loaded
+    machine can outlast, nor a probe bind, which could take the port in the companion's place."""
+    t_end = time.monotonic() + limit
+    while time.monotonic() < t_end:
+        assert proc.poll() is None, proc.communicate()
+        rows = Path("/proc/net/udp").read_text().splitlines()[1:]
+        if any(int(r.split()[1].split(":")[1], 16) == port for r in rows):
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"the companion did not bind 127.0.0.1:{port} within {limit:g} s")
 
 
 @plain_only
@@ -308,17 +322,68 @@ def test_heading_reset_turns_the_held_heading_with_the_estimate(setup, base):
 
 @plain_only
 @pytest.mark.slow
-def test_real_time_flies_as_lock_step(setup, base):
-    """The same 5 s in real time (wall clock, the vehicle paced by time.monotonic): the payload
-    stays within 5 cm of the lock-step flight, and every estimate got its setpoint.  The difference
-    is timing: on this shared 2-core machine the vehicle's Python loop runs late now and then, so a
-    setpoint lands a tick later than in lock-step.  Measured 0.3 cm on an idle machine and 2.1 cm
-    during the full suite; the bound is 2.4x the loaded figure."""
+def test_real_time_flies_the_lock_step_mission(setup, base):
+    """The same 5 s in real time (wall clock, the vehicle paced by time.monotonic), compared with the
+    lock-step flight on what the machine's load cannot change:
+
+    - it completes: the companion exits 0 having flown every cycle engaged to the end, PX4 sees no
+      failsafe (no setpoint gap reached COM_OF_LOSS_T, 1 s), and the link delivered every frame
+      whole and in order (nothing malformed, no estimate stale or out of order);
+    - every status is one the headers declare, every filter step OK, every plan committed;
+    - the payload passes the same waypoints in the same order (its closest approach to each
+      waypoint of the flown window comes in the waypoints' order), as close as in lock-step to within
+      the path's bound below;
+    - its path, on the mission clock (the vehicle's ticks re-timed to the companion's engagement,
+      interpolated onto the lock-step grid), is within v_max tau of the lock-step path.  Timing only
+      moves when a command takes effect: a setpoint takes effect up to one tick (10 ms: the phase
+      of the engagement within the vehicle's tick) plus its lateness after the lock-step one, and a
+      path delayed by tau is at most v_max tau from the original, v_max the payload's peak speed
+      (4.0 m/s on the square).  The lateness is measured in this run, not assumed: the largest
+      setpoint gap beyond the tick and the largest estimate-to-setpoint latency.  Measured on an
+      idle machine: 1.8 cm against a bound of 6.0 cm (tau 15 ms).  Without the re-timing the two
+      paths differ by up to v_max x 10 ms anyway (5.0 cm measured), which is why a fixed
+      centimetre bound failed on a busy machine.
+    """
+    from codegen.sim.mavlink_vehicle import MavlinkVehicle
+    from codegen.tools.campaign import known_statuses
     rec, info = fly(setup, lockstep=False)
-    n = min(len(rec.t), len(base[0].t))
-    dev = np.linalg.norm(rec.payload[:n] - base[0].payload[:n], axis=1).max()
-    assert dev < 0.05, dev
-    assert info["companion"]["cycles_without_estimate"] < 5
+    ref, ref_info = base
+    c, v = info["companion"], info["vehicle"]
+    dt = MavlinkVehicle.DT
+    # completes
+    assert info["companion_exit"] == 0 and v["failsafes"] == []
+    assert rec.t[0] < dt and rec.t[-1] > 5.0 - dt, (rec.t[0], rec.t[-1])
+    assert info["cycles_engaged"] >= 5.0 / dt - 1
+    assert all(c["link"][k] == 0 for k in ("bad_crc", "unknown", "malformed", "foreign", "stale_estimates")), c["link"]
+    # statuses
+    known = known_statuses(setup["cfg"], "float")
+    for comp, codes in (("kf", rec.kf_status), ("mpc", rec.mpc_status), ("planner", rec.planner["status"])):
+        assert {str(int(s)) for s in codes} <= set(known[comp]), (comp, np.unique(codes))
+    assert np.all(rec.kf_status == 0)
+    assert rec.planner["status"].size >= 4 and np.all(rec.planner["status"] == 0)
+    # the same waypoints in the same order
+    wp = setup["wp"]
+
+    flown = wp[(wp[:, 0] > 0) & (wp[:, 0] <= 5.0)]
+
+    def passes(r):
+        d = np.linalg.norm(r.payload[:, None, :] - flown[None, :, 1:4], axis=2)
+        return d.min(axis=0), r.t[d.argmin(axis=0)]
+    (closest_ls, when_ls), (closest_rt, when_rt) = passes(ref), passes(rec)
+    assert flown.shape[0] >= 2 and np.all(np.diff(when_ls) > 0) and np.all(np.diff(when_rt) > 0), (when_ls, when_rt)
+    # the path, on the mission clock
+    inside = (ref.t >= rec.t[0]) & (ref.t <= rec.t[-1])
+    p_rt = np.column_stack([np.interp(ref.t[inside], rec.t, rec.payload[:, i]) for i in range(3)])
+    dev = np.linalg.norm(p_rt - ref.payload[inside], axis=1).max()
+    v_max = np.linalg.norm(np.gradient(ref.payload, ref.t, axis=0), axis=1).max()
+    gaps = np.asarray(info["setpoint_gaps_s_all"])
+    late = max(gaps.max() - dt, max(info["latency_s_all"]), 0.0)
+    tau = dt + late
+    print(f"real time: path {dev * 100:.2f} cm from lock-step, bound {v_max * tau * 100:.2f} cm "
+          f"(v_max {v_max:.2f} m/s, tau {tau * 1e3:.1f} ms: largest gap {gaps.max() * 1e3:.1f} ms, "
+          f"latency {max(info['latency_s_all']) * 1e3:.1f} ms)")
+    assert dev < v_max * tau, (dev, v_max, tau)
+    assert np.all(np.abs(closest_rt - closest_ls) < v_max * tau), (closest_rt, closest_ls)
 
 
 @plain_only
