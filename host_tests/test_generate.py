@@ -1,9 +1,6 @@
-"""The generator's output as a whole: independent of the machine's BLAS threading, identified by
-its stamp, and listing what it contains."""
+"""The generator's output as a whole: identified by its stamp, and listing what it contains (that
+it does not depend on the machine: test_machine_independence.py)."""
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 
@@ -11,24 +8,6 @@ from codegen import __version__, generator
 from codegen.generator import config, render
 
 ROOT = config.CONFIG_DIR.parent.parent
-
-
-def _generate(tmp_path, threads: int):
-    out = tmp_path / f"t{threads}"
-    env = dict(os.environ, OPENBLAS_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
-    subprocess.run([sys.executable, "-m", "codegen", "generate", "--out", str(out), "--precision", "double"],
-                   cwd=ROOT, env=env, check=True, capture_output=True)
-    return {p.name: p.read_bytes() for p in out.iterdir()}
-
-
-def test_output_does_not_depend_on_the_blas_thread_count(tmp_path, shipped_problem):
-    """OpenBLAS splits the condensing's large products over its threads and the split changes
-    their rounding: before the generator pinned BLAS to one thread (generator/numerics.py),
-    OPENBLAS_NUM_THREADS=1 and =2 gave different sp_mpc_tables.h.  Now one, two and four threads
-    and this process (whatever its setting) give the same bytes."""
-    runs = [_generate(tmp_path, t) for t in (1, 2, 4)]
-    here = {k: v.encode() for k, v in generator.render_all(shipped_problem, "double").items()}
-    assert runs[0] == runs[1] == runs[2] == here
 
 
 def test_stamp_covers_version_precision_configuration_and_templates(default_cfg, monkeypatch, tmp_path):
@@ -48,6 +27,14 @@ def test_stamp_covers_version_precision_configuration_and_templates(default_cfg,
         (tdir / name).write_bytes((render.template_dir() / name).read_bytes())
     (tdir / "sp_kf.c").write_bytes((tdir / "sp_kf.c").read_bytes() + b"/* */\n")
     monkeypatch.setattr(render, "template_dir", lambda: tdir)
+    assert render.stamp(default_cfg, "double") != base
+    monkeypatch.undo()
+    # one byte of the generator's own sources (what computes the numbers): a copy of render.py's
+    # directory listing with one file changed, seen through Path.read_bytes
+    from pathlib import Path
+    real = Path.read_bytes
+    target = (Path(render.__file__).resolve().parent / "numerics.py")
+    monkeypatch.setattr(Path, "read_bytes", lambda self: real(self) + (b"#" if self == target else b""))
     assert render.stamp(default_cfg, "double") != base
 
 

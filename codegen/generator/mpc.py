@@ -165,11 +165,10 @@ def condense(aug: discrete.Augmented, N: int, W, R, rho: float, v_max: float,
         for m in range(n):
             Gamma[NXA * (n - 1):NXA * n, NU * m:NU * (m + 1)] = matmul(powers[n - 1 - m], Ba)
     Cbar = np.kron(np.eye(N), Cy)
-    Wbar = np.diag(Ws.ravel())
     Rbar = np.kron(np.eye(N), np.diag(R))
     off = np.tile(matmul(Cy, xi_hover) + cy, N)           # output of the hover point
     CG = matmul(Cbar, Gamma)
-    CGW = CG.T * Ws.ravel()[None, :]               # CG' Wbar (Wbar diagonal)
+    CGW = CG.T * Ws.ravel()[None, :]               # CG' Wbar, Wbar = diag(the stage weights)
     H = matmul(CGW, CG) + Rbar
     H = 0.5 * (H + H.T)
     F_xi = matmul(CGW, matmul(Cbar, Phi))
