@@ -36,7 +36,7 @@ STATE_TYPES = {
 }
 #: what PayloadMpc.hpp declares for the planner task's stack
 _PLANNER_STACK = re.compile(r"PLANNER_STACK\s*=\s*(\d+)")
-BUDGET_BYTES = 128 * 1024  # issue 15: flash and RAM of the whole module on the flight controller, each
+BUDGET_BYTES = 128 * 1024  # flash and RAM of the whole module on the flight controller, each
 
 
 def _run(cmd, cwd=None) -> subprocess.CompletedProcess:
