@@ -1,13 +1,54 @@
-"""Command line: python -m codegen {generate, simulate, evaluate, bench, mutate, px4-build, identify} ..."""
+"""Command line: python -m codegen {generate, simulate, evaluate, bench, mutate, px4-build, identify, campaign} ...
+
+Every error of the input (an argument, a file, a value, a mission that cannot be flown, an output
+that cannot be written) ends the command with one line `error: ...` on stderr naming the input
+and what is wrong, exit status 2, before anything is written."""
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import re
 import sys
 from pathlib import Path
 
-from . import _extras
+from . import _extras, package_version
 from .generator import config as cfgmod
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """An argument error is one line, `error: MESSAGE (PROG --help)`, exit status 2: the usage
+    only with --help (argparse prints it before the message)."""
+
+    def error(self, message):
+        message = re.sub(r"^argument ([^:]+): ", r"\1: ", message)    # "--opt: ...", as every other error
+        self.exit(2, f"error: {message} (usage: {self.prog} --help)\n")
+
+
+def finite_float(text: str) -> float:
+    """argparse type of every number option: a finite float (NaN and infinities refused)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _finite_floats(parser: argparse.ArgumentParser) -> None:
+    """Give every float option of the parser and its subparsers (those the tools' add_arguments
+    declare too) the type finite_float."""
+    for action in parser._actions:
+        if action.type is float:
+            action.type = finite_float
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                _finite_floats(sub)
+
+
+#: the command-line overrides of the configuration: option, model key, unit
+OVERRIDES = (("--payload-mass", "payload_mass", "kg"), ("--cable-length", "cable_length", "m"))
 
 
 def _add_config_args(p: argparse.ArgumentParser):
@@ -18,12 +59,78 @@ def _add_config_args(p: argparse.ArgumentParser):
 
 
 def _load(args) -> cfgmod.Config:
-    return cfgmod.load(args.config, payload_mass=args.payload_mass, cable_length=args.cable_length)
+    """The configuration of --config with --payload-mass/--cable-length: an override's error names
+    the option; a configuration with overrides is named with them ("default with --payload-mass 1"),
+    and args.config_overrides holds them (model key -> value)."""
+    over = {key: getattr(args, key) for _, key, _ in OVERRIDES if getattr(args, key, None) is not None}
+    try:
+        cfg = cfgmod.load(args.config, **over)
+    except cfgmod.ConfigError as exc:
+        for opt, key, _ in OVERRIDES:
+            if key in over and str(exc).startswith(f"model.{key}:"):
+                raise cfgmod.ConfigError(f"{opt} {over[key]:g}: {exc}") from None
+        raise
+    args.config_overrides = over
+    if over:
+        cfg = cfg.replace(name=f"{cfg.name} with " + " ".join(f"{opt} {over[key]:.12g}" for opt, key, _ in OVERRIDES
+                                                               if key in over))
+    args.config_label = cfg.name
+    return cfg
+
+
+#: what each command writes: option -> "file" or "dir" (checked before the command starts)
+OUTPUTS = {"generate": {"--out": "dir"}, "simulate": {"--json": "file", "--plot": "file", "--gen-dir": "dir"},
+           "evaluate": {"--out": "dir"}, "bench": {"--json": "file"},
+           "identify": {"--out": "file", "--json": "file", "--plot": "file"},
+           "campaign": {"--out": "dir"}, "px4-build": {"--out": "dir", "--json": "file"}, "mutate": {"--out": "dir"}}
+
+
+def output_problem(path: Path, kind: str) -> str | None:
+    """Why `path` cannot be written as a `kind` ("file" or "dir"), or None: an existing path of the
+    other kind, or not writable; a new one under a file or under a directory not writable."""
+    p = Path(path)
+    if p.exists():
+        if kind == "dir" and not p.is_dir():
+            return "exists and is not a directory"
+        if kind == "file" and p.is_dir():
+            return "is a directory (give a file name)"
+        if not os.access(p, os.W_OK | (os.X_OK if kind == "dir" else 0)):
+            return "not writable"
+        return None
+    anc = p.absolute().parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        return f"cannot be created: {anc} is not a directory"
+    if not os.access(anc, os.W_OK | os.X_OK):
+        return f"cannot be created: {anc} is not writable"
+    return None
+
+
+def check_outputs(args, error) -> None:
+    """Refuse, before any work, an output option the command could not write (OUTPUTS)."""
+    seen = {}
+    for opt, kind in OUTPUTS.get(args.command, {}).items():
+        path = getattr(args, opt[2:].replace("-", "_"), None)
+        if path is None:
+            continue
+        why = output_problem(path, kind)
+        if why:
+            error(f"{opt} {path}: {why}")
+        key = os.path.abspath(path)
+        if key in seen:
+            error(f"{opt} {path}: the same path as {seen[key]}")
+        seen[key] = opt
 
 
 def cmd_generate(args) -> int:
     from .generator import generate
     cfg = _load(args)
+    if args.precision == "both":
+        for prec in ("double", "float"):
+            why = output_problem(args.out / prec, "dir")
+            if why:
+                args.parser.error(f"--out {args.out}: {args.out / prec} {why}")
     precisions = ("double", "float") if args.precision == "both" else (args.precision,)
     for prec in precisions:
         out = args.out / prec if args.precision == "both" else args.out
@@ -48,6 +155,23 @@ CONDITIONS = {"--wind": "wind", "--turbulence": "turbulence", "--cable-mass": "c
 MUJOCO_ONLY = {"--cable-mass": "cable_mass", "--attitude-gain": "attitude_gain", "--attitude-tau": "attitude_tau"}
 
 
+#: [m/s] largest wind component --wind takes, and largest W20 of --turbulence: beyond the strongest
+#: gusts measured near the ground (113 m/s, Barrow Island 1996), no multirotor flies in it
+MAX_WIND = 100.0
+#: [s] longest simulated flight of simulate: the loop's records (about 40 numbers per 10 ms step)
+#: stay in memory, and at an hour they take some 100 MB
+MAX_SIM_DURATION = 3600.0
+#: [s] shortest and longest loop interval of --jitter: the plant integrates at 1 kHz or finer, and a
+#: control loop slower than 1 Hz is none
+JITTER_RANGE = (1e-4, 1.0)
+#: largest --noise-scale: beyond it the sensors' 7 mm / 3 mrad become metres and radians
+MAX_NOISE_SCALE = 100.0
+#: largest --seed: the seeds are numpy's, and the fault scenarios' draws are 32-bit
+MAX_SEED = 2**32 - 1
+#: most worker processes of --jobs (each a process with its own generated code)
+MAX_JOBS = 256
+
+
 def _parse_wind(text: str, error):
     parts = text.split(",")
     try:
@@ -56,6 +180,8 @@ def _parse_wind(text: str, error):
         vals = []
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         error(f"--wind: expected three finite numbers VX,VY,VZ [m/s] (world frame, z up), got {text!r}")
+    if max(abs(v) for v in vals) > MAX_WIND:
+        error(f"--wind: each component at most {MAX_WIND:g} m/s in magnitude, got {text!r}")
     return tuple(vals)
 
 
@@ -69,16 +195,28 @@ def check_conditions(args, error) -> None:
             error(f"{opt}: must be finite and {lo}, got {v:g}")
     if args.attitude_gain is not None and args.attitude_tau is not None:
         error("--attitude-gain and --attitude-tau: give one (tau = 1 / K), not both")
+    from .sim.mujoco_plant import MujocoParams
+    k_rate = MujocoParams().k_rate
+    if args.attitude_gain is not None and not args.attitude_gain < k_rate:
+        error(f"--attitude-gain: must be below the MuJoCo plant's rate-loop gain {k_rate:g} 1/s (the attitude loop is "
+              f"its outer loop), got {args.attitude_gain:g}")
+    if args.attitude_tau is not None and not args.attitude_tau > 1.0 / k_rate:
+        error(f"--attitude-tau: must be above the MuJoCo plant's rate-loop time constant {1.0 / k_rate:g} s (the "
+              f"attitude loop is its outer loop), got {args.attitude_tau:g}")
     args.k_att = (args.attitude_gain if args.attitude_gain is not None
                   else None if args.attitude_tau is None else 1.0 / args.attitude_tau)
     if args.wind is not None:
         args.wind = _parse_wind(args.wind, error)
+    if args.noise_scale is not None and args.noise_scale > MAX_NOISE_SCALE:
+        error(f"--noise-scale: at most {MAX_NOISE_SCALE:g}, got {args.noise_scale:g}")
     if args.turbulence is not None:
         from .sim.turbulence import w20_of
         try:
-            w20_of(args.turbulence)
+            w20 = w20_of(args.turbulence)
         except ValueError as exc:
             error(f"--turbulence: {exc}")
+        if w20 > MAX_WIND:
+            error(f"--turbulence: W20 at most {MAX_WIND:g} m/s, got {args.turbulence!r}")
     plant = args.plant or "rigid"
     through = args.through or "python"
     if plant == "rigid":
@@ -105,10 +243,17 @@ def check_simulate(args, error) -> None:
     mission = args.trajectory is not None or args.waypoints is not None
     if args.trajectory is not None and args.waypoints is not None:
         error("--trajectory and --waypoints: give one mission, not both")
-    if args.duration is not None and not args.duration > 0:
-        error(f"--duration: must be > 0 s, got {args.duration:g}")
-    if args.jitter is not None and not 0 < args.jitter[0] <= args.jitter[1]:
-        error(f"--jitter MIN MAX: need 0 < MIN <= MAX, got {args.jitter[0]:g} {args.jitter[1]:g}")
+    if args.duration is not None and not 0 < args.duration <= MAX_SIM_DURATION:
+        error(f"--duration: must be > 0 s and at most {MAX_SIM_DURATION:g} s, got {args.duration:g}")
+    if args.jitter is not None:
+        lo, hi = args.jitter
+        if not 0 < lo <= hi:
+            error(f"--jitter MIN MAX: need 0 < MIN <= MAX, got {lo:g} {hi:g}")
+        if not (JITTER_RANGE[0] <= lo and hi <= JITTER_RANGE[1]):
+            error(f"--jitter MIN MAX: the intervals must lie in [{JITTER_RANGE[0]:g}, {JITTER_RANGE[1]:g}] s, "
+                  f"got {lo:g} {hi:g}")
+    if not 0 <= args.seed <= MAX_SEED:
+        error(f"--seed: must be in [0, {MAX_SEED}], got {args.seed}")
     if not mission:
         for opt, attr in {**MISSION_ONLY, **CONDITIONS}.items():
             if getattr(args, attr) is not None:
@@ -125,8 +270,16 @@ def check_simulate(args, error) -> None:
             error(f"{opt}: applies to the open-loop estimation run only, not to a mission (--trajectory/--waypoints)")
     if args.dt is not None and args.trajectory is None:
         error("--dt: sets the waypoint spacing of a committed --trajectory; a --waypoints file has its own times")
-    if args.latency is not None and not args.latency >= 0:
-        error(f"--latency: must be >= 0 s, got {args.latency:g}")
+    from .sim.waypoints import committed
+    spacings = committed().get(args.trajectory, ())
+    if args.trajectory is not None:
+        if args.dt is not None and not spacings:
+            error(f"--dt: --trajectory {args.trajectory} has its own waypoint times; give no --dt")
+        if args.dt is not None and args.dt not in spacings:
+            error(f"--dt: --trajectory {args.trajectory} comes at dt {', '.join(f'{v:g}' for v in spacings)} s, "
+                  f"got {args.dt:g}")
+    if args.latency is not None and not 0 <= args.latency <= MAX_SIM_DURATION:
+        error(f"--latency: must be >= 0 s and at most {MAX_SIM_DURATION:g} s, got {args.latency:g}")
     if args.fault is not None:
         from .sim.faults import fly_kwargs
         sets = fly_kwargs(args.fault, _load(args), args.seed)
@@ -147,7 +300,7 @@ def check_simulate(args, error) -> None:
         error("--realtime: applies to --through mavlink only (the other paths run on the simulation's clock)")
     check_conditions(args, error)
     args.through = args.through or "python"
-    args.dt = 2.0 if args.dt is None and args.trajectory is not None else args.dt
+    args.dt = 2.0 if args.dt is None and spacings else args.dt
     args.feedback = args.feedback or "estimated"
     args.plant = args.plant or "rigid"
 
@@ -157,18 +310,26 @@ def _plant_cfg(cfg, args):
     them): the generated code's configuration with the values given, validated by the schema."""
     if args.plant_payload_mass is None and args.plant_cable_length is None:
         return None
+    opts = "/".join(f"{o} {v:g}" for o, v in (("--plant-payload-mass", args.plant_payload_mass),
+                                                ("--plant-cable-length", args.plant_cable_length)) if v is not None)
     try:
-        return cfgmod.load(args.config,
-                           payload_mass=cfg.model.payload_mass if args.plant_payload_mass is None else args.plant_payload_mass,
-                           cable_length=cfg.model.cable_length if args.plant_cable_length is None else args.plant_cable_length)
+        plant = cfgmod.load(args.config,
+                            payload_mass=cfg.model.payload_mass if args.plant_payload_mass is None else args.plant_payload_mass,
+                            cable_length=cfg.model.cable_length if args.plant_cable_length is None else args.plant_cable_length)
+        derive_checked(plant, "the plant's configuration")      # as the loop derives it, before the flight
     except cfgmod.ConfigError as exc:
-        raise cfgmod.ConfigError(f"--plant-payload-mass/--plant-cable-length: {exc}") from None
+        raise cfgmod.ConfigError(f"{opts}: {exc}") from None
+    return plant
 
 
 def cmd_simulate(args) -> int:
     check_simulate(args, args.parser.error)
     cfg = _load(args)
     plant_cfg = _plant_cfg(cfg, args)
+    pm = (plant_cfg or cfg).model
+    if getattr(args, "cable_mass", None) is not None and args.cable_mass > pm.uav_mass + pm.payload_mass:
+        args.parser.error(f"--cable-mass: at most the vehicle's and payload's mass together, "
+                          f"{pm.uav_mass + pm.payload_mass:g} kg (a cable that carries them), got {args.cable_mass:g}")
     if args.trajectory is None and args.waypoints is None:
         from .sim import estimation
         return estimation.main(cfg, args, plant_cfg)
@@ -179,15 +340,20 @@ def cmd_simulate(args) -> int:
     try:
         return evaluation.simulate_main(cfg, args, plant_cfg)
     except (WaypointError, ModuleSimError, CompanionError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return _error(exc)
+
+
+def _check_jobs(jobs, error) -> None:
+    if jobs is not None and not 1 <= jobs <= MAX_JOBS:
+        error(f"--jobs: need 1 to {MAX_JOBS} worker processes, got {jobs}")
 
 
 def cmd_evaluate(args) -> int:
-    if args.jobs is not None and args.jobs < 1:
-        args.parser.error(f"--jobs: need at least 1 worker process, got {args.jobs}")
+    _check_jobs(args.jobs, args.parser.error)
     from .tools import evaluation
-    return evaluation.evaluate_main(_load(args), args)
+    cfg = _load(args)
+    derive_checked(cfg, f"configuration {cfg.name}")      # here, not in each worker process after minutes
+    return evaluation.evaluate_main(cfg, args)
 
 
 def cmd_campaign(args) -> int:
@@ -198,22 +364,26 @@ def cmd_campaign(args) -> int:
                 p.error(f"--{opt}: --report DIR regenerates a report from DIR/missions.jsonl; give it alone")
     elif args.spec is None or args.out is None:
         p.error("give --spec FILE and --out DIR (or --report DIR)")
-    if args.jobs is not None and args.jobs < 1:
-        p.error(f"--jobs: need at least 1 worker process, got {args.jobs}")
+    if args.report is not None and not (args.report / "missions.jsonl").is_file():
+        p.error(f"--report {args.report}: no campaign there ({args.report / 'missions.jsonl'} is not a file)")
+    _check_jobs(args.jobs, p.error)
     if args.jobs is not None and args.scheduler is not None:
         p.error("--jobs: sizes the local process pool; a --scheduler cluster has its own workers")
-    if args.missions is not None and args.missions < 1:
-        p.error(f"--missions: need at least 1 mission, got {args.missions}")
     from .tools import campaign
+    if args.missions is not None and not 1 <= args.missions <= campaign.MAX_MISSIONS:
+        p.error(f"--missions: need 1 to {campaign.MAX_MISSIONS} missions, got {args.missions}")
     try:
         return campaign.main(args)
     except campaign.CampaignError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return _error(exc)
+
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m codegen", description=__doc__)
+    ap = ArgumentParser(prog="python -m codegen", description=__doc__,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"%(prog)s {package_version()}",
+                    help="print the package's version and exit")
     sub = ap.add_subparsers(dest="command", required=True)
 
     g = sub.add_parser("generate", help="generate the C code and manifest.json for a payload configuration")
@@ -221,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", type=Path, required=True, help="output directory")
     g.add_argument("--precision", choices=("double", "float", "both"), default="double",
                    help="floating-point type of the generated code; 'both' writes OUT/double and OUT/float")
-    g.set_defaults(func=cmd_generate)
+    g.set_defaults(func=cmd_generate, parser=g)
 
     s = sub.add_parser("simulate", help="fly the reference simulation with the generated code: a mission "
                        "(--trajectory / --waypoints: planner, MPC, filter in closed loop) or the open-loop "
@@ -229,9 +399,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(s)
     from .sim import estimation
     estimation.add_arguments(s)
-    s.add_argument("--trajectory", choices=("square", "complex"), default=None, help="a committed trajectory (mission)")
+    from .sim.waypoints import committed
+    trajectories = committed()
+    s.add_argument("--trajectory", choices=tuple(trajectories), default=None,
+                   help="a committed trajectory (mission; codegen/trajectories/): " + ", ".join(
+                       f"{k} (dt {', '.join(f'{v:g}' for v in dts)} s)" if dts else f"{k} (its own times)"
+                       for k, dts in trajectories.items()))
     s.add_argument("--dt", type=float, default=None,
-                   help="waypoint spacing of the committed --trajectory [s] (default 2)")
+                   help="waypoint spacing of the committed --trajectory [s] (default 2; not for one with its own times)")
     s.add_argument("--waypoints", type=Path, default=None, help="a waypoint file (CSV with columns t,x,y,z) (mission)")
     s.add_argument("--feedback", choices=("estimated", "ground-truth"), default=None,
                    help="state fed to the MPC (mission only; default estimated)")
@@ -298,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("mutate", help="mutation testing of the solvers' plain C with universalmutator (hours; not in CI)")
     from .tools import mutate
     mutate.add_arguments(m)
-    m.set_defaults(func=cmd_mutate)
+    m.set_defaults(func=cmd_mutate, parser=m)
 
     x = sub.add_parser("px4-build", help="compile the PX4 module, adapter and generated code with PX4's flags "
                        "(NuttX Cortex-M7 with -Wframe-larger-than=STACK_MAX, px4_sitl); report frames and sizes")
@@ -310,14 +485,18 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("identify", help="fit the flight controller's response (gain, time constant, delay per "
                        "channel) to a PX4 ULog or a CSV log and write the [fcu] section of a configuration")
     i.add_argument("--log", type=Path, required=True, help="a PX4 ULog (.ulg) or a CSV (docs/identify.md)")
-    i.add_argument("--out", type=Path, default=None, help="write the [fcu] section here (default: print it)")
+    i.add_argument("--out", type=Path, default=None,
+                   help="write the configuration of --config (default: the shipped one) with the fitted [fcu] "
+                        "section merged in, which generate --config OUT takes (default: print the [fcu] section)")
+    i.add_argument("--fcu-only", action="store_true",
+                   help="with --out: write only the [fcu] section (to merge by hand)")
     i.add_argument("--plot", type=Path, default=None, help="PNG: set point, measured, fitted and residual per channel")
     i.add_argument("--json", type=Path, default=None, help="write the fits, intervals and the delay test as JSON")
     i.add_argument("--channels", default="theta,phi,F", help="channels to fit (default theta,phi,F)")
     i.add_argument("--config", type=Path, default=None,
                    help="configuration whose hover thrust scales a ULog's throttle and whose [fcu] fills "
                         "channels not fitted; default: the shipped one")
-    i.set_defaults(func=cmd_identify)
+    i.set_defaults(func=cmd_identify, parser=i)
 
     c = sub.add_parser("campaign", help="robustness campaign: N seeded missions drawn from a specification, on a "
                        "local process pool or a Dask cluster; per-mission JSON lines, report, figures")
@@ -331,10 +510,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--report", type=Path, default=None, metavar="DIR",
                    help="only regenerate DIR's report from DIR/missions.jsonl")
     c.set_defaults(func=cmd_campaign, parser=c)
+    _finite_floats(ap)
     return ap
 
 
 def cmd_identify(args) -> int:
+    if args.fcu_only and args.out is None:
+        args.parser.error("--fcu-only: applies to --out (without it the [fcu] section is printed)")
+    if args.out is not None and os.path.abspath(args.out) == os.path.abspath(args.log):
+        args.parser.error(f"--out {args.out}: the same file as --log")
     from .tools import identify
     return identify.main(args, cfgmod.load(args.config))
 
@@ -361,10 +545,16 @@ def check_bench(args, error) -> None:
     for opt, users in BENCH_OPTIONS.items():
         if getattr(args, opt[2:]) is not None and args.component not in users:
             error(f"{opt}: bench {args.component} does not use it (only bench {' and '.join(users)})")
-    if args.duration is not None and not args.duration > 0:
-        error(f"--duration: must be > 0 s, got {args.duration:g}")
-    if args.reps is not None and args.reps < 1:
-        error(f"--reps: need at least 1 repetition, got {args.reps}")
+    if args.duration is not None and not 0 < args.duration <= MAX_BENCH_DURATION:
+        error(f"--duration: must be > 0 s and at most {MAX_BENCH_DURATION:g} s, got {args.duration:g}")
+    if args.reps is not None and not 1 <= args.reps <= MAX_REPS:
+        error(f"--reps: need 1 to {MAX_REPS} repetitions, got {args.reps}")
+
+
+#: [s] longest bench soak / mavlink flight (a day)
+MAX_BENCH_DURATION = 86400.0
+#: most repetitions per instance of bench mpc / planner (the fastest is kept: more add nothing)
+MAX_REPS = 1000
 
 
 def cmd_bench(args) -> int:
@@ -378,17 +568,76 @@ def cmd_bench(args) -> int:
         try:
             return bench_mavlink.main(args)
         except CompanionError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
+            return _error(exc)
     from .tools import bench
     return bench.main(args)
 
 
+def _error(message) -> int:
+    """One line `error: MESSAGE` on stderr; the exit status of an input error."""
+    text = " ".join(str(message).split("\n")) if not isinstance(message, str) else message
+    print(f"error: {text}", file=sys.stderr)
+    return 2
+
+
+def _input_errors() -> tuple:
+    """The exceptions that are errors of the input, reported as one line."""
+    from .sim.waypoints import WaypointError
+    from .tools.identify import LogError
+    return (cfgmod.ConfigError, _extras.MissingExtra, WaypointError, LogError)
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args, extra = ap.parse_known_args(argv)
+    if extra:                       # named by the command's parser, whose --help lists the options
+        getattr(args, "parser", ap).error(f"unrecognized arguments: {' '.join(extra)}")
     try:
+        check_outputs(args, args.parser.error if hasattr(args, "parser") else None)
         _extras.check_command(args)
         return args.func(args)
-    except (cfgmod.ConfigError, _extras.MissingExtra) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    except _input_errors() as exc:
+        return _error(exc)
+    except OSError as exc:          # a file the command could not read or write
+        where = f"{exc.filename}: " if exc.filename else ""
+        return _error(f"{where}{exc.strerror or exc}")
+    except GENERATOR_FAILURES as exc:
+        if not _raised_by_generator(exc):
+            raise
+        label = getattr(args, "config_label", None) or (str(args.config) if getattr(args, "config", None) else "default")
+        return _error(generator_failure(f"configuration {label}", exc))
+
+
+#: what the generator raises when a configuration's values are out of the range its numerics work
+#: in (a singular or non-finite model, a structure it cannot split): numpy's and the generator's
+#: own LinAlgError (ValueErrors), the model's SingularityError (a RuntimeError), overflow
+GENERATOR_FAILURES = (ValueError, ArithmeticError, RuntimeError)
+
+
+def _raised_by_generator(exc: BaseException) -> bool:
+    """Whether the exception was raised in the generator (codegen/generator/): the derivation of a
+    configuration's problem failed on its values; elsewhere it is a fault, and keeps its traceback."""
+    here = Path(__file__).resolve().parent / "generator"
+    tb, last = exc.__traceback__, None
+    while tb is not None:
+        if Path(tb.tb_frame.f_code.co_filename).resolve().parent == here:
+            last = tb
+        tb = tb.tb_next
+    return last is not None
+
+
+def generator_failure(what: str, exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return (f"{what}: the generator cannot derive its problem ({type(exc).__name__}: {text}); check the model's "
+            "values (masses, lengths, drag) for their physical range")
+
+
+def derive_checked(cfg, what: str):
+    """cfg's problem; a failure of the generator on its values is a ConfigError naming `what`."""
+    from .generator import derive
+    try:
+        return derive(cfg)
+    except GENERATOR_FAILURES as exc:
+        if isinstance(exc, cfgmod.ConfigError) or not _raised_by_generator(exc):
+            raise
+        raise cfgmod.ConfigError(generator_failure(what, exc)) from None

@@ -358,14 +358,27 @@ def _cross_checks(cfg: Config):
         raise ConfigError(f"planner.t_plan: must be below the replanning interval 1/rate = {1.0 / p.rate:g} s, got {p.t_plan:g}")
 
 
+def read_toml_text(path: Path, error=None) -> str:
+    """The text of a TOML file (UTF-8, as TOML is); a file that cannot be read or is not text (a
+    binary file) raises `error` (ConfigError by default) with one line naming the file and why."""
+    error = error or ConfigError
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not a text file (byte 0x{raw[exc.start]:02x} at offset {exc.start} is not UTF-8); "
+                    "expected TOML") from None
+
+
 def read_toml(path: Path, error=None) -> dict:
     """The parsed TOML file; a file that cannot be read or parsed raises `error` (ConfigError by
     default) with one line naming the file and why."""
     error = error or ConfigError
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise error(f"{path}: cannot read ({exc.strerror})") from None
+    text = read_toml_text(path, error)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -374,9 +387,17 @@ def read_toml(path: Path, error=None) -> dict:
 
 def load(path: str | Path | None = None, *, payload_mass: float | None = None,
          cable_length: float | None = None) -> Config:
-    """Read and validate a TOML configuration, then apply the command-line overrides."""
+    """Read and validate a TOML configuration, then apply the command-line overrides.  A file
+    without any section, or without one of the schema's, is named (empty, or cut short?); the
+    fields' errors name the field (section.key)."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
     raw = copy.deepcopy(read_toml(path))
+    sections = ", ".join(f"[{s}]" for s in SCHEMA)
+    if not raw:
+        raise ConfigError(f"{path}: empty (no table); a configuration has the sections {sections}")
+    absent = [s for s in SCHEMA if s not in raw]
+    if absent and all(s in SCHEMA and isinstance(t, dict) for s, t in raw.items()):
+        raise ConfigError(f"{path}: no [{absent[0]}] section (a configuration has {sections}; the file cut short?)")
     if payload_mass is not None:
         raw.setdefault("model", {})["payload_mass"] = payload_mass
     if cable_length is not None:

@@ -56,6 +56,10 @@ class SpecError(cfgmod.ConfigError):
     """An invalid campaign specification; the message names the field (section.key)."""
 
 
+#: most missions of a campaign (campaign.missions, --missions): their draws are made before the first flies
+MAX_MISSIONS = 1_000_000
+
+
 class CampaignError(RuntimeError):
     """The output directory cannot take this campaign (another specification's results)."""
 
@@ -219,6 +223,8 @@ def validate(raw: dict, base: Path | None = None) -> dict:
     out = {"campaign": {}, "waypoints": {}, "plant": {}, "sensors": {}}
     oc = out["campaign"]
     oc["missions"] = _integer("campaign.missions", c["missions"], 1)
+    if oc["missions"] > MAX_MISSIONS:
+        raise SpecError(f"campaign.missions: at most {MAX_MISSIONS}, got {oc['missions']}")
     oc["seed"] = _integer("campaign.seed", c["seed"], 0)
     cfg_path = _resolve_config("campaign.config", c["config"], base)
     oc["config"] = c["config"]
@@ -296,9 +302,13 @@ def validate(raw: dict, base: Path | None = None) -> dict:
 
 
 def load_spec(path: str | Path) -> tuple[dict, cfgmod.Config]:
-    """(normalized specification, the generated code's configuration) of a TOML file."""
+    """(normalized specification, the generated code's configuration) of a TOML file; an error
+    names the file (unreadable, not text, not TOML, empty) or the field."""
     path = Path(path)
-    spec = validate(cfgmod.read_toml(path, SpecError), path.parent)
+    raw = cfgmod.read_toml(path, SpecError)
+    if not raw:
+        raise SpecError(f"{path}: empty (no table); a specification has at least [campaign] with missions")
+    spec = validate(raw, path.parent)
     return spec, config_of(spec, path.parent)
 
 
@@ -513,7 +523,11 @@ def read_lines(path: Path) -> tuple[dict | None, list[dict]]:
     """(header, mission records) of a missions.jsonl; a half-written last line is left out."""
     if not path.exists():
         return None, []
-    lines = path.read_text().split("\n")
+    try:
+        lines = path.read_bytes().decode("utf-8").split("\n")
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"{path}: not a text file (byte at offset {exc.start} is not UTF-8); expected the JSON "
+                            "lines a campaign writes") from None
     recs = []
     for k, ln in enumerate(lines):
         if not ln.strip():
@@ -526,9 +540,9 @@ def read_lines(path: Path) -> tuple[dict | None, list[dict]]:
             raise CampaignError(f"{path}:{k + 1}: not a JSON line") from None
     if not recs:
         return None, []
-    if recs[0].get("kind") != "campaign":
+    if not isinstance(recs[0], dict) or recs[0].get("kind") != "campaign":
         raise CampaignError(f"{path}: the first line is not a campaign header")
-    return recs[0], [r for r in recs[1:] if r.get("kind") == "mission"]
+    return recs[0], [r for r in recs[1:] if isinstance(r, dict) and r.get("kind") == "mission"]
 
 
 def _prepare(path: Path, head: dict) -> set[int]:

@@ -54,6 +54,9 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
     mujoco_params (sim/mujoco_plant.MujocoParams: wind, gust, cable mass, attitude gain) to the
     MuJoCo plant of every path."""
     duration = float(wp[-1, 0]) + TAIL if duration is None else float(duration)
+    # the OL plan first (a mission it cannot plan stops before the flight: UnreachableError names
+    # the waypoint); it sees the same waypoints as the closed loop's planner, hold waypoints included
+    ol = plan_open_loop(cfg, cl.with_hold(wp, duration + 1.0), gen_dir=ol_dir, precision="double", n_user=len(wp))
     module_info = mavlink_info = None
     if through == "module":
         from ..sim import module_loop
@@ -72,10 +75,8 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
                      plant_cfg=plant_cfg, jitter=jitter, latency=latency, plant=plant, precision=precision,
                      mujoco_params=mujoco_params, **fly_extra)
     out_plant = plant
-    # the OL plan sees the same waypoints as the closed loop's planner, hold waypoints included
-    ol = plan_open_loop(cfg, cl.with_hold(wp, duration + 1.0), gen_dir=ol_dir, precision="double")
     g = metrics.grid(cfg.planner.sampling_time, duration)
-    out = metrics.tracking(wp, g, ol.payload[:len(g)], rec.t, rec.payload)
+    out = tracking(wp, g, ol.payload[:len(g)], rec.t, rec.payload)
     out["final_offset_m"] = metrics.final_offset(rec.t, rec.payload, wp[-1, 1:4])
     out["est_rmse"] = {k: metrics.state_rmse(rec.x_true[:, i], rec.x_est[:, i]) for k, i in SWING.items()}
     if module_info is not None:
@@ -110,10 +111,44 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
     return out
 
 
+def tracking(wp, g, payload_ol, t, payload) -> dict:
+    """metrics.tracking, with Delta_RMSE None (JSON null) where it is undefined: an open-loop plan
+    on the reference all along (RMSE_OL = 0: a mission whose waypoints are all at the start)."""
+    ref = metrics.zoh_reference(wp, g)
+    r_ol = metrics.rmse(ref, payload_ol)
+    if r_ol > 0.0:
+        return metrics.tracking(wp, g, payload_ol, t, payload)
+    return {"rmse_ol": r_ol, "rmse_exec": metrics.rmse(ref, metrics.resample(t, payload, g)), "delta_rmse_pct": None}
+
+
+def _delta(res: dict) -> str:
+    d = res["delta_rmse_pct"]
+    return "undefined (RMSE OL plan 0: the plan never leaves the waypoints)" if d is None else f"{d:+.2f} %"
+
+
 def load_trajectory(args) -> tuple[str, np.ndarray]:
     if args.waypoints is not None:
         return args.waypoints.stem, wpmod.load_csv(args.waypoints)
+    if args.dt is None:            # a committed trajectory with its own times (holdout)
+        return args.trajectory, wpmod.builtin(args.trajectory)
     return f"{args.trajectory}_dt{args.dt:g}", wpmod.builtin(args.trajectory, args.dt)
+
+
+def mission_source(args) -> str:
+    """The mission as the command line gave it, for error messages."""
+    if args.waypoints is not None:
+        return str(args.waypoints)
+    return f"--trajectory {args.trajectory}" + ("" if args.dt is None else f" --dt {args.dt:g}")
+
+
+def mpc_iterations_text(it_max) -> str:
+    """The MPC's largest active-set iteration count of a flight, and what it means."""
+    if it_max is None:
+        return "no solve recorded"
+    if it_max == 0:
+        return ("active-set iterations max 0: the warm-started working set was optimal in every solve, no constraint "
+                "entered or left it")
+    return f"active-set iterations max {it_max:.0f}: constraint rows added or removed in the busiest solve"
 
 
 def plot_case(res: dict, wp: np.ndarray, path: Path, title: str):
@@ -155,7 +190,7 @@ def plot_case(res: dict, wp: np.ndarray, path: Path, title: str):
     e = res["est_rmse"]
     ax.text(0, 0.95, "\n".join([
         f"RMSE OL plan   {res['rmse_ol']:.3f} m", f"RMSE executed  {res['rmse_exec']:.3f} m",
-        f"Delta_RMSE     {res['delta_rmse_pct']:+.2f} %  ({res['feedback']} feedback)",
+        f"Delta_RMSE     {_delta(res)}  ({res['feedback']} feedback)",
         f"est. RMSE theta_l {e['theta_l']:.3f} rad, phi_l {e['phi_l']:.3f} rad",
         f"          dtheta_l {e['dtheta_l']:.3f} rad/s, dphi_l {e['dphi_l']:.3f} rad/s",
         f"MPC  {res['solvers']['mpc']['time_us']['median']:.0f} us median (Python loop, cffi), statuses "
@@ -235,17 +270,23 @@ def simulate_main(cfg, args, plant_cfg=None) -> int:
         extra["latency"] = args.latency
     if args.through == "mavlink":
         extra["lockstep"] = not args.realtime
-    res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir, keep=args.plot is not None,
-                   plant_cfg=plant_cfg, plant=args.plant, precision=args.precision, duration=args.duration,
-                   through=args.through, **extra)
+    try:
+        res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir,
+                       keep=args.plot is not None, plant_cfg=plant_cfg, plant=args.plant, precision=args.precision,
+                       duration=args.duration, through=args.through, **extra)
+    except wpmod.WaypointError as exc:      # a mission the open-loop baseline cannot plan: name it
+        raise wpmod.WaypointError(f"{mission_source(args)}: {exc}") from None
     res["fault"] = args.fault
     res["conditions"] = cond
+    # what the generated code was generated from: the configuration and the command-line overrides
+    res["config"] = {"name": cfg.name, "file": str(args.config) if args.config is not None else None,
+                     "overrides": dict(getattr(args, "config_overrides", None) or {}), "digest": cfg.digest()}
     print(f"{name}: {len(wp)} waypoints, {res['duration_s']:.1f} s flown, {args.precision} build, {args.feedback} feedback, "
           f"{args.plant} plant, config {cfg.name} "
           f"(m_l {cfg.model.payload_mass:g} kg, l {cfg.model.cable_length:g} m), {time.time() - t0:.1f} s wall")
     if plant_cfg is not None:
         print(f"  plant: m_l {plant_cfg.model.payload_mass:g} kg, l {plant_cfg.model.cable_length:g} m (mismatch)")
-    print(f"  RMSE OL plan {res['rmse_ol']:.3f} m, executed {res['rmse_exec']:.3f} m, Delta_RMSE {res['delta_rmse_pct']:+.2f} %")
+    print(f"  RMSE OL plan {res['rmse_ol']:.3f} m, executed {res['rmse_exec']:.3f} m, Delta_RMSE {_delta(res)}")
     print(f"  final offset {100 * res['final_offset_m']:.2f} cm (mean distance of the payload from the last waypoint "
           f"over the last {metrics.FINAL_WINDOW:g} s)")
     if cond_kw or cond["noise_scale"] != 1.0:
@@ -272,8 +313,8 @@ def simulate_main(cfg, args, plant_cfg=None) -> int:
     print(f"  estimation RMSE: theta_l {e['theta_l']:.4f} rad, phi_l {e['phi_l']:.4f} rad, "
           f"dtheta_l {e['dtheta_l']:.4f} rad/s, dphi_l {e['dphi_l']:.4f} rad/s")
     s = res["solvers"]
-    print(f"  statuses: kf {s['kf']['status_counts']}, mpc {s['mpc']['status_counts']} (iterations max "
-          f"{s['mpc']['iterations']['max']:.0f}), planner {s['planner']['status_counts']} (iterations max "
+    print(f"  statuses: kf {s['kf']['status_counts']}, mpc {s['mpc']['status_counts']} "
+          f"({mpc_iterations_text(s['mpc']['iterations']['max'])}), planner {s['planner']['status_counts']} (iterations max "
           f"{s['planner']['iterations']['max']:.0f}, " +
           (f"{s['planner']['time_ms']['max']:.1f} ms max)" if s['planner']['time_ms']['max'] is not None
            else "solve times in the module's perf counters)"))

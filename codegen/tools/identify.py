@@ -43,8 +43,11 @@ Logs (read_log):
 """
 from __future__ import annotations
 
+import io
 import json
 import math
+import os
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,17 +116,35 @@ def _check_finite(what: str, t: np.ndarray, x: np.ndarray):
         raise LogError(f"{what}: NaN or infinite value at t = {t[k] - t[0]:.3f} s (sample {k})")
 
 
-def read_csv(path: Path) -> Signals:
+def _columns(channels) -> tuple:
+    """The CSV columns a fit of `channels` needs: t, then each channel's set point and measurement."""
+    return ("t",) + tuple(c for ch in CHANNELS if ch in channels for c in (f"{ch}_cmd", ch))
+
+
+def read_csv(path: Path, channels=CHANNELS) -> Signals:
+    """A CSV log; only the columns of `channels` are required (the others, if absent, are NaN)."""
     path = Path(path)
-    with open(path) as fh:
-        header = fh.readline().strip()
-    names = [h.strip() for h in header.split(",")]
-    missing = [c for c in CSV_COLUMNS if c not in names]
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise LogError(f"{path.name}: neither a PX4 ULog (no ULog header) nor a CSV text file (byte "
+                       f"0x{raw[exc.start]:02x} at offset {exc.start} is not UTF-8)") from None
+    lines = text.splitlines()
+    header = lines[0].strip() if lines else ""
+    names = [h.strip() for h in header.split(",")] if header else []
+    need = _columns(channels)
+    missing = [c for c in need if c not in names]
     if missing:
         raise LogError(f"{path.name}: missing column(s) {', '.join(missing)} (the header names "
-                       f"{', '.join(names) or 'nothing'}; needed: {', '.join(CSV_COLUMNS)})")
+                       f"{', '.join(names) or 'nothing'}; needed for --channels {','.join(channels)}: {', '.join(need)})")
+    if not any(ln.strip() for ln in lines[1:]):
+        raise LogError(f"{path.name}: no data below the header")
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        data = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
     except ValueError as exc:
         raise LogError(f"{path.name}: not a numeric CSV below its header ({exc})") from None
     if data.shape[1] != len(names):
@@ -131,11 +152,33 @@ def read_csv(path: Path) -> Signals:
     col = {n: data[:, i] for i, n in enumerate(names)}
     t = col["t"]
     _check_time(f"{path.name}: column t", t)
-    for c in CSV_COLUMNS[1:]:
+    for c in need[1:]:
         _check_finite(f"{path.name}: column {c}", t, col[c])
-    cmd = np.column_stack([col["theta_cmd"], col["phi_cmd"], col["F_cmd"]])
-    meas = np.column_stack([col["theta"], col["phi"], col["F"]])
+        _check_range(f"{path.name}: column {c}", t, col[c], c.removesuffix("_cmd"))
+    absent = np.full_like(t, np.nan)
+    cmd = np.column_stack([col.get(f"{ch}_cmd", absent) for ch in CHANNELS])
+    meas = np.column_stack([col.get(ch, absent) for ch in CHANNELS])
     return _uniform(Signals(t=t, cmd=cmd, meas=meas, source=f"CSV {path.name}"))
+
+
+#: [N] largest thrust a CSV log may hold (a meganewton: no multirotor; larger values overflow the fit)
+MAX_THRUST = 1e6
+
+
+def _check_range(what: str, t: np.ndarray, x: np.ndarray, channel: str):
+    """Tilt angles within +-pi/2 rad (a larger one is not a tilt: degrees given for radians?), a
+    thrust in [0, MAX_THRUST] N."""
+    if channel in ("theta", "phi"):
+        bad = np.abs(x) > math.pi / 2
+        why = "is beyond +-pi/2: a tilt angle in radians (degrees given?)"
+        unit = "rad"
+    else:
+        bad = (x < 0) | (x > MAX_THRUST)
+        why = f"is outside [0, {MAX_THRUST:g}] N: a total thrust in newtons"
+        unit = "N"
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        raise LogError(f"{what}: {x[k]:.6g} {unit} at t = {t[k] - t[0]:.3f} s (sample {k}) {why}")
 
 
 def _euler_tilt(q: np.ndarray):
@@ -252,10 +295,13 @@ def _uniform(sig: Signals) -> Signals:
 def read_log(path: Path, hover_thrust_n: float, channels=CHANNELS) -> Signals:
     path = Path(path)
     if not path.is_file():
-        raise LogError(f"{path}: no such file")
-    with open(path, "rb") as fh:
-        magic = fh.read(7)
-    sig = (read_ulog(path, hover_thrust_n, channels) if magic == b"ULog\x01\x12\x35" else read_csv(path))
+        raise LogError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(7)
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read ({exc.strerror})") from None
+    sig = (read_ulog(path, hover_thrust_n, channels) if magic == b"ULog\x01\x12\x35" else read_csv(path, channels))
     duration = float(sig.t[-1] - sig.t[0])
     if duration < MIN_DURATION or len(sig.t) < MIN_SAMPLES:
         raise LogError(f"{path.name}: too short: {duration:.2f} s and {len(sig.t)} samples; identify needs at "
@@ -420,7 +466,19 @@ def identify(sig: Signals, channels=CHANNELS, weighted: bool = True) -> dict:
     out = {}
     for name in channels:
         i = CHANNELS.index(name)
-        out[name] = fit_channel(name, sig.t, sig.cmd[:, i], sig.meas[:, i], weighted)
+        try:
+            with np.errstate(all="ignore"):     # a fit on values out of any range: refused below, not warned
+                r = fit_channel(name, sig.t, sig.cmd[:, i], sig.meas[:, i], weighted)
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            if isinstance(exc, LogError):
+                raise
+            raise LogError(f"{name}: the fit failed on {sig.source} ({exc}); values out of range for "
+                           f"{UNITS[name]}?") from None
+        c = r.chosen
+        if not all(math.isfinite(v) for v in (c.K, c.tau, c.delay, c.rss)):
+            raise LogError(f"{name}: the fit on {sig.source} is not finite (K {c.K:g}, tau {c.tau:g} s, residual "
+                           f"{c.rss:g}); values out of range for {UNITS[name]}?")
+        out[name] = r
     return out
 
 
@@ -501,6 +559,63 @@ def plot(results: dict, sig: Signals, path: Path):
     plt.close(fig)
 
 
+_TABLE = re.compile(r"^\s*\[\s*([A-Za-z0-9_.\"' -]+?)\s*\]\s*(#.*)?$")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+def _toml_text(raw: dict) -> str:
+    """A configuration's tables as TOML (sections of scalars and lists: all the schema has)."""
+    out = []
+    for sec, table in raw.items():
+        out += [f"[{sec}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()] + [""]
+    return "\n".join(out)
+
+
+def merged_config(base_path: Path, fcu_text: str, header: str) -> str:
+    """The text of base_path's configuration with its [fcu] table replaced by fcu_text (which holds
+    one [fcu] table and comments): base's other lines, comments included, byte for byte; the
+    comments right above the next table stay with it.  A base whose [fcu] is no plain table (inline
+    or dotted keys) is written whole from its values.  Checked: the result parses to base's values
+    with fcu_text's [fcu], and the configuration schema accepts it (ConfigError otherwise)."""
+    import tomllib
+    from ..generator import config as cfgmod
+    base_text = cfgmod.read_toml_text(base_path)
+    base = tomllib.loads(base_text)
+    want = dict(base, fcu=tomllib.loads(fcu_text)["fcu"])
+    lines = base_text.splitlines()
+    heads = [i for i, ln in enumerate(lines) if _TABLE.match(ln)]
+    start = next((i for i in heads if _TABLE.match(lines[i]).group(1).strip() == "fcu"), None)
+    text = None
+    if start is not None:
+        end = next((i for i in heads if i > start), len(lines))
+        while end > start + 1 and (not lines[end - 1].strip() or lines[end - 1].lstrip().startswith("#")) \
+                and end < len(lines):
+            end -= 1                            # the comments above the next table are that table's
+        body = fcu_text.rstrip("\n").splitlines()
+        gap = [""] if end < len(lines) and lines[end].strip() else []
+        text = "\n".join([header] + lines[:start] + body + gap + lines[end:]) + "\n"
+        try:
+            if tomllib.loads(text) != want:
+                text = None
+        except tomllib.TOMLDecodeError:
+            text = None
+    if text is None:
+        text = header + "\n" + _toml_text(want)
+    cfgmod.from_dict(tomllib.loads(text), name=base_path.stem)
+    return text
+
+
 def parse_channels(text: str) -> tuple:
     ch = tuple(c.strip() for c in text.split(",") if c.strip())
     bad = [c for c in ch if c not in CHANNELS]
@@ -537,17 +652,42 @@ def main(args, cfg) -> int:
                  f"{r.z_crit:.3g}; first order alone: tau = {r.first_order.tau:.4f} s)")
         print(line)
     text = fcu_toml(results, sig, cfg.fcu)
+    if args.out is not None and not getattr(args, "fcu_only", False):
+        base = Path(args.config) if args.config is not None else _default_base()
+        try:
+            text = merged_config(base, text, f"# {base.name} with the [fcu] section identified from {sig.source} "
+                                             f"(python -m codegen identify)")
+        except ValueError as exc:           # ConfigError: the merged configuration is refused
+            print(f"error: --out {args.out}: the configuration {base} with the fitted [fcu] is not valid: {exc}",
+                  file=sys.stderr)
+            return 2
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
-        print(f"wrote {args.out}")
+        _write(args.out, text)
+        print(f"wrote {args.out} ({'the [fcu] section' if getattr(args, 'fcu_only', False) else 'a complete configuration'})")
     else:
         print(text, end="")
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"source": sig.source, "notes": sig.notes, "duration_s": float(sig.t[-1]),
-                                         "dt_s": float(sig.t[1] - sig.t[0]), "channels": summary(results)},
-                                        indent=2) + "\n")
+        _write(args.json, json.dumps({"source": sig.source, "notes": sig.notes, "duration_s": float(sig.t[-1]),
+                                      "dt_s": float(sig.t[1] - sig.t[0]), "channels": summary(results)},
+                                     indent=2) + "\n")
     if args.plot is not None:
         plot(results, sig, args.plot)
     return 0
+
+
+def _default_base() -> Path:
+    from ..generator.config import DEFAULT_CONFIG
+    return DEFAULT_CONFIG
+
+
+def _write(path: Path, text: str):
+    """Write text to path whole or not at all (a temporary file beside it, then renamed)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
