@@ -4,10 +4,10 @@
 codegen/tools/csrc/mpc_bench.c around each call) and DAQP's C library on the same three blocks (built
 from the installed version's source distribution; timed in C around the same step, its linear terms
 and bounds formed in C: codegen/tools/csrc/mpc_daqp_blocks.c) on the same QP instances, each
-repeated and the fastest repetition kept, warm starts reproduced exactly for every repetition.  For
-context, the coupled QP: DAQP's Python package (its own reported solve time; daqp.Model, so the
-Hessian's setup is done once), and qpOASES and OSQP through CasADi on a subset (their wall time
-includes CasADi's copying of the dense data).
+repeated and the fastest repetition kept, warm starts reproduced exactly for every repetition.
+`bench planner` times the generated planner and HPIPM (through CasADi) and piqp on the same three
+blocks.  Every peer's solutions are compared with the generated code's (DU_TOL, PLAN_AGREE): a
+peer that disagrees gets no ratio and the command exits 2 (main, disagreements).
 """
 from __future__ import annotations
 
@@ -459,7 +459,7 @@ def bench_mpc(cfg, reps: int = 15, seed: int = 0, opt: str = "-O2", progress: bo
         }
     bar.close()
     g, b = np.concatenate(pooled["generated"]), np.concatenate(pooled["daqp_blocks"])
-    out["instances"] = int(g.size)
+    out["instances_both_optimal"] = int(g.size)
     if g.size:
         out["ratio_median_vs_daqp_blocks"] = float(np.median(g) / np.median(b))
         out["ratio_max_vs_daqp_blocks"] = float(g.max() / b.max())
@@ -573,7 +573,7 @@ def print_mpc(res: dict):
                   + ("" if act is None else f"; the {act['instances']} with a row active: median {act['generated_median_us']:.1f} "
                      f"vs {act['daqp_blocks_median_us']:.1f} us (ratio {act['ratio_median']:.3f})"))
     if has:
-        print(f"\nall {res['instances']} instances both solved: ratio generated / DAQP on the blocks: median "
+        print(f"\nall {res['instances_both_optimal']} instances both solved: ratio generated / DAQP on the blocks: median "
               f"{res['ratio_median_vs_daqp_blocks']:.3f}, max {res['ratio_max_vs_daqp_blocks']:.3f}; "
               f"worst scenario: median {res['ratio_median_vs_daqp_blocks_worst_scenario']:.3f}, "
               f"max {res['ratio_max_vs_daqp_blocks_worst_scenario']:.3f}")
