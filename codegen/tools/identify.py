@@ -498,7 +498,7 @@ def fcu_toml(results: dict, sig: Signals, default_fcu) -> str:
         c = r.chosen
         gain[i], tau[i] = c.K, c.tau
         delay[i] = _fmt(c.delay) if r.delay_kept else "0"
-    lines = [f"# identified by python -m codegen identify from {sig.source} "
+    lines = [f"{IDENTIFIED}{sig.source} "
              f"({sig.t[-1]:.2f} s at {1.0 / (sig.t[1] - sig.t[0]):.4g} Hz)",
              "[fcu]",
              "# Flight controller as a first-order lag per channel: d(a)/dt = (K a_cmd - a) / tau",
@@ -559,6 +559,9 @@ def plot(results: dict, sig: Signals, path: Path):
     plt.close(fig)
 
 
+#: how the provenance comments identify writes begin (fcu_toml) and end (main: the merged file's first line)
+IDENTIFIED = "# identified by python -m codegen identify from "
+MERGED = "(python -m codegen identify)"
 _TABLE = re.compile(r"^\s*\[\s*([A-Za-z0-9_.\"' -]+?)\s*\]\s*(#.*)?$")
 
 
@@ -585,7 +588,8 @@ def _toml_text(raw: dict) -> str:
 def merged_config(base_path: Path, fcu_text: str, header: str) -> str:
     """The text of base_path's configuration with its [fcu] table replaced by fcu_text (which holds
     one [fcu] table and comments): base's other lines, comments included, byte for byte; the
-    comments right above the next table stay with it.  A base whose [fcu] is no plain table (inline
+    comments right above the next table (no blank line between) stay with it, and the provenance
+    lines of an earlier identify give way to the new ones.  A base whose [fcu] is no plain table (inline
     or dotted keys) is written whole from its values.  Checked: the result parses to base's values
     with fcu_text's [fcu], and the configuration schema accepts it (ConfigError otherwise)."""
     import tomllib
@@ -599,12 +603,17 @@ def merged_config(base_path: Path, fcu_text: str, header: str) -> str:
     text = None
     if start is not None:
         end = next((i for i in heads if i > start), len(lines))
-        while end > start + 1 and (not lines[end - 1].strip() or lines[end - 1].lstrip().startswith("#")) \
-                and end < len(lines):
-            end -= 1                            # the comments above the next table are that table's
+        if end < len(lines):                    # the comments right above the next table are that table's,
+            while end > start + 1 and lines[end - 1].lstrip().startswith("#"):
+                end -= 1
+            while end > start + 1 and not lines[end - 1].strip():      # and so are the blank lines before
+                end -= 1
         body = fcu_text.rstrip("\n").splitlines()
         gap = [""] if end < len(lines) and lines[end].strip() else []
-        text = "\n".join([header] + lines[:start] + body + gap + lines[end:]) + "\n"
+        # a base written by identify before: its provenance lines give way to the new ones
+        before = [ln for ln in lines[:start] if not ln.startswith(IDENTIFIED)
+                  and not (ln.startswith("# ") and ln.endswith(MERGED))]
+        text = "\n".join([header] + before + body + gap + lines[end:]) + "\n"
         try:
             if tomllib.loads(text) != want:
                 text = None
@@ -655,8 +664,7 @@ def main(args, cfg) -> int:
     if args.out is not None and not getattr(args, "fcu_only", False):
         base = Path(args.config) if args.config is not None else _default_base()
         try:
-            text = merged_config(base, text, f"# {base.name} with the [fcu] section identified from {sig.source} "
-                                             f"(python -m codegen identify)")
+            text = merged_config(base, text, f"# {base.name} with the [fcu] section identified from {sig.source} {MERGED}")
         except ValueError as exc:           # ConfigError: the merged configuration is refused
             print(f"error: --out {args.out}: the configuration {base} with the fitted [fcu] is not valid: {exc}",
                   file=sys.stderr)
