@@ -86,7 +86,8 @@ def test_bench_planner_peers_agree_with_the_generated_plan(default_cfg, shipped_
     assert len(ib["generated"]) == len(ib["casadi_hpipm"]) == len(ib["piqp"]) == 3
     assert max(ib["generated"]) == r["generated"]["iterations"]          # the per-block solves are sp_plan_solve's
     assert all(isinstance(v, int) and v >= 1 for k in ib for v in ib[k])
-    assert res["ratio_vs_casadi_hpipm_blocks"] == r["ratio_vs_casadi_hpipm_blocks"] > 0
+    assert res["ratio_median_vs_casadi_hpipm_blocks"] == r["ratio_vs_casadi_hpipm_blocks"] > 0
+    assert res["ratio_median_vs_piqp_blocks"] == r["ratio_vs_piqp_blocks"] > 0
 
 
 def test_agreement_check_rejects_a_perturbed_plan(default_cfg, problem):

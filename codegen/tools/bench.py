@@ -828,9 +828,9 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
         out["problems"][name] = res
         bar.update()
     probs = out["problems"].values()
-    out["ratio_vs_casadi_hpipm_blocks"] = float(np.median([r["ratio_vs_casadi_hpipm_blocks"] for r in probs]))
+    out["ratio_median_vs_casadi_hpipm_blocks"] = float(np.median([r["ratio_vs_casadi_hpipm_blocks"] for r in probs]))
     out["ratio_max_vs_casadi_hpipm_blocks"] = float(max(r["ratio_vs_casadi_hpipm_blocks"] for r in probs))
-    out["ratio_vs_piqp_blocks"] = float(np.median([r["ratio_vs_piqp_blocks"] for r in probs]))
+    out["ratio_median_vs_piqp_blocks"] = float(np.median([r["ratio_vs_piqp_blocks"] for r in probs]))
     out["ratio_max_vs_piqp_blocks"] = float(max(r["ratio_vs_piqp_blocks"] for r in probs))
     out["iterations_per_block_within_hpipm"] = all(
         g <= h for r in probs for g, h in zip(r["iterations_per_block"]["generated"], r["iterations_per_block"]["casadi_hpipm"]))
@@ -868,7 +868,7 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
 
 def print_planner(res: dict):
     peers = {"casadi_hpipm_blocks": "HPIPM blocks", "piqp_blocks": "piqp blocks"}
-    ok = {p: f"ratio_vs_{p}" in res for p in peers}
+    ok = {p: f"ratio_median_vs_{p}" in res for p in peers}
     print(f"Planner benchmark (config {res['config']} {res['config_digest'][:12]}, {res['xi0_size']} entries in xi0"
           + ("" if not res["disturbance_states"] else f", planned under d = {res['disturbance_N']} N")
           + f", generated C built with {res['opt_flags']}, fastest of {res['reps']} interleaved repetitions; generated: "
@@ -886,7 +886,7 @@ def print_planner(res: dict):
     for p, label in peers.items():
         if ok[p]:
             print(f"  ratio generated / {label.replace(' blocks', '')} on the blocks: median over problems "
-                  f"{res[f'ratio_vs_{p}']:.3f}, max {res[f'ratio_max_vs_{p}']:.3f}")
+                  f"{res[f'ratio_median_vs_{p}']:.3f}, max {res[f'ratio_max_vs_{p}']:.3f}")
     print(f"  iterations per block no more than HPIPM's on every problem: {res['iterations_per_block_within_hpipm']}")
     if ok["casadi_hpipm_blocks"]:
         print("  per block [ms] (generated / HPIPM), ratio:")
