@@ -372,6 +372,9 @@ def cmd_campaign(args) -> int:
     from .tools import campaign
     if args.missions is not None and not 1 <= args.missions <= campaign.MAX_MISSIONS:
         p.error(f"--missions: need 1 to {campaign.MAX_MISSIONS} missions, got {args.missions}")
+    if args.spec is not None:           # here, not in every mission's worker
+        _, cfg = campaign.load_spec(args.spec)
+        derive_checked(cfg, f"{args.spec}: campaign.config {cfg.name}")
     try:
         return campaign.main(args)
     except campaign.CampaignError as exc:
@@ -523,7 +526,18 @@ def cmd_identify(args) -> int:
     return identify.main(args, cfgmod.load(args.config))
 
 
+#: source suffixes px4-build --extra compiles (C, then C++)
+SOURCE_SUFFIXES = (".c", ".cc", ".cpp", ".cxx")
+
+
 def cmd_px4_build(args) -> int:
+    for src in args.extra:
+        if not src.is_file():
+            args.parser.error(f"--extra {src}: {'not a file' if src.exists() else 'no such file'}")
+        if src.suffix not in SOURCE_SUFFIXES:
+            args.parser.error(f"--extra {src}: not a C or C++ source (expected {', '.join(SOURCE_SUFFIXES)})")
+    if args.gen is not None and not args.gen.is_dir():
+        args.parser.error(f"--gen {args.gen}: {'not a directory' if args.gen.exists() else 'no such directory'}")
     if args.gen is not None:
         for opt in ("--config", "--payload-mass", "--cable-length"):
             if getattr(args, opt[2:].replace("-", "_")) is not None:
@@ -549,6 +563,24 @@ def check_bench(args, error) -> None:
         error(f"--duration: must be > 0 s and at most {MAX_BENCH_DURATION:g} s, got {args.duration:g}")
     if args.reps is not None and not 1 <= args.reps <= MAX_REPS:
         error(f"--reps: need 1 to {MAX_REPS} repetitions, got {args.reps}")
+    if args.opt is not None:
+        check_c_flags("--opt", args.opt, error)
+
+
+def check_c_flags(opt: str, flags: str, error) -> None:
+    """Refuse compiler flags the host C compiler does not take (tried on a one-line unit)."""
+    import subprocess
+    from .host import build as cbuild
+    if not flags.split():
+        error(f"{opt}: no flags given (e.g. {opt}='-O3 -march=native')")
+    try:
+        res = subprocess.run([cbuild.cc(), *flags.split(), "-x", "c", "-c", "-", "-o", os.devnull],
+                             input="int sp_probe;\n", capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        error(f"{opt} {flags!r}: cannot run the C compiler {cbuild.cc()} ({exc})")
+    if res.returncode != 0:
+        why = next((ln.strip() for ln in res.stderr.splitlines() if "error" in ln), res.stderr.strip()[:200])
+        error(f"{opt} {flags!r}: the C compiler {cbuild.cc()} refuses it ({why})")
 
 
 #: [s] longest bench soak / mavlink flight (a day)

@@ -96,6 +96,7 @@ def inputs(tmp_path_factory) -> dict:
         "bad.spec.toml": spec_toml.replace("missions = 1000", "missions = nan").encode(),
         "many.spec.toml": spec_toml.replace("missions = 1000", "missions = 1000000000000").encode(),
     }
+    texts["hugecfg.spec.toml"] = f'[campaign]\nmissions = 3\nplant = "rigid"\nconfig = "{d / "huge.toml"}"\n'.encode()
     paths = {}
     for name, blob in texts.items():
         paths[name] = d / name
@@ -189,6 +190,15 @@ CASES = [
      "--plant-payload-mass"),
     ("simulate: --cable-mass on the rigid plant", ["simulate", "--trajectory", "square", "--cable-mass", "1e300"], 2,
      "--cable-mass"),
+    ("simulate: --cable-mass 1e300", ["simulate", "--trajectory", "square", "--plant", "mujoco", "--cable-mass", "1e300"],
+     2, "--cable-mass"),
+    ("simulate: --attitude-gain 1e300",
+     ["simulate", "--trajectory", "square", "--plant", "mujoco", "--attitude-gain", "1e300"], 2, "--attitude-gain"),
+    ("simulate: --attitude-tau 1e-300",
+     ["simulate", "--trajectory", "square", "--plant", "mujoco", "--attitude-tau", "1e-300"], 2, "--attitude-tau"),
+    ("simulate: --plant-payload-mass 1e300",
+     ["simulate", "--trajectory", "square", "--plant-payload-mass", "1e300", "--json", "{new}"], 2,
+     "--plant-payload-mass 1e+300"),
     # simulate: outputs
     ("simulate: --json a directory", ["simulate", "--json", "{dir}"], 2, "--json"),
     ("simulate: --json read-only", ["simulate", "--json", "{ro}/run.json"], 2, "--json"),
@@ -201,6 +211,8 @@ CASES = [
     ("evaluate: --jobs huge", ["evaluate", "--out", "{new}", "--jobs", str(10**9)], 2, "--jobs"),
     ("evaluate: truncated --config", ["evaluate", "--out", "{new}", "--config", "{trunc.toml}"], 2, "trunc.toml"),
     ("evaluate: --plant unknown", ["evaluate", "--out", "{new}", "--plant", "gazebo"], 2, "--plant"),
+    ("evaluate: --payload-mass 1e300", ["evaluate", "--out", "{new}", "--payload-mass", "1e300"], 2,
+     "--payload-mass 1e+300"),
     # bench
     ("bench: no component", ["bench"], 2, "component"),
     ("bench: unknown component", ["bench", "gpu"], 2, "gpu"),
@@ -211,6 +223,8 @@ CASES = [
     ("bench: --duration huge", ["bench", "soak", "--duration", "1e300"], 2, "--duration"),
     ("bench: --reps for soak", ["bench", "soak", "--reps", "3"], 2, "--reps"),
     ("bench: binary --config", ["bench", "mpc", "--config", "{bin.dat}"], 2, "bin.dat"),
+    ("bench: --opt the compiler refuses", ["bench", "mpc", "--opt=-Obogus"], 2, "--opt"),
+    ("bench: --opt empty", ["bench", "planner", "--opt="], 2, "--opt"),
     # identify
     ("identify: no --log", ["identify"], 2, "--log"),
     ("identify: binary --log", ["identify", "--log", "{bin.dat}"], 2, "bin.dat"),
@@ -246,6 +260,8 @@ CASES = [
     ("campaign: --spec with too many missions", ["campaign", "--spec", "{many.spec.toml}", "--out", "{new}"], 2,
      "campaign.missions"),
     ("campaign: missing --spec", ["campaign", "--spec", "{nope}", "--out", "{new}"], 2, "nope"),
+    ("campaign: a configuration the generator cannot derive",
+     ["campaign", "--spec", "{hugecfg.spec.toml}", "--out", "{new}"], 2, "campaign.config huge"),
     ("campaign: --out a file", ["campaign", "--spec", "{trunc.spec.toml}", "--out", "{file}"], 2, "--out"),
     ("campaign: --missions 0", ["campaign", "--spec", "{trunc.spec.toml}", "--out", "{new}", "--missions", "0"], 2,
      "--missions"),
@@ -259,6 +275,9 @@ CASES = [
     ("px4-build: --json under a file", ["px4-build", "--json", "{file}/r.json"], 2, "--json"),
     ("px4-build: --out a file", ["px4-build", "--out", "{file}"], 2, "--out"),
     ("px4-build: --gen without code", ["px4-build", "--gen", "{dir}", "--platform", "sitl"], 2, "--gen"),
+    ("px4-build: --gen missing", ["px4-build", "--gen", "{nope}"], 2, "--gen"),
+    ("px4-build: --extra missing", ["px4-build", "--extra", "{nope}"], 2, "--extra"),
+    ("px4-build: --extra not a source", ["px4-build", "--extra", "{bin.dat}"], 2, "--extra"),
     ("px4-build: --gen with --config", ["px4-build", "--gen", "{dir}", "--config", "{bin.dat}"], 2, "--config"),
     # mutate
     ("mutate: no --out", ["mutate"], 2, "--out"),
@@ -325,6 +344,20 @@ def test_bad_input_is_one_error_line(case, inputs, tmp_path, capsys):
     else:
         assert rc == 0, (rc, err)
         assert not any(ln.startswith("error") for ln in lines), err
+
+
+def test_a_byte_order_mark_is_no_error(tmp_path):
+    """A CSV saved with a UTF-8 byte-order mark (spreadsheets) reads as without it."""
+    from codegen.sim import waypoints as wpmod
+    plain, marked = tmp_path / "a.csv", tmp_path / "b.csv"
+    plain.write_text("t,x,y,z\n2,1,0,-2\n")
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    assert (wpmod.load_csv(marked) == wpmod.load_csv(plain)).all()
+    log, mlog = tmp_path / "l.csv", tmp_path / "m.csv"
+    log.write_text(_identify_csv())
+    mlog.write_bytes(b"\xef\xbb\xbf" + log.read_bytes())
+    a, b = idf.read_csv(log), idf.read_csv(mlog)
+    assert (a.cmd == b.cmd).all() and (a.meas == b.meas).all()
 
 
 def test_cases_cover_every_command():

@@ -23,7 +23,7 @@ def read_text(path: Path, error=WaypointError, what: str = "a CSV text file") ->
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror})") from None
     try:
-        return raw.decode("utf-8")
+        return raw.decode("utf-8-sig")        # a byte-order mark (spreadsheet exports) dropped
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not a text file (byte 0x{raw[exc.start]:02x} at offset {exc.start} is not UTF-8); "
                     f"expected {what}") from None

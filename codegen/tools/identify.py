@@ -129,7 +129,7 @@ def read_csv(path: Path, channels=CHANNELS) -> Signals:
     except OSError as exc:
         raise LogError(f"{path}: cannot read ({exc.strerror})") from None
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")        # a byte-order mark (spreadsheet exports) dropped
     except UnicodeDecodeError as exc:
         raise LogError(f"{path.name}: neither a PX4 ULog (no ULog header) nor a CSV text file (byte "
                        f"0x{raw[exc.start]:02x} at offset {exc.start} is not UTF-8)") from None
