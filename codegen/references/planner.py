@@ -919,7 +919,7 @@ def piqp_block_qp(b: BlockQP):
 
 
 def solve_piqp_blocks(qp: PlannerQP, eps_abs: float, eps_rel: float, eps_gap_abs: float, eps_gap_rel: float,
-                      kkt_solver: str = "sparse_ldlt", max_iter: int = 250):
+                      kkt_solver: str = "sparse_ldlt", max_iter: int = 250, solvers: list | None = None):
     """Each block's exact problem (piqp_block_qp: slacks explicit, so the velocity bounds are
     soft as in the planner's problem) solved by piqp.SparseSolver (the `piqp` package) with
     eps_abs, eps_rel (primal and dual residuals), eps_duality_gap_abs / _rel, the KKT backend
@@ -929,26 +929,41 @@ def solve_piqp_blocks(qp: PlannerQP, eps_abs: float, eps_rel: float, eps_gap_abs
     that count; piqp's own rows s >= 0 are not counted).  Returns (xi_abs (N+1,16) incl. xi_0, du (N,3),
     info): info['blocks'][b] = {'states', 'inputs', 'status' (piqp status name), 'success',
     'iterations', 't_wall_solver' (piqp's solve_time [s], the iterations; setup excluded),
-    't_setup' (piqp's setup_time [s]: scaling, symbolic and first factorization), 't_wall_call'
-    (setup and solve, measured here [s])}."""
+    't_setup' (piqp's setup_time [s]: scaling, symbolic and first factorization; 0 when updated),
+    't_update' (piqp's update_time [s] when updated, else 0), 't_wall_call' (setup or update and
+    solve, measured here [s])}.
+    solvers: a list the caller keeps across calls on problems of one structure (the same blocks
+    and sparsity, e.g. the same problem repeated): empty, it receives each block's solver after
+    its setup; filled, each block's solver is given the new data by piqp's update (scaling and
+    numeric factorization again, the symbolic analysis kept; the settings those of its setup) and
+    solved from piqp's own start (no warm start: the same iterations as after a setup)."""
     import piqp
     blocks = split_blocks(qp)
     parts, binfo = [], []
     N = qp.N
-    for b in blocks:
+    reuse = solvers is not None and len(solvers) == len(blocks)
+    for k, b in enumerate(blocks):
         P, c, A, bv, G, h_l, h_u, x_l, x_u, (ou, ox, osl, stg) = piqp_block_qp(b)
         m_rows = 2 * (b.hard_idx.size + b.vel_idx.size) * N
-        solver = piqp.SparseSolver()
-        s = solver.settings
-        s.eps_abs, s.eps_rel = float(eps_abs), float(eps_rel)
-        s.eps_duality_gap_abs = float(eps_gap_abs(m_rows) if callable(eps_gap_abs) else eps_gap_abs)
-        s.eps_duality_gap_rel = float(eps_gap_rel)
-        s.kkt_solver = getattr(piqp.KKTSolver, kkt_solver)
-        s.max_iter = int(max_iter)
-        s.compute_timings = True
-        s.verbose = False
-        t0 = time.perf_counter()
-        solver.setup(P, c, A, bv, G, h_l, h_u, x_l, x_u)
+        if reuse:
+            solver = solvers[k]
+            s = solver.settings
+            t0 = time.perf_counter()
+            solver.update(P=P, c=c, A=A, b=bv, G=G, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
+        else:
+            solver = piqp.SparseSolver()
+            s = solver.settings
+            s.eps_abs, s.eps_rel = float(eps_abs), float(eps_rel)
+            s.eps_duality_gap_abs = float(eps_gap_abs(m_rows) if callable(eps_gap_abs) else eps_gap_abs)
+            s.eps_duality_gap_rel = float(eps_gap_rel)
+            s.kkt_solver = getattr(piqp.KKTSolver, kkt_solver)
+            s.max_iter = int(max_iter)
+            s.compute_timings = True
+            s.verbose = False
+            t0 = time.perf_counter()
+            solver.setup(P, c, A, bv, G, h_l, h_u, x_l, x_u)
+            if solvers is not None:
+                solvers.append(solver)
         status = solver.solve()
         t_call = time.perf_counter() - t0
         z = np.asarray(solver.result.x)
@@ -958,8 +973,8 @@ def solve_piqp_blocks(qp: PlannerQP, eps_abs: float, eps_rel: float, eps_gap_abs
         parts.append((x, u))
         binfo.append({"states": b.states.tolist(), "inputs": b.inputs.tolist(), "status": status.name,
                       "success": status == piqp.PIQP_SOLVED, "iterations": int(inf.iter),
-                      "t_wall_solver": float(inf.solve_time), "t_setup": float(inf.setup_time),
-                      "t_wall_call": t_call, "eps_duality_gap_abs": s.eps_duality_gap_abs, "bound_rows": m_rows})
+                      "t_wall_solver": float(inf.solve_time), "t_setup": 0.0 if reuse else float(inf.setup_time),
+                      "t_update": float(inf.update_time) if reuse else 0.0, "t_wall_call": t_call, "eps_duality_gap_abs": s.eps_duality_gap_abs, "bound_rows": m_rows})
     xi, du = _assemble(qp, blocks, parts)
     return _finish(qp, xi, du, _sum_info(binfo, kkt_solver=kkt_solver,
                                          t_setup=sum(i["t_setup"] for i in binfo)))

@@ -694,18 +694,21 @@ class _PlannerBench:
 
 
 def _blocks_fastest(runs):
-    """Repeated per-block solves -> per block {iterations, status, time_ms} (fastest t_wall_solver),
-    and their sum [ms].  Each run must give the same iterations (the solvers are deterministic)."""
+    """Repeated per-block solves -> per block {iterations, status, time_ms} (the fastest
+    repetition's t_wall_solver, plus its t_update where the solver was updated: piqp), and their
+    sum [ms].  Each run must give the same iterations (the solvers are deterministic)."""
     first = runs[0][2]["blocks"]
     out = []
     for k, b in enumerate(first):
         its = {r[2]["blocks"][k]["iterations"] for r in runs}
         if len(its) != 1:
             raise RuntimeError(f"block {k}: iteration counts differ between repetitions: {sorted(its)}")
+        rb = [r[2]["blocks"][k] for r in runs]
+        best = min(rb, key=lambda v: v["t_wall_solver"] + v.get("t_update", 0.0))
         d = {"states": b["states"], "inputs": b["inputs"], "iterations": b["iterations"], "status": b["status"],
-             "time_ms": 1e3 * min(r[2]["blocks"][k]["t_wall_solver"] for r in runs)}
-        if "t_setup" in b:
-            d["setup_ms"] = 1e3 * min(r[2]["blocks"][k]["t_setup"] for r in runs)
+             "time_ms": 1e3 * (best["t_wall_solver"] + best.get("t_update", 0.0))}
+        if "t_update" in b:
+            d["update_ms"], d["solve_ms"] = 1e3 * best["t_update"], 1e3 * best["t_wall_solver"]
         out.append(d)
     return out, float(sum(d["time_ms"] for d in out))
 
@@ -741,8 +744,9 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
     - casadi_hpipm_blocks: HPIPM through CasADi on the same blocks (each block's stage-wise QP
       its own OCP-structured problem, ref.solve_hpipm_blocks, options ref.HPIPM_OPTIONS), its
       t_wall_solver summed over the blocks, fastest of reps per block;
-    - piqp_blocks: piqp (sparse interior point) on the same blocks, exact soft problem, its
-      solve_time summed (setup excluded, reported apart), tolerances PIQP_* matched;
+    - piqp_blocks: piqp (sparse interior point) on the same blocks, exact soft problem, set up
+      once per problem (untimed, reported apart) and then timed by its update_time + solve_time
+      per repetition, summed over the blocks, tolerances PIQP_* matched;
     - scaling (scaling=True): the generated planner's solve time from N = 300 to 600.
 
     Every peer's plan is checked against the generated one (PLAN_AGREE); res["peers"] says
@@ -774,8 +778,8 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
     out = {"benchmark": "planner", **_config_ids(cfg, {"double": gen}), "xi0_size": int(pl.nxa), "disturbance_states": int(nd),
            "disturbance_N": None if d is None else d.tolist(), "opt_flags": opt, "reps": reps,
            "timing": "fastest of reps, the solvers interleaved (one repetition of each per round): generated sp_plan_solve "
-                     "timed in C (from xi0 and the waypoints to the plan); HPIPM its t_wall_solver; piqp its solve_time "
-                     "(setup apart); the peers' times summed over the blocks",
+                     "timed in C (from xi0 and the waypoints to the plan); HPIPM its t_wall_solver; piqp its update_time + "
+                     "solve_time (set up once per problem, untimed); the peers' times summed over the blocks",
            "agreement_tolerances": {k: {"traj_du": v[0], "rel_cost": v[1]} for k, v in PLAN_AGREE.items()},
            "piqp_settings": piqp_tol, "machine_before": machine_before, "problems": {}}
     all_cases = {f"square_dt{dt:g}": ("square", dt) for dt in (1.5, 2.0, 2.5)}
@@ -788,12 +792,18 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
         # the repetitions interleave the solvers (one of each per round, fastest kept), so that a
         # busy spell of the machine slows every solver's repetitions alike
         gen_runs, blk_runs, hb_runs, pq_runs = [], [], [], []
+        # piqp set up once on this problem (untimed: its symbolic analysis of the structure, which
+        # the generated planner does at generation), then given the data by its update in every
+        # repetition: timed from its data to its solution, as the generated planner from its inputs
+        pq_solvers = []
+        pq_setup = ref.solve_piqp_blocks(qp, tol, tol, lambda m: m * PLAN_MU_TOL["double"], tol,
+                                         kkt_solver=PIQP_KKT, solvers=pq_solvers)[2]
         for _ in range(reps):
             gen_runs.append(bench.solve(xi0, wp, 1))
             blk_runs.append(bench.blocks(xi0, wp, 1))
             hb_runs.append(ref.solve_hpipm_blocks(qp))
             pq_runs.append(ref.solve_piqp_blocks(qp, tol, tol, lambda m: m * PLAN_MU_TOL["double"], tol,
-                                                 kkt_solver=PIQP_KKT))
+                                                 kkt_solver=PIQP_KKT, solvers=pq_solvers))
         t_ms = min(g[0] for g in gen_runs)
         _, st, it = gen_runs[-1]
         traj, du = pl.traj[:, xu].copy(), pl.du.copy()
@@ -814,7 +824,8 @@ def bench_planner(cfg, reps: int = 7, opt: str = "-O2", progress: bool = True, c
             "casadi_hpipm_blocks": {"time_ms": t_hb, "blocks": hb_blocks,
                                     "success": all(r[2]["success"] for r in hb_runs),
                                     **_agreement(ref, qp, traj, du, hb_runs[-1], "casadi_hpipm_blocks")},
-            "piqp_blocks": {"time_ms": t_pq, "setup_ms": float(sum(b["setup_ms"] for b in pq_blocks)),
+            "piqp_blocks": {"time_ms": t_pq, "update_ms": float(sum(b["update_ms"] for b in pq_blocks)),
+                            "setup_ms": 1e3 * pq_setup["t_setup"],
                             "blocks": pq_blocks, "success": all(r[2]["success"] for r in pq_runs),
                             **_agreement(ref, qp, traj, du, pq_runs[-1], "piqp_blocks")},
         }
@@ -872,7 +883,7 @@ def print_planner(res: dict):
     print(f"Planner benchmark (config {res['config']} {res['config_digest'][:12]}, {res['xi0_size']} entries in xi0"
           + ("" if not res["disturbance_states"] else f", planned under d = {res['disturbance_N']} N")
           + f", generated C built with {res['opt_flags']}, fastest of {res['reps']} interleaved repetitions; generated: "
-          f"sp_plan_solve timed in C; HPIPM (CasADi): its t_wall_solver; piqp: its solve_time; the peers' times summed "
+          f"sp_plan_solve timed in C; HPIPM (CasADi): its t_wall_solver; piqp: its update_time + solve_time; the peers' times summed "
           f"over the three blocks)")
     print(f"  {_load_line(res)}")
     head = "".join(f" {'ratio ' + peers[p].split()[0]:>12}" for p in peers if ok[p])
