@@ -124,18 +124,22 @@ def check_outputs(args, error) -> None:
 
 
 def cmd_generate(args) -> int:
-    from .generator import generate
+    """Derive once, render every precision asked for in memory, then write (an error in any of
+    them writes nothing)."""
+    from .generator import derive, render_all, write
     cfg = _load(args)
-    if args.precision == "both":
-        for prec in ("double", "float"):
-            why = output_problem(args.out / prec, "dir")
-            if why:
-                args.parser.error(f"--out {args.out}: {args.out / prec} {why}")
     precisions = ("double", "float") if args.precision == "both" else (args.precision,)
+    outs = {prec: args.out / prec if args.precision == "both" else args.out for prec in precisions}
+    if args.precision == "both":
+        for prec, out in outs.items():
+            why = output_problem(out, "dir")
+            if why:
+                args.parser.error(f"--out {args.out}: {out} {why}")
+    problem = derive(cfg)
+    files = {prec: render_all(problem, prec) for prec in precisions}
     for prec in precisions:
-        out = args.out / prec if args.precision == "both" else args.out
-        paths = generate(cfg, out, prec)
-        print(f"generated {len(paths)} files ({prec}, config {cfg.name} {cfg.digest()[:12]}) in {out}")
+        paths = write(files[prec], outs[prec])
+        print(f"generated {len(paths)} files ({prec}, config {cfg.name} {cfg.digest()[:12]}) in {outs[prec]}")
     return 0
 
 
@@ -660,8 +664,8 @@ def _raised_by_generator(exc: BaseException) -> bool:
 
 def generator_failure(what: str, exc: BaseException) -> str:
     text = " ".join(str(exc).split())
-    return (f"{what}: the generator cannot derive its problem ({type(exc).__name__}: {text}); check the model's "
-            "values (masses, lengths, drag) for their physical range")
+    return (f"{what}: the generator cannot derive its problem ({type(exc).__name__}: {text}); a value out of the "
+            "range it works in (the model's masses, lengths, drag; rates, sampling times, weights)?")
 
 
 def derive_checked(cfg, what: str):
