@@ -17,8 +17,8 @@ from .generator import config as cfgmod
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """An argument error is one line, `error: MESSAGE (PROG --help)`, exit status 2: the usage
-    only with --help (argparse prints it before the message)."""
+    """An argument error is one line, `error: --opt: MESSAGE (usage: PROG --help)`, exit status 2:
+    the usage only with --help (argparse prints some 20 lines of it before the message)."""
 
     def error(self, message):
         message = re.sub(r"^argument ([^:]+): ", r"\1: ", message)    # "--opt: ...", as every other error
@@ -47,8 +47,8 @@ def _finite_floats(parser: argparse.ArgumentParser) -> None:
                 _finite_floats(sub)
 
 
-#: the command-line overrides of the configuration: option, model key, unit
-OVERRIDES = (("--payload-mass", "payload_mass", "kg"), ("--cable-length", "cable_length", "m"))
+#: the command-line overrides of the configuration: option, model key
+OVERRIDES = (("--payload-mass", "payload_mass"), ("--cable-length", "cable_length"))
 
 
 def _add_config_args(p: argparse.ArgumentParser):
@@ -62,17 +62,17 @@ def _load(args) -> cfgmod.Config:
     """The configuration of --config with --payload-mass/--cable-length: an override's error names
     the option; a configuration with overrides is named with them ("default with --payload-mass 1"),
     and args.config_overrides holds them (model key -> value)."""
-    over = {key: getattr(args, key) for _, key, _ in OVERRIDES if getattr(args, key, None) is not None}
+    over = {key: getattr(args, key) for _, key in OVERRIDES if getattr(args, key, None) is not None}
     try:
         cfg = cfgmod.load(args.config, **over)
     except cfgmod.ConfigError as exc:
-        for opt, key, _ in OVERRIDES:
+        for opt, key in OVERRIDES:
             if key in over and str(exc).startswith(f"model.{key}:"):
                 raise cfgmod.ConfigError(f"{opt} {over[key]:g}: {exc}") from None
         raise
     args.config_overrides = over
     if over:
-        cfg = cfg.replace(name=f"{cfg.name} with " + " ".join(f"{opt} {over[key]:.12g}" for opt, key, _ in OVERRIDES
+        cfg = cfg.replace(name=f"{cfg.name} with " + " ".join(f"{opt} {over[key]:.12g}" for opt, key in OVERRIDES
                                                                if key in over))
     args.config_label = cfg.name
     return cfg
@@ -610,8 +610,9 @@ def cmd_bench(args) -> int:
 
 
 def _error(message) -> int:
-    """One line `error: MESSAGE` on stderr; the exit status of an input error."""
-    text = " ".join(str(message).split("\n")) if not isinstance(message, str) else message
+    """One line `error: MESSAGE` on stderr (a message of several lines joined); the exit status of
+    an input error."""
+    text = " ".join(ln.strip() for ln in str(message).splitlines() if ln.strip())
     print(f"error: {text}", file=sys.stderr)
     return 2
 
@@ -629,7 +630,7 @@ def main(argv=None) -> int:
     if extra:                       # named by the command's parser, whose --help lists the options
         getattr(args, "parser", ap).error(f"unrecognized arguments: {' '.join(extra)}")
     try:
-        check_outputs(args, args.parser.error if hasattr(args, "parser") else None)
+        check_outputs(args, args.parser.error)
         _extras.check_command(args)
         return args.func(args)
     except _input_errors() as exc:
@@ -651,15 +652,16 @@ GENERATOR_FAILURES = (ValueError, ArithmeticError, RuntimeError)
 
 
 def _raised_by_generator(exc: BaseException) -> bool:
-    """Whether the exception was raised in the generator (codegen/generator/): the derivation of a
-    configuration's problem failed on its values; elsewhere it is a fault, and keeps its traceback."""
+    """Whether the exception was raised in the generator (codegen/generator/) or below it: the
+    derivation of a configuration's problem failed on its values.  Raised elsewhere, it is a fault,
+    and keeps its traceback."""
     here = Path(__file__).resolve().parent / "generator"
-    tb, last = exc.__traceback__, None
+    tb = exc.__traceback__
     while tb is not None:
         if Path(tb.tb_frame.f_code.co_filename).resolve().parent == here:
-            last = tb
+            return True
         tb = tb.tb_next
-    return last is not None
+    return False
 
 
 def generator_failure(what: str, exc: BaseException) -> str:

@@ -123,7 +123,7 @@ def tracking(wp, g, payload_ol, t, payload) -> dict:
 
 def _delta(res: dict) -> str:
     d = res["delta_rmse_pct"]
-    return "undefined (RMSE OL plan 0: the plan never leaves the waypoints)" if d is None else f"{d:+.2f} %"
+    return "undefined (RMSE OL plan 0: the open-loop plan is on the waypoints all along)" if d is None else f"{d:+.2f} %"
 
 
 def load_trajectory(args) -> tuple[str, np.ndarray]:
@@ -148,7 +148,8 @@ def mpc_iterations_text(it_max) -> str:
     if it_max == 0:
         return ("active-set iterations max 0: the warm-started working set was optimal in every solve, no constraint "
                 "entered or left it")
-    return f"active-set iterations max {it_max:.0f}: constraint rows added or removed in the busiest solve"
+    return (f"active-set iterations max {it_max:.0f}: constraint rows added to or removed from the warm-started "
+            "working set in the busiest solve")
 
 
 def plot_case(res: dict, wp: np.ndarray, path: Path, title: str):
