@@ -69,6 +69,8 @@ def _load(args) -> cfgmod.Config:
         for opt, key in OVERRIDES:
             if key in over and str(exc).startswith(f"model.{key}:"):
                 raise cfgmod.ConfigError(f"{opt} {over[key]:g}: {exc}") from None
+        if re.match(r"^\w+: (unknown section|missing section|expected a table)", str(exc)):   # not a configuration
+            raise cfgmod.ConfigError(f"{args.config or cfgmod.DEFAULT_CONFIG}: {exc}") from None
         raise
     args.config_overrides = over
     if over:

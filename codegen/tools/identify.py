@@ -139,8 +139,10 @@ def read_csv(path: Path, channels=CHANNELS) -> Signals:
     need = _columns(channels)
     missing = [c for c in need if c not in names]
     if missing:
+        named = ", ".join(names)
+        named = named if len(named) <= 80 else named[:77] + "..."
         raise LogError(f"{path.name}: missing column(s) {', '.join(missing)} (the header names "
-                       f"{', '.join(names) or 'nothing'}; needed for --channels {','.join(channels)}: {', '.join(need)})")
+                       f"{named or 'nothing'}; needed for --channels {','.join(channels)}: {', '.join(need)})")
     if not any(ln.strip() for ln in lines[1:]):
         raise LogError(f"{path.name}: no data below the header")
     try:
