@@ -492,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.set_defaults(func=cmd_px4_build, parser=x)
 
     i = sub.add_parser("identify", help="fit the flight controller's response (gain, time constant, delay per "
-                       "channel) to a PX4 ULog or a CSV log and write the [fcu] section of a configuration")
+                       "channel) to a PX4 ULog or a CSV log; print its [fcu] section, or write a configuration with it (--out)")
     i.add_argument("--log", type=Path, required=True, help="a PX4 ULog (.ulg) or a CSV (docs/identify.md)")
     i.add_argument("--out", type=Path, default=None,
                    help="write the configuration of --config (default: the shipped one) with the fitted [fcu] "
@@ -503,8 +503,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", type=Path, default=None, help="write the fits, intervals and the delay test as JSON")
     i.add_argument("--channels", default="theta,phi,F", help="channels to fit (default theta,phi,F)")
     i.add_argument("--config", type=Path, default=None,
-                   help="configuration whose hover thrust scales a ULog's throttle and whose [fcu] fills "
-                        "channels not fitted; default: the shipped one")
+                   help="configuration whose hover thrust scales a ULog's throttle, whose [fcu] fills "
+                        "channels not fitted, and which --out writes with the fitted [fcu]; default: the shipped one")
     i.set_defaults(func=cmd_identify, parser=i)
 
     c = sub.add_parser("campaign", help="robustness campaign: N seeded missions drawn from a specification, on a "
