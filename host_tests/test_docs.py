@@ -1,0 +1,1303 @@
+"""The documentation cannot go stale: README.md, docs/ and the firmware READMEs against what the
+repository measures and runs.
+
+- **Figures** (FIGURES): each figure a document states is named with the committed file it comes
+  from (a file a command writes: the evaluation's results.json and report.md, the campaign's
+  summary.json, a flight's JSON in docs/flights/, the generator's manifest.json, a benchmark's JSON)
+  and the key in it, and is read from there, formatted as the document writes it, and looked for
+  in its sentence.  SOURCES names the command that writes each source file; the commands test runs
+  it (reduced).  Every number in the README's prose must be one of its registered figures or a
+  name (NOT_FIGURES: a version, a paper's year), so that a new sentence with a figure fails here
+  until its figure is registered.
+- **Commands**: every command quoted in README.md, docs/*.md and the firmware READMEs (```sh
+  blocks; inline `python -m codegen ...`, `cmake ...`, ...) parses through the command line's own
+  parser (every alternative of a synopsis) and runs in a scratch workspace (cwd: a copy of the
+  repository's layout, outputs there) at a reduced size: flights --duration 2, campaigns
+  --missions 1, soak and real-time benchmarks a few seconds, a tiny evaluation (one flight per plant
+  standing in for every run, the disturbance section's hover 1 s); what cannot run here (PX4, the
+  network, hours) is named with its reason and checked as far as it can be (the Debian packages
+  installed, the extras declared, the options it uses listed by the program's --help).
+- **Paths and history**: no document points outside the repository (an absolute path, ../shared)
+  or names how the work was done (issue numbers, "this session", a wave, a brief).
+
+The commands' runs are the slow part (marked slow, plain pass only: the sanitized pass instruments
+nothing here); the rest takes seconds.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import math
+import os
+import re
+import shlex
+import shutil
+import stat
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = "README.md"
+
+
+def doc_files(notes: bool = True) -> list[str]:
+    """The documents, as paths from the repository root.  docs/notes/ holds the studies' records:
+    their commands are the study tools' (codegen/references/, codegen/sim/offsetfree.py), so they
+    are checked for paths and history, not run."""
+    files = [ROOT / README, *sorted((ROOT / "docs").glob("*.md")),
+             *(sorted((ROOT / "docs" / "notes").glob("*.md")) if notes else ()),
+             *sorted((ROOT / "firmware_module").rglob("README.md"))]
+    return [str(f.relative_to(ROOT)) for f in files]
+
+
+def command_docs() -> list[str]:
+    return doc_files(notes=False)
+
+
+def read(doc: str) -> str:
+    return (ROOT / doc).read_text()
+
+
+# ---------------------------------------------------------------------------------------------
+# Markdown: prose (code, link targets and comments blanked, offsets kept), tables, code
+# ---------------------------------------------------------------------------------------------
+
+FENCE = re.compile(r"^(```|~~~)([^\n]*)\n(.*?)^\1[ \t]*$", re.S | re.M)
+INLINE = re.compile(r"`[^`]+`")
+
+
+def _blank(text: str, spans) -> str:
+    chars = list(text)
+    for a, b in spans:
+        for i in range(a, b):
+            if chars[i] != "\n":
+                chars[i] = " "
+    return "".join(chars)
+
+
+def prose(text: str) -> str:
+    """The text with fenced blocks, inline code, link targets and HTML comments blanked (offsets kept)."""
+    text = _blank(text, [m.span() for m in FENCE.finditer(text)])
+    text = _blank(text, [m.span() for m in re.finditer(r"<!--.*?-->", text, re.S)])
+    text = _blank(text, [m.span() for m in INLINE.finditer(text)])
+    return _blank(text, [m.span(1) for m in re.finditer(r"\]\(([^)]*)\)", text)])
+
+
+def md_table(text: str, heading: str) -> list[list[str]]:
+    """The rows (cells stripped) of the first table after the first line matching `heading` (a
+    regex), its header first, the |---| line left out."""
+    m = re.search(heading, text, re.M)
+    assert m, f"no line matching {heading!r}"
+    rows, started = [], False
+    for line in text[m.end():].splitlines():
+        s = line.strip()
+        if s.startswith("|"):
+            started = True
+            cells = [c.strip() for c in s.strip("|").split("|")]
+            if not all(re.fullmatch(r":?-+:?", c) for c in cells):
+                rows.append(cells)
+        elif started:
+            break
+    assert rows, f"no table after {heading!r}"
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Sources: committed files a command writes, and the keys in them
+# ---------------------------------------------------------------------------------------------
+
+#: every source file of a figure and the command (quoted in the docs, so run by the commands
+#: test) that writes it
+SOURCES = {
+    "docs/evaluation/results.json": "python -m codegen evaluate --out docs/evaluation --plant both --jobs 1",
+    "docs/evaluation/report.md": "python -m codegen evaluate --out docs/evaluation --plant both --jobs 1",
+    "docs/campaign/summary.json": "python -m codegen campaign --spec codegen/campaigns/default.toml --out docs/campaign",
+    "docs/performance/bench_mpc.json": "python -m codegen bench mpc --json docs/performance/bench_mpc.json",
+    "docs/performance/bench_planner.json": "python -m codegen bench planner --json docs/performance/bench_planner.json",
+    "docs/performance/bench_target.json": "python -m codegen bench target --json docs/performance/bench_target.json",
+    "generated/double/manifest.json": "python -m codegen generate --out generated --precision both",
+    "generated/float/manifest.json": "python -m codegen generate --out generated --precision both",
+}
+FLIGHTS = ROOT / "docs" / "flights"
+
+
+def flight_sources() -> dict[str, str]:
+    """docs/flights/NAME.json: the flights the docs quote, each written by the `simulate ... --json
+    docs/flights/NAME.json` command quoted beside its figures."""
+    out = {}
+    for doc in command_docs():
+        for c in extract_commands(doc):
+            for part in c.parts():
+                m = re.search(r"--json (docs/flights/[\w.-]+\.json)", part)
+                if m and part.startswith("python -m codegen simulate"):
+                    out[m.group(1)] = part
+    return out
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A cell of a Markdown table in a committed report: the first table after `heading`, the row
+    whose first cell is `row` (or the row index, header = 0), the column whose header is `col` (or
+    its index); `pick` a regex whose group 1 is the figure within the cell."""
+    heading: str
+    row: str | int
+    col: str | int
+    pick: str = r"([-+]?\d[\d.,eE+-]*)"
+
+
+@dataclass(frozen=True)
+class Const:
+    """A value of the code: `expr` evaluated with `module` imported as m."""
+    module: str
+    expr: str
+
+
+_cache: dict = {}
+
+
+def source_data(path: str):
+    if path not in _cache:
+        p = ROOT / path
+        _cache[path] = json.loads(p.read_text()) if path.endswith(".json") else p.read_text()
+    return _cache[path]
+
+
+def lookup(source: str, key):
+    """The value `key` names in `source`."""
+    if isinstance(key, Const):
+        import importlib
+        return eval(key.expr, {"m": importlib.import_module(key.module), "math": math})
+    data = source_data(source) if source else None
+    if callable(key):
+        return key(data)
+    if isinstance(key, Cell):
+        rows = md_table(data, key.heading)
+        row = rows[key.row] if isinstance(key.row, int) else next((r for r in rows if r[0] == key.row), None)
+        assert row is not None, f"{source}: no row {key.row!r} in the table after {key.heading!r}"
+        col = key.col if isinstance(key.col, int) else rows[0].index(key.col)
+        m = re.search(key.pick, row[col])
+        assert m, f"{source}: cell {row[col]!r} has no {key.pick!r}"
+        return float(m.group(1).replace(",", ""))
+    for k in key:
+        data = data[k]
+    return data
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Figure:
+    """A figure a document states: `text` is its sentence as the document writes it (whitespace
+    matches any run of whitespace: lines wrap), with {} where the figure stands; the figure is
+    `fmt` (a format string or a function) of the value `key` names in `source`."""
+    text: str
+    source: str
+    key: Any
+    fmt: Any = "{}"
+    doc: str = README
+    after: str | None = None     # a regex: the figure is in the first table after its match
+
+    def region(self, text: str) -> tuple[int, int]:
+        if self.after is None:
+            return 0, len(text)
+        m = re.search(self.after, text, re.M)
+        if m is None:
+            return 0, 0
+        end = m.end()
+        for line in text[m.end():].splitlines(keepends=True):
+            if end > m.end() and not line.lstrip().startswith("|"):
+                break
+            end += len(line)
+        return m.start(), end
+
+    def value(self):
+        return lookup(self.source, self.key)
+
+    def rendered(self) -> str:
+        v = self.value()
+        return self.fmt(v) if callable(self.fmt) else self.fmt.format(v)
+
+    def regex(self, value_re: str | None = None) -> re.Pattern:
+        head, sep, tail = self.text.partition("{}")
+        assert sep, f"{self.text!r}: no {{}}"
+
+        def ws(s):       # words as written, any whitespace between them, {#} any other number
+            return r"\s+".join(NUM.join(re.escape(p) for p in w.split("{#}")) for w in s.split(" "))
+        return re.compile(ws(head) + "(" + (value_re or re.escape(self.rendered())) + ")" + ws(tail))
+
+
+#: a number as the docs write one (a sign, thousands separators, a decimal point, an exponent)
+NUM = r"[-+]?\d[\d,]*(?:\.\d+)?(?:e-?\d+)?"
+
+
+def cm(v):
+    return f"{100 * v:.1f}"
+
+
+def cm2(v):
+    return f"{100 * v:.2f}"
+
+
+def sci1(v):
+    """2e-4, as the docs write one significant digit."""
+    m, e = f"{v:.0e}".split("e")
+    return f"{m}e{int(e)}"
+
+
+def pct_signed(v):
+    return f"{v:+.2f}"
+
+
+def mega1(v):
+    return f"{v / 1e6:.1f}"
+
+
+def mega2(v):
+    return f"{v / 1e6:.2f}"
+
+
+def kb(v):
+    return f"{v / 1024:.1f}"
+
+
+def thousands(v):
+    return f"{int(v):,}"
+
+
+TGT = "docs/performance/bench_target.json"
+MPCB = "docs/performance/bench_mpc.json"
+PLN = "docs/performance/bench_planner.json"
+RES = "docs/evaluation/results.json"
+REPORT = "docs/evaluation/report.md"
+MAN = "generated/double/manifest.json"
+MANF = "generated/float/manifest.json"
+CAMP = "docs/campaign/summary.json"
+
+
+def run(key):
+    return ("runs", key)
+
+
+def _float_vs_double(results, what):
+    """The largest difference between a float run and the double run of the same case, over every
+    case of both plants: Delta_RMSE [pp] or the swing estimate's RMSE [rad]."""
+    runs, worst = results["runs"], 0.0
+    for k, d in runs.items():
+        if "float:" in k:
+            continue
+        f = runs[k.replace("mujoco:", "mujoco:float:") if k.startswith("mujoco:") else "float:" + k]
+        if what == "delta":
+            worst = max(worst, abs(f["delta_rmse_pct"] - d["delta_rmse_pct"]))
+        else:
+            worst = max(worst, *(abs(f["est_rmse"][a] - d["est_rmse"][a]) for a in ("theta_l", "phi_l")))
+    return worst
+
+
+def _shipped_t_plan(_):
+    from codegen.generator import config as cfgmod
+    values = {cfgmod.load(p).planner.t_plan for p in sorted((ROOT / "codegen" / "configs").glob("*.toml"))}
+    assert len(values) == 1, f"the shipped configurations' t_plan differ: {values}"
+    return values.pop()
+
+
+def _readme_figures() -> dict[str, Figure]:
+    F = {}
+    # what is generated: dimensions and horizons (the generator's manifest)
+    F["model states"] = Figure("the model's {} states and, by default,", MAN, ("dimensions", "nx"))
+    F["disturbance components"] = Figure("a {}-component force disturbance", MAN,
+                                         lambda m: len(m["kf_prediction"]["state_names"]) - m["dimensions"]["nx"])
+    F["filter states"] = Figure("force disturbance ({})", MAN, lambda m: len(m["kf_prediction"]["state_names"]))
+    F["MPC horizon"] = Figure("`sp_mpc_`), N = {} at", MAN, ("dimensions", "mpc_horizon"))
+    F["MPC sampling time"] = Figure("N = 50 at {} s,", MAN, ("config", "mpc", "sampling_time"), "{:g}")
+    F["planner horizon"] = Figure("`sp_plan_`), N = {}, Gaussian", MAN, ("dimensions", "planner_horizon"))
+    # identify, simulate
+    F["identify's intervals"] = Figure("(with {} % intervals)", "", Const("codegen.tools.identify",
+                                       "round(100 * math.erf(m.Z95 / math.sqrt(2)))"))
+    F["MuJoCo cable links (regenerating)"] = Figure("for a {}-link cable and a PX4-like attitude loop, with", "",
+                                                    Const("codegen.sim.mujoco_plant", "m.MujocoParams().links"))
+    F["final offset window"] = Figure("from the last waypoint over the last {} s)", "",
+                                      Const("codegen.sim.metrics", "m.FINAL_WINDOW"), "{:g}")
+    # the estimator
+    F["disturbance_q"] = Figure("(a random walk of density `disturbance_q`, {} N^2/s)", MAN,
+                                ("config", "estimator", "disturbance_q"), "{:g}")
+    F["filter states (estimator)"] = Figure("The filter estimates it ({} states:", MAN,
+                                            lambda m: len(m["kf_prediction"]["state_names"]))
+    F["model states (estimator)"] = Figure("states: the model's {}, then d_x", MAN, ("dimensions", "nx"))
+    hover = "docs/flights/holdout_hover_wind.json"
+    cable = "docs/flights/holdout_hover_cable.json"
+    F["held-out hover in wind"] = Figure("the payload is {} cm from its waypoint in a", hover, ("final_offset_m",), cm)
+    F["held-out wind"] = Figure("from its waypoint in a {} m/s wind and", hover, ("conditions", "wind_mps", 0), "{:g}")
+    F["held-out hover with cable"] = Figure("wind and {} cm with a", cable, ("final_offset_m",), cm)
+    F["held-out cable mass"] = Figure("cm with a {} kg cable;", cable, ("conditions", "cable_mass_kg"), "{:g}")
+    dist = r"^## Disturbance estimation"
+    F["square wind speed"] = Figure("the square flown in a {} m/s wind", REPORT,
+                                    lambda t: float(re.search(r"steady wind ([\d.]+) m/s", t).group(1)), "{:g}")
+    F["square wind, rigid, estimated"] = Figure("ends {} cm off on the rigid plant", REPORT,
+                                                Cell(dist, "rigid", "final offset, estimated [cm]"), "{:.1f}")
+    F["square wind, MuJoCo, estimated"] = Figure("rigid plant and {} cm on MuJoCo", REPORT,
+                                                 Cell(dist, "mujoco", "final offset, estimated [cm]"), "{:.1f}")
+    F["paper's estimator states"] = Figure("where the paper's {}-state estimator", MAN, ("dimensions", "nx"))
+    F["square wind, rigid, none"] = Figure("estimator leaves {} and", REPORT, Cell(dist, "rigid", "final offset, none [cm]"),
+                                           "{:.1f}")
+    F["square wind, MuJoCo, none"] = Figure("leaves 13.5 and {} cm", REPORT, Cell(dist, "mujoco", "final offset, none [cm]"),
+                                            "{:.1f}")
+    F["model states (paper)"] = Figure("is the paper's {}-state design", MAN, ("dimensions", "nx"))
+    # PX4 and the companion
+    F["control rate"] = Figure("SET_ATTITUDE_TARGET out at {} Hz", MAN, ("config", "mpc", "rate"), "{:g}")
+    F["square over MAVLink"] = Figure("--trajectory square`: Delta_RMSE {} % against", "docs/flights/square_mavlink.json",
+                                      ("delta_rmse_pct",), "{:.2f}")
+    F["square, Python loop, MuJoCo"] = Figure("against the Python loop's {} % on the same plant", RES,
+                                              run("mujoco:square/2/estimated") + ("delta_rmse_pct",), "{:.2f}")
+    F["t_plan"] = Figure("({} s in the shipped configurations)", "", _shipped_t_plan, "{:g}")
+    F["planner worst solve on the M7 [ms]"] = Figure("worst mission solve: {} ms of CPU on a", TGT, ("planner_ms_at_f_cpu",),
+                                                     "{:.0f}")
+    F["f_cpu (planner)"] = Figure("Cortex-M7 at {} MHz in float (6.50 M", TGT, ("f_cpu_hz",), lambda v: f"{v / 1e6:g}")
+    F["planner worst solve on the M7"] = Figure("in float ({} M instructions, `bench target`", TGT,
+                                                ("planner_instructions_max",), mega2)
+    F["planner worst solve on the host"] = Figure("CPU time), {} ms on this host", PLN,
+                                                  lambda p: max(v["generated"]["time_ms"] for v in p["problems"].values()), "{:.2f}")
+    F["t_plan (both fit)"] = Figure("Both fit {} s.", TGT, ("t_plan_s",), "{:g}")
+    F["planner iteration cap"] = Figure("At its iteration cap ({} per block, not reached", MAN,
+                                        ("config", "planner", "max_iterations"))
+    F["planner at its cap"] = Figure("the planner takes {} M instructions,", TGT, ("planner_cap", "instructions_at_cap"), mega1)
+    F["planner at its cap [ms]"] = Figure("M instructions, {} ms on the M7", TGT, ("planner_cap_ms_at_f_cpu",), "{:.0f}")
+    F["double image RAM"] = Figure("static RAM is {} KB in double", TGT, ("sizes", "m7_double", "image", "ram"), kb)
+    F["float image RAM"] = Figure("KB in double against {} KB in float", TGT, ("sizes", "m7_float", "image", "ram"), kb)
+    # the Cortex-M and host benchmarks (the shipped default)
+    F["f_cpu"] = Figure("On a Cortex-M7 at {} MHz in float (`python", TGT, ("f_cpu_hz",), lambda v: f"{v / 1e6:g}")
+    F["filter + MPC median"] = Figure("filter + MPC take {} instructions in a mission's", TGT,
+                                      lambda t: t["kf_instructions"] + t["mpc_instructions_median"], thousands)
+    F["filter + MPC share"] = Figure("median step ({} % of the", TGT, ("cpu_share_loop_median",), lambda v: f"{100 * v:.1f}")
+    F["control period"] = Figure("% of the {} ms period)", MAN, ("config", "mpc", "rate"), lambda v: f"{1000 / v:g}")
+    F["filter + MPC share, stress"] = Figure("{} % under stress", TGT, ("cpu_share_loop_stress_max",), lambda v: f"{100 * v:.1f}")
+    F["filter + MPC share, cap"] = Figure("at most {} % at the MPC's work cap", TGT, ("cpu_share_loop_cap_max",),
+                                          lambda v: f"{100 * v:.1f}")
+    F["planner worst solve"] = Figure("worst mission solve {} M instructions", TGT, ("planner_instructions_max",), mega2)
+    F["planner worst solve [ms]"] = Figure("M instructions ({} ms of its", TGT, ("planner_ms_at_f_cpu",), "{:.0f}")
+    F["planner period"] = Figure("ms of its {} s period)", MAN, ("config", "planner", "rate"), lambda v: f"{1 / v:g}")
+    F["module flash"] = Figure("flight controller takes {} B of flash", TGT, ("flash_bytes",), thousands)
+    F["module RAM"] = Figure("B of flash and {} B of RAM", TGT, ("ram_bytes",), thousands)
+    F["module budget"] = Figure("(budget: {} B each)", TGT, ("module_budget", "budget_bytes"), thousands)
+    for j in range(3):
+        cells = ["{#}"] * 3
+        cells[j] = "{}"
+        F[f"working-set capacity {j}"] = Figure(f"working sets ({' / '.join(cells)} rows)", MAN,
+                                                ("config", "mpc", "working_set_capacity", j))
+    F["planner iteration cap (headline)"] = Figure("at its iteration cap ({} per block) would", MAN,
+                                                   ("config", "planner", "max_iterations"))
+    F["planner at its cap (headline)"] = Figure("would take {} M instructions", TGT, ("planner_cap", "instructions_at_cap"), mega1)
+    F["planner at its cap [ms] (headline)"] = Figure("M instructions ({} ms), which no", TGT, ("planner_cap_ms_at_f_cpu",),
+                                                     "{:.0f}")
+    F["MPC vs DAQP, median"] = Figure("median solve takes {}x the time of DAQP's", MPCB, ("ratio_median_vs_daqp_blocks",),
+                                      "{:.2f}")
+    F["MPC vs DAQP, worst"] = Figure("optimum ({}x in the worst instance)", MPCB, ("ratio_max_vs_daqp_blocks",), "{:.2f}")
+    F["planner vs HPIPM"] = Figure("the planner {}x the time of CasADi's HPIPM", PLN, ("ratio_median_vs_casadi_hpipm_blocks",),
+                                   "{:.3f}")
+    F["planner vs piqp"] = Figure("piqp on the same blocks: {}x)", PLN, ("ratio_median_vs_piqp_blocks",), "{:.3f}")
+    F["planner problems"] = Figure("(median over {} problems;", PLN, lambda p: len(p["problems"]),
+                                   lambda v: ["zero", "one", "two", "three", "four", "five", "six"][v])
+    F["planner iterations within HPIPM's"] = Figure("with {} interior-point iterations per block than HPIPM", PLN,
+                                                    ("iterations_per_block_within_hpipm",), lambda v: "no more" if v else "more")
+    F["paper's design states (performance)"] = Figure("gives the paper's {}-state design as context", MAN, ("dimensions", "nx"))
+    # headline
+    F["MuJoCo cable links"] = Figure("a MuJoCo plant with a {}-link cable", "",
+                                     Const("codegen.sim.mujoco_plant", "m.MujocoParams().links"))
+    F["evaluation runs"] = Figure("--jobs 1` ({} runs in", RES, lambda r: len(r["runs"]))
+    F["evaluation wall time"] = Figure("runs in {} s on one process)", RES, ("wall_time_s",), "{:.0f}")
+    F["evaluation processes"] = Figure("s on {} process)", RES, ("jobs",),
+                                       lambda v: {1: "one"}.get(v, str(v)))
+    F["square cable length"] = Figure("Square trajectory, l = {} m,", RES, run("square/2/estimated") + ("plant_model", "cable_length"),
+                                      "{:g}")
+    F["square payload mass"] = Figure("l = 2 m, m_l = {} kg,", RES, run("square/2/estimated") + ("plant_model", "payload_mass"),
+                                      "{:g}")
+    F["float vs double, Delta"] = Figure("float build is within {} pp and", RES, lambda r: _float_vs_double(r, "delta"),
+                                         "{:.2f}")
+    F["float vs double, swing"] = Figure("pp and {} rad of it on every mission", RES, lambda r: _float_vs_double(r, "swing"),
+                                         sci1)
+    for i, dt in enumerate(("1.5", "2", "2.5")):
+        row = f"| {float(dt):.1f} s | "
+        e, m = run(f"square/{dt}/estimated"), run(f"mujoco:square/{dt}/estimated")
+        F[f"Table, spacing {dt}"] = Figure("| {} s | {#} / ", REPORT, Cell(r"^## Table I:", i + 1, "dt [s]"), "{:.1f}")
+        F[f"Table, Delta rigid {dt}"] = Figure(row + "{} / {#} % (", RES, e + ("delta_rmse_pct",), pct_signed)
+        F[f"Table, Delta MuJoCo {dt}"] = Figure(row + "{#} / {} % (", RES, m + ("delta_rmse_pct",), pct_signed)
+        F[f"Table, paper Delta {dt}"] = Figure(row + "{#} / {#} % ({} %) |", REPORT,
+                                               Cell(r"^## Table I:", i + 1, "Delta [%]", r"\(([\d.]+)\)"), "{:.2f}")
+        swing = row + "{#} / {#} % ({#} %) | "
+        for j, (src, ang) in enumerate(((e, "theta_l"), (e, "phi_l"), (m, "theta_l"), (m, "phi_l"))):
+            cells = ["{#}"] * 4
+            cells[j] = "{}"
+            F[f"Table, swing {ang} {'rigid' if j < 2 else 'MuJoCo'} {dt}"] = Figure(
+                swing + f"{cells[0]}, {cells[1]} / {cells[2]}, {cells[3]} rad (", RES, src + ("est_rmse", ang), "{:.3f}")
+        for j, col in enumerate(("theta_l [rad]", "phi_l [rad]")):
+            cells = ["{#}"] * 2
+            cells[j] = "{}"
+            F[f"Table, paper swing {col} {dt}"] = Figure(swing + "{#}, {#} / {#}, {#} rad " + f"({cells[0]}, {cells[1]}) |",
+                                                         REPORT, Cell(r"^## Table II:", i + 1, col, r"\(([\d.]+)\)"), "{:.3f}")
+    return F
+
+
+def _row(label: str, n: int, j: int, sep=" | ", unit="") -> str:
+    """A table row's text: `label`, then n cells of numbers, the j-th the figure."""
+    cells = ["{#}" + unit] * n
+    cells[j] = "{}" + unit
+    return f"| {label} | " + sep.join(cells) + " |"
+
+
+#: the line before each memory table of docs/components.md
+MEMORY_TABLE = {"kf": r"^Memory \(default configuration.*\n\n\| precision \| const tables \| state \|",
+                "mpc": r"^Memory \(default configuration.*\n\n\| precision \| const tables \| warm start \|",
+                "planner": r"^Memory \(default configuration.*\n\n\| precision \| const tables \| workspace \| output \|"}
+
+
+def _docs_figures() -> dict[str, Figure]:
+    """Figures of docs/*.md that mirror a committed file (the tables a command writes)."""
+    F = {}
+    C = "docs/components.md"
+    for prec, man in (("double", MAN), ("float", MANF)):
+        for comp, keys in (("kf", ("const_bytes", "state_bytes", "workspace_bytes")),
+                           ("mpc", ("const_bytes", "memory_bytes", "workspace_bytes", "output_bytes")),
+                           ("planner", ("const_bytes", "workspace_bytes", "output_bytes"))):
+            for j, k in enumerate(keys):
+                F[f"components: {comp} {k} {prec}"] = Figure(_row(prec, len(keys), j, unit=" B"), man, ("memory", comp, k),
+                                                             thousands, C, after=MEMORY_TABLE[comp])
+    # the companion over MAVLink against the Python loop (the evaluation's runs: same plant, build, seed)
+    CO = "docs/companion.md"
+    for name, flight, py in (("square, dt = 2 s", "square_mavlink", "mujoco:square/2/estimated"),
+                             ("complex, dt = 2 s", "complex_mavlink", "mujoco:sweep/1.5/2/estimated")):
+        f = f"docs/flights/{flight}.json"
+        F[f"companion: {name} MAVLink"] = Figure(f"| {name} | {{}} % | {{#}} % |", f, ("delta_rmse_pct",), pct_signed, CO)
+        F[f"companion: {name} Python"] = Figure(f"| {name} | {{#}} % | {{}} % |", RES, run(py) + ("delta_rmse_pct",),
+                                                pct_signed, CO)
+        F[f"companion: {name} swing MAVLink"] = Figure(f"| {name} | {{#}} % | {{#}} % | {{}} / {{#}} rad |", f,
+                                                       ("est_rmse", "theta_l"), "{:.4f}", CO)
+        F[f"companion: {name} swing Python"] = Figure(f"| {name} | {{#}} % | {{#}} % | {{#}} / {{}} rad |", RES,
+                                                      run(py) + ("est_rmse", "theta_l"), "{:.4f}", CO)
+    # the module through PX4's runtime stand-in
+    FW = "docs/firmware.md"
+    for name, flight, py in (("square (dt 2 s)", "square_module", "mujoco:square/2/estimated"),
+                             ("complex", "complex_module", "mujoco:sweep/1.5/2/estimated")):
+        f = f"docs/flights/{flight}.json"
+        F[f"firmware: {name} module"] = Figure(f"{name} Delta_RMSE {{}} % through the module", f, ("delta_rmse_pct",),
+                                               pct_signed, FW)
+        F[f"firmware: {name} Python"] = Figure(f"{name} Delta_RMSE {{#}} % through the module against {{}} % in the "
+                                               "Python loop", RES, run(py) + ("delta_rmse_pct",), pct_signed, FW)
+    # the held-out case's flights: at the mission's end, and in a settled hover
+    CD = "docs/conditions.md"
+    for row, end, hover in (("nothing", "holdout", "holdout_hover"), ("`--wind 3,0,0`", "holdout_wind", "holdout_hover_wind"),
+                            ("`--cable-mass 0.3`", "holdout_cable", "holdout_hover_cable"),
+                            ("all four", "holdout_all", "holdout_hover_all")):
+        fe, fh = f"docs/flights/{end}.json", f"docs/flights/{hover}.json"
+        keys = [(fe, ("final_offset_m",), cm2), (fh, ("final_offset_m",), cm2), (fe, ("rmse_exec",), "{:.3f}"),
+                (fe, ("delta_rmse_pct",), pct_signed), (fe, ("est_rmse", "theta_l"), "{:.4f}"),
+                (fe, ("est_rmse", "phi_l"), "{:.4f}")]
+        for j, (src, key, fmt) in enumerate(keys):
+            cells = ["{#}"] * 6
+            cells[j] = "{}"
+            F[f"conditions: {row} {key[-1]} {j}"] = Figure(f"| {row} | " + " | ".join(cells[:4]) + f" | {cells[4]}, {cells[5]} |",
+                                                          src, key, fmt, CD)
+    for row, flight in (("`--turbulence light`", "holdout_turbulence_light"),
+                        ("`--wind 3,0,0 --turbulence moderate`", "holdout_wind_turbulence_moderate"),
+                        ("all four, float build", "holdout_all_float"), ("all four, ground-truth feedback", "holdout_all_ground_truth"),
+                        ("`--wind 3,0,0`, seed 1", "holdout_wind_seed1"), ("`--wind 3,0,0`, seed 2", "holdout_wind_seed2"),
+                        ("`--wind 3,0,0`, rigid plant", "holdout_wind_rigid")):
+        F[f"conditions: {row}"] = Figure(f"| {row} | {{}} |", f"docs/flights/{flight}.json", ("final_offset_m",), cm2, CD)
+    # the evaluation's committed run and the campaign's
+    EV = "docs/evaluation.md"
+    F["evaluation: runs"] = Figure("(`--precision both`, the default: {} runs for both plants)", RES,
+                                   lambda r: len(r["runs"]), "{}", EV)
+    F["evaluation: wall time"] = Figure("the figures: {} s on one process", RES, ("wall_time_s",), "{:.0f}", EV)
+    for i, dt in enumerate(("1.5", "2", "2.5")):
+        e, g = run(f"square/{dt}/estimated"), run(f"square/{dt}/ground-truth")
+        me, mg = run(f"mujoco:square/{dt}/estimated"), run(f"mujoco:square/{dt}/ground-truth")
+
+        def gap(a, b):
+            return lambda r: r["runs"][a[1]]["delta_rmse_pct"] - r["runs"][b[1]]["delta_rmse_pct"]
+        vals = [(e + ("rmse_ol",), "{:.3f}"), (g + ("delta_rmse_pct",), pct_signed), (e + ("delta_rmse_pct",), pct_signed),
+                (gap(e, g), pct_signed), (mg + ("delta_rmse_pct",), pct_signed), (me + ("delta_rmse_pct",), pct_signed),
+                (gap(me, mg), pct_signed), (e + ("est_rmse", "theta_l"), "{:.3f}"), (e + ("est_rmse", "phi_l"), "{:.3f}"),
+                (me + ("est_rmse", "theta_l"), "{:.3f}"), (me + ("est_rmse", "phi_l"), "{:.3f}")]
+        tmpl = "| {} | {} | {} / {} ({} pp) | {} / {} ({} pp) | {}, {} / {}, {} |"
+        for j, (k, f) in enumerate(vals):
+            cells = ["{#}"] * len(vals)
+            cells[j] = "{}"
+            F[f"evaluation: Table I {dt} {j}"] = Figure(tmpl.format(dt, *cells), RES, k, f, EV)
+    for name, key, fmt in (("Delta_RMSE [%]", "delta_rmse_pct", pct_signed), ("final offset, last 2 s [m]", "final_offset_m",
+                                                                               "{:.3f}")):
+        for j, q in enumerate(("p50", "p90", "p99", "max")):
+            F[f"evaluation: campaign {key} {q}"] = Figure(_row(name, 4, j), CAMP, ("metrics", key, q), fmt, EV)
+    def sweep(plant, what, pick):
+        def f(r):
+            runs = [v for k, v in r["runs"].items() if k.startswith(plant + "sweep/") and k.endswith("/estimated")]
+            vals = ([v["est_rmse"][a] for v in runs for a in ("theta_l", "phi_l")] if what == "swing"
+                    else [v["delta_rmse_pct"] for v in runs])
+            assert len(runs) == 9
+            return pick(vals)
+        return f
+
+    def paper(table, pick):
+        return lambda t: pick(float(x) for row in md_table(t, table)[1:] for c in row[1:]
+                              for x in re.findall(r"\(([\d.]+)\)", c))
+    for plant, name in (("", "rigid"), ("mujoco:", "MuJoCo")):
+        F[f"evaluation: sweep swing min {name}"] = Figure(f"{{}}-{{#}} rad ({name})", RES, sweep(plant, "swing", min), "{:.3f}", EV)
+        F[f"evaluation: sweep swing max {name}"] = Figure(f"{{#}}-{{}} rad ({name})", RES, sweep(plant, "swing", max), "{:.3f}", EV)
+        F[f"evaluation: sweep Delta min {name}"] = Figure(f"{{}} ... {{#}} % ({name})", RES, sweep(plant, "delta", min),
+                                                          pct_signed, EV)
+        F[f"evaluation: sweep Delta max {name}"] = Figure(f"{{#}} ... {{}} % ({name})", RES, sweep(plant, "delta", max),
+                                                          pct_signed, EV)
+    F["evaluation: sweep paper swing min"] = Figure("(MuJoCo), paper {}-{#};", REPORT, paper(r"^## Table III", min), "{:.3f}", EV)
+    F["evaluation: sweep paper swing max"] = Figure("(MuJoCo), paper {#}-{};", REPORT, paper(r"^## Table III", max), "{:.3f}", EV)
+    F["evaluation: sweep paper Delta min"] = Figure("paper {}-{#} %.", REPORT, paper(r"^## Table IV", min), "{:.1f}", EV)
+    F["evaluation: sweep paper Delta max"] = Figure("paper {#}-{} %.", REPORT, paper(r"^## Table IV", max), "{:.1f}", EV)
+    F["evaluation: float vs double, Delta"] = Figure("flies every mission within {} pp of the double build's", RES,
+                                                     lambda r: _float_vs_double(r, "delta"), "{:.2f}", EV)
+    F["evaluation: float vs double, swing"] = Figure("dt = 1.5 s) and {} rad of its swing", RES,
+                                                     lambda r: _float_vs_double(r, "swing"), sci1, EV)
+    F["evaluation: slow attitude loop, estimated"] = Figure("Delta {} % with the estimate against", "docs/flights/square_katt3.json",
+                                                            ("delta_rmse_pct",), pct_signed, EV)
+    F["evaluation: slow attitude loop, ground truth"] = Figure("with the estimate against {} % with ground truth",
+                                                               "docs/flights/square_katt3_ground_truth.json",
+                                                               ("delta_rmse_pct",), pct_signed, EV)
+    F["evaluation: disturbance section, none"] = Figure("(rigid plant {} -> {#} cm;", REPORT,
+                                                        Cell(r"^## Disturbance estimation", "rigid", "final offset, none [cm]"),
+                                                        "{:.1f}", EV)
+    F["evaluation: disturbance section, split"] = Figure("(rigid plant {#} -> {} cm;", REPORT,
+                                                         Cell(r"^## Disturbance estimation", "rigid",
+                                                              "final offset, estimated [cm]"), "{:.1f}", EV)
+    for prec, flight in (("double", "estimation"), ("float", "estimation_float")):
+        for j, k in enumerate(("theta_l", "phi_l", "dtheta_l", "dphi_l")):
+            F[f"evaluation: estimation run {prec} {k}"] = Figure(_row(f"default | {prec}", 4, j), f"docs/flights/{flight}.json",
+                                                                 ("est_rmse", k), "{:.4f}", EV)
+    for name, comp, status in (("kf", "kf", "OK"), ("mpc", "mpc", "OPTIMAL")):
+        F[f"evaluation: campaign {name} steps"] = Figure("(filter OK and MPC OPTIMAL in all {} steps", CAMP,
+                                                         ("status_counts", comp, status), thousands, EV)
+    F["evaluation: campaign planner solves"] = Figure("planner OPTIMAL in all {} solves", CAMP,
+                                                      ("status_counts", "planner", "OPTIMAL"), thousands, EV)
+    F["evaluation: campaign planner iterations"] = Figure("solves, at most {} iterations)", CAMP,
+                                                          ("metrics", "planner_iterations_max", "max"), "{:.0f}", EV)
+    F["evaluation: campaign missions"] = Figure("per mission `missions.jsonl`, figures): {} missions on the MuJoCo plant",
+                                                CAMP, ("missions_recorded",), thousands, EV)
+    return F
+
+
+FIGURES = {**_readme_figures(), **_docs_figures()}
+
+#: numbers in the README's prose that are names, not figures
+NOT_FIGURES = {
+    r"ICINCO 2025": "the paper's venue and year",
+    r"exit status 2\b": "the command line's status for a bad input",
+    r"MAVLink 2\b": "the protocol's version",
+    r"Tables I-IV": "the paper's tables",
+}
+NUMBER = re.compile(r"(?<![\w.^/\\-])[-+]?\d+(?:[.,]\d+)*(?:e-?\d+)?(?![\w])")
+
+
+def _figure_spans(doc: str, text: str) -> tuple[list, list]:
+    """(spans of the registered figures found in text, messages for those not found)."""
+    spans, missing = [], []
+    for name, f in FIGURES.items():
+        if f.doc != doc:
+            continue
+        try:
+            rx = f.regex()
+        except Exception as exc:         # a key the source no longer has: reported with the others
+            missing.append(f"{name}: {f.source} has no {f.key!r} ({type(exc).__name__}: {exc})")
+            continue
+        a, b = f.region(text)
+        found = list(rx.finditer(text, a, b))
+        if not found:
+            said = f.regex(NUM).search(text, a, b)
+            missing.append(f"{name}: {f.source} {f.key!r} gives {f.rendered()!r}, "
+                           + (f"the document says {said.group(1)!r}" if said else f"and the document has no {f.text!r}"))
+        spans += [m.span(1) for m in found]
+    return spans, missing
+
+
+@pytest.mark.parametrize("doc", sorted({f.doc for f in FIGURES.values()}))
+def test_figures_are_read_from_their_sources(doc):
+    """Every registered figure of the document is its source's value, formatted as the document
+    writes it, in its sentence."""
+    _, missing = _figure_spans(doc, read(doc))
+    assert not missing, f"{doc}: figures that are not their source's:\n  " + "\n  ".join(missing)
+
+
+def loose_numbers(raw: str) -> list[str]:
+    """The numbers of the README's prose (raw: its text) that are neither a registered figure's
+    nor part of a name."""
+    text = prose(raw)                        # the same offsets, code blanked
+    spans, _ = _figure_spans(README, raw)
+    names = [m.span() for rx in NOT_FIGURES for m in re.finditer(rx, text)]
+    loose = []
+    for m in NUMBER.finditer(text):
+        a, b = m.span()
+        if not any(s <= a and b <= e for s, e in spans + names):
+            line = text.count("\n", 0, a) + 1
+            loose.append(f"line {line}: {m.group(0)!r} in {' '.join(text[max(0, a - 50):b + 30].split())!r}")
+    return loose
+
+
+def test_every_readme_number_is_a_registered_figure():
+    """The README's prose has no number that is not a registered figure (or a name, NOT_FIGURES): a
+    figure added to the README must name its source here."""
+    loose = loose_numbers(read(README))
+    assert not loose, "README figures without a source (register them in FIGURES):\n  " + "\n  ".join(loose)
+
+
+def test_a_stale_or_new_figure_fails():
+    """The checks above on a README changed as it would go stale: a figure that is no longer its
+    source's is named with both values, a new figure without a source is found."""
+    raw = read(README)
+    stale = raw.replace("53,265 instructions", "47,660 instructions", 1)
+    _, missing = _figure_spans(README, stale)
+    assert any(m.startswith("filter + MPC median:") and "'53,265'" in m and "'47,660'" in m for m in missing), missing
+    added = raw.replace("## Layout", "The planner's plan takes 42 ms on a Raspberry Pi.\n\n## Layout", 1)
+    assert [n for n in loose_numbers(added) if "'42'" in n] and not loose_numbers(raw)
+
+
+def test_every_source_is_written_by_a_quoted_command():
+    """Each figure's source file is committed and written by a command quoted in the docs (the
+    commands test parses and runs it); a source measured on a configuration names the shipped one."""
+    from codegen.generator import config as cfgmod
+    sources = {**SOURCES, **flight_sources()}
+    quoted = {p for c in all_commands() for p in c.parts()}
+    problems = []
+    for name, f in FIGURES.items():
+        if f.source and f.source not in sources:
+            problems.append(f"{name}: {f.source} has no command in SOURCES or docs/flights")
+    for path, cmd in sources.items():
+        tracked = subprocess.run(["git", "ls-files", "--error-unmatch", path], cwd=ROOT, capture_output=True).returncode == 0
+        if not (ROOT / path).exists():
+            problems.append(f"{path}: missing")
+        elif not tracked and not path.startswith("docs/flights/"):
+            problems.append(f"{path}: not committed")
+        if cmd not in quoted:
+            problems.append(f"{path}: its command {cmd!r} is not quoted in the docs")
+    digest = cfgmod.load().digest()
+    for path, key in (("docs/evaluation/results.json", "config_hash"), (MAN, "config_hash"), (MANF, "config_hash")):
+        if source_data(path)[key] != digest:
+            problems.append(f"{path}: measured on configuration {source_data(path)[key][:12]}, the shipped default is "
+                            f"{digest[:12]}: run {sources[path]!r}")
+    camp = json.loads((ROOT / "docs" / "campaign" / "missions.jsonl").read_text().splitlines()[0])
+    if camp["config_digest"] != digest:
+        problems.append(f"docs/campaign: flown on configuration {camp['config_digest'][:12]}, the shipped default is {digest[:12]}")
+    assert not problems, "\n".join(problems)
+
+
+def test_flight_sources_are_what_their_commands_write():
+    """Each docs/flights/*.json was written by the command quoted beside its figures: the JSON's
+    mission, plant, build, duration, feedback, seed and conditions are the command's."""
+    from codegen.cli import build_parser
+    problems = []
+    flights = flight_sources()
+    on_disk = {str(p.relative_to(ROOT)) for p in FLIGHTS.glob("*.json")}
+    for extra in sorted(on_disk - set(flights)):
+        problems.append(f"{extra}: no command quoted in the docs writes it")
+    for path, cmd in flights.items():
+        if path not in on_disk:
+            continue
+        d = source_data(path)
+        a = build_parser().parse_args(shlex.split(cmd)[3:])
+        want = {"seed": a.seed, "precision": a.precision}
+        if a.trajectory or a.waypoints:       # a mission (else the open-loop estimation run)
+            want.update(trajectory=Path(a.waypoints).stem if a.waypoints else f"{a.trajectory}_dt{(a.dt or 2.0):g}",
+                        plant=a.plant or "rigid", feedback=a.feedback or "estimated")
+        else:
+            want["config"] = Path(a.config).stem if a.config else "default"
+        if a.duration is not None:
+            want["duration_s"] = a.duration
+        c = d.get("conditions", {})
+        for k, v in want.items():
+            if d.get(k) != v:
+                problems.append(f"{path}: {k} {d.get(k)!r}, but {cmd!r} flies {v!r}")
+        if not (a.trajectory or a.waypoints):
+            continue
+        wind = [float(x) for x in a.wind.split(",")] if a.wind else [0.0, 0.0, 0.0]
+        for k, v in (("wind_mps", wind), ("cable_mass_kg", a.cable_mass), ("noise_scale", a.noise_scale),
+                     ("k_att_per_s", a.attitude_gain)):
+            if v is not None and c.get(k) != v:
+                problems.append(f"{path}: conditions.{k} {c.get(k)!r}, but {cmd!r} sets {v!r}")
+        if a.through in ("module", "mavlink") and a.through not in d:
+            problems.append(f"{path}: no '{a.through}' section, but {cmd!r} flies --through {a.through}")
+    assert not problems, "\n".join(problems)
+
+
+# ---------------------------------------------------------------------------------------------
+# Paths and history
+# ---------------------------------------------------------------------------------------------
+
+OUTSIDE = [
+    (re.compile(r"(?<![\w.~$])\.\./(?:\.\./)*shared\b"), "a path outside the repository"),
+    (re.compile(r"(?<![\w.~$:/])/(?:work|home|root|tmp|opt|mnt|srv|Users)/[\w./-]*"), "an absolute path"),
+]
+HISTORY = [
+    (re.compile(r"\bissues? \d+", re.I), "an issue number"),
+    (re.compile(r"(?<![\w/])#\d{1,4}\b"), "an issue number"),
+    (re.compile(r"\bthis session\b", re.I), "the session"),
+    (re.compile(r"\bwave \d+\b", re.I), "a wave"),
+    (re.compile(r"\bthe brief\b|\bbrief for\b|\bthe brief's\b", re.I), "the brief"),
+]
+
+
+def _findings(doc: str, rules) -> list[str]:
+    out = []
+    for n, line in enumerate(read(doc).splitlines(), 1):
+        for rx, what in rules:
+            for m in rx.finditer(line):
+                out.append(f"{doc}:{n}: {what}: {m.group(0)!r}")
+    return out
+
+
+@pytest.mark.parametrize("doc", doc_files())
+def test_no_path_outside_the_repository(doc):
+    found = _findings(doc, OUTSIDE)
+    assert not found, "\n".join(found)
+
+
+@pytest.mark.parametrize("doc", doc_files())
+def test_no_history_of_the_work(doc):
+    """A document says what is, not how it came to be: no issue numbers, sessions, waves or briefs."""
+    found = _findings(doc, HISTORY)
+    assert not found, "\n".join(found)
+
+
+def test_the_checks_see_what_they_are_for():
+    """The rules above reject what they are for and accept what is fine."""
+    bad = ["see `../../shared/notes/px4-module.md`", "docs: `/work/shared/notes/x.md`", "made after issue 12",
+           "issue 15's bar", "in this session", "Wave 3 of the plan", "The brief for this work said"]
+    fine = ["`firmware_module/px4_standin`", "out/campaign", "a wave of threads", "#include <math.h>", "0.5 m/s",
+            "$PWD/generated/float", "https://docs.px4.io/main/en/"]
+    for s in bad:
+        assert any(rx.search(s) for rx, _ in OUTSIDE + HISTORY), s
+    for s in fine:
+        assert not any(rx.search(s) for rx, _ in OUTSIDE + HISTORY), s
+    # the number scan: a figure, names and code are told apart
+    text = prose("Filter + MPC take 53,265 instructions (2.2 %) in C99 on a Cortex-M7 at 216 MHz `--dt 2` [x](a/b2.md)")
+    assert [m.group(0) for m in NUMBER.finditer(text)] == ["53,265", "2.2", "216"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Commands
+# ---------------------------------------------------------------------------------------------
+
+#: how an inline code span that is a command starts
+PROGRAMS = ("python ", "python3 ", "cmake ", "make ", "build/", ".ci/", "pip ", "apt-get ", "LD_PRELOAD=", "cyclictest ")
+CODEGEN = "python -m codegen"
+SHELL_BLOCKS = ("sh", "bash", "shell", "console")
+
+
+@dataclass(frozen=True)
+class DocCommand:
+    doc: str
+    text: str        # whitespace collapsed, its block's variables substituted, comments dropped
+    block: bool      # in a ```sh block (else an inline code span)
+
+    def parts(self) -> list[str]:
+        return [p.strip() for p in self.text.split(" && ")]
+
+
+def extract_commands(doc: str) -> list[DocCommand]:
+    text = read(doc)
+    out, env = [], {}                  # a document's blocks are one shell session: a variable set stays set
+    for m in FENCE.finditer(text):
+        if m.group(2).strip() not in SHELL_BLOCKS:
+            continue
+        for line in m.group(3).replace("\\\n", " ").splitlines():
+            line = re.sub(r"(^|\s)#.*$", "", line).strip()
+            if not line:
+                continue
+            va = re.fullmatch(r'(\w+)="([^"]*)"', line)
+            if va:
+                env[va.group(1)] = va.group(2)
+                continue
+            for k, v in env.items():
+                line = re.sub(r"\$" + k + r"\b", v, line)
+            out.append(DocCommand(doc, " ".join(line.split()), True))
+    for m in INLINE.finditer(_blank(text, [m.span() for m in FENCE.finditer(text)])):
+        c = " ".join(m.group(0)[1:-1].split())
+        if c.startswith(PROGRAMS):
+            out.append(DocCommand(doc, c, False))
+    return out
+
+
+def all_commands() -> list[DocCommand]:
+    return [c for doc in command_docs() for c in extract_commands(doc)]
+
+
+def _drop_groups(s: str) -> str:
+    while True:
+        t = re.sub(r"\s*\[[^\[\]]*\]", "", s)
+        if t == s:
+            return t
+        s = t
+
+
+def expansions(part: str) -> list[list[str]]:
+    """The concrete argv of a synopsis (`generate --out DIR [--precision double|float|both]`):
+    every optional group in and every one out, each alternative a|b in turn; the first is the form
+    that runs (the groups in, the first alternatives)."""
+    out = []
+    for form in (part.replace("[", "").replace("]", ""), _drop_groups(part)):
+        tokens = shlex.split(form)
+        alts = [t.split("|") if "|" in t and not t.startswith(("'", '"')) else [t] for t in tokens]
+        n = max(len(a) for a in alts)
+        for i in range(n):
+            argv = [a[i % len(a)] for a in alts]
+            if argv not in out:
+                out.append(argv)
+    return out
+
+
+#: option values a synopsis names by their kind (paths, DIR and FILE, are names in the workspace)
+VALUE_PLACEHOLDERS = {"N": "1", "NAME": "gnss-dropout", "K": "5"}
+
+
+def concrete(argv: list[str]) -> list[str]:
+    return [VALUE_PLACEHOLDERS.get(t, t) if i and argv[i - 1].startswith("-") else t for i, t in enumerate(argv)]
+
+
+def codegen_argvs(part: str) -> list[list[str]]:
+    """The `python -m codegen` argv (after the module) of each expansion of a quoted part."""
+    return [concrete(a[3:]) for a in expansions(part) if a[:3] == ["python", "-m", "codegen"]]
+
+
+def test_commands_are_found():
+    """The extraction sees blocks, inline spans, continuation lines, variables and comments."""
+    cmds = [c.text for c in all_commands()]
+    assert any(c.startswith("apt-get update && ") and c.endswith("--plot out/square.png") for c in cmds)
+    assert any(c.startswith("python -m codegen simulate --plant mujoco --config codegen/configs/holdout.toml") for c in cmds)
+    assert not any("$H" in c or c.endswith("#") or " \\ " in c for c in cmds)
+    assert expansions("python -m codegen generate --out DIR [--precision double|float|both]") == [
+        ["python", "-m", "codegen", "generate", "--out", "DIR", "--precision", p] for p in ("double", "float", "both")] + [
+        ["python", "-m", "codegen", "generate", "--out", "DIR"]]
+    assert len(cmds) >= 60
+
+
+def _is_name(c: DocCommand, argv: list[str]) -> bool:
+    """An inline `python -m codegen SUBCOMMAND` with nothing after it names the command (the prose
+    around it says what it does); its subcommand must exist."""
+    if c.block or len(argv) != 1:
+        return False
+    from codegen.cli import build_parser
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    return argv[0] in sub.choices
+
+
+def test_every_quoted_command_parses():
+    """Every `python -m codegen` command quoted in the docs (each form of a synopsis) parses through
+    the command line's own parser: a renamed or removed option fails here."""
+    from codegen.cli import build_parser
+    bad = []
+    for c in all_commands():
+        for part in c.parts():
+            for argv in codegen_argvs(part):
+                try:
+                    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()) as err:
+                        build_parser().parse_args(argv)
+                except SystemExit as exc:
+                    if exc.code and not _is_name(c, argv):
+                        bad.append(f"{c.doc}: {' '.join(argv)}: {err.getvalue().strip().splitlines()[-1:]}")
+    assert not bad, "\n".join(bad)
+
+
+# ---- what each quoted part of a command is, and how it runs here ----
+
+@dataclass
+class Step:
+    """One part of a quoted command (between &&): run(ws) does it in the workspace and returns what
+    it checked; `slow` ones (flights through the module or MAVLink, builds) are the full suite's."""
+    part: str
+    kind: str                  # codegen, shell, check, external, covered
+    how: str                   # the reduced form, or the reason it does not run here
+    action: Callable | None = None
+    slow: bool = False
+
+
+#: the `python -m codegen bench` components that an existing test runs at a reduced size through
+#: the same entry point as the command (the benchmarks' own tests), and `campaign --scheduler`
+COVERED = {
+    ("bench", "mpc"): "host_tests/test_bench_mpc.py::test_a_peer_that_disagrees_fails_the_command",
+    ("bench", "planner"): "host_tests/test_bench_planner.py::test_a_peer_that_disagrees_fails_the_command",
+    ("bench", "target"): "host_tests/test_target.py::test_bench_target_runs_on_the_shipped_default",
+    ("campaign", "--scheduler"): "host_tests/test_campaign.py::test_dask_local_cluster_gives_the_pools_lines",
+}
+FLIGHT_S = "2"          # [s] flown by a reduced simulate
+SOAK_S = "5"            # [s] of simulated flight of a reduced bench soak
+REALTIME_S = "2"        # [s] of a reduced bench mavlink (real time)
+
+
+def _set(argv: list[str], opt: str, value: str) -> list[str]:
+    argv = list(argv)
+    if opt in argv:
+        argv[argv.index(opt) + 1] = value
+    else:
+        argv += [opt, value]
+    return argv
+
+
+def reduce_codegen(argv: list[str]) -> tuple[str, list[str] | str]:
+    """(kind, the reduced argv or the reason it is not run here) of a `python -m codegen` argv."""
+    cmd = argv[0] if argv else ""
+    if cmd == "simulate":
+        return "codegen", _set(argv, "--duration", FLIGHT_S)
+    if cmd == "campaign":
+        if "--scheduler" in argv:
+            return "covered", COVERED[("campaign", "--scheduler")]
+        return "codegen", argv if "--report" in argv else _set(argv, "--missions", "1")
+    if cmd == "bench":
+        comp = argv[1]
+        if ("bench", comp) in COVERED:
+            return "covered", COVERED[("bench", comp)]
+        return "codegen", _set(argv, "--duration", SOAK_S if comp == "soak" else REALTIME_S)
+    if cmd == "px4-build":
+        for opt, v in (("--platform", "nuttx"), ("--precision", "float")):
+            if opt not in argv:
+                argv = argv + [opt, v]
+        return "codegen", argv
+    if cmd == "evaluate":
+        return "evaluate", argv
+    if cmd == "mutate":
+        return "mutate", argv
+    return "codegen", argv
+
+
+#: the README's first two commands (set-up and simulate; set-up and tests) run as they stand
+EXACT = 2
+
+
+def _debian_installed(pkgs: str):
+    missing = []
+    for pkg in pkgs.split():
+        r = subprocess.run(["dpkg-query", "-W", "-f=${Status}", pkg], capture_output=True, text=True)
+        if "install ok installed" not in r.stdout:
+            missing.append(pkg)
+    assert not missing, f"Debian packages the command installs are not installed here (misspelt?): {missing}"
+    return f"installed: {pkgs}"
+
+
+def _extra_declared(extra: str):
+    from importlib import metadata
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert extra in project["optional-dependencies"], f"no extra {extra!r} in pyproject.toml"
+    dist = metadata.distribution(project["name"])
+    assert extra in (dist.metadata.get_all("Provides-Extra") or []), f"{project['name']} installed without extra {extra!r}"
+    return f"extra {extra!r} declared and installed"
+
+
+def _pytest_options(opts: str):
+    """The suite's options: its marker declared, its --ignore a file of the suite."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    markers = [m.split(":")[0] for m in project["tool"]["pytest"]["ini_options"]["markers"]]
+    for tok in shlex.split(opts):
+        if tok.startswith("--ignore="):
+            assert (ROOT / tok.split("=", 1)[1]).is_file(), tok
+    m = re.search(r'-m "not (\w+)"', opts)
+    if m:
+        assert m.group(1) in markers, f"marker {m.group(1)!r} not declared"
+    return "the suite (this test is in it); options checked"
+
+
+def _in_ci(part: str):
+    """The command is the one .ci/run runs (python3 for python)."""
+    ci = " ".join((ROOT / ".ci" / "run").read_text().replace("\\\n", " ").split())
+    want = " ".join(part.replace("python -m", "python3 -m").split())
+    assert want in ci, f"{part!r} is not what .ci/run runs"
+    return ".ci/run runs it (CI's second pass)"
+
+
+def _ci_script(name: str):
+    p = ROOT / ".ci" / name
+    assert p.is_file() and p.stat().st_mode & stat.S_IXUSR, f".ci/{name}: missing or not executable"
+    if name != "run":
+        assert f".ci/{name}" in (ROOT / ".ci" / "run").read_text(), f".ci/run does not run .ci/{name}"
+    return f".ci/{name} exists" + ("" if name == "run" else ", .ci/run runs it")
+
+
+def _module_tree(path: str):
+    """An external module tree for PX4's EXTERNAL_MODULES_LOCATION: the firmware_module folder."""
+    fm = ROOT / "firmware_module"
+    assert (fm / "CMakeLists.txt").is_file() and (fm / "src" / "modules" / "payload_mpc" / "CMakeLists.txt").is_file()
+    return "needs a PX4 tree: firmware_module has the external module's CMakeLists.txt and src/modules"
+
+
+def _shell(ws: Path, part: str, timeout=900):
+    env = {**os.environ, "PWD": str(ws)}
+    r = subprocess.run(["bash", "-c", part], cwd=ws, env=env, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, f"exit {r.returncode}\n{r.stdout[-2000:]}\n{r.stderr[-3000:]}"
+    return r.stdout
+
+
+def _companion_options(ws: Path, part: str):
+    """A command against PX4: the companion built in the workspace lists every option it uses."""
+    exe = ws / "build" / "sp_companion"
+    assert exe.exists(), "build/sp_companion: not built by the commands before it"
+    helptext = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60)
+    opts = [t for t in part.split() if t.startswith("--")]
+    missing = [o for o in opts if o not in helptext.stdout + helptext.stderr]
+    assert not missing, f"sp_companion --help does not list {missing}"
+    return f"options {opts} listed by sp_companion --help"
+
+
+def _covered(node: str):
+    path, _, name = node.partition("::")
+    assert re.search(rf"^def {name}\(", (ROOT / path).read_text(), re.M), f"{node}: no such test"
+    return f"run by {node}"
+
+
+#: the parts of quoted commands that are not `python -m codegen`: (regex, kind, the reason or how
+#: it is checked, the action)
+RULES: list[tuple[str, str, str, Callable | None]] = [
+    (r"apt-get update", "external", "needs root and the network (the packages it fetches: the install part)", None),
+    (r"apt-get install -y (.+)", "check", "the Debian packages are installed here", lambda ws, m: _debian_installed(m.group(1))),
+    (r"pip install -e '\.\[(\w+)\]'", "check", "the extra is declared and installed", lambda ws, m: _extra_declared(m.group(1))),
+    (r"pip install 'suspended-payload-codegen\[(\w+)\]'", "check", "the extra is declared and installed",
+     lambda ws, m: _extra_declared(m.group(1))),
+    (r"pip download .*", "external", "needs the network", None),
+    (r"python -m pytest(.*)", "check", "the suite itself: its options", lambda ws, m: _pytest_options(m.group(1))),
+    (r"LD_PRELOAD=.* python -m pytest .*", "check", "CI's second pass", lambda ws, m: _in_ci(m.group(0))),
+    (r"\.ci/(run|wheel-check)", "check", "CI runs it", lambda ws, m: _ci_script(m.group(1))),
+    (r"cmake .*", "shell", "in the workspace", lambda ws, m: _shell(ws, m.group(0))),
+    (r"build/sp_companion --help", "shell", "in the workspace", lambda ws, m: _shell(ws, m.group(0))),
+    (r"build/sp_companion (--listen .*)", "external", "flies PX4 (SITL or a vehicle) on UDP 14540",
+     lambda ws, m: _companion_options(ws, m.group(0))),
+    (r"make px4_\S+( gz_\w+)?( EXTERNAL_MODULES_LOCATION=\S.*)?", "external", "needs a PX4 tree",
+     lambda ws, m: _module_tree(m.group(0))),
+    (r"cyclictest .*", "external", "rt-tests, a measurement of the machine, not of this project", None),
+    (r"python firmware_module/px4_standin/msg/gen_topics\.py", "covered", "", lambda ws, m: _covered(
+        "host_tests/test_px4_standin_topics.py::test_generated_files_are_current")),
+    (r"python firmware_module/px4_standin/params/gen_params\.py", "covered", "", lambda ws, m: _covered(
+        "host_tests/test_px4_standin_params.py::test_px4_parameters_hpp_is_current")),
+    (r"python -m codegen\.sim\.flightlog (.*)", "shell", "in the workspace",
+     lambda ws, m: _shell(ws, "python -m codegen.sim.flightlog " + " ".join(concrete(["-"] + shlex.split(m.group(1)))[1:]))),
+]
+
+
+def plan_part(part: str, exact: bool = False, name_only: bool = False) -> Step:
+    if part == CODEGEN or part.startswith(CODEGEN + " "):
+        argv = codegen_argvs(part)[0]
+        if name_only:
+            return Step(part, "check", "names the command (its full forms are quoted beside it)", None)
+        kind, red = ("codegen", argv) if exact else reduce_codegen(argv)
+        if kind == "covered":
+            return Step(part, "covered", red, lambda ws: _covered(red))
+        if kind == "evaluate":
+            return Step(part, "codegen", "a tiny evaluation: " + " ".join(red), lambda ws: _tiny_evaluate(ws, red), True)
+        if kind == "mutate":
+            return Step(part, "codegen", "the extra's check (hours; not in CI): " + " ".join(red), lambda ws: _mutate(ws, red))
+        return Step(part, "codegen", " ".join(red), lambda ws: _run_codegen(ws, red), slow=not exact)
+    for rx, kind, how, action in RULES:
+        m = re.fullmatch(rx, part)
+        if m:
+            return Step(part, kind, how, None if action is None else (lambda ws, a=action, m=m: a(ws, m)),
+                        slow=kind == "shell")
+    return Step(part, "unknown", "no rule in RULES")
+
+
+def _names_only(c: DocCommand, part: str) -> bool:
+    """An inline `python -m codegen SUBCOMMAND` with nothing after it names the command in the prose
+    (its full forms are quoted beside it); it is not run."""
+    argvs = codegen_argvs(part) if part.startswith(CODEGEN) else []
+    return bool(argvs) and _is_name(c, argvs[0])
+
+
+def plan(doc: str) -> list[tuple[DocCommand, list[Step]]]:
+    out, blocks = [], 0
+    for c in extract_commands(doc):
+        exact = doc == README and c.block and blocks < EXACT
+        blocks += c.block
+        names = [_names_only(c, p) for p in c.parts()]
+        out.append((c, [plan_part(p, exact, n) for p, n in zip(c.parts(), names)]))
+    return out
+
+
+def test_every_quoted_command_has_a_plan():
+    """Every part of every quoted command runs here (reduced), is checked, is run by a named test, or
+    is named as needing what this machine has not (PX4, the network), with its reason."""
+    unknown, covered = [], set()
+    for doc in command_docs():
+        for c, steps in plan(doc):
+            unknown += [f"{doc}: {s.part}" for s in steps if s.kind == "unknown"]
+            covered |= {s.how for s in steps if s.kind == "covered" and s.how}
+    assert not unknown, "quoted commands with no plan (add a rule to RULES):\n  " + "\n  ".join(unknown)
+    for node in covered:
+        _covered(node)
+
+
+def test_readme_set_up_commands_are_the_first_two():
+    """The README opens with the set-up and simulate command and the set-up and test command."""
+    first = [c for c in extract_commands(README) if c.block][:EXACT]
+    assert first[0].text.startswith("apt-get update && apt-get install -y gcc libc6-dev && pip install -e '.[sim]' && ")
+    assert first[0].parts()[-1].startswith("python -m codegen simulate --trajectory square")
+    assert first[1].text.endswith("pip install -e '.[test]' && python -m pytest -q")
+
+
+# ---- running them: a workspace with the repository's layout ----
+
+#: what a user brings to a command that a synopsis only names (`--config my_payload.toml`, `--log
+#: flight.ulg`): made in the workspace from the shipped files when the commands before did not
+INPUT_FIXTURES = {"--config": "codegen/configs/default.toml", "--waypoints": "codegen/trajectories/holdout.csv",
+                  "--spec": "codegen/campaigns/default.toml"}
+
+
+@pytest.fixture(scope="session")
+def workspace(tmp_path_factory):
+    """A scratch copy of the repository's layout, the commands' working directory: the sources
+    linked (read only: every output a quoted command names lands in the workspace), generated/
+    copied (the commands that regenerate it write the copy)."""
+    ws = tmp_path_factory.mktemp("docs_workspace")
+    for name in ("codegen", "firmware_module", "templates"):
+        (ws / name).symlink_to(ROOT / name)
+    shutil.copytree(ROOT / "generated", ws / "generated")
+    (ws / "docs").mkdir()
+    return ws
+
+
+def _ulog(ws: Path) -> Path:
+    d = ws / "_fixtures" / "ulog"
+    if not list(d.glob("*.ulg")):
+        _shell(ws, f"python -m codegen.sim.flightlog --out {d}")
+    return next(d.glob("*.ulg"))
+
+
+def _materialize_inputs(ws: Path, argv: list[str]):
+    for opt in (*INPUT_FIXTURES, "--log"):
+        if opt in argv:
+            p = ws / argv[argv.index(opt) + 1]
+            if not p.exists():
+                p.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy(_ulog(ws) if opt == "--log" else ROOT / INPUT_FIXTURES[opt], p)
+
+
+def _cli(ws: Path, argv: list[str]) -> tuple[int, str]:
+    from codegen import cli
+    err = io.StringIO()
+    with contextlib.chdir(ws), contextlib.redirect_stderr(err):
+        try:
+            rc = cli.main(argv)
+        except SystemExit as exc:
+            rc = exc.code
+    return rc, err.getvalue()
+
+
+def _run_codegen(ws: Path, argv: list[str]):
+    _materialize_inputs(ws, argv)
+    rc, err = _cli(ws, argv)
+    assert rc == 0, f"exit {rc}: {err.strip()[-3000:]}"
+    return f"exit 0: python -m codegen {' '.join(argv)}"
+
+
+def _tiny_evaluate(ws: Path, argv: list[str]):
+    """evaluate through the command line, reduced: each plant and precision flies the square's first
+    two waypoints once for real, and that run stands in for every mission of its plant and precision;
+    the disturbance section's flights are the same two waypoints and a 1 s hover.  What runs is
+    the command's whole path: its options, the job list, the process pool, results.json, the tables,
+    the figures, the float-beside-double and side-by-side tables and the disturbance section."""
+    import copy
+    from codegen.tools import evaluation as ev
+    real_wp, real_run_jobs = ev.wpmod, ev.run_jobs
+
+    class Short:
+        def __getattr__(self, name):
+            return getattr(real_wp, name)
+
+        def builtin(self, name, *a, **kw):
+            return real_wp.builtin(name, *a, **kw)[:2]
+
+    def run_jobs(specs, jobs=None, progress=True):
+        reps = {}
+        for sp in specs:
+            reps.setdefault((sp["plant"], sp["precision"]), dict(sp, keep=True))
+        res, wall, n = real_run_jobs(list(reps.values()), jobs, progress=False)
+        by_group = {(s["plant"], s["precision"]): res[s["key"]] for s in reps.values()}
+        out = {}
+        for sp in specs:
+            r = copy.deepcopy(by_group[(sp["plant"], sp["precision"])])
+            r["case"] = sp["case"]
+            if not sp.get("keep"):
+                r.pop("_series", None)
+            out[sp["key"]] = r
+        return out, wall, n
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ev, "wpmod", Short())
+        mp.setattr(ev, "run_jobs", run_jobs)
+        mp.setattr(ev, "DIST_HOLD", 1.0)
+        out = _run_codegen(ws, argv)
+    d = ws / argv[argv.index("--out") + 1]
+    results = json.loads((d / "results.json").read_text())
+    plants = {"both": 2}.get(argv[argv.index("--plant") + 1] if "--plant" in argv else "rigid", 1)
+    assert len(results["runs"]) == 37 * plants * 2 and "## Table I" in (d / "report.md").read_text()
+    return out + f" (tiny: {len(results['runs'])} runs from {2 * plants} flights)"
+
+
+def _mutate(ws: Path, argv: list[str]):
+    """Mutation testing takes hours and is not in CI; without its extra the command stops at once,
+    naming it (exit 2), which is what runs here; with it, it is left to the one who runs it."""
+    import importlib.util
+    if importlib.util.find_spec("universalmutator") is not None:
+        return "not run: the mutate extra is installed, and a run takes hours"
+    rc, err = _cli(ws, argv)
+    assert rc == 2 and "mutate" in err and "error:" in err, (rc, err)
+    return "exit 2 naming the missing 'mutate' extra"
+
+
+_done: dict[tuple[str, str, str], str] = {}
+
+
+def _run_steps(ws: Path, doc: str, only_exact: bool = False) -> list[str]:
+    failures = []
+    for i, (c, steps) in enumerate(plan(doc)):
+        if only_exact and i >= EXACT:
+            break
+        for s in steps:
+            key = (s.kind, s.how, "" if s.kind == "codegen" else s.part)
+            if s.action is None or key in _done:
+                continue
+            t0 = time.monotonic()
+            try:
+                _done[key] = s.action(ws)
+            except Exception as exc:   # every failing command is reported, not only the first
+                failures.append(f"{doc}: {s.part}\n    ran as: {s.how}\n    {type(exc).__name__}: {str(exc)[-3000:]}")
+            print(f"{time.monotonic() - t0:6.1f} s  {s.kind:8s} {s.part}\n           -> {s.how}")
+    return failures
+
+
+def _sanitized() -> bool:
+    from codegen.host import build as cbuild
+    return bool(cbuild.sanitize_flags())
+
+
+plain_only = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",
+                                reason="the commands run in the plain pass (the sanitized pass instruments nothing of theirs)")
+
+
+@plain_only
+def test_readme_set_up_commands_run_as_they_stand(workspace):
+    """The README's first two commands, unreduced: the Debian packages and extras they install are
+    here, generate writes both precisions, the simulation flies the whole square and writes its JSON
+    and plot; the test command is this suite."""
+    failures = _run_steps(workspace, README, only_exact=True)
+    assert not failures, "\n".join(failures)
+    sq = json.loads((workspace / "out" / "square.json").read_text())
+    assert sq["finite"] and sq["trajectory"] == "square_dt2" and (workspace / "out" / "square.png").stat().st_size > 0
+    assert sorted(p.name for p in (workspace / "out" / "default").iterdir()) == ["double", "float"]
+
+
+@plain_only
+@pytest.mark.slow
+@pytest.mark.parametrize("doc", [d for d in command_docs() if extract_commands(d)])
+def test_quoted_commands_run(doc, workspace):
+    """Every command the document quotes, in its order, in the shared workspace (so a later command
+    finds what an earlier one wrote, in this document or one before it), reduced as plan() says; a
+    reduced command that another document quoted already is not run twice."""
+    failures = _run_steps(workspace, doc)
+    assert not failures, "\n\n".join(failures)
