@@ -26,7 +26,7 @@ nothing here); the rest takes seconds.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
+import functools
 import io
 import json
 import math
@@ -36,10 +36,9 @@ import shlex
 import shutil
 import stat
 import subprocess
-import sys
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -71,7 +70,7 @@ def read(doc: str) -> str:
 # Markdown: prose (code, link targets and comments blanked, offsets kept), tables, code
 # ---------------------------------------------------------------------------------------------
 
-FENCE = re.compile(r"^(```|~~~)([^\n]*)\n(.*?)^\1[ \t]*$", re.S | re.M)
+FENCE = re.compile(r"^[ \t]*(```|~~~)([^\n]*)\n(.*?)^[ \t]*\1[ \t]*$", re.S | re.M)
 INLINE = re.compile(r"`[^`]+`")
 
 
@@ -124,6 +123,7 @@ SOURCES = {
     "docs/performance/bench_mpc.json": "python -m codegen bench mpc --json docs/performance/bench_mpc.json",
     "docs/performance/bench_planner.json": "python -m codegen bench planner --json docs/performance/bench_planner.json",
     "docs/performance/bench_target.json": "python -m codegen bench target --json docs/performance/bench_target.json",
+    "docs/reliability/soak.json": "python -m codegen bench soak --json docs/reliability/soak.json",
     "generated/double/manifest.json": "python -m codegen generate --out generated --precision both",
     "generated/float/manifest.json": "python -m codegen generate --out generated --precision both",
 }
@@ -574,10 +574,18 @@ def _docs_figures() -> dict[str, Figure]:
     F["evaluation: disturbance section, split"] = Figure("(rigid plant {#} -> {} cm;", REPORT,
                                                          Cell(r"^## Disturbance estimation", "rigid",
                                                               "final offset, estimated [cm]"), "{:.1f}", EV)
-    for prec, flight in (("double", "estimation"), ("float", "estimation_float")):
+    for cfg, prec, flight in (("default", "double", "estimation"), ("default", "float", "estimation_float"),
+                              ("paper", "double", "estimation_paper")):
         for j, k in enumerate(("theta_l", "phi_l", "dtheta_l", "dphi_l")):
-            F[f"evaluation: estimation run {prec} {k}"] = Figure(_row(f"default | {prec}", 4, j), f"docs/flights/{flight}.json",
-                                                                 ("est_rmse", k), "{:.4f}", EV)
+            F[f"evaluation: estimation run {cfg} {prec} {k}"] = Figure(_row(f"{cfg} | {prec}", 4, j),
+                                                                       f"docs/flights/{flight}.json", ("est_rmse", k), "{:.4f}", EV)
+    for name, flight, pattern in (("default", "complex_dt2", "the disturbance states) gives Delta {} % with"),
+                                  ("paper", "complex_dt2_paper", "the 13-state estimator) gives {} % and")):
+        F[f"evaluation: vz, {name}"] = Figure(pattern, f"docs/flights/{flight}.json", ("delta_rmse_pct",), pct_signed, EV)
+    F["evaluation: vz, default iterations"] = Figure("with at most {} active-set iterations", "docs/flights/complex_dt2.json",
+                                                     ("solvers", "mpc", "iterations", "max"), "{:.0f}", EV)
+    F["evaluation: vz, paper iterations"] = Figure("active-set iterations up to {} (a noisier", "docs/flights/complex_dt2_paper.json",
+                                                   ("solvers", "mpc", "iterations", "max"), "{:.0f}", EV)
     for name, comp, status in (("kf", "kf", "OK"), ("mpc", "mpc", "OPTIMAL")):
         F[f"evaluation: campaign {name} steps"] = Figure("(filter OK and MPC OPTIMAL in all {} steps", CAMP,
                                                          ("status_counts", comp, status), thousands, EV)
@@ -585,6 +593,26 @@ def _docs_figures() -> dict[str, Figure]:
                                                       ("status_counts", "planner", "OPTIMAL"), thousands, EV)
     F["evaluation: campaign planner iterations"] = Figure("solves, at most {} iterations)", CAMP,
                                                           ("metrics", "planner_iterations_max", "max"), "{:.0f}", EV)
+    RL, SOAK = "docs/reliability.md", "docs/reliability/soak.json"
+    F["soak: steps"] = Figure("flies one hour ({} control steps,", SOAK, ("steps",), thousands, RL)
+    F["soak: hour"] = Figure("`python -m codegen bench soak --json docs/reliability/soak.json` flies {} hour", SOAK,
+                             ("duration_s",), lambda v: {3600.0: "one"}.get(v, f"{v / 3600:g}"), RL)
+    F["soak: wall"] = Figure("control steps, {} s here)", SOAK, ("wall_s",), "{:.0f}", RL)
+    F["soak: statuses"] = Figure("no NaN, {} filter and MPC status OK", SOAK,
+                                 lambda d: "every" if (d["finite"] and set(d["kf_status_counts"]) == {"0"}
+                                                      and set(d["mpc_status_counts"]) == {"0"}) else "not every", "{}", RL)
+    F["soak: planner solves"] = Figure("all {} planner solves optimal", SOAK,
+                                       lambda d: d["planner_status_counts"]["0"] if set(d["planner_status_counts"]) == {"0"}
+                                       else -1, thousands, RL)
+    F["soak: gated"] = Figure("optimal, {} of 360,000 position samples gated", SOAK, ("kf_gate", "n_gated", 0), "{}", RL)
+    F["soak: samples"] = Figure("4 of {} position samples gated", SOAK, lambda d: sum(d["kf_gate"][k][0] for k in
+                                                                                  ("n_used", "n_gated")), thousands, RL)
+    F["soak: none forced"] = Figure("threshold; {} forced)", SOAK, ("kf_gate", "n_forced", 0),
+                                    lambda v: "none" if v == 0 else str(v), RL)
+    F["soak: trace first"] = Figure("covariance trace (16 states) at {} in the median of the first minute", SOAK,
+                                    ("P_trace_first_minute_median",), "{:.3f}", RL)
+    F["soak: trace last"] = Figure("first minute and {} in that of the last", SOAK, ("P_trace_last_minute_median",), "{:.3f}", RL)
+    F["soak: trace max"] = Figure("(at most {}, in the first steps", SOAK, ("P_trace_max",), "{:.3f}", RL)
     F["evaluation: campaign missions"] = Figure("per mission `missions.jsonl`, figures): {} missions on the MuJoCo plant",
                                                 CAMP, ("missions_recorded",), thousands, EV)
     return F
@@ -805,7 +833,12 @@ class DocCommand:
         return [p.strip() for p in self.text.split(" && ")]
 
 
-def extract_commands(doc: str) -> list[DocCommand]:
+@functools.lru_cache(maxsize=None)
+def extract_commands(doc: str) -> tuple[DocCommand, ...]:
+    return tuple(_extract(doc))
+
+
+def _extract(doc: str) -> list[DocCommand]:
     text = read(doc)
     out, env = [], {}                  # a document's blocks are one shell session: a variable set stays set
     for m in FENCE.finditer(text):
@@ -925,8 +958,8 @@ class Step:
 #: the `python -m codegen bench` components that an existing test runs at a reduced size through
 #: the same entry point as the command (the benchmarks' own tests), and `campaign --scheduler`
 COVERED = {
-    ("bench", "mpc"): "host_tests/test_bench_mpc.py::test_a_peer_that_disagrees_fails_the_command",
-    ("bench", "planner"): "host_tests/test_bench_planner.py::test_a_peer_that_disagrees_fails_the_command",
+    ("bench", "mpc"): "host_tests/test_bench_mpc.py::test_bench_mpc_runs_on_the_shipped_default",
+    ("bench", "planner"): "host_tests/test_bench_planner.py::test_bench_planner_peers_agree_with_the_generated_plan",
     ("bench", "target"): "host_tests/test_target.py::test_bench_target_runs_on_the_shipped_default",
     ("campaign", "--scheduler"): "host_tests/test_campaign.py::test_dask_local_cluster_gives_the_pools_lines",
 }
@@ -1053,6 +1086,10 @@ def _covered(node: str):
     return f"run by {node}"
 
 
+#: the generators of the PX4 stand-in's committed files, run into a temporary folder and compared
+GEN_TOPICS = "host_tests/test_px4_standin_topics.py::test_generated_files_are_current"
+GEN_PARAMS = "host_tests/test_px4_standin_params.py::test_px4_parameters_hpp_is_current"
+
 #: the parts of quoted commands that are not `python -m codegen`: (regex, kind, the reason or how
 #: it is checked, the action)
 RULES: list[tuple[str, str, str, Callable | None]] = [
@@ -1072,10 +1109,8 @@ RULES: list[tuple[str, str, str, Callable | None]] = [
     (r"make px4_\S+( gz_\w+)?( EXTERNAL_MODULES_LOCATION=\S.*)?", "external", "needs a PX4 tree",
      lambda ws, m: _module_tree(m.group(0))),
     (r"cyclictest .*", "external", "rt-tests, a measurement of the machine, not of this project", None),
-    (r"python firmware_module/px4_standin/msg/gen_topics\.py", "covered", "", lambda ws, m: _covered(
-        "host_tests/test_px4_standin_topics.py::test_generated_files_are_current")),
-    (r"python firmware_module/px4_standin/params/gen_params\.py", "covered", "", lambda ws, m: _covered(
-        "host_tests/test_px4_standin_params.py::test_px4_parameters_hpp_is_current")),
+    (r"python firmware_module/px4_standin/msg/gen_topics\.py", "covered", GEN_TOPICS, lambda ws, m: _covered(GEN_TOPICS)),
+    (r"python firmware_module/px4_standin/params/gen_params\.py", "covered", GEN_PARAMS, lambda ws, m: _covered(GEN_PARAMS)),
     (r"python -m codegen\.sim\.flightlog (.*)", "shell", "in the workspace",
      lambda ws, m: _shell(ws, "python -m codegen.sim.flightlog " + " ".join(concrete(["-"] + shlex.split(m.group(1)))[1:]))),
 ]
@@ -1109,11 +1144,27 @@ def _names_only(c: DocCommand, part: str) -> bool:
     return bool(argvs) and _is_name(c, argvs[0])
 
 
+def _fragment_of(c: DocCommand) -> str | None:
+    """The document whose longer command an inline command is the tail of (`cmake --install build
+    --prefix P` of the README's build and install): run there, with what comes before it."""
+    if c.block:
+        return None
+    for doc in command_docs():
+        for other in extract_commands(doc):
+            if other.text != c.text and other.text.endswith(" && " + c.text):
+                return doc
+    return None
+
+
 def plan(doc: str) -> list[tuple[DocCommand, list[Step]]]:
     out, blocks = [], 0
     for c in extract_commands(doc):
         exact = doc == README and c.block and blocks < EXACT
         blocks += c.block
+        whole = _fragment_of(c)
+        if whole:
+            out.append((c, [Step(c.text, "check", f"the end of a command of {whole}, run there", None)]))
+            continue
         names = [_names_only(c, p) for p in c.parts()]
         out.append((c, [plan_part(p, exact, n) for p, n in zip(c.parts(), names)]))
     return out
@@ -1269,11 +1320,6 @@ def _run_steps(ws: Path, doc: str, only_exact: bool = False) -> list[str]:
                 failures.append(f"{doc}: {s.part}\n    ran as: {s.how}\n    {type(exc).__name__}: {str(exc)[-3000:]}")
             print(f"{time.monotonic() - t0:6.1f} s  {s.kind:8s} {s.part}\n           -> {s.how}")
     return failures
-
-
-def _sanitized() -> bool:
-    from codegen.host import build as cbuild
-    return bool(cbuild.sanitize_flags())
 
 
 plain_only = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",

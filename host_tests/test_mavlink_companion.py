@@ -76,8 +76,9 @@ def test_the_mavlink_library_is_generated_at_build_time_not_committed(setup, bas
 @pytest.mark.slow
 def test_square_over_mavlink_within_1pp_of_the_python_loop(setup):
     """The issue's bar: the square at dt = 2 s on the MuJoCo plant, Delta_RMSE within 1 pp of the
-    Python loop's (same plant, seed and float build).  Measured: -0.42 % over MAVLink, -0.44 % in
-    the Python loop; the swing estimate's RMSE agrees to 1e-4 rad."""
+    Python loop's (same plant, seed and float build).  Measured with the shipped default: -0.23 %
+    over MAVLink, -0.38 % in the Python loop; the swing estimate's RMSE 0.0436 against 0.0429 rad
+    (theta_l), 0.0407 against 0.0405 rad (phi_l)."""
     from codegen.tools.evaluation import run_case
     wp = setup["wp"]
     py = run_case(setup["cfg"], wp, plant="mujoco", precision="float", gen_dir=setup["gen"])
