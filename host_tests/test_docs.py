@@ -593,6 +593,18 @@ def _docs_figures() -> dict[str, Figure]:
                                                       ("status_counts", "planner", "OPTIMAL"), thousands, EV)
     F["evaluation: campaign planner iterations"] = Figure("solves, at most {} iterations)", CAMP,
                                                           ("metrics", "planner_iterations_max", "max"), "{:.0f}", EV)
+    # docs/performance.md's headline figures (its tables are written from the same files)
+    PF = "docs/performance.md"
+    F["performance: filter + MPC median"] = Figure("Filter + MPC median in M7 float: **{}** instructions", TGT,
+                                                   lambda t: t["kf_instructions"] + t["mpc_instructions_median"], thousands, PF)
+    F["performance: MPC vs DAQP, median"] = Figure("`ratio_median_vs_daqp_blocks` **{}** and", MPCB,
+                                                   ("ratio_median_vs_daqp_blocks",), "{:.3f}", PF)
+    F["performance: MPC vs DAQP, max"] = Figure("`ratio_max_vs_daqp_blocks` **{}** (the worst", MPCB,
+                                                ("ratio_max_vs_daqp_blocks",), "{:.2f}", PF)
+    F["performance: module flash"] = Figure("| flash, shipped default | {#} | {#} | {#} | {#} | {#} | **{}** |", TGT,
+                                            ("flash_bytes",), thousands, PF)
+    F["performance: module RAM"] = Figure("| RAM, shipped default | {#} | {#} | {#} | {#} | {#} | **{}** |", TGT,
+                                          ("ram_bytes",), thousands, PF)
     RL, SOAK = "docs/reliability.md", "docs/reliability/soak.json"
     F["soak: steps"] = Figure("flies one hour ({} control steps,", SOAK, ("steps",), thousands, RL)
     F["soak: hour"] = Figure("`python -m codegen bench soak --json docs/reliability/soak.json` flies {} hour", SOAK,
@@ -702,11 +714,12 @@ def test_every_source_is_written_by_a_quoted_command():
     for name, f in FIGURES.items():
         if f.source and f.source not in sources:
             problems.append(f"{name}: {f.source} has no command in SOURCES or docs/flights")
+    in_git = subprocess.run(["git", "rev-parse", "--git-dir"], cwd=ROOT, capture_output=True).returncode == 0
     for path, cmd in sources.items():
-        tracked = subprocess.run(["git", "ls-files", "--error-unmatch", path], cwd=ROOT, capture_output=True).returncode == 0
         if not (ROOT / path).exists():
             problems.append(f"{path}: missing")
-        elif not tracked and not path.startswith("docs/flights/"):
+        elif in_git and subprocess.run(["git", "ls-files", "--error-unmatch", path], cwd=ROOT,
+                                       capture_output=True).returncode != 0:
             problems.append(f"{path}: not committed")
         if cmd not in quoted:
             problems.append(f"{path}: its command {cmd!r} is not quoted in the docs")
