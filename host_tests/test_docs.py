@@ -737,7 +737,8 @@ def test_every_source_is_written_by_a_quoted_command():
 def test_flight_sources_are_what_their_commands_write():
     """Each docs/flights/*.json was written by the command quoted beside its figures: the JSON's
     mission, plant, build, duration, feedback, seed and conditions are the command's."""
-    from codegen.cli import build_parser
+    from codegen.cli import build_parser, check_simulate
+    from codegen.tools.evaluation import load_trajectory
     problems = []
     flights = flight_sources()
     on_disk = {str(p.relative_to(ROOT)) for p in FLIGHTS.glob("*.json")}
@@ -750,8 +751,12 @@ def test_flight_sources_are_what_their_commands_write():
         a = build_parser().parse_args(shlex.split(cmd)[3:])
         want = {"seed": a.seed, "precision": a.precision}
         if a.trajectory or a.waypoints:       # a mission (else the open-loop estimation run)
-            want.update(trajectory=Path(a.waypoints).stem if a.waypoints else f"{a.trajectory}_dt{(a.dt or 2.0):g}",
-                        plant=a.plant or "rigid", feedback=a.feedback or "estimated")
+            def refuse(msg):
+                raise AssertionError(f"{cmd}: {msg}")
+            with contextlib.chdir(ROOT):      # the mission's name as simulate gives it, defaults filled in
+                check_simulate(a, refuse)
+                name = load_trajectory(a)[0]
+            want.update(trajectory=name, plant=a.plant, feedback=a.feedback)
         else:
             want["config"] = Path(a.config).stem if a.config else "default"
         if a.duration is not None:
@@ -762,7 +767,7 @@ def test_flight_sources_are_what_their_commands_write():
                 problems.append(f"{path}: {k} {d.get(k)!r}, but {cmd!r} flies {v!r}")
         if not (a.trajectory or a.waypoints):
             continue
-        wind = [float(x) for x in a.wind.split(",")] if a.wind else [0.0, 0.0, 0.0]
+        wind = [float(x) for x in a.wind] if a.wind else [0.0, 0.0, 0.0]     # check_simulate parsed it
         for k, v in (("wind_mps", wind), ("cable_mass_kg", a.cable_mass), ("noise_scale", a.noise_scale),
                      ("k_att_per_s", a.attitude_gain)):
             if v is not None and c.get(k) != v:
