@@ -1,8 +1,10 @@
 """The generator's output does not depend on the machine: every shipped configuration gives the
-same bytes under each of OpenBLAS's CPU kernels and thread counts, every shipped configuration
-generates and flies in both precisions, the machine-independent numerics agree with scipy's LAPACK
-to round-off, and every acceptance bound of the generator stands at least 100x clear of the
-round-off it guards against."""
+same bytes under each of OpenBLAS's CPU kernels and thread counts and with numpy's own SIMD
+dispatch off, its sources call nothing whose result depends on the CPU, every shipped
+configuration generates and flies in both precisions, the machine-independent numerics agree with
+scipy's LAPACK to round-off, and every acceptance bound of the generator stands at least 100x clear
+of the round-off it guards against."""
+import ast
 import hashlib
 import json
 import math
@@ -61,19 +63,44 @@ KERNELS = {"Prescott": {"sse3"}, "Haswell": {"avx2", "fma"}, "Zen": {"avx2", "fm
            "SkylakeX": {"avx512f", "avx512bw", "avx512vl", "avx512dq", "avx512cd"}}
 
 
-def _runs() -> list[tuple[str | None, int]]:
-    """(kernel or None for OpenBLAS's own choice, BLAS threads): the kernel's choice with one and
-    with four threads (more than this machine's cores: OpenBLAS splits the products regardless),
-    each kernel the CPU supports with two."""
-    flags = _cpu_flags() or {"sse3"}
-    return [(None, 1), (None, 4)] + [(k, 2) for k, need in KERNELS.items() if need <= flags]
+def _openblas() -> bool:
+    """numpy runs on OpenBLAS (the wheels' scipy-openblas), whose kernels OPENBLAS_CORETYPE picks."""
+    try:
+        return "openblas" in str(np.show_config(mode="dicts")["Build Dependencies"]["blas"]["name"]).lower()
+    except Exception:        # noqa: BLE001  (an older numpy without mode="dicts")
+        return False
 
 
-def _probe_env(kernel, threads):
+def _numpy_simd() -> str:
+    """numpy's run-time SIMD targets that this CPU has (NPY_DISABLE_CPU_FEATURES turns them off: its
+    transcendental functions then take other code paths with other results)."""
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    return " ".join(f for f in __cpu_dispatch__ if __cpu_features__.get(f))
+
+
+#: the kernels OpenBLAS offers only on x86-64, and only a CPU's flags tell which it can run
+X86 = bool(_cpu_flags()) and _openblas()
+
+
+def _runs() -> list[tuple[str | None, int, str]]:
+    """(kernel or None for OpenBLAS's own choice, BLAS threads, numpy SIMD targets disabled): the
+    kernel's choice with one and with four threads (more than this machine's cores: OpenBLAS splits
+    the products regardless), once more with numpy's SIMD dispatch off, and each kernel the CPU
+    supports with two threads."""
+    runs = [(None, 1, ""), (None, 4, ""), (None, 2, _numpy_simd())]
+    if X86:
+        flags = _cpu_flags()
+        runs += [(k, 2, "") for k, need in KERNELS.items() if need <= flags]
+    return runs
+
+
+def _probe_env(kernel, threads, no_simd):
     env = {k: v for k, v in os.environ.items() if not k.startswith("OPENBLAS_") or k == "OPENBLAS_L2_SIZE"}
     env.update(OPENBLAS_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
     if kernel is not None:
         env["OPENBLAS_CORETYPE"] = kernel
+    if no_simd:
+        env["NPY_DISABLE_CPU_FEATURES"] = no_simd
     env.pop("LD_PRELOAD", None)      # the probe loads no C library of the project: nothing to sanitize
     return env
 
@@ -92,28 +119,86 @@ def probes():
                  for r in runs[i:i + 2]]
         for r, p in procs:
             out, err = p.communicate(timeout=600)
-            assert p.returncode == 0, f"kernel {r[0]}, {r[1]} threads: {err[-2000:]}"
+            assert p.returncode == 0, f"run {r}: {err[-2000:]}"
             results[r] = json.loads(out)
     return results
 
 
 def test_every_shipped_configuration_is_byte_identical_under_every_blas_kernel_and_thread_count(probes):
     """default, paper and holdout, double and float, 11 files each: one digest per file across
-    OpenBLAS's kernels (Prescott, Haswell, Zen, SkylakeX where the CPU has them, and its own choice)
-    and 1, 2 and 4 threads.  The canary shows that the kernels did run: a BLAS product of the same
-    inputs gives at least two different results among them (measured on an AVX-512 machine: three,
-    Prescott / Haswell = Zen / SkylakeX = its own choice).  Before numerics.py, 5 of the 22 files of
-    the default configuration differed between Haswell and SkylakeX."""
+    OpenBLAS's kernels (Prescott, Haswell, Zen, SkylakeX where the CPU has them, and its own choice),
+    1, 2 and 4 threads, and numpy's SIMD dispatch on and off.  The canary shows that the kernels did
+    run: a BLAS product of the same inputs gives at least two different results among them
+    (measured on an AVX-512 machine: three, Prescott / Haswell = Zen / SkylakeX = its own choice).
+    Before numerics.py, 5 of the 22 files of the default configuration differed between Haswell and
+    SkylakeX.  Where numpy's BLAS is not OpenBLAS on x86-64, only threads and SIMD dispatch vary."""
     runs = list(probes)
-    assert len(runs) >= 4, f"only {runs} could run on this CPU"
     first = probes[runs[0]]["files"]
     assert len(first) == 11 * 2 * len(SHIPPED)
     for r in runs[1:]:
         diff = sorted(k for k in first if probes[r]["files"].get(k) != first[k])
-        assert not diff, f"kernel {r[0]}, {r[1]} threads: {diff} differ from kernel {runs[0][0]}, {runs[0][1]} threads"
-    canaries = {probes[r]["canary"] for r in runs}
-    if len([r for r in runs if r[0] is not None]) >= 2:
-        assert len(canaries) >= 2, "every kernel gave the same BLAS product: OPENBLAS_CORETYPE had no effect"
+        assert not diff, f"run {r}: {diff} differ from run {runs[0]}"
+    if X86:
+        kernels = [r for r in runs if r[0] is not None]
+        assert len(kernels) >= 2, f"only {kernels} could run on this CPU"
+        assert len({probes[r]["canary"] for r in runs}) >= 2, \
+            "every kernel gave the same BLAS product: OPENBLAS_CORETYPE had no effect"
+
+
+#: what may not compute a number of the generator's (numerics.py and elementwise IEEE arithmetic
+#: do): LAPACK and BLAS, and the transcendental functions of numpy (SIMD code chosen per CPU) and
+#: of the C library (glibc picks FMA or plain variants per CPU: x ** 2 != x * x for 1 in 1,200
+#: doubles on this machine)
+_FORBIDDEN_ATTRS = {("np", "linalg"), ("np", "dot"), ("np", "inner"), ("np", "vdot"), ("np", "einsum"),
+                    ("np", "tensordot"), ("np", "matmul"), ("np", "exp"), ("np", "expm1"), ("np", "log"),
+                    ("np", "log1p"), ("np", "log2"), ("np", "log10"), ("np", "cos"), ("np", "sin"), ("np", "tan"),
+                    ("np", "arccos"), ("np", "arcsin"), ("np", "arctan"), ("np", "arctan2"), ("np", "power"),
+                    ("np", "sinh"), ("np", "cosh"), ("np", "tanh"), ("np", "hypot"),
+                    ("math", "exp"), ("math", "log"), ("math", "cos"), ("math", "sin"), ("math", "tan"),
+                    ("math", "pow"), ("math", "atan2"), ("math", "hypot")}
+
+
+def _integer_product(node) -> bool:
+    """`X.astype(int) @ Y.astype(int)` (also chained): integer matrix products, exact and BLAS-free."""
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.MatMult):
+        return _integer_product(node.left) and _integer_product(node.right)
+    return (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "astype"
+            and len(node.args) == 1 and ast.unparse(node.args[0]) == "int")
+
+
+def test_generator_sources_call_nothing_that_depends_on_the_cpu():
+    """Every module of codegen/generator but numerics.py (which is these functions' replacement):
+    no attribute of _FORBIDDEN_ATTRS, no scipy.linalg but block_diag (a copy), no `@` but between
+    integer arrays (`.astype(int)`: exact structure products; model.py's `@` build CasADi's symbolic
+    expressions, which CasADi evaluates with its own arithmetic), no `**` but between numeric
+    literals (constants such as 2.0 ** -53, exact powers of two)."""
+    gen = Path(generator.__file__).resolve().parent
+    found = []
+    for path in sorted(gen.glob("*.py")):
+        if path.name == "numerics.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            where = f"{path.name}:{getattr(node, 'lineno', '?')}"
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+                if (node.value.id, node.attr) in _FORBIDDEN_ATTRS:
+                    found.append(f"{where} {node.value.id}.{node.attr}")
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Attribute) \
+                    and isinstance(node.value.value, ast.Name) and node.value.value.id == "scipy" \
+                    and node.value.attr == "linalg" and node.attr != "block_diag":
+                found.append(f"{where} scipy.linalg.{node.attr}")
+            if isinstance(node, ast.BinOp) and isinstance(node.op, ast.MatMult) and path.name != "model.py":
+                if not _integer_product(node):
+                    found.append(f"{where} {ast.unparse(node)}")
+            if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
+                def num(o):
+                    return isinstance(o, ast.Constant) or (isinstance(o, ast.UnaryOp) and isinstance(o.operand, ast.Constant))
+                if not (num(node.left) and num(node.right)):
+                    found.append(f"{where} {ast.unparse(node)}")
+    assert not found, found
+    # the scan sees what it looks for (a deliberately wrong line)
+    bad = ast.parse("y = np.exp(x) + A @ B + s ** 2")
+    kinds = {type(n.op).__name__ for n in ast.walk(bad) if isinstance(n, ast.BinOp)}
+    assert {"MatMult", "Pow"} <= kinds
 
 
 def test_committed_generated_dir_is_the_default_output_of_every_kernel(probes):
@@ -193,9 +278,9 @@ def test_numerics_agree_with_lapack_to_round_off():
 @pytest.mark.parametrize("scale", [1e-8, 1e-2, 0.5, 5.0, 50.0])
 def test_expm_agrees_with_scipy(scale):
     """Scaling and squaring with the degree-13 Pade approximant against scipy's expm (the same
-    method with degree selection), random 8 x 8 matrices: within 1e-14 of the largest entry up to a
-    1-norm of ~55 (measured 5.6e-15 there, 2-5e-16 below 5; the generator's exponentials have norms
-    below 5), 1e-11 at ~450 (measured 7.4e-13: both are backward stable, the difference grows with
+    method with degree selection), random 8 x 8 matrices: within 3e-14 of the largest entry up to a
+    1-norm of ~55 (measured 5.6-7.1e-15 there over OpenBLAS's kernels, which scipy's side runs on,
+    2-5e-16 below 5; the generator's exponentials have norms below 5), 1e-11 at ~450 (measured 7.4e-13: both are backward stable, the difference grows with
     the exponential's conditioning); batched as one by one; a degree-3 Taylor polynomial instead (a
     wrong variant) is caught from a norm of ~4."""
     rng = np.random.default_rng(int(scale * 1e8) % 2**32)
@@ -203,7 +288,7 @@ def test_expm_agrees_with_scipy(scale):
     E = numerics.expm(M)
     ref = scipy.linalg.expm(M)
     err = np.abs(E - ref).max(axis=(1, 2)) / np.abs(ref).max(axis=(1, 2))
-    assert np.all(err <= (1e-14 if scale <= 5.0 else 1e-11)), err
+    assert np.all(err <= (3e-14 if scale <= 5.0 else 1e-11)), err
     assert np.array_equal(E[1], numerics.expm(M[1]))
     taylor = np.eye(8) + M[0] + M[0] @ M[0] / 2 + M[0] @ M[0] @ M[0] / 6
     if scale >= 0.5:
@@ -307,7 +392,8 @@ def test_generator_checks_and_thresholds_stand_clear_of_round_off(shipped):
     for a, b in zip(xb.data, yb.data):
         scale = max(np.abs(a).max(), np.abs(b).max())
         assert np.abs(np.asarray(a) - np.asarray(b)).max() * 100 <= blocks.MIRROR_TOL * scale
-    assert xb.structure != zb.structure
+    assert xb.structure[:2] != zb.structure[:2] or any(
+        np.shape(a) != np.shape(b) or not blocks._close(np.asarray(a), np.asarray(b)) for a, b in zip(xb.data, zb.data))
     for b in p.planner.blocks:
         assert np.all(np.isfinite(b.start_gain))
 
@@ -331,3 +417,41 @@ def test_mirror_decision_follows_the_model_not_the_bits(default_cfg):
     assert [b.mirror for b in far.mpc_blocks] == [-1, -1, -1]
     names = [t["name"] for t in mpc.tables(far.mpc_qp, far.mpc_blocks, "double")[0]]
     assert "KF_1" in names and "G_1" in names
+
+
+def test_mirrored_tables_are_the_tables_the_block_would_compute(monkeypatch):
+    """With the mirror decision switched off (mirror_of always -1) every block computes its own
+    tables: the shipped default's y block then has the same MPC tables (K, Kh, Hdinv, Kd, G,
+    inv_norm, bounds, A, B) and the filter the same coefficients, to 1e-12 relative (measured 0):
+    what mirror_of compares covers what the tables depend on."""
+    cfg = config.load(None)
+    shared = problem.derive(cfg)
+    monkeypatch.setattr(mpc, "mirror_of", lambda *a: -1)
+    monkeypatch.setattr(kf, "mirror_of", lambda *a: -1)
+    own = problem.derive(cfg)
+    assert [b.mirror for b in own.mpc_blocks] == [-1, -1, -1]
+    for b_sh, b_own in zip(shared.mpc_blocks, own.mpc_blocks):
+        for f in ("K", "Kh", "Hdinv", "Kd", "G", "inv_norm", "bounds", "A", "B"):
+            a, b = getattr(b_sh, f), getattr(b_own, f)
+            if a is None:
+                assert b is None
+                continue
+            assert np.abs(a - b).max() <= 1e-12 * np.abs(b).max(), f
+    for prec in ("double", "float"):
+        t_sh, t_own = shared.kf.tables[prec], own.kf.tables[prec]
+        assert np.array_equal(t_sh.length, t_own.length)
+        assert np.abs(t_sh.coef - t_own.coef).max() <= 1e-12 * np.abs(t_own.coef).max()
+
+
+def test_fit_takes_its_most_accurate_length_between_tol_and_accept(default_cfg, monkeypatch):
+    """An entry that cannot meet FIT_TOL takes its most accurate length and is accepted up to
+    FIT_ACCEPT (a FIT_TOL below round-off, 1e-17: accepted, every error at most FIT_ACCEPT); beyond
+    FIT_ACCEPT the configuration is refused with one line naming estimator.dt_max."""
+    m = mdl.derive_from_config(default_cfg)
+    A, B = mdl.linearize(m)
+    monkeypatch.setitem(kf.FIT_TOL, "double", 1e-17)
+    d = kf.build(default_cfg, A, B, m)
+    assert 1e-17 < max(d.tables["double"].fit_error.values()) <= constants.FIT_ACCEPT["double"]
+    monkeypatch.setitem(kf.FIT_ACCEPT, "double", 1e-17)
+    with pytest.raises(config.ConfigError, match=r"^estimator\.dt_max: .*double"):
+        kf.build(default_cfg, A, B, m)

@@ -43,8 +43,8 @@ def reach(A: np.ndarray) -> np.ndarray:
 
 
 def canonical_signs(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Signs D (+-1 per state) that make the block's model D A D, D B canonical: the first
-    channel's nonzeros in B positive, then, in breadth-first order over A's nonzeros, each newly
+    """Signs D (+-1 per state) that make the block's model D A D, D B canonical: each state's first
+    nonzero in B positive, then, in breadth-first order over A's nonzeros, each newly
     reached state's coupling entry positive.  Two blocks that are mirror images (the x and y axes:
     the same model up to the signs of some states) get the same canonical model, hence the same
     Riccati gains, dual Hessian and bounds: the generator emits such tables once."""
@@ -67,8 +67,9 @@ def canonical_signs(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return D
 
 
-#: two blocks whose tables are computed from arrays that agree to this, relative to each array's
-#: largest entry, are mirror images and share their tables (computed once).  The mirror-image x and
+#: two blocks whose tables are computed from arrays with the same zeros and every entry within this
+#: of its counterpart, relative to the larger of the two, are mirror images and share their tables
+#: (computed once).  The mirror-image x and
 #: y axes differ by the round-off of the CasADi model and of the discretization (measured 0 on the
 #: shipped configurations: the same bits); a physical difference between them (a drag, a gain, a
 #: bound) that is worth its own tables is far above 1e-12 of the entry.
@@ -76,10 +77,11 @@ MIRROR_TOL = 1e-12
 
 
 def mirror_of(earlier, structure, data) -> int:
-    """The index of the first of earlier [(structure, data), ...] with the same structure (compared
-    exactly: sizes, index layouts, flags) and arrays within MIRROR_TOL of data's, or -1."""
-    for j, (st, dt) in enumerate(earlier):
-        if st != structure or len(dt) != len(data):
+    """The index of the first of earlier [(structure, data, mirror), ...] that is no mirror itself
+    (mirror -1: the tables are computed there) with the same structure (compared exactly: sizes,
+    index layouts, flags) and arrays within MIRROR_TOL of data's, or -1."""
+    for j, (st, dt, mj) in enumerate(earlier):
+        if mj >= 0 or st != structure or len(dt) != len(data):
             continue
         if all(np.shape(a) == np.shape(b) and _close(np.asarray(a, float), np.asarray(b, float))
                for a, b in zip(dt, data)):
@@ -88,5 +90,7 @@ def mirror_of(earlier, structure, data) -> int:
 
 
 def _close(a, b) -> bool:
-    scale = max(float(np.abs(a).max(initial=0.0)), float(np.abs(b).max(initial=0.0)))
-    return bool(np.abs(a - b).max(initial=0.0) <= MIRROR_TOL * scale)
+    """Entry by entry: equal (zeros and infinities included), or within MIRROR_TOL of the larger."""
+    same = a == b
+    near = np.abs(a - b) <= MIRROR_TOL * np.maximum(np.abs(a), np.abs(b))
+    return bool(np.all(same | (np.isfinite(a) & np.isfinite(b) & (a != 0.0) & (b != 0.0) & near)))

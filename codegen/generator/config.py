@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import numerics
 from .names import DISTURBANCE_MODELS, NX, NY
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -142,9 +143,10 @@ def covariance(n):
             asym = np.abs(m - m.T).max()
             if asym > 1e-12 * max(1.0, np.abs(m).max()):
                 raise ConfigError(f"{name}: covariance must be symmetric (max |M - M^T| = {asym:.3g})")
-            lam = np.linalg.eigvalsh(m).min()
-            if lam <= 0.0:
-                raise ConfigError(f"{name}: covariance must be positive definite (smallest eigenvalue {lam:.3g})")
+            try:     # decided by a factorization that gives the same answer on every machine
+                numerics.cholesky(m)
+            except numerics.LinAlgError as exc:
+                raise ConfigError(f"{name}: covariance must be positive definite ({exc})") from None
         return tuple(tuple(float(x) for x in row) for row in m)
     return check
 

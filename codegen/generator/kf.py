@@ -151,8 +151,8 @@ def phi_functions(Ab: np.ndarray, Bb: np.ndarray, hs: np.ndarray) -> tuple[np.nd
 def qd_function(Ab: np.ndarray, Qb: np.ndarray, hs: np.ndarray) -> np.ndarray:
     """Qd(h)/h (Van Loan: expm([[-A, Qc], [0, A']] h) = [[., F12], [0, F22]], Qd = F22' F12).
 
-    Qd is linear in Qc: the exponential is taken of Qc / sq, sq the power of two nearest to Qc's
-    largest entry (exact), and the result multiplied back.  A Qc much larger than A (the paper's
+    Qd is linear in Qc: the exponential is taken of Qc / sq, sq the largest power of two at most
+    Qc's largest entry (exact), and the result multiplied back.  A Qc much larger than A (the paper's
     1e5 on vz) otherwise sets the exponential's norm and with it its round-off (measured on the
     paper's configuration: 1.2e-13 of Qd's largest entry unscaled, against 1e-15 scaled)."""
     n = Ab.shape[0]
@@ -258,7 +258,7 @@ def tabulate(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, dt_max: float) -> dic
         sign[I] = D
         structure = (len(I), used.size, pd[np.ix_(I, I)].tobytes(), pb[np.ix_(I, used)].tobytes())
         j = mirror_of(seen, structure, (D[:, None] * Ab * D[None, :], D[:, None] * Bb[:, used]))
-        seen.append((structure, (D[:, None] * Ab * D[None, :], D[:, None] * Bb[:, used])))
+        seen.append((structure, (D[:, None] * Ab * D[None, :], D[:, None] * Bb[:, used]), j))
         if j >= 0:
             DJ, usedJ, (Dn, Gn, Dg, Gg) = samples[j]
             s2, s1 = np.outer(D * DJ, D * DJ), (D * DJ)[:, None]
@@ -281,7 +281,7 @@ def tabulate(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, dt_max: float) -> dic
         structure = (len(J), pq[np.ix_(J, J)].tobytes())
         data = (D[:, None] * Ab * D[None, :], D[:, None] * Qb * D[None, :])
         j = mirror_of(seen, structure, data)
-        seen.append((structure, data))
+        seen.append((structure, data, j))
         if j >= 0:
             DJ, (Qn, Qg) = samples[j]
             s2 = np.outer(D * DJ, D * DJ)

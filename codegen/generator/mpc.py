@@ -102,13 +102,13 @@ class Condensed:
 
     def linear_term(self, x, u_last, ref) -> np.ndarray:
         """f for state x (13, or 13 + nd with the disturbance), last command (3) and reference ref (N x 6)."""
-        f = self.F_xi @ self.xi0(x, u_last) + self.F_r @ np.asarray(ref, float).ravel() + self.f_0
-        return f + self.F_d @ self._d(x) if self.nd else f
+        f = matmul(self.F_xi, self.xi0(x, u_last)) + matmul(self.F_r, np.asarray(ref, float).ravel()) + self.f_0
+        return f + matmul(self.F_d, self._d(x)) if self.nd else f
 
     def constraint_offset(self, x, u_last) -> np.ndarray:
         """c with v = A z + c."""
-        c = self.A_xi @ self.xi0(x, u_last) + self.a_0
-        return c + self.A_d @ self._d(x) if self.nd else c
+        c = matmul(self.A_xi, self.xi0(x, u_last)) + self.a_0
+        return c + matmul(self.A_d, self._d(x)) if self.nd else c
 
     def qp(self, x, u_last, ref):
         """(H, f, A, lower, upper) with lower <= A z <= upper (the soft rows as hard ones; see
@@ -138,7 +138,7 @@ class Condensed:
     def predict(self, x, u_last, z) -> np.ndarray:
         """Absolute augmented trajectory xi_0..xi_N ((N+1) x 16)."""
         xi0 = self.xi0(x, u_last)
-        xs = self.Phi @ xi0 + self.Gamma @ z + (self.Phi_d @ self._d(x) if self.nd else 0.0)
+        xs = matmul(self.Phi, xi0) + matmul(self.Gamma, np.asarray(z, float)) + (matmul(self.Phi_d, self._d(x)) if self.nd else 0.0)
         traj = np.vstack([xi0, xs.reshape(self.N, NXA)])
         return traj + self.xi_hover
 
@@ -571,7 +571,7 @@ def split_blocks(c: Condensed) -> list[Block]:
         Co = Cs[list(outputs)]
         data = (A, B, Co[:, :, None] * Co[:, None, :], c.W[:, list(outputs)], c.R[chans], bounds) + \
             ((Eb,) if dsrc >= 0 else ())
-        j = mirror_of([(blk.structure, blk.data) for blk in blocks], structure, data)
+        j = mirror_of([(blk.structure, blk.data, blk.mirror) for blk in blocks], structure, data)
         if j >= 0:
             m_ = blocks[j]
             A, B, bounds = m_.A, m_.B, m_.bounds      # (Cs stays the block's: its rows are its outputs)

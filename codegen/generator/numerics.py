@@ -144,7 +144,7 @@ def cholesky(A) -> np.ndarray:
         for k in range(j):
             s = s - L[j:, k] * L[j, k]
         if not s[0] > 0.0:
-            raise LinAlgError(f"cholesky: the matrix is not positive definite (pivot {j}: {s[0]:.3g})")
+            raise LinAlgError(f"its Cholesky factorization has a pivot {s[0]:.3g} <= 0 at row {j}")
         d = np.sqrt(s[0])
         L[j, j] = d
         L[j + 1:, j] = s[1:] / d
@@ -192,6 +192,8 @@ def expm(A) -> np.ndarray:
     if not np.all(np.isfinite(A)):
         raise LinAlgError("expm: non-finite entries")
     n = A.shape[-1]
+    if n == 0:
+        return A[0] if single else A
     s = np.array([_squarings(float(v)) for v in norm1(A)], dtype=int)
     A = A * np.ldexp(1.0, -s)[:, None, None]           # exact: a power of two
     b = _PADE13
@@ -262,8 +264,7 @@ def cos_pi(m: int, d: int) -> float:
     sign = 1
     if 2 * m > d:
         m, sign = d - m, -1                      # cos(pi - a) = -cos(a): a in [0, pi/2]
-    with decimal.localcontext() as ctx:
-        ctx.prec = 40
+    with decimal.localcontext(decimal.Context(prec=40, rounding=decimal.ROUND_HALF_EVEN)):
         if 4 * m > d:                            # cos(a) = sin(pi/2 - a), pi/2 - a in [0, pi/4]
             x = _PI * (d - 2 * m) / (2 * d)
             term, total, k = x, x, 1

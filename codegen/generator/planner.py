@@ -284,7 +284,7 @@ def context(pp: PlannerProblem, precision: str) -> dict:
         "ncb": 2 * max(b.bnd_idx.size for b in pp.blocks),
         "max_wp": pp.max_waypoints, "max_iter": pp.max_iterations,
         "t_plan": lit(pp.t_plan), "period": lit(pp.period),
-        "inv_two_sigma2": lit(1.0 / (2.0 * pp.sigma ** 2)), "sigma_repr": repr(pp.sigma),
+        "inv_two_sigma2": lit(1.0 / (2.0 * (pp.sigma * pp.sigma))), "sigma_repr": repr(pp.sigma),
         "kernels": kernels(pp), "xi_hover": xi_hover_io, "Cy_pos": Cy_pos_io, "cy_pos": pp.cy[:NP],
         "tol": lit(termination_tol(pp.N, precision)), "mu_tol": lit(PLAN_MU_TOL[precision]), "step_fraction": lit(PLAN_STEP_FRACTION),
         "step_fraction_max": lit(PLAN_STEP_FRACTION_MAX), "mu0": lit(PLAN_MU0), "mu0_soft": lit(PLAN_MU0_SOFT), "t0_fraction": lit(PLAN_T0_FRACTION), "exp": "exp" if precision == "double" else "expf",

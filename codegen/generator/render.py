@@ -101,8 +101,8 @@ def stamp(cfg: Config, precision: str) -> str:
     h.update(cfg.digest().encode())
     for name in template_names():
         h.update(name.encode() + b"\0" + (template_dir() / name).read_bytes())
-    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
-        h.update(path.name.encode() + b"\0" + path.read_bytes())
+    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):    # (line ends as committed)
+        h.update(path.name.encode() + b"\0" + path.read_bytes().replace(b"\r\n", b"\n"))
     return h.hexdigest()
 
 
