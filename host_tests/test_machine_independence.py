@@ -374,7 +374,8 @@ def test_generator_checks_and_thresholds_stand_clear_of_round_off(shipped):
         least 100x below it (measured 2.2e-12, bound 1e-6);
       blocks.MIRROR_TOL (mirror-image blocks share their tables): the x and y blocks' data agree
         100x inside it (measured 0) and the z block differs from them by far more than it;
-      numerics.DARE_TOL (the doubling's convergence): it converges on the planner's blocks."""
+      numerics.DARE_TOL (the doubling's convergence): its solution on the planner's blocks gives
+        a stabilizing start gain (the closed loop's spectral radius below 1: measured 0.92-0.96)."""
     name, cfg, p = shipped
     import casadi as ca
     x, u = ca.SX.sym("x", mdl.NX), ca.SX.sym("u", mdl.NU)
@@ -395,7 +396,8 @@ def test_generator_checks_and_thresholds_stand_clear_of_round_off(shipped):
     assert xb.structure[:2] != zb.structure[:2] or any(
         np.shape(a) != np.shape(b) or not blocks._close(np.asarray(a), np.asarray(b)) for a, b in zip(xb.data, zb.data))
     for b in p.planner.blocks:
-        assert np.all(np.isfinite(b.start_gain))
+        B = b.A[:, [b.cmd]]
+        assert np.abs(np.linalg.eigvals(b.A - B @ b.start_gain[None, :])).max() < 1.0
 
 
 def test_mirror_decision_follows_the_model_not_the_bits(default_cfg):

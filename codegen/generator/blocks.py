@@ -42,6 +42,14 @@ def reach(A: np.ndarray) -> np.ndarray:
     return R
 
 
+def hold_patterns(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The structural nonzeros of the zero-order hold (Ad, Bd) of dx/dt = A x + B u: Ad[i, j] where
+    state j reaches state i by a path of length >= 0 in A's graph, Bd[i, k] where a state input k
+    drives reaches state i."""
+    R = reach(A) | np.eye(A.shape[0], dtype=bool)
+    return R, (R.astype(int) @ (B != 0).astype(int)) > 0
+
+
 def canonical_signs(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Signs D (+-1 per state) that make the block's model D A D, D B canonical: each state's first
     nonzero in B positive, then, in breadth-first order over A's nonzeros, each newly

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import model as mdl
-from .blocks import reach
+from .blocks import hold_patterns
 from .numerics import expm, solve
 
 NXA = mdl.NX + mdl.NU
@@ -59,13 +59,13 @@ def zoh(A: np.ndarray, B: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray
     blk[:n, n:] = B
     e = expm(blk * ts)
     Ad, Bd = e[:n, :n].copy(), e[:n, n:].copy()
-    # the model's structure, exactly: no path in A's graph from state j (input k) to state i, a zero;
-    # a state that no state depends on (a zero column of A: the positions) keeps its unit column
-    R = reach(A) | np.eye(n, dtype=bool)
-    Ad[~R] = 0.0
-    Bd[~((R.astype(int) @ (B != 0).astype(int)) > 0)] = 0.0
+    # the model's structure, exactly: no path in A's graph from state j (input k) to state i, a zero
+    # (so a state that no state depends on, a zero column of A such as a position, keeps a unit
+    # column once its diagonal is the exact 1 of exp(0))
+    pa, pb = hold_patterns(A, B)
+    Ad[~pa] = 0.0
+    Bd[~pb] = 0.0
     for j in np.flatnonzero(~np.any(A != 0.0, axis=0)):
-        Ad[:, j] = 0.0
         Ad[j, j] = 1.0
     return Ad, Bd
 

@@ -43,7 +43,7 @@ import scipy.linalg
 
 from . import model as mdl
 from .numerics import cos_pi, expm, matmul
-from .blocks import canonical_signs, components, mirror_of, reach
+from .blocks import canonical_signs, components, hold_patterns, mirror_of, reach
 from .config import MAX_GAP_STEPS, Config, ConfigError
 from .constants import CHECK_POINTS, FIT_ACCEPT, FIT_MAX_TERMS, FIT_NODES, FIT_TOL, JACOBIAN_ZERO
 from .literals import literal
@@ -126,10 +126,8 @@ def noise_blocks(A: np.ndarray, Q: np.ndarray) -> list[list[int]]:
 def patterns(A: np.ndarray, B: np.ndarray, Qc: np.ndarray):
     """Structural nonzeros of D = Ad - I (paths of length >= 1), Bd (a reachable state is driven)
     and Qd (both ends reach a coupled pair of states), as boolean matrices."""
-    R = reach(A)
-    Rs = R | np.eye(A.shape[0], dtype=bool)           # paths of length >= 0
-    pd = R
-    pb = (Rs.astype(int) @ (B != 0).astype(int)) > 0
+    pd = reach(A)                                     # paths of length >= 1
+    Rs, pb = hold_patterns(A, B)                      # paths of length >= 0; reached from a driven state
     pq = (Rs.astype(int) @ (Qc != 0).astype(int) @ Rs.T.astype(int)) > 0
     return pd, pb, pq
 
@@ -257,8 +255,9 @@ def tabulate(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, dt_max: float) -> dic
         D = canonical_signs(Ab, Bb[:, used])
         sign[I] = D
         structure = (len(I), used.size, pd[np.ix_(I, I)].tobytes(), pb[np.ix_(I, used)].tobytes())
-        j = mirror_of(seen, structure, (D[:, None] * Ab * D[None, :], D[:, None] * Bb[:, used]))
-        seen.append((structure, (D[:, None] * Ab * D[None, :], D[:, None] * Bb[:, used]), j))
+        data = (D[:, None] * Ab * D[None, :], D[:, None] * Bb[:, used])
+        j = mirror_of(seen, structure, data)
+        seen.append((structure, data, j))
         if j >= 0:
             DJ, usedJ, (Dn, Gn, Dg, Gg) = samples[j]
             s2, s1 = np.outer(D * DJ, D * DJ), (D * DJ)[:, None]
