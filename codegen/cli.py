@@ -342,7 +342,7 @@ def cmd_simulate(args) -> int:
     from .sim.mavlink_loop import CompanionError
     from .sim.module_loop import ModuleSimError
     from .sim.waypoints import WaypointError
-    from .tools import evaluation
+    from .workflows import evaluate as evaluation
     try:
         return evaluation.simulate_main(cfg, args, plant_cfg)
     except (WaypointError, ModuleSimError, CompanionError) as exc:
@@ -356,7 +356,7 @@ def _check_jobs(jobs, error) -> None:
 
 def cmd_evaluate(args) -> int:
     _check_jobs(args.jobs, args.parser.error)
-    from .tools import evaluation
+    from .workflows import evaluate as evaluation
     cfg = _load(args)
     derive_checked(cfg, f"configuration {cfg.name}")      # here, not in each worker process after minutes
     return evaluation.evaluate_main(cfg, args)
@@ -375,7 +375,7 @@ def cmd_campaign(args) -> int:
     _check_jobs(args.jobs, p.error)
     if args.jobs is not None and args.scheduler is not None:
         p.error("--jobs: sizes the local process pool; a --scheduler cluster has its own workers")
-    from .tools import campaign
+    from .workflows import campaign
     if args.missions is not None and not 1 <= args.missions <= campaign.MAX_MISSIONS:
         p.error(f"--missions: need 1 to {campaign.MAX_MISSIONS} missions, got {args.missions}")
     if args.spec is not None:           # here, not in every mission's worker
@@ -480,14 +480,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench, parser=b)
 
     m = sub.add_parser("mutate", help="mutation testing of the solvers' plain C with universalmutator (hours; not in CI)")
-    from .tools import mutate
+    from .devtools import mutate
     mutate.add_arguments(m)
     m.set_defaults(func=cmd_mutate, parser=m)
 
     x = sub.add_parser("px4-build", help="compile the PX4 module, adapter and generated code with PX4's flags "
                        "(NuttX Cortex-M7 with -Wframe-larger-than=STACK_MAX, px4_sitl); report frames and sizes")
     _add_config_args(x)
-    from .tools import px4_build
+    from .devtools import px4_build
     px4_build.add_arguments(x)
     x.set_defaults(func=cmd_px4_build, parser=x)
 
@@ -528,7 +528,7 @@ def cmd_identify(args) -> int:
         args.parser.error("--fcu-only: applies to --out (without it the [fcu] section is printed)")
     if args.out is not None and os.path.abspath(args.out) == os.path.abspath(args.log):
         args.parser.error(f"--out {args.out}: the same file as --log")
-    from .tools import identify
+    from .workflows import identify
     return identify.main(args, cfgmod.load(args.config))
 
 
@@ -548,12 +548,12 @@ def cmd_px4_build(args) -> int:
         for opt in ("--config", "--payload-mass", "--cable-length"):
             if getattr(args, opt[2:].replace("-", "_")) is not None:
                 args.parser.error(f"{opt}: --gen builds code generated already; give the configuration or --gen")
-    from .tools import px4_build
+    from .devtools import px4_build
     return px4_build.main(args, lambda: _load(args))
 
 
 def cmd_mutate(args) -> int:
-    from .tools import mutate
+    from .devtools import mutate
     return mutate.main(args)
 
 
@@ -598,16 +598,16 @@ MAX_REPS = 1000
 def cmd_bench(args) -> int:
     check_bench(args, args.parser.error)
     if args.component == "target":
-        from .tools import target
+        from .devtools import target
         return target.main(args)
     if args.component == "mavlink":
         from .sim.mavlink_loop import CompanionError
-        from .tools import bench_mavlink
+        from .devtools import bench_mavlink
         try:
             return bench_mavlink.main(args)
         except CompanionError as exc:
             return _error(exc)
-    from .tools import bench
+    from .devtools import bench
     return bench.main(args)
 
 
@@ -622,7 +622,7 @@ def _error(message) -> int:
 def _input_errors() -> tuple:
     """The exceptions that are errors of the input, reported as one line."""
     from .sim.waypoints import WaypointError
-    from .tools.identify import LogError
+    from .workflows.identify import LogError
     return (cfgmod.ConfigError, _extras.MissingExtra, WaypointError, LogError)
 
 

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",
                                 reason="benchmark harnesses: the plain pass runs them")
 
 from codegen.host.handles import Mpc  # noqa: E402
-from codegen.tools import bench  # noqa: E402
+from codegen.devtools import bench  # noqa: E402
 
 
 #: the disturbance [N] in the shipped default's instances: a 3 m/s wind with a side component and

@@ -14,7 +14,7 @@ import pytest
 
 from codegen.references import planner as ref
 from codegen.sim import waypoints as wpmod
-from codegen.tools import bench
+from codegen.devtools import bench
 
 from conftest import casadi_plugins
 

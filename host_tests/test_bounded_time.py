@@ -13,7 +13,7 @@ import pytest
 
 from codegen import generator
 from codegen.generator import config
-from codegen.tools import target
+from codegen.devtools import target
 from codegen.host.handles import Mpc, Planner
 from codegen.generator import render_to_dir
 from codegen.sim import closedloop as cl

@@ -1,4 +1,4 @@
-"""The robustness campaign (codegen/tools/campaign.py): specification errors name the field;
+"""The robustness campaign (codegen/workflows/campaign.py): specification errors name the field;
 mission parameters depend on the master seed and the mission index only; an interrupted campaign
 resumes without flying a mission twice; a mission that raises is recorded and the rest goes on;
 the report is regenerated from missions.jsonl alone; a dask.distributed LocalCluster gives the
@@ -19,7 +19,7 @@ import pytest
 from codegen import cli
 from codegen.generator import config as cfgmod
 from codegen.sim import waypoints as wpmod
-from codegen.tools import campaign as cp
+from codegen.workflows import campaign as cp
 
 SHORT = {
     "campaign": {"missions": 4, "seed": 11, "plant": "rigid", "hold": 2.0},

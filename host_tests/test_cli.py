@@ -163,7 +163,7 @@ def test_refusal_exit_status_of_the_command():
     ("soak", [], {"duration": 3600.0}),
 ])
 def test_bench_options_reach_the_component(component, argv, expect, monkeypatch):
-    from codegen.tools import bench
+    from codegen.devtools import bench
     seen = {}
 
     def fake(cfg, **kw):
@@ -177,7 +177,7 @@ def test_bench_options_reach_the_component(component, argv, expect, monkeypatch)
 
 
 def test_evaluate_precision_option(monkeypatch, tmp_path):
-    from codegen.tools import evaluation
+    from codegen.workflows import evaluate as evaluation
     seen = {}
     monkeypatch.setattr(evaluation, "evaluate", lambda cfg, out, **kw: seen.update(kw) or {"wall_time_s": 0.0})
     (tmp_path / "report.md").write_text("")

@@ -18,8 +18,8 @@ import pytest
 
 from codegen import cli
 from codegen.generator import config
-from codegen.tools import campaign as cp
-from codegen.tools import identify as idf
+from codegen.workflows import campaign as cp
+from codegen.workflows import identify as idf
 
 ROOT = Path(__file__).resolve().parent.parent
 

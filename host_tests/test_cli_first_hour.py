@@ -13,8 +13,8 @@ import pytest
 from codegen import cli
 from codegen.generator import config
 from codegen.sim import waypoints as wpmod
-from codegen.tools import evaluation
-from codegen.tools import identify as idf
+from codegen.workflows import evaluate as evaluation
+from codegen.workflows import identify as idf
 
 from test_cli_errors import _identify_csv, run_cli
 

@@ -65,13 +65,13 @@ def test_split_flies_the_same_interfaces(flights):
 
 
 def test_evaluation_disturbance_section(tmp_path):
-    """The evaluation's disturbance section (codegen/tools/evaluation.disturbance_section) on the
+    """The evaluation's disturbance section (codegen/workflows/evaluate.disturbance_section) on the
     rigid plant: the shipped estimator against the paper's on the square in a 3 m/s wind. Measured
     13.50 cm (none) and 1.16 cm (estimated), d_x 0.582 N of the wind's 0.60 N (the vertical
     estimate still recovering from the manoeuvres' tilt losses, which the linear model does not
     have: -0.22 N). Bounds: none within 0.5 cm of the linear model's 13.48 cm (measured 0.02 cm off;
     the other test's 0.11 cm), estimated below 2 cm, d_x within 0.1 N; the figure written."""
-    from codegen.tools.evaluation import disturbance_section
+    from codegen.workflows.evaluate import disturbance_section
     text = disturbance_section(config.load_default(), tmp_path, ("rigid",))
     row = next(line for line in text.splitlines() if line.startswith("| rigid |"))
     cells = [c.strip() for c in row.strip("|").split("|")]

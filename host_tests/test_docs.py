@@ -322,7 +322,7 @@ def _readme_figures() -> dict[str, Figure]:
     F["MPC sampling time"] = Figure("N = 50 at {} s,", MAN, ("config", "mpc", "sampling_time"), "{:g}")
     F["planner horizon"] = Figure("`sp_plan_`), N = {}, Gaussian", MAN, ("dimensions", "planner_horizon"))
     # identify, simulate
-    F["identify's intervals"] = Figure("(with {} % intervals)", "", Const("codegen.tools.identify",
+    F["identify's intervals"] = Figure("(with {} % intervals)", "", Const("codegen.workflows.identify",
                                        "round(100 * math.erf(m.Z95 / math.sqrt(2)))"))
     F["MuJoCo cable links (regenerating)"] = Figure("for a {}-link cable and a PX4-like attitude loop, with", "",
                                                     Const("codegen.sim.mujoco_plant", "m.MujocoParams().links"))
@@ -738,7 +738,7 @@ def test_flight_sources_are_what_their_commands_write():
     """Each docs/flights/*.json was written by the command quoted beside its figures: the JSON's
     mission, plant, build, duration, feedback, seed and conditions are the command's."""
     from codegen.cli import build_parser, check_simulate
-    from codegen.tools.evaluation import load_trajectory
+    from codegen.workflows.evaluate import load_trajectory
     problems = []
     flights = flight_sources()
     on_disk = {str(p.relative_to(ROOT)) for p in FLIGHTS.glob("*.json")}
@@ -1271,7 +1271,7 @@ def _tiny_evaluate(ws: Path, argv: list[str]):
     the command's whole path: its options, the job list, the process pool, results.json, the tables,
     the figures, the float-beside-double and side-by-side tables and the disturbance section."""
     import copy
-    from codegen.tools import evaluation as ev
+    from codegen.workflows import evaluate as ev
     real_wp, real_run_jobs = ev.wpmod, ev.run_jobs
 
     class Short:

@@ -1,9 +1,9 @@
 """The evaluation flies its missions in both precisions and reports float beside double
-(codegen/tools/evaluation.py): a tiny job list through the same process pool and table builder."""
+(codegen/workflows/evaluate.py): a tiny job list through the same process pool and table builder."""
 import json
 
 
-from codegen.tools import evaluation as ev
+from codegen.workflows import evaluate as ev
 
 CASE = "square/2/estimated"
 N_WP = 3        # the square's first three waypoints (t = 2, 4, 6 s): 8 s flown, a few seconds of wall time

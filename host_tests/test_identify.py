@@ -20,7 +20,7 @@ from codegen import cli
 from codegen.generator import config
 from codegen.sim import flightlog as fl
 from codegen.sim.mujoco_plant import MujocoParams
-from codegen.tools import identify as idf
+from codegen.workflows import identify as idf
 
 pytest.importorskip("mujoco")
 pytest.importorskip("pyulog")

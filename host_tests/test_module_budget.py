@@ -1,5 +1,5 @@
 """The module's flash and RAM on a PX4 flight controller (issue 15, item 1; `bench target`'s
-`flash_bytes` and `ram_bytes`, codegen/tools/target/budget.py).
+`flash_bytes` and `ram_bytes`, codegen/devtools/target/budget.py).
 
 The budget's own reading of the link is checked against independent readings of the same files:
 the symbols' sizes from `nm -S` (each function and table the module needs must be inside what the
@@ -11,8 +11,8 @@ import subprocess
 
 import pytest
 
-from codegen.tools import px4_build
-from codegen.tools.target import budget as bmod
+from codegen.devtools import px4_build
+from codegen.devtools.target import budget as bmod
 
 pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1",
                                 reason="runs nothing the sanitized pass instruments (cross builds): the plain pass runs it")

@@ -70,7 +70,7 @@ def test_wheel_ships_data_and_every_module(wheel):
     names = set(wheel.namelist())
     want = ([f"codegen/configs/{n}" for n in _repo_files("codegen/configs", "*.toml")]
             + [f"codegen/trajectories/{n}" for n in _repo_files("codegen/trajectories", "*.csv")]
-            + [f"codegen/tools/csrc/{n}" for n in _repo_files("codegen/tools/csrc", "*.c")]
+            + [f"codegen/devtools/csrc/{n}" for n in _repo_files("codegen/devtools/csrc", "*.c")]
             + [f"codegen/{n}" for n in _repo_files("codegen", "*.py")])
     assert any(n.endswith("default.toml") for n in want) and any(n.endswith(".csv") for n in want)
     missing = sorted(set(want) - names)

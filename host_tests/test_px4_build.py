@@ -1,7 +1,7 @@
 """The module builds the way PX4 builds it (issue 13, item 3): `python -m codegen px4-build` compiles
 the module, the adapter and the generated code with PX4's NuttX flags for the Cortex-M7
 (arm-none-eabi, -Wframe-larger-than at the module's STACK_MAX) and with px4_sitl's host flags
-(codegen/tools/px4_flags.py cites each group to PX4's CMake files).  The check itself is shown to
+(codegen/devtools/px4_flags.py cites each group to PX4's CMake files).  The check itself is shown to
 fail: a unit with a 2 KB local array, compiled with the same flags, fails with its function named."""
 import json
 import os
@@ -9,7 +9,7 @@ import os
 import pytest
 
 from codegen import cli
-from codegen.tools import px4_build, px4_flags
+from codegen.devtools import px4_build, px4_flags
 
 pytestmark = pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1", reason="runs nothing the sanitized pass instruments (cross builds, static analysis, its own programs): the plain pass runs it")
 

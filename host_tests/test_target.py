@@ -28,7 +28,7 @@ import pytest
 
 from codegen.generator.planner import termination_tol
 from codegen.host.handles import KalmanFilter, Mpc, Planner
-from codegen.tools import target
+from codegen.devtools import target
 
 #: not in the quick tier (python -m pytest -m 'not slow'): Cortex-M cross builds and emulated replays
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(os.environ.get("SP_SANITIZE") == "1", reason="runs nothing the sanitized pass instruments (cross builds, static analysis, its own programs): the plain pass runs it"),

@@ -8,7 +8,7 @@
 # GEN_DIR     directory written by `python -m codegen generate --precision float|double`
 # SP_CPU      m7 (Cortex-M7, fpv5-d16: float and double) or m4 (Cortex-M4, fpv4-sp-d16: float only)
 # SP_RAM_SIZE RAM length for the linker script (default 512K, the STM32F765's); a larger value is
-#             for emulation only (codegen/tools/target/ uses it when the double build does not fit)
+#             for emulation only (codegen/devtools/target/ uses it when the double build does not fit)
 # SP_STACK_SIZE stack reserved at the top of RAM (default 8K)
 #
 # Outputs: sp_target.elf (+ .map), the object libraries sp_kf, sp_mpc, sp_plan, sp_harness with

@@ -2,7 +2,7 @@
 
 Every translation unit of the module payload_mpc (firmware_module/src/modules/payload_mpc: the
 SRCS of its px4_add_module, i.e. PayloadMpc.cpp, the adapter and the generated C) is compiled with
-the flags of PX4's build (codegen/tools/px4_flags.py, each group cited to PX4's CMake files):
+the flags of PX4's build (codegen/devtools/px4_flags.py, each group cited to PX4's CMake files):
 
 - ``nuttx``: arm-none-eabi-gcc/g++ for the Cortex-M7 of px4_fmu-v6x/v5x, with
   ``-Wframe-larger-than=STACK_MAX`` (STACK_MAX read from the module's CMakeLists.txt) as

@@ -3,7 +3,7 @@
  *
  * The peer is given the same work as the generated solver: for each instance, from x, u_last and
  * ref, the linear term f and the bounds of each of the independent blocks are formed here in C
- * (from the condensed QP's block rows, handed over by codegen/tools/bench.py; with the disturbance
+ * (from the condensed QP's block rows, handed over by codegen/devtools/bench.py; with the disturbance
  * states of estimator.disturbance = "split", x ends with d and the rows' d columns are among them),
  * and DAQP's C
  * library (built from its source distribution) solves each block:

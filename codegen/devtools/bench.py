@@ -1,9 +1,9 @@
 """Benchmarks: the generated solvers against the anchors, in one process, on the same inputs.
 
 `python -m codegen bench mpc` times the generated MPC (C, in-process, timed in C by
-codegen/tools/csrc/mpc_bench.c around each call) and DAQP's C library on the same three blocks (built
+codegen/devtools/csrc/mpc_bench.c around each call) and DAQP's C library on the same three blocks (built
 from the installed version's source distribution; timed in C around the same step, its linear terms
-and bounds formed in C: codegen/tools/csrc/mpc_daqp_blocks.c) on the same QP instances, each
+and bounds formed in C: codegen/devtools/csrc/mpc_daqp_blocks.c) on the same QP instances, each
 repeated and the fastest repetition kept, warm starts reproduced exactly for every repetition.
 `bench planner` times the generated planner and HPIPM (through CasADi) and piqp on the same three
 blocks.  Every peer's solutions are compared with the generated code's (DU_TOL, PLAN_AGREE): a
@@ -68,7 +68,7 @@ CSRC = Path(__file__).resolve().parent / "csrc"
 
 
 class _MpcBench(Mpc):
-    """The generated MPC linked with the C timing helper (codegen/tools/csrc/mpc_bench.c)."""
+    """The generated MPC linked with the C timing helper (codegen/devtools/csrc/mpc_bench.c)."""
 
     def __init__(self, gen_dir: Path, opt: str):
         from ..host import build as cbuild
@@ -83,7 +83,7 @@ class _MpcBench(Mpc):
         self.reset()
 
 
-# ---- DAQP's C library on the MPC's blocks (codegen/tools/csrc/mpc_daqp_blocks.c) ----------------
+# ---- DAQP's C library on the MPC's blocks (codegen/devtools/csrc/mpc_daqp_blocks.c) ----------------
 #: DAQP's C sources are built with these flags, the fastest of those measured here side by side
 #: (docs/performance.md): DAQP's own Python build (its setup.py: -O3 and the fast-math subset below;
 #: without its -DPROFILING, whose timer this harness does not need) with -funroll-loops, 8 % faster
@@ -382,7 +382,7 @@ def _config_ids(cfg, gen_dirs: dict) -> dict:
 def bench_mpc(cfg, reps: int = 15, seed: int = 0, opt: str = "-O2", progress: bool = True,
               scenarios=tuple(n for n, _ in MPC_SCENARIOS), max_instances: int | None = None) -> dict:
     """The generated MPC against DAQP's C library on the same blocks (timed in C around the same
-    step: codegen/tools/csrc/mpc_daqp_blocks.c) in three scenarios: the closed loop on the square
+    step: codegen/devtools/csrc/mpc_daqp_blocks.c) in three scenarios: the closed loop on the square
     (warm), cold starts after a 5 m jump, and a closed loop at the limits (warm).  Every solution
     DAQP returns is compared with the generated one (DU_TOL); res["peers"] says whether each peer
     agrees (a peer that does not has no ratio in res).  scenarios: a subset of MPC_SCENARIOS'
@@ -645,7 +645,7 @@ PIQP_KKT = "sparse_ldlt"   # piqp's default sparse LDL'; its "sparse_multistage"
 
 class _PlannerBench:
     """The generated sp_plan planner built together with its timing helper
-    (codegen/tools/csrc/plan_bench.c includes the generated sp_plan.c): .handle is a host Planner
+    (codegen/devtools/csrc/plan_bench.c includes the generated sp_plan.c): .handle is a host Planner
     whose library is the helper's, so its plans are the generated planner's."""
 
     def __init__(self, gen_dir: Path, opt: str):

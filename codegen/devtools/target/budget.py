@@ -1,7 +1,7 @@
 """The module's flash and RAM on a PX4 flight controller (`bench target`: `flash_bytes`, `ram_bytes`).
 
 What a PX4 build for the Cortex-M7 (px4_fmu-v6x, NuttX) puts on the board for this module, with
-PX4's own flags (`codegen/tools/px4_flags.py`: -Os, -ffunction-sections, -fdata-sections; the
+PX4's own flags (`codegen/devtools/px4_flags.py`: -Os, -ffunction-sections, -fdata-sections; the
 units of the module's CMakeLists.txt, compiled by `px4_build`):
 
 - **flash**: the generated code and the adapter as the final link keeps them, measured by linking

@@ -456,7 +456,7 @@ def _status_names(counts: dict, known: dict) -> dict:
 
 def run_mission(job: dict) -> dict:
     """Fly one mission; never raises: a failure is returned as a record with status 'error'."""
-    from . import evaluation
+    from . import evaluate as evaluation
     t0 = time.time()
     rec = {"kind": "mission", "mission": job["mission"], "seed": job["seed"], "sim_seed": job["sim_seed"],
            "params": job["params"], "waypoints": job["waypoints"]}

@@ -256,7 +256,7 @@ def mutate_component(comp: str, out: Path, sample: int | None, seed: int, jobs: 
 def report(results: list[dict]) -> str:
     lines = ["# Mutation testing of the solvers' C", "",
              "`python -m codegen mutate` (universalmutator over the plain C in templates/; one "
-             "representative per group of mutants with identical object code; see codegen/tools/mutate.py).", "",
+             "representative per group of mutants with identical object code; see codegen/devtools/mutate.py).", "",
              "| component | mutants | do not compile | equivalent (identical object code) | groups | tested | killed | kill rate |",
              "|---|---|---|---|---|---|---|---|"]
     for r in results:

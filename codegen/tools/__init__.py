@@ -1,1 +1,0 @@
-"""Tools around the generated code: benchmarks, the Cortex-M build and emulation, the evaluation."""
