@@ -14,6 +14,7 @@ from pathlib import Path
 
 from . import _extras, package_version
 from .generator import config as cfgmod
+from .workflows import generate
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -126,23 +127,15 @@ def check_outputs(args, error) -> None:
 
 
 def cmd_generate(args) -> int:
-    """Derive once, render every precision asked for in memory, then write (an error in any of
-    them writes nothing)."""
-    from .generator import derive, render_all, write
+    from .workflows import generate
     cfg = _load(args)
-    precisions = ("double", "float") if args.precision == "both" else (args.precision,)
-    outs = {prec: args.out / prec if args.precision == "both" else args.out for prec in precisions}
+    outs = generate.outputs(args.out, args.precision)
     if args.precision == "both":
-        for prec, out in outs.items():
+        for out in outs.values():
             why = output_problem(out, "dir")
             if why:
                 args.parser.error(f"--out {args.out}: {out} {why}")
-    problem = derive(cfg)
-    files = {prec: render_all(problem, prec) for prec in precisions}
-    for prec in precisions:
-        paths = write(files[prec], outs[prec])
-        print(f"generated {len(paths)} files ({prec}, config {cfg.name} {cfg.digest()[:12]}) in {outs[prec]}")
-    return 0
+    return generate.main(cfg, outs)
 
 
 #: mission-only options of `simulate` (refused for the estimation run) and the attribute each sets
@@ -311,27 +304,11 @@ def check_simulate(args, error) -> None:
     args.plant = args.plant or "rigid"
 
 
-def _plant_cfg(cfg, args):
-    """The plant's configuration under --plant-payload-mass/--plant-cable-length (None without
-    them): the generated code's configuration with the values given, validated by the schema."""
-    if args.plant_payload_mass is None and args.plant_cable_length is None:
-        return None
-    opts = "/".join(f"{o} {v:g}" for o, v in (("--plant-payload-mass", args.plant_payload_mass),
-                                                ("--plant-cable-length", args.plant_cable_length)) if v is not None)
-    try:
-        plant = cfgmod.load(args.config,
-                            payload_mass=cfg.model.payload_mass if args.plant_payload_mass is None else args.plant_payload_mass,
-                            cable_length=cfg.model.cable_length if args.plant_cable_length is None else args.plant_cable_length)
-        derive_checked(plant, "the plant's configuration")      # as the loop derives it, before the flight
-    except cfgmod.ConfigError as exc:
-        raise cfgmod.ConfigError(f"{opts}: {exc}") from None
-    return plant
-
-
 def cmd_simulate(args) -> int:
     check_simulate(args, args.parser.error)
     cfg = _load(args)
-    plant_cfg = _plant_cfg(cfg, args)
+    from .workflows import simulate
+    plant_cfg = simulate.plant_config(cfg, args)
     pm = (plant_cfg or cfg).model
     if getattr(args, "cable_mass", None) is not None and args.cable_mass > pm.uav_mass + pm.payload_mass:
         args.parser.error(f"--cable-mass: at most the vehicle's and payload's mass together, "
@@ -342,9 +319,8 @@ def cmd_simulate(args) -> int:
     from .sim.mavlink_loop import CompanionError
     from .sim.module_loop import ModuleSimError
     from .sim.waypoints import WaypointError
-    from .workflows import evaluate as evaluation
     try:
-        return evaluation.simulate_main(cfg, args, plant_cfg)
+        return simulate.main(cfg, args, plant_cfg)
     except (WaypointError, ModuleSimError, CompanionError) as exc:
         return _error(exc)
 
@@ -358,7 +334,7 @@ def cmd_evaluate(args) -> int:
     _check_jobs(args.jobs, args.parser.error)
     from .workflows import evaluate as evaluation
     cfg = _load(args)
-    derive_checked(cfg, f"configuration {cfg.name}")      # here, not in each worker process after minutes
+    generate.derive_checked(cfg, f"configuration {cfg.name}")      # here, not in each worker process after minutes
     return evaluation.evaluate_main(cfg, args)
 
 
@@ -380,7 +356,7 @@ def cmd_campaign(args) -> int:
         p.error(f"--missions: need 1 to {campaign.MAX_MISSIONS} missions, got {args.missions}")
     if args.spec is not None:           # here, not in every mission's worker
         _, cfg = campaign.load_spec(args.spec)
-        derive_checked(cfg, f"{args.spec}: campaign.config {cfg.name}")
+        generate.derive_checked(cfg, f"{args.spec}: campaign.config {cfg.name}")
     try:
         return campaign.main(args)
     except campaign.CampaignError as exc:
@@ -574,19 +550,13 @@ def check_bench(args, error) -> None:
 
 
 def check_c_flags(opt: str, flags: str, error) -> None:
-    """Refuse compiler flags the host C compiler does not take (tried on a one-line unit)."""
-    import subprocess
+    """Refuse compiler flags the host C compiler does not take."""
     from .host import build as cbuild
     if not flags.split():
         error(f"{opt}: no flags given (e.g. {opt}='-O3 -march=native')")
-    try:
-        res = subprocess.run([cbuild.cc(), *flags.split(), "-x", "c", "-c", "-", "-o", os.devnull],
-                             input="int sp_probe;\n", capture_output=True, text=True, timeout=60)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        error(f"{opt} {flags!r}: cannot run the C compiler {cbuild.cc()} ({exc})")
-    if res.returncode != 0:
-        why = next((ln.strip() for ln in res.stderr.splitlines() if "error" in ln), res.stderr.strip()[:200])
-        error(f"{opt} {flags!r}: the C compiler {cbuild.cc()} refuses it ({why})")
+    why = cbuild.flags_refused(flags.split())
+    if why:
+        error(f"{opt} {flags!r}: {why}")
 
 
 #: [s] longest bench soak / mavlink flight (a day)
@@ -640,44 +610,8 @@ def main(argv=None) -> int:
     except OSError as exc:          # a file the command could not read or write
         where = f"{exc.filename}: " if exc.filename else ""
         return _error(f"{where}{exc.strerror or exc}")
-    except GENERATOR_FAILURES as exc:
-        if not _raised_by_generator(exc):
+    except generate.GENERATOR_FAILURES as exc:
+        if not generate.raised_by_generator(exc):
             raise
         label = getattr(args, "config_label", None) or (str(args.config) if getattr(args, "config", None) else "default")
-        return _error(generator_failure(f"configuration {label}", exc))
-
-
-#: what the generator raises when a configuration's values are out of the range its numerics work
-#: in (a singular or non-finite model, a structure it cannot split): numpy's and the generator's
-#: own LinAlgError (ValueErrors), the model's SingularityError (a RuntimeError), overflow
-GENERATOR_FAILURES = (ValueError, ArithmeticError, RuntimeError)
-
-
-def _raised_by_generator(exc: BaseException) -> bool:
-    """Whether the exception was raised in the generator (codegen/generator/) or below it: the
-    derivation of a configuration's problem failed on its values.  Raised elsewhere, it is a fault,
-    and keeps its traceback."""
-    here = Path(__file__).resolve().parent / "generator"
-    tb = exc.__traceback__
-    while tb is not None:
-        if Path(tb.tb_frame.f_code.co_filename).resolve().parent == here:
-            return True
-        tb = tb.tb_next
-    return False
-
-
-def generator_failure(what: str, exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return (f"{what}: the generator cannot derive its problem ({type(exc).__name__}: {text}); a value out of the "
-            "range it works in (the model's masses, lengths, drag; rates, sampling times, weights)?")
-
-
-def derive_checked(cfg, what: str):
-    """cfg's problem; a failure of the generator on its values is a ConfigError naming `what`."""
-    from .generator import derive
-    try:
-        return derive(cfg)
-    except GENERATOR_FAILURES as exc:
-        if isinstance(exc, cfgmod.ConfigError) or not _raised_by_generator(exc):
-            raise
-        raise cfgmod.ConfigError(generator_failure(what, exc)) from None
+        return _error(generate.generator_failure(f"configuration {label}", exc))

@@ -13,7 +13,7 @@ import pytest
 from codegen import cli
 from codegen.generator import config
 from codegen.sim import waypoints as wpmod
-from codegen.workflows import evaluate as evaluation
+from codegen.workflows import simulate
 from codegen.workflows import identify as idf
 
 from test_cli_errors import _identify_csv, run_cli
@@ -140,9 +140,9 @@ def test_summary_line_says_what_the_mpc_iterations_mean(holdout_run):
     _, out, _, res = holdout_run
     it = res["solvers"]["mpc"]["iterations"]["max"]
     (line,) = [ln for ln in out.splitlines() if ln.startswith("  statuses:")]
-    assert f"mpc {res['solvers']['mpc']['status_counts']} ({evaluation.mpc_iterations_text(it)})" in line
-    assert "warm-started working set was optimal in every solve" in evaluation.mpc_iterations_text(0)
-    assert evaluation.mpc_iterations_text(3).startswith("active-set iterations max 3: constraint rows")
+    assert f"mpc {res['solvers']['mpc']['status_counts']} ({simulate.mpc_iterations_text(it)})" in line
+    assert "warm-started working set was optimal in every solve" in simulate.mpc_iterations_text(0)
+    assert simulate.mpc_iterations_text(3).startswith("active-set iterations max 3: constraint rows")
 
 
 def test_one_waypoint_at_the_start_has_no_delta_rmse(tmp_path, capsys):

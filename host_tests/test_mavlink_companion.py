@@ -79,7 +79,7 @@ def test_square_over_mavlink_within_1pp_of_the_python_loop(setup):
     Python loop's (same plant, seed and float build).  Measured with the shipped default: -0.23 %
     over MAVLink, -0.38 % in the Python loop; the swing estimate's RMSE 0.0436 against 0.0429 rad
     (theta_l), 0.0407 against 0.0405 rad (phi_l)."""
-    from codegen.workflows.evaluate import run_case
+    from codegen.workflows.simulate import run_case
     wp = setup["wp"]
     py = run_case(setup["cfg"], wp, plant="mujoco", precision="float", gen_dir=setup["gen"])
     mav = run_case(setup["cfg"], wp, plant="mujoco", precision="float", gen_dir=setup["gen"], through="mavlink",

@@ -17,7 +17,7 @@ import pytest
 
 from codegen.sim import module_loop as ml
 from codegen.sim import waypoints as wpm
-from codegen.workflows import evaluate as ev
+from codegen.workflows import simulate as ev
 
 pytestmark = pytest.mark.slow
 

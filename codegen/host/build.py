@@ -37,6 +37,19 @@ def cc() -> str:
     return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or "cc"
 
 
+def flags_refused(flags: list[str]) -> str | None:
+    """Why the host C compiler refuses these flags (tried on a one-line unit), or None."""
+    try:
+        res = subprocess.run([cc(), *flags, "-x", "c", "-c", "-", "-o", os.devnull],
+                             input="int sp_probe;\n", capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"cannot run the C compiler {cc()} ({exc})"
+    if res.returncode != 0:
+        why = next((ln.strip() for ln in res.stderr.splitlines() if "error" in ln), res.stderr.strip()[:200])
+        return f"the C compiler {cc()} refuses it ({why})"
+    return None
+
+
 def compile_shared(sources: list[Path], out: Path, extra_flags: list[str] | None = None,
                    opt: str = "-O2") -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)

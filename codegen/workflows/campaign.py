@@ -456,7 +456,7 @@ def _status_names(counts: dict, known: dict) -> dict:
 
 def run_mission(job: dict) -> dict:
     """Fly one mission; never raises: a failure is returned as a record with status 'error'."""
-    from . import evaluate as evaluation
+    from . import simulate
     t0 = time.time()
     rec = {"kind": "mission", "mission": job["mission"], "seed": job["seed"], "sim_seed": job["sim_seed"],
            "params": job["params"], "waypoints": job["waypoints"]}
@@ -468,7 +468,7 @@ def run_mission(job: dict) -> dict:
         cfg, plant_cfg, extra = _inputs(job)
         wp = np.array(job["waypoints"])
         with tempfile.TemporaryDirectory(prefix="sp_campaign_") as d:
-            res = evaluation.run_case(cfg, wp, feedback=job["feedback"], seed=job["sim_seed"], gen_dir=Path(d) / "loop",
+            res = simulate.run_case(cfg, wp, feedback=job["feedback"], seed=job["sim_seed"], gen_dir=Path(d) / "loop",
                                       ol_dir=Path(d) / "ol", plant_cfg=plant_cfg, latency=job["params"]["latency"],
                                       keep=True, plant=job["plant"], precision=job["precision"],
                                       duration=job["duration"], problem=_problem(cfg), **extra)
