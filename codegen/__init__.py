@@ -1,4 +1,14 @@
-"""Code generator for a UAV with a cable-suspended payload: model, Kalman filter, MPC, planner."""
+"""Code generator for a UAV with a cable-suspended payload: from a payload configuration, C for a
+Kalman filter, an incremental MPC and an MPCC planner, and the means to check that C before flight.
+
+The pipeline, one package a stage (each package's docstring says what it may import):
+  generator/   configuration -> model -> discretization -> the components' tables -> rendered C
+  host/        the generated C built with strict flags and loaded through cffi
+  sim/         the reference simulation that flies the generated code (plants, sensors, loops)
+  references/  independent references the tests and benchmarks compare the generated code with
+  workflows/   what a user runs: generate, simulate, evaluate, campaign, identify
+  devtools/    what a developer of this project runs: benchmarks, mutation, Cortex-M target, PX4 build
+cli.py parses `python -m codegen ...` and dispatches to workflows/ and devtools/."""
 __version__ = "0.1.0"
 
 DIST = "suspended-payload-codegen"

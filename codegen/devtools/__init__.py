@@ -2,5 +2,4 @@
 bench_mavlink, csrc/), mutation testing (mutate), the Cortex-M build and emulation (target/) and
 the PX4 flag tables and build (px4_flags, px4_build).
 
-May import everything else in codegen; nothing outside devtools imports it, except cli.py's
-dispatch."""
+May import the generator, host, sim and references; nothing imports it but cli.py's dispatch."""
