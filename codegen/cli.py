@@ -48,26 +48,27 @@ def _finite_floats(parser: argparse.ArgumentParser) -> None:
                 _finite_floats(sub)
 
 
-#: the command-line overrides of the configuration: option, model key
-OVERRIDES = (("--payload-mass", "payload_mass"), ("--cable-length", "cable_length"))
+#: the command-line overrides of the configuration: option, model key, unit (simulate's
+#: --plant-payload-mass and --plant-cable-length set the same keys of the plant's configuration)
+OVERRIDES = (("--payload-mass", "payload_mass", "kg"), ("--cable-length", "cable_length", "m"))
 
 
 def _add_config_args(p: argparse.ArgumentParser):
     p.add_argument("--config", type=Path, default=None,
                    help="payload configuration (TOML); default: the shipped codegen/configs/default.toml")
-    p.add_argument("--payload-mass", type=float, default=None, metavar="KG", help="override model.payload_mass [kg]")
-    p.add_argument("--cable-length", type=float, default=None, metavar="M", help="override model.cable_length [m]")
+    for opt, key, unit in OVERRIDES:
+        p.add_argument(opt, type=float, default=None, metavar=unit.upper(), help=f"override model.{key} [{unit}]")
 
 
 def _load(args) -> cfgmod.Config:
     """The configuration of --config with --payload-mass/--cable-length: an override's error names
     the option; a configuration with overrides is named with them ("default with --payload-mass 1"),
     and args.config_overrides holds them (model key -> value)."""
-    over = {key: getattr(args, key) for _, key in OVERRIDES if getattr(args, key, None) is not None}
+    over = {key: getattr(args, key) for _, key, _ in OVERRIDES if getattr(args, key, None) is not None}
     try:
         cfg = cfgmod.load(args.config, **over)
     except cfgmod.ConfigError as exc:
-        for opt, key in OVERRIDES:
+        for opt, key, _ in OVERRIDES:
             if key in over and str(exc).startswith(f"model.{key}:"):
                 raise cfgmod.ConfigError(f"{opt} {over[key]:g}: {exc}") from None
         if re.match(r"^\w+: (unknown section|missing section|expected a table)", str(exc)):   # not a configuration
@@ -75,7 +76,7 @@ def _load(args) -> cfgmod.Config:
         raise
     args.config_overrides = over
     if over:
-        cfg = cfg.replace(name=f"{cfg.name} with " + " ".join(f"{opt} {over[key]:.12g}" for opt, key in OVERRIDES
+        cfg = cfg.replace(name=f"{cfg.name} with " + " ".join(f"{opt} {over[key]:.12g}" for opt, key, _ in OVERRIDES
                                                                if key in over))
     args.config_label = cfg.name
     return cfg
@@ -402,10 +403,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plant", choices=("rigid", "mujoco"), default=None,
                    help="rigid (default): the controller's own nonlinear model; mujoco (mission only): 10-link cable, "
                         "real attitude loop")
-    s.add_argument("--plant-payload-mass", type=float, default=None, metavar="KG",
-                   help="payload mass of the plant when it differs from the generated code's (mismatch)")
-    s.add_argument("--plant-cable-length", type=float, default=None, metavar="M",
-                   help="cable length of the plant when it differs from the generated code's (mismatch)")
+    for opt, key, unit in OVERRIDES:
+        s.add_argument(f"--plant-{opt[2:]}", type=float, default=None, metavar=unit.upper(),
+                       help=f"model.{key} [{unit}] of the plant when it differs from the generated code's (mismatch)")
     s.add_argument("--through", choices=("python", "module", "mavlink"), default=None,
                    help="python (default): the components through cffi in the Python loop; module (mission only): the "
                         "compiled PX4 module on the PX4 stand-in's runtime, as PX4 runs it (external mode, topics, "
@@ -419,14 +419,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--turbulence", default=None, metavar="LEVEL",
                    help="Dryden turbulence (MIL-F-8785C / MIL-HDBK-1797 low-altitude model at 10 m AGL) added to the "
                         "wind: light, moderate, severe (W20 = 15 / 30 / 45 kt) or W20 in m/s; seeded by --seed")
-    c.add_argument("--cable-mass", type=float, default=None, metavar="KG",
-                   help="total cable mass [kg] of the MuJoCo plant (default 0.05)")
-    c.add_argument("--attitude-gain", type=float, default=None, metavar="K",
-                   help="attitude-loop gain [1/s] of the MuJoCo plant's flight controller (default 5)")
-    c.add_argument("--attitude-tau", type=float, default=None, metavar="S",
-                   help="attitude-loop time constant [s] = 1 / --attitude-gain (give one of the two)")
-    c.add_argument("--noise-scale", type=float, default=None, metavar="S",
-                   help="multiplies the sensor model's standard deviations (position and attitude)")
+    for opt, metavar, text in (
+            ("--cable-mass", "KG", "total cable mass [kg] of the MuJoCo plant (default 0.05)"),
+            ("--attitude-gain", "K", "attitude-loop gain [1/s] of the MuJoCo plant's flight controller (default 5)"),
+            ("--attitude-tau", "S", "attitude-loop time constant [s] = 1 / --attitude-gain (give one of the two)"),
+            ("--noise-scale", "S", "multiplies the sensor model's standard deviations (position and attitude)")):
+        c.add_argument(opt, type=float, default=None, metavar=metavar, help=text)
     s.add_argument("--realtime", action="store_true",
                    help="--through mavlink only: fly in real time (default: lock-step on the vehicle's clock)")
     s.set_defaults(func=cmd_simulate, parser=s)

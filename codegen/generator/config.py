@@ -36,52 +36,55 @@ class ConfigError(ValueError):
 # ---------------------------------------------------------------------------------------------
 # Field checkers.  Each takes (field_name, value) and returns the normalized value or raises.
 
-def _num(name, v):
+def number(name, v, error=None) -> float:
+    """A finite number (an int or a float, not a bool) as a float; else `error` (ConfigError by
+    default) naming the field."""
+    error = error or ConfigError
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"{name}: expected a number, got {type(v).__name__} {v!r}")
+        raise error(f"{name}: expected a number, got {type(v).__name__} {v!r}")
     v = float(v)
     if not math.isfinite(v):
-        raise ConfigError(f"{name}: must be finite, got {v!r}")
+        raise error(f"{name}: must be finite, got {v!r}")
+    return v
+
+
+def integer(name, v, lo=None, hi=None, *, error=None, subject="", why_hi="") -> int:
+    """An integer (not a bool) in [lo, hi] (either bound optional); else `error` (ConfigError by
+    default) naming the field: "NAME: SUBJECT must be <= HI WHY_HI, got V"."""
+    error = error or ConfigError
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise error(f"{name}: expected an integer, got {v!r}")
+    if lo is not None and v < lo:
+        raise error(f"{name}: {subject}must be >= {lo}, got {v}")
+    if hi is not None and v > hi:
+        raise error(f"{name}: {subject}must be <= {hi}{why_hi}, got {v}")
     return v
 
 
 def positive(name, v):
-    v = _num(name, v)
+    v = number(name, v)
     if v <= 0.0:
         raise ConfigError(f"{name}: must be > 0, got {v!r}")
     return v
 
 
 def nonnegative(name, v):
-    v = _num(name, v)
+    v = number(name, v)
     if v < 0.0:
         raise ConfigError(f"{name}: must be >= 0, got {v!r}")
     return v
 
 
 def horizon(name, v):
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(f"{name}: expected an integer, got {v!r}")
-    if v < 1:
-        raise ConfigError(f"{name}: horizon must be >= 1, got {v}")
-    if v > 5000:
-        raise ConfigError(f"{name}: horizon must be <= 5000 (static memory), got {v}")
-    return v
+    return integer(name, v, 1, 5000, subject="horizon ", why_hi=" (static memory)")
 
 
 def count(name, v):
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(f"{name}: expected an integer, got {v!r}")
-    if v < 1:
-        raise ConfigError(f"{name}: must be >= 1, got {v}")
-    return v
+    return integer(name, v, 1)
 
 
 def work_count(name, v):
-    v = count(name, v)
-    if v > 2**31 - 1:
-        raise ConfigError(f"{name}: must be <= 2147483647 (a 32-bit counter on the target), got {v}")
-    return v
+    return integer(name, v, 1, 2**31 - 1, why_hi=" (a 32-bit counter on the target)")
 
 
 def capacity(name, v):
@@ -128,7 +131,7 @@ def covariance(n):
         if not isinstance(v, list) or len(v) != n:
             raise ConfigError(f"{name}: expected {n} diagonal entries or a {n}x{n} matrix, got {v!r}")
         if all(not isinstance(r, list) for r in v):
-            d = [_num(f"{name}[{i}]", x) for i, x in enumerate(v)]
+            d = [number(f"{name}[{i}]", x) for i, x in enumerate(v)]
             for i, x in enumerate(d):
                 if x <= 0.0:
                     raise ConfigError(f"{name}[{i}]: covariance diagonal must be > 0, got {x!r}")
@@ -138,7 +141,7 @@ def covariance(n):
             for i, r in enumerate(v):
                 if not isinstance(r, list) or len(r) != n:
                     raise ConfigError(f"{name}[{i}]: expected a row of {n} numbers, got {r!r}")
-                rows.append([_num(f"{name}[{i}][{j}]", x) for j, x in enumerate(r)])
+                rows.append([number(f"{name}[{i}][{j}]", x) for j, x in enumerate(r)])
             m = np.array(rows)
             asym = np.abs(m - m.T).max()
             if asym > 1e-12 * max(1.0, np.abs(m).max()):
@@ -360,9 +363,10 @@ def _cross_checks(cfg: Config):
         raise ConfigError(f"planner.t_plan: must be below the replanning interval 1/rate = {1.0 / p.rate:g} s, got {p.t_plan:g}")
 
 
-def read_toml_text(path: Path, error=None) -> str:
-    """The text of a TOML file (UTF-8, as TOML is); a file that cannot be read or is not text (a
-    binary file) raises `error` (ConfigError by default) with one line naming the file and why."""
+def read_text(path: Path, error=None, *, encoding="utf-8", expected="TOML") -> str:
+    """The text of a file (UTF-8; encoding "utf-8-sig" drops a byte-order mark); a file that cannot
+    be read or is not text (a binary file) raises `error` (ConfigError by default) with one line
+    naming the file, why, and what was `expected` there."""
     error = error or ConfigError
     path = Path(path)
     try:
@@ -370,17 +374,17 @@ def read_toml_text(path: Path, error=None) -> str:
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror})") from None
     try:
-        return raw.decode("utf-8")
+        return raw.decode(encoding)
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not a text file (byte 0x{raw[exc.start]:02x} at offset {exc.start} is not UTF-8); "
-                    "expected TOML") from None
+                    f"expected {expected}") from None
 
 
 def read_toml(path: Path, error=None) -> dict:
     """The parsed TOML file; a file that cannot be read or parsed raises `error` (ConfigError by
     default) with one line naming the file and why."""
     error = error or ConfigError
-    text = read_toml_text(path, error)
+    text = read_text(path, error)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

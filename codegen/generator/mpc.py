@@ -292,21 +292,10 @@ class Block:
     structure: tuple = ()  # what mirror_of compares: the block's layout (exactly) ...
     data: tuple = ()       # ... and the arrays its tables are computed from (within MIRROR_TOL)
 
-    @property
-    def nz(self) -> int:
-        return self.vars.size
-
-    @property
-    def nc(self) -> int:
-        return self.cons.size
-
-    @property
-    def m(self) -> int:
-        return len(self.channels)
-
-    @property
-    def s(self) -> int:
-        return self.states.size
+    nz = property(lambda self: self.vars.size, doc="the block's condensed variables (its du over the horizon)")
+    nc = property(lambda self: self.cons.size, doc="the block's constraint rows")
+    m = property(lambda self: len(self.channels), doc="the block's command channels")
+    s = property(lambda self: self.states.size, doc="the block's states")
 
 
 def _state_blocks(c: Condensed) -> list[tuple[list[int], list[int]]]:

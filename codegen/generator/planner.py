@@ -69,13 +69,8 @@ class PlanBlock:
     XS: np.ndarray | None = None   # (nx x ND) steady state under d (deviation from hover, payload at the reference)
     QD: np.ndarray | None = None   # (nx x ND) the stage cost's linear term gains w_i QD d (command reference u_s(d))
 
-    @property
-    def nx(self) -> int:
-        return self.states.size
-
-    @property
-    def nu(self) -> int:
-        return self.inputs.size
+    nx = property(lambda self: self.states.size, doc="the block's states")
+    nu = property(lambda self: self.inputs.size, doc="the block's inputs")
 
     @property
     def cmd(self) -> int:

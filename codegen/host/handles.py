@@ -18,14 +18,22 @@ def status_names(ffi, prefix: str) -> dict[int, str]:
     return {v: n[cut:] for v, n in ffi.typeof(f"enum {prefix}_status").elements.items()}
 
 
-class KalmanFilter:
+class _Component:
+    """A generated component's library, loaded: .ffi, .lib, and .real / .dtype, the precision it
+    was generated in (its `<prefix>_real`)."""
+
+    def __init__(self, gen_dir: Path, prefix: str, build_dir: Path | None = None, opt: str = "-O2"):
+        self._c = cbuild.Loaded(gen_dir, prefix, build_dir, opt)
+        self.ffi, self.lib = self._c.ffi, self._c.lib
+        self.real = "double" if self.ffi.sizeof(f"{prefix}_real") == 8 else "float"
+        self.dtype = np.float64 if self.real == "double" else np.float32
+
+
+class KalmanFilter(_Component):
     """The generated sp_kf filter.  Arrays in and out are float64 numpy arrays."""
 
     def __init__(self, gen_dir: Path, x0=None):
-        self._c = cbuild.Loaded(gen_dir, "sp_kf")
-        self.ffi, self.lib = self._c.ffi, self._c.lib
-        self.real = "double" if self.ffi.sizeof("sp_kf_real") == 8 else "float"
-        self.dtype = np.float64 if self.real == "double" else np.float32
+        super().__init__(gen_dir, "sp_kf")
         self.state = self.ffi.new("sp_kf_state *")
         self.work = self.ffi.new("sp_kf_workspace *")
         self.nx = len(self.state.x)   # the filter's state size: 13, or 16 with disturbance states
@@ -65,7 +73,7 @@ class KalmanFilter:
         return bytes(self.ffi.buffer(self.state))
 
 
-class Mpc:
+class Mpc(_Component):
     """The generated sp_mpc controller.  step() returns (u_cmd, traj, status, iterations).
 
     The state it takes is the library's SP_MPC_NX (13, or 16 with estimator.disturbance =
@@ -73,10 +81,7 @@ class Mpc:
     with d = 0.  traj rows are [x (13); u] (SP_MPC_NXA) either way."""
 
     def __init__(self, gen_dir: Path, build_dir: Path | None = None, opt: str = "-O2"):
-        self._c = cbuild.Loaded(gen_dir, "sp_mpc", build_dir, opt)
-        self.ffi, self.lib = self._c.ffi, self._c.lib
-        self.real = "double" if self.ffi.sizeof("sp_mpc_real") == 8 else "float"
-        self.dtype = np.float64 if self.real == "double" else np.float32
+        super().__init__(gen_dir, "sp_mpc", build_dir, opt)
         self.mem = self.ffi.new("sp_mpc_memory *")
         self.work = self.ffi.new("sp_mpc_workspace *")
         self.out = self.ffi.new("sp_mpc_output *")
@@ -162,17 +167,14 @@ class Mpc:
         return bytes(self.ffi.buffer(self.mem))
 
 
-class Planner:
+class Planner(_Component):
     """The generated sp_plan planner.  solve() returns (status, iterations); the plan is in
     .traj ((N+1) x NXA, absolute: [x; u], or [x; d; u] with a disturbance model), .du (N x 3),
     .payload / .ref ((N+1) x 3), .weight (N+1).  The sizes are read from the library's structs:
     .nxa (16, or 19 with d), .nx (the state before the commands: 13, or 16), .nd (0 or 3)."""
 
     def __init__(self, gen_dir: Path, build_dir: Path | None = None, opt: str = "-O2"):
-        self._c = cbuild.Loaded(gen_dir, "sp_plan", build_dir, opt)
-        self.ffi, self.lib = self._c.ffi, self._c.lib
-        self.real = "double" if self.ffi.sizeof("sp_plan_real") == 8 else "float"
-        self.dtype = np.float64 if self.real == "double" else np.float32
+        super().__init__(gen_dir, "sp_plan", build_dir, opt)
         self.work = self.ffi.new("sp_plan_workspace *")
         self.out = self.ffi.new("sp_plan_output *")
         self.N = len(self.out.weight) - 1

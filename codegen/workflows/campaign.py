@@ -120,20 +120,11 @@ def _turbulence_supported() -> bool:  # the MuJoCo plant takes a gust (codegen/s
 
 
 def _number(name, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise SpecError(f"{name}: expected a number, got {type(v).__name__} {v!r}")
-    v = float(v)
-    if not math.isfinite(v):
-        raise SpecError(f"{name}: must be finite, got {v!r}")
-    return v
+    return cfgmod.number(name, v, SpecError)
 
 
 def _integer(name, v, lo=None) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise SpecError(f"{name}: expected an integer, got {v!r}")
-    if lo is not None and v < lo:
-        raise SpecError(f"{name}: must be >= {lo}, got {v}")
-    return v
+    return cfgmod.integer(name, v, lo, error=SpecError)
 
 
 def _pair(name, v, elem=_number) -> tuple:

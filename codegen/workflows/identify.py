@@ -54,6 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..generator import config as cfgmod
+
 CHANNELS = ("theta", "phi", "F")
 UNITS = {"theta": "rad", "phi": "rad", "F": "N"}
 CSV_COLUMNS = ("t", "theta_cmd", "phi_cmd", "F_cmd", "theta", "phi", "F")
@@ -124,15 +126,8 @@ def _columns(channels) -> tuple:
 def read_csv(path: Path, channels=CHANNELS) -> Signals:
     """A CSV log; only the columns of `channels` are required (the others, if absent, are NaN)."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise LogError(f"{path}: cannot read ({exc.strerror})") from None
-    try:
-        text = raw.decode("utf-8-sig")        # a byte-order mark (spreadsheet exports) dropped
-    except UnicodeDecodeError as exc:
-        raise LogError(f"{path.name}: neither a PX4 ULog (no ULog header) nor a CSV text file (byte "
-                       f"0x{raw[exc.start]:02x} at offset {exc.start} is not UTF-8)") from None
+    text = cfgmod.read_text(path, LogError, encoding="utf-8-sig",        # a spreadsheet's byte-order mark dropped
+                            expected="a PX4 ULog (it has no ULog header) or a CSV text file")
     lines = text.splitlines()
     header = lines[0].strip() if lines else ""
     names = [h.strip() for h in header.split(",")] if header else []
@@ -595,8 +590,7 @@ def merged_config(base_path: Path, fcu_text: str, header: str) -> str:
     or dotted keys) is written whole from its values.  Checked: the result parses to base's values
     with fcu_text's [fcu], and the configuration schema accepts it (ConfigError otherwise)."""
     import tomllib
-    from ..generator import config as cfgmod
-    base_text = cfgmod.read_toml_text(base_path)
+    base_text = cfgmod.read_text(base_path)
     base = tomllib.loads(base_text)
     want = dict(base, fcu=tomllib.loads(fcu_text)["fcu"])
     lines = base_text.splitlines()

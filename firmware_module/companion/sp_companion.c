@@ -164,6 +164,13 @@ static int parse_int(const char *s, int lo, int hi, int *out)
     return 0;
 }
 
+/* a command-line option that sets one float parameter within [lo, hi] */
+typedef struct float_option {
+    const char *name;
+    double lo, hi;
+    float *dst;
+} float_option;
+
 static int parse_float(const char *s, double lo, double hi, double *out)
 {
     char *end = NULL;
@@ -186,9 +193,25 @@ static int parse_options(int argc, char **argv, options *o)
     o->gcs_compid = MAV_COMP_ID_MISSIONPLANNER;
     spc_core_defaults(&o->prm);
     o->pos_std_max = 0.1f;
+    /* the options that set one float: name, accepted range, the value they set */
+    const float_option floats[] = {
+        {"--hover-throttle", 0.05, 0.95, &o->prm.hover_throttle},
+        {"--thr-min", 0.0, 1.0, &o->prm.throttle_min},
+        {"--thr-max", 0.0, 1.0, &o->prm.throttle_max},
+        {"--pos-timeout", 0.02, 1.0, &o->prm.pos_timeout},
+        {"--att-timeout", 0.01, 1.0, &o->prm.att_timeout},
+        {"--hold-time", 0.0, 10.0, &o->prm.hold_time},
+        {"--pos-std-max", 1e-3, 100.0, &o->pos_std_max},
+    };
     for (int i = 1; i < argc; ++i) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
+        const float_option *fo = NULL;
+        for (size_t k = 0; k < sizeof floats / sizeof floats[0]; ++k) {
+            if (strcmp(a, floats[k].name) == 0) {
+                fo = &floats[k];
+            }
+        }
         double d = 0.0;
         int ok = 1, takes = 1;
         if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
@@ -229,27 +252,9 @@ static int parse_options(int argc, char **argv, options *o)
         } else if (strcmp(a, "--on-stop") == 0) {
             ok = strcmp(v, "hold") == 0 || strcmp(v, "land") == 0;
             o->land_on_stop = strcmp(v, "land") == 0;
-        } else if (strcmp(a, "--hover-throttle") == 0) {
-            ok = parse_float(v, 0.05, 0.95, &d) == 0;
-            o->prm.hover_throttle = (float)d;
-        } else if (strcmp(a, "--thr-min") == 0) {
-            ok = parse_float(v, 0.0, 1.0, &d) == 0;
-            o->prm.throttle_min = (float)d;
-        } else if (strcmp(a, "--thr-max") == 0) {
-            ok = parse_float(v, 0.0, 1.0, &d) == 0;
-            o->prm.throttle_max = (float)d;
-        } else if (strcmp(a, "--pos-timeout") == 0) {
-            ok = parse_float(v, 0.02, 1.0, &d) == 0;
-            o->prm.pos_timeout = (float)d;
-        } else if (strcmp(a, "--att-timeout") == 0) {
-            ok = parse_float(v, 0.01, 1.0, &d) == 0;
-            o->prm.att_timeout = (float)d;
-        } else if (strcmp(a, "--hold-time") == 0) {
-            ok = parse_float(v, 0.0, 10.0, &d) == 0;
-            o->prm.hold_time = (float)d;
-        } else if (strcmp(a, "--pos-std-max") == 0) {
-            ok = parse_float(v, 1e-3, 100.0, &d) == 0;
-            o->pos_std_max = (float)d;
+        } else if (fo != NULL) {
+            ok = parse_float(v, fo->lo, fo->hi, &d) == 0;
+            *fo->dst = (float)d;
         } else if (strcmp(a, "--rt-priority") == 0) {
             ok = parse_int(v, 1, 99, &o->rt_priority) == 0;
         } else if (strcmp(a, "--lockstep") == 0) {
