@@ -54,7 +54,8 @@ def doc_files(notes: bool = True) -> list[str]:
     are checked for paths and history, not run."""
     files = [ROOT / README, *sorted((ROOT / "docs").glob("*.md")),
              *(sorted((ROOT / "docs" / "notes").glob("*.md")) if notes else ()),
-             *sorted((ROOT / "firmware_module").rglob("README.md"))]
+             *sorted((ROOT / "firmware_module").rglob("README.md")),
+             *sorted((ROOT / "host_tests").rglob("README.md"))]   # the stand-in of PX4, the Cortex-M harness
     return [str(f.relative_to(ROOT)) for f in files]
 
 
@@ -820,7 +821,7 @@ def test_the_checks_see_what_they_are_for():
     """The rules above reject what they are for and accept what is fine."""
     bad = ["see `../../shared/notes/px4-module.md`", "docs: `/work/shared/notes/x.md`", "made after issue 12",
            "issue 15's bar", "in this session", "Wave 3 of the plan", "The brief for this work said"]
-    fine = ["`firmware_module/px4_standin`", "out/campaign", "a wave of threads", "#include <math.h>", "0.5 m/s",
+    fine = ["`host_tests/px4_standin`", "out/campaign", "a wave of threads", "#include <math.h>", "0.5 m/s",
             "$PWD/generated/float", "https://docs.px4.io/main/en/"]
     for s in bad:
         assert any(rx.search(s) for rx, _ in OUTSIDE + HISTORY), s
@@ -1127,8 +1128,8 @@ RULES: list[tuple[str, str, str, Callable | None]] = [
     (r"make px4_\S+( gz_\w+)?( EXTERNAL_MODULES_LOCATION=\S.*)?", "external", "needs a PX4 tree",
      lambda ws, m: _module_tree(m.group(0))),
     (r"cyclictest .*", "external", "rt-tests, a measurement of the machine, not of this project", None),
-    (r"python firmware_module/px4_standin/msg/gen_topics\.py", "covered", GEN_TOPICS, lambda ws, m: _covered(GEN_TOPICS)),
-    (r"python firmware_module/px4_standin/params/gen_params\.py", "covered", GEN_PARAMS, lambda ws, m: _covered(GEN_PARAMS)),
+    (r"python host_tests/px4_standin/msg/gen_topics\.py", "covered", GEN_TOPICS, lambda ws, m: _covered(GEN_TOPICS)),
+    (r"python host_tests/px4_standin/params/gen_params\.py", "covered", GEN_PARAMS, lambda ws, m: _covered(GEN_PARAMS)),
     (r"python -m codegen\.sim\.flightlog (.*)", "shell", "in the workspace",
      lambda ws, m: _shell(ws, "python -m codegen.sim.flightlog " + " ".join(concrete(["-"] + shlex.split(m.group(1)))[1:]))),
 ]
@@ -1223,7 +1224,7 @@ def workspace(tmp_path_factory):
     linked (read only: every output a quoted command names lands in the workspace), generated/
     copied (the commands that regenerate it write the copy)."""
     ws = tmp_path_factory.mktemp("docs_workspace")
-    for name in ("codegen", "firmware_module", "templates"):
+    for name in ("codegen", "firmware_module", "host_tests", "templates"):
         (ws / name).symlink_to(ROOT / name)
     shutil.copytree(ROOT / "generated", ws / "generated")
     (ws / "docs").mkdir()

@@ -1,7 +1,7 @@
 """The module in the loop under ThreadSanitizer and AddressSanitizer + UBSan (issue 13).
 
 ThreadSanitizer cannot be preloaded into a Python interpreter, so the flight runs in a C++ driver
-(firmware_module/sim/module_sim_main.cpp: the module on the stand-in's runtime with the Commander
+(host_tests/module_harness/module_sim_main.cpp: the module on the stand-in's runtime with the Commander
 stand-in; the vehicle hovers, the module is engaged, waypoints arrive, and the in-flight events
 happen: estimator resets of position and heading, position stale, `payload_mpc stop` and `start`
 while flying, the mode left and re-entered, PMPC_EN off and on, and a final stop).  Under

@@ -1,5 +1,5 @@
 """The PX4 module class compiles with PX4's flags against the stand-in of the PX4 API
-(firmware_module/px4_standin; MODULE_NAME defined as px4_add_module does), for the float and the double generated code, and the module's files
+(host_tests/px4_standin; MODULE_NAME defined as px4_add_module does), for the float and the double generated code, and the module's files
 are consistent (parameters of module.yaml are the ones the class reads; names <= 16 characters)."""
 import re
 import shutil
@@ -19,7 +19,7 @@ FLAGS = ["-std=c++17", "-Werror", "-Wall", "-Wextra", "-Wdouble-promotion", "-Ws
 def test_module_compiles_with_px4_flags(gen_dirs, precision, tmp_path):
     cxx = shutil.which("g++") or shutil.which("c++")
     assert cxx, "a C++ compiler is required"
-    res = subprocess.run([cxx, *FLAGS, '-DMODULE_NAME="payload_mpc"', "-c", str(MODULE / "PayloadMpc.cpp"), "-I", str(FW / "px4_standin"),
+    res = subprocess.run([cxx, *FLAGS, '-DMODULE_NAME="payload_mpc"', "-c", str(MODULE / "PayloadMpc.cpp"), "-I", str(ROOT / "host_tests" / "px4_standin"),
                           "-I", str(FW / "adapter"), "-I", str(gen_dirs[precision]), "-o", str(tmp_path / "m.o")],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
@@ -84,3 +84,17 @@ def test_build_files_list_every_generated_source(gen_dirs):
                      (FW / "src" / "CMakeLists.txt").read_text())
     assert not (MODULE / "Kconfig").exists()
     assert re.search(r"^payload_mpc start$", (FW / "etc" / "extras.txt").read_text(), re.M)
+
+
+def test_firmware_module_holds_only_what_a_build_uses():
+    """firmware_module/ is what a user hands to PX4 (EXTERNAL_MODULES_LOCATION: src/ with the module,
+    msg/, etc/) or builds as the companion CMake package (CMakeLists.txt, cmake/, adapter/, companion/,
+    examples/): the stand-in of PX4, the module's flight harness and the Cortex-M harness are test
+    equipment under host_tests/, and nothing in firmware_module/ names them (a PX4 tree provides the
+    headers the stand-in stands in for; the host builds pass -I host_tests/px4_standin)."""
+    top = {p.name for p in FW.iterdir()}
+    assert top <= {"CMakeLists.txt", "adapter", "cmake", "companion", "etc", "examples", "msg", "src"}, top
+    named = [(str(p.relative_to(ROOT)), word) for p in sorted(FW.rglob("*")) if p.is_file()
+             for word in ("px4_standin", "module_harness", "cortex_m", "host_tests")
+             if word in p.read_text(errors="replace")]
+    assert not named, named

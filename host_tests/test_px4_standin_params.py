@@ -17,12 +17,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 FW = ROOT / "firmware_module"
-STANDIN = FW / "px4_standin"
+STANDIN = ROOT / "host_tests" / "px4_standin"
 PARAMS = STANDIN / "params"
 MODULE_YAML = FW / "src" / "modules" / "payload_mpc" / "module.yaml"
 PX4_YAML = PARAMS / "px4_params.yaml"
 HEADER = STANDIN / "parameters" / "px4_parameters.hpp"
-TESTDIR = Path(__file__).resolve().parent / "px4_standin"
+TESTDIR = STANDIN / "checks"
 FLAGS = ["-std=c++17", "-Werror", "-Wall", "-Wextra", "-Wdouble-promotion", "-Wshadow", "-Wfloat-equal",
          "-fno-exceptions", "-fno-rtti"]
 
@@ -53,7 +53,7 @@ def test_px4_parameters_hpp_is_current(tmp_path):
     out = tmp_path / "px4_parameters.hpp"
     res = run("gen_params.py", "--out", str(out))
     assert res.returncode == 0, res.stderr
-    assert out.read_bytes() == HEADER.read_bytes(), "stale: run python firmware_module/px4_standin/params/gen_params.py"
+    assert out.read_bytes() == HEADER.read_bytes(), "stale: run python host_tests/px4_standin/params/gen_params.py"
 
 
 def test_header_lists_every_parameter_sorted_with_its_type():

@@ -1,10 +1,10 @@
-"""The PX4 stand-in's runtime (firmware_module/px4_standin/runtime) behaves as PX4 does where the
+"""The PX4 stand-in's runtime (host_tests/px4_standin/runtime) behaves as PX4 does where the
 module relies on it: uORB publish/copy/queue/generation semantics, callbacks that schedule work
 items, work queues and intervals on the simulated clock, tasks whose sleeps end at exact simulated
 times, ModuleBase start/stop/status (also stop while a task runs), the orb_* C API, perf counters,
 reset; and the lock-step clock makes runs deterministic whatever the real-time delays.
 
-The behaviour checks live in a C++ test program (host_tests/px4_standin_runtime/test_runtime.cpp:
+The behaviour checks live in a C++ test program (host_tests/px4_standin/checks/test_runtime.cpp:
 each subtest asserts its expectations and prints "<name> OK"), built here with PX4's warning flags
 three times: plain, -fsanitize=thread, and -fsanitize=address,undefined (a sanitizer report fails
 the run).
@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-STANDIN = ROOT / "firmware_module" / "px4_standin"
-TESTDIR = ROOT / "host_tests" / "px4_standin_runtime"
+STANDIN = ROOT / "host_tests" / "px4_standin"
+TESTDIR = STANDIN / "checks"
 FLAGS = ["-std=c++17", "-Werror", "-Wall", "-Wextra", "-Wshadow", "-Wdouble-promotion", "-fno-exceptions", "-fno-rtti",
          "-O1", "-g", "-pthread"]
 VARIANTS = {

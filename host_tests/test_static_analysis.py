@@ -58,7 +58,7 @@ def test_cppcheck_clean(gen_dirs):
     gen = gen_dirs["float"]
     res = cppcheck(c_sources(gen), gen, FW / "adapter")
     assert res.returncode == 0, res.stdout + res.stderr
-    res = cppcheck([FW / "src" / "modules" / "payload_mpc" / "PayloadMpc.cpp"], FW / "px4_standin", FW / "adapter", gen,
+    res = cppcheck([FW / "src" / "modules" / "payload_mpc" / "PayloadMpc.cpp"], ROOT / "host_tests" / "px4_standin", FW / "adapter", gen,
                    cxx=True)
     assert res.returncode == 0, res.stdout + res.stderr
 
@@ -67,7 +67,7 @@ def test_clang_tidy_clean(gen_dirs):
     gen = gen_dirs["float"]
     res = clang_tidy(c_sources(gen), gen, FW / "adapter")
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-2000:]
-    res = clang_tidy([FW / "src" / "modules" / "payload_mpc" / "PayloadMpc.cpp"], FW / "px4_standin", FW / "adapter", gen,
+    res = clang_tidy([FW / "src" / "modules" / "payload_mpc" / "PayloadMpc.cpp"], ROOT / "host_tests" / "px4_standin", FW / "adapter", gen,
                      cxx=True)
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-2000:]
 

@@ -1,4 +1,4 @@
-"""Cross build for Cortex-M (firmware_module/target) and the emulated target against the host build.
+"""Cross build for Cortex-M (host_tests/cortex_m) and the emulated target against the host build.
 
 The three images (Cortex-M7 float and double, Cortex-M4 float) are built once per module with the
 strict flags (-Werror among them).  The emulator (unicorn, Cortex-M7 model) replays a short

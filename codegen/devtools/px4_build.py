@@ -14,7 +14,7 @@ Each unit is also compiled with ``-fstack-usage``; the report lists every functi
 compares), the largest frames, for nuttx the object sizes (text/data/bss, arm-none-eabi-size) and
 ``sizeof(PayloadMpc)`` on both (a probe unit defines an array of that many bytes; nm -S reads its
 size).  Exit status 1 when a unit does not compile or a NuttX frame exceeds STACK_MAX, with the
-function and its frame size on stderr.  The PX4 API comes from firmware_module/px4_standin, the C
+function and its frame size on stderr.  The PX4 API comes from host_tests/px4_standin, the C
 library from newlib (NuttX's own headers are not here: px4_flags.OMITTED says what that leaves out).
 """
 from __future__ import annotations
@@ -35,8 +35,8 @@ ROOT = Path(__file__).resolve().parents[2]          # the repository
 FIRMWARE = ROOT / "firmware_module"
 MODULE_DIR = FIRMWARE / "src" / "modules" / "payload_mpc"
 MODULE_CMAKE = MODULE_DIR / "CMakeLists.txt"
-STANDIN = FIRMWARE / "px4_standin"
-VISIBILITY_H = ROOT / "firmware_module" / "px4_standin" / "visibility.h"
+STANDIN = ROOT / "host_tests" / "px4_standin"    # the PX4 API (a PX4 tree has the real headers)
+VISIBILITY_H = STANDIN / "visibility.h"
 PRECISIONS = ("float", "double")
 #: the module class whose size the probe measures, and its header
 MODULE_CLASS, MODULE_HEADER = "PayloadMpc", "PayloadMpc.hpp"
@@ -418,7 +418,7 @@ def _gen_dirs(args, out: Path, precisions, cfg_loader) -> dict:
 def run(args, cfg_loader) -> dict:
     if not MODULE_CMAKE.exists() or not VISIBILITY_H.exists():
         raise Px4BuildError(f"{MODULE_CMAKE} not found: px4-build needs a source checkout of the repository "
-                            "(firmware_module/ next to codegen/); an installed wheel does not ship it")
+                            "(firmware_module/ and host_tests/ next to codegen/); an installed wheel does not ship them")
     platforms = px4_flags.PLATFORMS if args.platform == "both" else (args.platform,)
     precisions = PRECISIONS if args.precision == "both" else (args.precision,)
     for plat in platforms:

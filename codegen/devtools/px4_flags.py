@@ -75,7 +75,7 @@ class FlagGroup:
         return SOURCES[self.source].cite()
 
 
-#: the placeholder for the path of the visibility.h stand-in (firmware_module/px4_standin/visibility.h)
+#: the placeholder for the path of the visibility.h stand-in (host_tests/px4_standin/visibility.h)
 VISIBILITY = "<visibility.h>"
 #: the placeholder for the module's STACK_MAX (read from its CMakeLists.txt)
 STACK_MAX = "<STACK_MAX>"
@@ -151,7 +151,7 @@ OMITTED: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
      "skip the toolchain's <sys/cdefs.h> and <sys/reent.h> for NuttX's libc headers; with newlib's headers in "
      "their place <math.h> needs them", ("nuttx",)),
     ("NuttX include directories (nuttx/include, include/cxx, arch/...)", "nuttx_os",
-     "NuttX is not here: newlib's C headers stand in for NuttX's; the PX4 API comes from firmware_module/px4_standin",
+     "NuttX is not here: newlib's C headers stand in for NuttX's; the PX4 API comes from host_tests/px4_standin",
      ("nuttx",)),
     ("-ffixed-r10 -finstrument-functions", "nuttx_os", "only with CONFIG_ARMV7M_STACKCHECK (the stackcheck boards)",
      ("nuttx",)),

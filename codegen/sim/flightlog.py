@@ -16,7 +16,7 @@ docs/en/dev_log/ulog_file_format.md, commit 1e905bd5dc0b81d4421328008239c430894b
 formats (nested types allowed), 'A' subscriptions, 'D' data; little endian, fields packed). Topics,
 with PX4's field lists (the commits are those of the .msg files read):
 - vehicle_attitude_setpoint (msg/versioned/VehicleAttitudeSetpoint.msg at PX4 03bf4a5e, as
-  firmware_module/px4_standin/msg/fields.toml): q_d (w x y z, FRD body -> NED) and thrust_body
+  host_tests/px4_standin/msg/fields.toml): q_d (w x y z, FRD body -> NED) and thrust_body
   (normalized, thrust_body[2] = -throttle);
 - vehicle_attitude (msg/versioned/VehicleAttitude.msg at 03bf4a5e): q;
 - hover_thrust_estimate (msg/HoverThrustEstimate.msg at 03bf4a5e): hover_thrust, valid;

@@ -1,9 +1,9 @@
 """Fly a mission through the compiled PX4 module (`simulate --through module`).
 
 The PayloadMpc class (firmware_module/src/modules/payload_mpc) is compiled with the generated code,
-the adapter and the PX4 stand-in's runtime (firmware_module/px4_standin: in-process uORB, work
+the adapter and the PX4 stand-in's runtime (host_tests/px4_standin: in-process uORB, work
 queues and tasks on a lock-step simulated clock, parameter store) into one shared library with the
-harness firmware_module/sim/module_sim.cpp (a stand-in of Commander's external-mode management).
+harness host_tests/module_harness/module_sim.cpp (a stand-in of Commander's external-mode management).
 This module drives it from the simulation, as PX4 would see the vehicle:
 
 - the plant (MuJoCo, or the rigid model) lives in its world frame W (z up, the model's frame);
@@ -40,7 +40,8 @@ from .sensors import GROUP_POSITION, SensorModel
 
 ROOT = Path(__file__).resolve().parents[2]
 FW = ROOT / "firmware_module"
-STANDIN = FW / "px4_standin"
+STANDIN = ROOT / "host_tests" / "px4_standin"
+HARNESS = ROOT / "host_tests" / "module_harness"
 MODULE = FW / "src" / "modules" / "payload_mpc"
 
 NAV_POSCTL, NAV_LOITER, NAV_EXTERNAL1 = 2, 4, 23
@@ -54,7 +55,7 @@ SANITIZERS = {None: [], "thread": ["-fsanitize=thread"],
 
 def sources(gen_dir: Path) -> tuple[list[Path], list[Path]]:
     """(C++ sources, C sources) of the harness library."""
-    cxx = [MODULE / "PayloadMpc.cpp", FW / "sim" / "module_sim.cpp", STANDIN / "params" / "param_store.cpp",
+    cxx = [MODULE / "PayloadMpc.cpp", HARNESS / "module_sim.cpp", STANDIN / "params" / "param_store.cpp",
            STANDIN / "uORB" / "topics" / "topics.cpp", STANDIN / "uORB" / "topics" / "uORBTopics.cpp",
            *sorted((STANDIN / "runtime").glob("*.cpp"))]
     c = [FW / "adapter" / "sp_adapter.c", *(gen_dir / f"{n}.c" for n in ("sp_kf", "sp_mpc", "sp_plan"))]
@@ -72,10 +73,10 @@ def _objects(gen_dir: Path, out_dir: Path, sanitize: str | None, opt: str) -> tu
         raise ModuleSimError(f"{MODULE / 'PayloadMpc.cpp'} not found: --through module needs a source checkout of the "
                              "repository (the PX4 module and its stand-in are not part of the wheel)")
     cxx_src, c_src = sources(gen_dir)
-    inc = ["-I", str(STANDIN), "-I", str(FW / "adapter"), "-I", str(gen_dir), "-I", str(FW / "sim")]
+    inc = ["-I", str(STANDIN), "-I", str(FW / "adapter"), "-I", str(gen_dir), "-I", str(HARNESS)]
     flags = [opt, "-g", *SANITIZERS[sanitize]]
     h = hashlib.sha256(repr((flags, CXXFLAGS, CFLAGS)).encode())
-    for p in sorted({*cxx_src, *c_src, *STANDIN.rglob("*.h"), *STANDIN.rglob("*.hpp"), *(FW / "sim").glob("*"),
+    for p in sorted({*cxx_src, *c_src, *STANDIN.rglob("*.h"), *STANDIN.rglob("*.hpp"), *HARNESS.glob("*"),
                      *MODULE.glob("*.hpp"), *(FW / "adapter").glob("*.h"), *gen_dir.glob("*.h")}):
         h.update(p.name.encode() + p.read_bytes())
     key = h.hexdigest()[:16]
@@ -107,13 +108,13 @@ def build(gen_dir: Path, out_dir: Path, sanitize: str | None = None, opt: str = 
 
 
 def build_driver(gen_dir: Path, out_dir: Path, sanitize: str | None = None, opt: str = "-O1") -> Path:
-    """firmware_module/sim/module_sim_main.cpp linked with the harness: the module's flight without
+    """host_tests/module_harness/module_sim_main.cpp linked with the harness: the module's flight without
     Python, for ThreadSanitizer (which cannot be preloaded into a Python interpreter) and ASan."""
     objs, flags, key = _objects(gen_dir, out_dir, sanitize, opt)
     exe = out_dir / f"module_sim_main_{key}"
     if not exe.exists():
-        main = FW / "sim" / "module_sim_main.cpp"
-        inc = ["-I", str(FW / "sim")]
+        main = HARNESS / "module_sim_main.cpp"
+        inc = ["-I", str(HARNESS)]
         tmp = exe.with_suffix(".tmp")
         _run([_cxx(), *CXXFLAGS, *flags, '-DMODULE_NAME="module_sim_main"', *inc, str(main), *map(str, objs), "-o",
               str(tmp), "-lm"])
@@ -137,7 +138,7 @@ class Harness:
     def __init__(self, lib_path: Path):
         import cffi
         self.ffi = cffi.FFI()
-        self.ffi.cdef(cbuild.cdef_of(FW / "sim" / "module_sim.h"))
+        self.ffi.cdef(cbuild.cdef_of(HARNESS / "module_sim.h"))
         self.ffi.cdef(cbuild.cdef_of(FW / "adapter" / "sp_adapter.h"))
         self.lib = self.ffi.dlopen(str(lib_path))
 

@@ -1,6 +1,6 @@
 """Cortex-M7/M4 builds of the generated code and their instruction-counting emulation.
 
-build.py cross-compiles (firmware_module/target/CMakeLists.txt with the GNU Arm toolchain); elf.py
+build.py cross-compiles (host_tests/cortex_m/CMakeLists.txt with the GNU Arm toolchain); elf.py
 reads the build (sizes, symbols, stack); emulator.py runs it instruction by instruction in
 unicorn; replay.py replays recorded inputs through the target and the host build and compares
 them; report.py is `python -m codegen bench target`."""

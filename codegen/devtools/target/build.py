@@ -1,4 +1,4 @@
-"""Cross build of the generated code for Cortex-M (firmware_module/target/CMakeLists.txt with the
+"""Cross build of the generated code for Cortex-M (host_tests/cortex_m/CMakeLists.txt with the
 GNU Arm toolchain: the three components plus a bare-metal harness, linked for the STM32F765).
 
 Instruction counts and the emulator: emulator.py; ELF sizes, symbols, stack: elf.py."""
@@ -15,8 +15,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[3]   # the repository
 FIRMWARE = ROOT / "firmware_module"
-TARGET_SRC = FIRMWARE / "target"
-TOOLCHAIN = FIRMWARE / "cmake" / "arm-none-eabi.cmake"
+TARGET_SRC = ROOT / "host_tests" / "cortex_m"
+TOOLCHAIN = TARGET_SRC / "arm-none-eabi.cmake"
 
 FLASH_BASE, FLASH_SIZE = 0x08000000, 2 * 1024 * 1024
 RAM_BASE, RAM_SIZE = 0x20000000, 512 * 1024       # STM32F765
@@ -40,7 +40,7 @@ def toolchain_missing() -> str | None:
     """None when the sources (a checkout), the cross toolchain and cmake are there, else what is missing."""
     if not TOOLCHAIN.exists():
         return (f"{TOOLCHAIN} not found: the target build needs a source checkout of the repository "
-                "(firmware_module/ next to codegen/); an installed wheel does not ship it")
+                "(host_tests/cortex_m/ next to codegen/); an installed wheel does not ship it")
     missing = [t for t in ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-nm", "cmake")
                if shutil.which(t) is None]
     if missing:
