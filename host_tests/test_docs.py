@@ -313,139 +313,126 @@ def _shipped_t_plan(_):
 
 
 def _readme_figures() -> dict[str, Figure]:
+    """The README's headline table: every figure of its prose."""
     F = {}
-    # what is generated: dimensions and horizons (the generator's manifest)
-    F["model states"] = Figure("the model's {} states and, by default,", MAN, ("dimensions", "nx"))
-    F["disturbance components"] = Figure("a {}-component force disturbance", MAN,
-                                         lambda m: len(m["kf_prediction"]["state_names"]) - m["dimensions"]["nx"])
-    F["filter states"] = Figure("force disturbance ({})", MAN, lambda m: len(m["kf_prediction"]["state_names"]))
-    F["MPC horizon"] = Figure("`sp_mpc_`), N = {} at", MAN, ("dimensions", "mpc_horizon"))
-    F["MPC sampling time"] = Figure("N = 50 at {} s,", MAN, ("config", "mpc", "sampling_time"), "{:g}")
-    F["planner horizon"] = Figure("`sp_plan_`), N = {}, Gaussian", MAN, ("dimensions", "planner_horizon"))
-    # identify, simulate
-    F["identify's intervals"] = Figure("(with {} % intervals)", "", Const("codegen.workflows.identify",
-                                       "round(100 * math.erf(m.Z95 / math.sqrt(2)))"))
-    F["MuJoCo cable links (regenerating)"] = Figure("for a {}-link cable and a PX4-like attitude loop, with", "",
-                                                    Const("codegen.sim.mujoco_plant", "m.MujocoParams().links"))
-    F["final offset window"] = Figure("from the last waypoint over the last {} s)", "",
-                                      Const("codegen.sim.metrics", "m.FINAL_WINDOW"), "{:g}")
-    # the estimator
-    F["disturbance_q"] = Figure("(a random walk of density `disturbance_q`, {} N^2/s)", MAN,
-                                ("config", "estimator", "disturbance_q"), "{:g}")
-    F["filter states (estimator)"] = Figure("The filter estimates it ({} states:", MAN,
-                                            lambda m: len(m["kf_prediction"]["state_names"]))
-    F["model states (estimator)"] = Figure("states: the model's {}, then d_x", MAN, ("dimensions", "nx"))
-    hover = "docs/flights/holdout_hover_wind.json"
-    cable = "docs/flights/holdout_hover_cable.json"
-    F["held-out hover in wind"] = Figure("the payload is {} cm from its waypoint in a", hover, ("final_offset_m",), cm)
-    F["held-out wind"] = Figure("from its waypoint in a {} m/s wind and", hover, ("conditions", "wind_mps", 0), "{:g}")
-    F["held-out hover with cable"] = Figure("wind and {} cm with a", cable, ("final_offset_m",), cm)
-    F["held-out cable mass"] = Figure("cm with a {} kg cable;", cable, ("conditions", "cable_mass_kg"), "{:g}")
-    dist = r"^## Disturbance estimation"
-    F["square wind speed"] = Figure("the square flown in a {} m/s wind", REPORT,
-                                    lambda t: float(re.search(r"steady wind ([\d.]+) m/s", t).group(1)), "{:g}")
-    F["square wind, rigid, estimated"] = Figure("ends {} cm off on the rigid plant", REPORT,
-                                                Cell(dist, "rigid", "final offset, estimated [cm]"), "{:.1f}")
-    F["square wind, MuJoCo, estimated"] = Figure("rigid plant and {} cm on MuJoCo", REPORT,
-                                                 Cell(dist, "mujoco", "final offset, estimated [cm]"), "{:.1f}")
-    F["paper's estimator states"] = Figure("where the paper's {}-state estimator", MAN, ("dimensions", "nx"))
-    F["square wind, rigid, none"] = Figure("estimator leaves {} and", REPORT, Cell(dist, "rigid", "final offset, none [cm]"),
-                                           "{:.1f}")
-    F["square wind, MuJoCo, none"] = Figure("leaves 13.5 and {} cm", REPORT, Cell(dist, "mujoco", "final offset, none [cm]"),
-                                            "{:.1f}")
-    F["model states (paper)"] = Figure("is the paper's {}-state design", MAN, ("dimensions", "nx"))
-    # PX4 and the companion
-    F["control rate"] = Figure("SET_ATTITUDE_TARGET out at {} Hz", MAN, ("config", "mpc", "rate"), "{:g}")
-    F["square over MAVLink"] = Figure("--trajectory square`: Delta_RMSE {} % against", "docs/flights/square_mavlink.json",
-                                      ("delta_rmse_pct",), "{:.2f}")
-    F["square, Python loop, MuJoCo"] = Figure("against the Python loop's {} % on the same plant", RES,
-                                              run("mujoco:square/2/estimated") + ("delta_rmse_pct",), "{:.2f}")
-    F["t_plan"] = Figure("({} s in the shipped configurations)", "", _shipped_t_plan, "{:g}")
-    F["planner worst solve on the M7 [ms]"] = Figure("worst mission solve: {} ms of CPU on a", TGT, ("planner_ms_at_f_cpu",),
-                                                     "{:.0f}")
-    F["f_cpu (planner)"] = Figure("Cortex-M7 at {} MHz in float (6.50 M", TGT, ("f_cpu_hz",), lambda v: f"{v / 1e6:g}")
-    F["planner worst solve on the M7"] = Figure("in float ({} M instructions, `bench target`", TGT,
-                                                ("planner_instructions_max",), mega2)
-    F["planner worst solve on the host"] = Figure("CPU time), {} ms on this host", PLN,
-                                                  lambda p: max(v["generated"]["time_ms"] for v in p["problems"].values()), "{:.2f}")
-    F["t_plan (both fit)"] = Figure("Both fit {} s.", TGT, ("t_plan_s",), "{:g}")
-    F["planner iteration cap"] = Figure("At its iteration cap ({} per block, not reached", MAN,
-                                        ("config", "planner", "max_iterations"))
-    F["planner at its cap"] = Figure("the planner takes {} M instructions,", TGT, ("planner_cap", "instructions_at_cap"), mega1)
-    F["planner at its cap [ms]"] = Figure("M instructions, {} ms on the M7", TGT, ("planner_cap_ms_at_f_cpu",), "{:.0f}")
-    F["double image RAM"] = Figure("static RAM is {} KB in double", TGT, ("sizes", "m7_double", "image", "ram"), kb)
-    F["float image RAM"] = Figure("KB in double against {} KB in float", TGT, ("sizes", "m7_float", "image", "ram"), kb)
-    # the Cortex-M and host benchmarks (the shipped default)
-    F["f_cpu"] = Figure("On a Cortex-M7 at {} MHz in float (`python", TGT, ("f_cpu_hz",), lambda v: f"{v / 1e6:g}")
-    F["filter + MPC median"] = Figure("filter + MPC take {} instructions in a mission's", TGT,
-                                      lambda t: t["kf_instructions"] + t["mpc_instructions_median"], thousands)
-    F["filter + MPC share"] = Figure("median step ({} % of the", TGT, ("cpu_share_loop_median",), lambda v: f"{100 * v:.1f}")
-    F["control period"] = Figure("% of the {} ms period)", MAN, ("config", "mpc", "rate"), lambda v: f"{1000 / v:g}")
-    F["filter + MPC share, stress"] = Figure("{} % under stress", TGT, ("cpu_share_loop_stress_max",), lambda v: f"{100 * v:.1f}")
+    row = r"^\| what \| measured \| from \|"     # the headline table
+    # filter + MPC on the Cortex-M7 (bench target)
+    F["filter + MPC median"] = Figure("| filter + MPC, per control step | {} instructions in a mission's median step", TGT,
+                                      lambda t: t["kf_instructions"] + t["mpc_instructions_median"], thousands, after=row)
+    F["f_cpu"] = Figure("on a Cortex-M7 at {} MHz in float:", TGT, ("f_cpu_hz",), lambda v: f"{v / 1e6:g}", after=row)
+    F["filter + MPC share"] = Figure("in float: {} % of the", TGT, ("cpu_share_loop_median",), lambda v: f"{100 * v:.1f}",
+                                     after=row)
+    F["control period"] = Figure("% of the {} ms period,", MAN, ("config", "mpc", "rate"), lambda v: f"{1000 / v:g}", after=row)
     F["filter + MPC share, cap"] = Figure("at most {} % at the MPC's work cap", TGT, ("cpu_share_loop_cap_max",),
-                                          lambda v: f"{100 * v:.1f}")
-    F["planner worst solve"] = Figure("worst mission solve {} M instructions", TGT, ("planner_instructions_max",), mega2)
-    F["planner worst solve [ms]"] = Figure("M instructions ({} ms of its", TGT, ("planner_ms_at_f_cpu",), "{:.0f}")
-    F["planner period"] = Figure("ms of its {} s period)", MAN, ("config", "planner", "rate"), lambda v: f"{1 / v:g}")
-    F["module flash"] = Figure("flight controller takes {} B of flash", TGT, ("flash_bytes",), thousands)
-    F["module RAM"] = Figure("B of flash and {} B of RAM", TGT, ("ram_bytes",), thousands)
-    F["module budget"] = Figure("(budget: {} B each)", TGT, ("module_budget", "budget_bytes"), thousands)
-    for j in range(3):
+                                          lambda v: f"{100 * v:.1f}", after=row)
+    # the MPC and the planner on the host (bench mpc, bench planner) and the planner on the M7
+    F["MPC vs DAQP, median"] = Figure("median solve {}x the time of DAQP's C library", MPCB, ("ratio_median_vs_daqp_blocks",),
+                                      "{:.2f}", after=row)
+    F["MPC vs DAQP, worst"] = Figure("({}x in the worst instance)", MPCB, ("ratio_max_vs_daqp_blocks",), "{:.2f}", after=row)
+    F["planner worst solve"] = Figure("worst mission solve {} M instructions", TGT, ("planner_instructions_max",), mega2,
+                                      after=row)
+    F["planner worst solve [ms]"] = Figure("M instructions, {} ms on the M7", TGT, ("planner_ms_at_f_cpu",), "{:.0f}", after=row)
+    F["t_plan"] = Figure("within its {} s lead;", TGT, ("t_plan_s",), "{:g}", after=row)
+    F["t_plan, shipped"] = Figure("within its {} s lead;", "", _shipped_t_plan, "{:g}", after=row)
+    F["planner vs HPIPM"] = Figure("on the host {}x the time of CasADi's HPIPM", PLN, ("ratio_median_vs_casadi_hpipm_blocks",),
+                                   "{:.3f}", after=row)
+    # tracking against the paper (the evaluation) and over MAVLink
+    F["square spacing"] = Figure("| tracking, square at dt = {} s |", REPORT, Cell(r"^## Table I:", 2, "dt [s]"), "{:g}", after=row)
+    e, m = run("square/2/estimated"), run("mujoco:square/2/estimated")
+    F["square, rigid"] = Figure("Delta_RMSE {} % (rigid plant)", RES, e + ("delta_rmse_pct",), pct_signed, after=row)
+    F["square, MuJoCo"] = Figure("(rigid plant) / {} % (MuJoCo)", RES, m + ("delta_rmse_pct",), pct_signed, after=row)
+    F["square, paper"] = Figure("against the paper's {} % in Gazebo", REPORT, Cell(r"^## Table I:", 2, "Delta [%]", r"\(([\d.]+)\)"),
+                                "{:.2f}", after=row)
+    F["square swing theta_l"] = Figure("swing estimation RMSE {}, {#} rad against", RES, e + ("est_rmse", "theta_l"), "{:.3f}",
+                                       after=row)
+    F["square swing phi_l"] = Figure("swing estimation RMSE {#}, {} rad against", RES, e + ("est_rmse", "phi_l"), "{:.3f}", after=row)
+    for j, col in enumerate(("theta_l [rad]", "phi_l [rad]")):
+        cells = ["{#}"] * 2
+        cells[j] = "{}"
+        F[f"square swing, paper {col}"] = Figure(f"rad against the paper's {cells[0]}, {cells[1]} |", REPORT,
+                                                 Cell(r"^## Table II:", 2, col, r"\(([\d.]+)\)"), "{:.3f}", after=row)
+    F["square over MAVLink"] = Figure("the same square on MuJoCo: Delta_RMSE {} % against", "docs/flights/square_mavlink.json",
+                                      ("delta_rmse_pct",), "{:.2f}", after=row)
+    F["square, Python loop, MuJoCo"] = Figure("against {} % in the Python loop", RES, m + ("delta_rmse_pct",), "{:.2f}", after=row)
+    # the campaign and the soak
+    F["campaign missions"] = Figure("| {} seeded missions on MuJoCo", CAMP, ("missions_recorded",), thousands, after=row)
+    for j, q in enumerate(("p50", "p90", "max")):
         cells = ["{#}"] * 3
         cells[j] = "{}"
-        F[f"working-set capacity {j}"] = Figure(f"working sets ({' / '.join(cells)} rows)", MAN,
-                                                ("config", "mpc", "working_set_capacity", j))
-    F["planner iteration cap (headline)"] = Figure("at its iteration cap ({} per block) would", MAN,
-                                                   ("config", "planner", "max_iterations"))
-    F["planner at its cap (headline)"] = Figure("would take {} M instructions", TGT, ("planner_cap", "instructions_at_cap"), mega1)
-    F["planner at its cap [ms] (headline)"] = Figure("M instructions ({} ms), which no", TGT, ("planner_cap_ms_at_f_cpu",),
-                                                     "{:.0f}")
-    F["MPC vs DAQP, median"] = Figure("median solve takes {}x the time of DAQP's", MPCB, ("ratio_median_vs_daqp_blocks",),
-                                      "{:.2f}")
-    F["MPC vs DAQP, worst"] = Figure("optimum ({}x in the worst instance)", MPCB, ("ratio_max_vs_daqp_blocks",), "{:.2f}")
-    F["planner vs HPIPM"] = Figure("the planner {}x the time of CasADi's HPIPM", PLN, ("ratio_median_vs_casadi_hpipm_blocks",),
-                                   "{:.3f}")
-    F["planner vs piqp"] = Figure("piqp on the same blocks: {}x)", PLN, ("ratio_median_vs_piqp_blocks",), "{:.3f}")
-    F["planner problems"] = Figure("(median over {} problems;", PLN, lambda p: len(p["problems"]),
-                                   lambda v: ["zero", "one", "two", "three", "four", "five", "six"][v])
-    F["planner iterations within HPIPM's"] = Figure("with {} interior-point iterations per block than HPIPM", PLN,
-                                                    ("iterations_per_block_within_hpipm",), lambda v: "no more" if v else "more")
-    F["paper's design states (performance)"] = Figure("gives the paper's {}-state design as context", MAN, ("dimensions", "nx"))
-    # headline
-    F["MuJoCo cable links"] = Figure("a MuJoCo plant with a {}-link cable", "",
-                                     Const("codegen.sim.mujoco_plant", "m.MujocoParams().links"))
-    F["evaluation runs"] = Figure("--jobs 1` ({} runs in", RES, lambda r: len(r["runs"]))
-    F["evaluation wall time"] = Figure("runs in {} s on one process)", RES, ("wall_time_s",), "{:.0f}")
-    F["evaluation processes"] = Figure("s on {} process)", RES, ("jobs",),
-                                       lambda v: {1: "one"}.get(v, str(v)))
-    F["square cable length"] = Figure("Square trajectory, l = {} m,", RES, run("square/2/estimated") + ("plant_model", "cable_length"),
-                                      "{:g}")
-    F["square payload mass"] = Figure("l = 2 m, m_l = {} kg,", RES, run("square/2/estimated") + ("plant_model", "payload_mass"),
-                                      "{:g}")
-    F["float vs double, Delta"] = Figure("float build is within {} pp and", RES, lambda r: _float_vs_double(r, "delta"),
-                                         "{:.2f}")
-    F["float vs double, swing"] = Figure("pp and {} rad of it on every mission", RES, lambda r: _float_vs_double(r, "swing"),
-                                         sci1)
-    for i, dt in enumerate(("1.5", "2", "2.5")):
-        row = f"| {float(dt):.1f} s | "
-        e, m = run(f"square/{dt}/estimated"), run(f"mujoco:square/{dt}/estimated")
-        F[f"Table, spacing {dt}"] = Figure("| {} s | {#} / ", REPORT, Cell(r"^## Table I:", i + 1, "dt [s]"), "{:.1f}")
-        F[f"Table, Delta rigid {dt}"] = Figure(row + "{} / {#} % (", RES, e + ("delta_rmse_pct",), pct_signed)
-        F[f"Table, Delta MuJoCo {dt}"] = Figure(row + "{#} / {} % (", RES, m + ("delta_rmse_pct",), pct_signed)
-        F[f"Table, paper Delta {dt}"] = Figure(row + "{#} / {#} % ({} %) |", REPORT,
-                                               Cell(r"^## Table I:", i + 1, "Delta [%]", r"\(([\d.]+)\)"), "{:.2f}")
-        swing = row + "{#} / {#} % ({#} %) | "
-        for j, (src, ang) in enumerate(((e, "theta_l"), (e, "phi_l"), (m, "theta_l"), (m, "phi_l"))):
-            cells = ["{#}"] * 4
-            cells[j] = "{}"
-            F[f"Table, swing {ang} {'rigid' if j < 2 else 'MuJoCo'} {dt}"] = Figure(
-                swing + f"{cells[0]}, {cells[1]} / {cells[2]}, {cells[3]} rad (", RES, src + ("est_rmse", ang), "{:.3f}")
-        for j, col in enumerate(("theta_l [rad]", "phi_l [rad]")):
-            cells = ["{#}"] * 2
-            cells[j] = "{}"
-            F[f"Table, paper swing {col} {dt}"] = Figure(swing + "{#}, {#} / {#}, {#} rad " + f"({cells[0]}, {cells[1]}) |",
-                                                         REPORT, Cell(r"^## Table II:", i + 1, col, r"\(([\d.]+)\)"), "{:.3f}")
+        F[f"campaign final offset {q}"] = Figure("final offset p50 / p90 / max " + " / ".join(cells) + " m", CAMP,
+                                                 ("metrics", "final_offset_m", q), "{:.3f}", after=row)
+    SOAK = "docs/reliability/soak.json"
+    F["soak (headline): hour"] = Figure("| {} hour of flight", SOAK, ("duration_s",), lambda v: {3600.0: "one"}.get(v, f"{v / 3600:g}"),
+                             after=row)
+    F["soak (headline): steps"] = Figure("hour of flight ({} control steps)", SOAK, ("steps",), thousands, after=row)
+    F["soak (headline): statuses"] = Figure("no NaN, {} filter and MPC status OK", SOAK,
+                                 lambda d: "every" if (d["finite"] and set(d["kf_status_counts"]) == {"0"}
+                                                      and set(d["mpc_status_counts"]) == {"0"}) else "not every", "{}",
+                                 after=row)
+    # the firmware's footprint
+    F["module flash"] = Figure("flight controller: {} B of flash", TGT, ("flash_bytes",), thousands, after=row)
+    F["module RAM"] = Figure("B of flash and {} B of RAM", TGT, ("ram_bytes",), thousands, after=row)
+    F["module budget"] = Figure("(budget: {} B each)", TGT, ("module_budget", "budget_bytes"), thousands, after=row)
+    F["paper's design states"] = Figure("the paper's {}-state design as context", MAN, ("dimensions", "nx"))
     return F
+
+
+def _moved_from_readme() -> dict[str, Figure]:
+    """docs/components.md's summary of what is generated and what the estimator assumes, and
+    docs/performance.md's paragraph on where the planner runs."""
+    F, C, PF = {}, "docs/components.md", "docs/performance.md"
+    # what is generated: dimensions and horizons (the generator's manifest)
+    F["model states"] = Figure("the model's {} states and, by default,", MAN, ("dimensions", "nx"), doc=C)
+    F["disturbance components"] = Figure("a {}-component force disturbance", MAN,
+                                         lambda m: len(m["kf_prediction"]["state_names"]) - m["dimensions"]["nx"], doc=C)
+    F["filter states"] = Figure("force disturbance ({})", MAN, lambda m: len(m["kf_prediction"]["state_names"]), doc=C)
+    F["MPC horizon"] = Figure("`sp_mpc_`), N = {} at", MAN, ("dimensions", "mpc_horizon"), doc=C)
+    F["MPC sampling time"] = Figure("N = 50 at {} s,", MAN, ("config", "mpc", "sampling_time"), "{:g}", doc=C)
+    F["planner horizon"] = Figure("`sp_plan_`), N = {}, Gaussian", MAN, ("dimensions", "planner_horizon"), doc=C)
+    # what the estimator assumes
+    F["disturbance_q"] = Figure("(a random walk of density `disturbance_q`, {} N^2/s)", MAN,
+                                ("config", "estimator", "disturbance_q"), "{:g}", doc=C)
+    F["filter states (estimator)"] = Figure("The filter estimates it ({} states:", MAN,
+                                            lambda m: len(m["kf_prediction"]["state_names"]), doc=C)
+    F["model states (estimator)"] = Figure("states: the model's {}, then d_x", MAN, ("dimensions", "nx"), doc=C)
+    hover = "docs/flights/holdout_hover_wind.json"
+    cable = "docs/flights/holdout_hover_cable.json"
+    F["held-out hover in wind"] = Figure("the payload is {} cm from its waypoint in a", hover, ("final_offset_m",), cm, doc=C)
+    F["held-out wind"] = Figure("from its waypoint in a {} m/s wind and", hover, ("conditions", "wind_mps", 0), "{:g}", doc=C)
+    F["held-out hover with cable"] = Figure("wind and {} cm with a", cable, ("final_offset_m",), cm, doc=C)
+    F["held-out cable mass"] = Figure("cm with a {} kg cable;", cable, ("conditions", "cable_mass_kg"), "{:g}", doc=C)
+    dist = r"^## Disturbance estimation"
+    F["square wind speed"] = Figure("the square flown in a {} m/s wind", REPORT,
+                                    lambda t: float(re.search(r"steady wind ([\d.]+) m/s", t).group(1)), "{:g}", doc=C)
+    F["square wind, rigid, estimated"] = Figure("ends {} cm off on the rigid plant", REPORT,
+                                                Cell(dist, "rigid", "final offset, estimated [cm]"), "{:.1f}", doc=C)
+    F["square wind, MuJoCo, estimated"] = Figure("rigid plant and {} cm on MuJoCo", REPORT,
+                                                 Cell(dist, "mujoco", "final offset, estimated [cm]"), "{:.1f}", doc=C)
+    F["paper's estimator states"] = Figure("where the paper's {}-state estimator", MAN, ("dimensions", "nx"), doc=C)
+    F["square wind, rigid, none"] = Figure("estimator leaves {} and", REPORT, Cell(dist, "rigid", "final offset, none [cm]"),
+                                           "{:.1f}", doc=C)
+    F["square wind, MuJoCo, none"] = Figure("leaves 13.5 and {} cm", REPORT, Cell(dist, "mujoco", "final offset, none [cm]"),
+                                            "{:.1f}", doc=C)
+    F["model states (paper)"] = Figure("is the paper's {}-state design", MAN, ("dimensions", "nx"), doc=C)
+    # where the planner runs, and planner.t_plan
+    F["t_plan"] = Figure("({} s in the shipped configurations)", "", _shipped_t_plan, "{:g}", doc=PF)
+    F["planner worst solve on the M7 [ms]"] = Figure("worst mission solve: {} ms of CPU on a", TGT, ("planner_ms_at_f_cpu",),
+                                                     "{:.0f}", doc=PF)
+    F["f_cpu (planner)"] = Figure("Cortex-M7 at {} MHz in float (6.50 M", TGT, ("f_cpu_hz",), lambda v: f"{v / 1e6:g}", doc=PF)
+    F["planner worst solve on the M7"] = Figure("in float ({} M instructions, `bench target`", TGT,
+                                                ("planner_instructions_max",), mega2, doc=PF)
+    F["planner worst solve on the host"] = Figure("CPU time), {} ms on this host", PLN,
+                                                  lambda p: max(v["generated"]["time_ms"] for v in p["problems"].values()), "{:.2f}",
+                                                  doc=PF)
+    F["t_plan (both fit)"] = Figure("Both fit {} s.", TGT, ("t_plan_s",), "{:g}", doc=PF)
+    F["planner iteration cap"] = Figure("At its iteration cap ({} per block, not reached", MAN,
+                                        ("config", "planner", "max_iterations"), doc=PF)
+    F["planner at its cap"] = Figure("the planner takes {} M instructions,", TGT, ("planner_cap", "instructions_at_cap"), mega1,
+                                     doc=PF)
+    F["planner at its cap [ms]"] = Figure("M instructions, {} ms on the M7", TGT, ("planner_cap_ms_at_f_cpu",), "{:.0f}", doc=PF)
+    F["double image RAM"] = Figure("static RAM is {} KB in double", TGT, ("sizes", "m7_double", "image", "ram"), kb, doc=PF)
+    F["float image RAM"] = Figure("KB in double against {} KB in float", TGT, ("sizes", "m7_float", "image", "ram"), kb, doc=PF)
+    return {f"{v.doc}: {k}": v for k, v in F.items()}
 
 
 def _row(label: str, n: int, j: int, sep=" | ", unit="") -> str:
@@ -631,7 +618,7 @@ def _docs_figures() -> dict[str, Figure]:
     return F
 
 
-FIGURES = {**_readme_figures(), **_docs_figures()}
+FIGURES = {**_readme_figures(), **_moved_from_readme(), **_docs_figures()}
 
 #: numbers in the README's prose that are names, not figures
 NOT_FIGURES = {
@@ -701,7 +688,7 @@ def test_a_stale_or_new_figure_fails():
     stale = raw.replace("53,265 instructions", "47,660 instructions", 1)
     _, missing = _figure_spans(README, stale)
     assert any(m.startswith("filter + MPC median:") and "'53,265'" in m and "'47,660'" in m for m in missing), missing
-    added = raw.replace("## Layout", "The planner's plan takes 42 ms on a Raspberry Pi.\n\n## Layout", 1)
+    added = raw.replace("## Documentation", "The planner's plan takes 42 ms on a Raspberry Pi.\n\n## Documentation", 1)
     assert [n for n in loose_numbers(added) if "'42'" in n] and not loose_numbers(raw)
 
 
@@ -1125,11 +1112,13 @@ RULES: list[tuple[str, str, str, Callable | None]] = [
     (r"build/sp_companion --help", "shell", "in the workspace", lambda ws, m: _shell(ws, m.group(0))),
     (r"build/sp_companion (--listen .*)", "external", "flies PX4 (SITL or a vehicle) on UDP 14540",
      lambda ws, m: _companion_options(ws, m.group(0))),
-    (r"make px4_\S+( gz_\w+)?( EXTERNAL_MODULES_LOCATION=\S.*)?", "external", "needs a PX4 tree",
+    (r"make (?:-C \S+ )?px4_\S+( gz_\w+)?( EXTERNAL_MODULES_LOCATION=\S.*)?", "external", "needs a PX4 tree",
      lambda ws, m: _module_tree(m.group(0))),
     (r"cyclictest .*", "external", "rt-tests, a measurement of the machine, not of this project", None),
     (r"python host_tests/px4_standin/msg/gen_topics\.py", "covered", GEN_TOPICS, lambda ws, m: _covered(GEN_TOPICS)),
     (r"python host_tests/px4_standin/params/gen_params\.py", "covered", GEN_PARAMS, lambda ws, m: _covered(GEN_PARAMS)),
+    (r"python -m codegen\.devtools\.docfigures --out (\S+)", "shell", "in the workspace",
+     lambda ws, m: _shell(ws, m.group(0))),
     (r"python -m codegen\.sim\.flightlog (.*)", "shell", "in the workspace",
      lambda ws, m: _shell(ws, "python -m codegen.sim.flightlog " + " ".join(concrete(["-"] + shlex.split(m.group(1)))[1:]))),
 ]
