@@ -726,7 +726,7 @@ def test_flight_sources_are_what_their_commands_write():
     """Each docs/flights/*.json was written by the command quoted beside its figures: the JSON's
     mission, plant, build, duration, feedback, seed and conditions are the command's."""
     from codegen.cli import build_parser, check_simulate
-    from codegen.workflows.evaluate import load_trajectory
+    from codegen.workflows.simulate import load_trajectory
     problems = []
     flights = flight_sources()
     on_disk = {str(p.relative_to(ROOT)) for p in FLIGHTS.glob("*.json")}
