@@ -191,7 +191,7 @@ def test_rigid_plant_wind_force_is_the_drag_of_the_relative_velocity(default_cfg
     no drag and keeps its velocity (to the RK4 rounding); without the force it slows down."""
     import argparse
     from codegen.sim.plant import Plant
-    from codegen.workflows.evaluate import conditions
+    from codegen.workflows.simulate import conditions
     model = derive(default_cfg).model
     args = argparse.Namespace(plant="rigid", wind=(1.5, -0.5, 0.2), turbulence=None, k_att=None, cable_mass=None,
                               noise_scale=None, seed=0)
