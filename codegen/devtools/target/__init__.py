@@ -4,7 +4,7 @@ build.py cross-compiles (host_tests/cortex_m/CMakeLists.txt with the GNU Arm too
 reads the build (sizes, symbols, stack); emulator.py runs it instruction by instruction in
 unicorn; replay.py replays recorded inputs through the target and the host build and compares
 them; report.py is `python -m codegen bench target`."""
-from .build import (CPUS, ENTRY_POINTS, F_CPU_HZ, FIRMWARE, FLASH_SIZE, LOOP_HZ, PLANNER_HZ, RAM_SIZE, ROOT,  # noqa: F401
+from .build import (CPUS, ENTRY_POINTS, F_CPU_HZ, FLASH_SIZE, LOOP_HZ, PLANNER_HZ, RAM_SIZE, ROOT,  # noqa: F401
                     STACK_RESERVE, TARGET_SRC,
                     Build, TargetError, build, build_info, toolchain_missing)
 from .elf import heap_symbols, size_report, stack_report, undefined_references  # noqa: F401

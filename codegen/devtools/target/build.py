@@ -14,7 +14,6 @@ from pathlib import Path
 
 
 ROOT = Path(__file__).resolve().parents[3]   # the repository
-FIRMWARE = ROOT / "firmware_module"
 TARGET_SRC = ROOT / "host_tests" / "cortex_m"
 TOOLCHAIN = TARGET_SRC / "arm-none-eabi.cmake"
 

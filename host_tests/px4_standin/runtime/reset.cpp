@@ -13,7 +13,8 @@
 
 using namespace px4_standin;
 
-static void (*g_reset_hooks[16])(void);
+enum { MAX_RESET_HOOKS = 16 };
+static void (*g_reset_hooks[MAX_RESET_HOOKS])(void);
 static int g_reset_hook_count = 0;
 
 int px4_standin_register_reset_hook(void (*hook)(void))
@@ -26,7 +27,7 @@ int px4_standin_register_reset_hook(void (*hook)(void))
 		}
 	}
 
-	if (hook == nullptr || g_reset_hook_count >= 16) {
+	if (hook == nullptr || g_reset_hook_count >= MAX_RESET_HOOKS) {
 		return -1;
 	}
 
@@ -48,7 +49,7 @@ void px4_standin_reset(void)
 	log_reset();
 
 	int n;
-	void (*hooks[16])(void);
+	void (*hooks[MAX_RESET_HOOKS])(void);
 	{
 		std::lock_guard<std::mutex> lg(rt().mtx);
 		n = g_reset_hook_count;
