@@ -61,6 +61,13 @@ def integer(name, v, lo=None, hi=None, *, error=None, subject="", why_hi="") -> 
     return v
 
 
+def _above(name, v, lo):
+    v = number(name, v)
+    if not v > lo:
+        raise ConfigError(f"{name}: must be > {lo:g}, got {v!r}")
+    return v
+
+
 def positive(name, v):
     v = number(name, v)
     if v <= 0.0:
@@ -161,6 +168,7 @@ SCHEMA = {
     "model": {
         "gravity": positive, "uav_mass": positive, "payload_mass": positive,
         "cable_length": positive, "uav_drag": nonnegative, "payload_drag": nonnegative,
+        "cable_mass": nonnegative,
     },
     "fcu": {"gain": vector(3, positive), "tau": vector(3, positive)},
     "estimator": {
@@ -169,6 +177,9 @@ SCHEMA = {
         "max_gap": positive,
         "gate_position": positive, "gate_attitude": positive, "gate_timeout": positive,
         "disturbance": choice(*DISTURBANCE_MODELS), "disturbance_q": positive, "disturbance_p0": positive,
+        "guard_window": lambda n, v: integer(n, v, 2, 100000, why_hi=" (updates)"),
+        "guard_nis_bound": lambda n, v: _above(n, v, 1.0), "guard_mass_tolerance": positive,
+        "guard_mass_chi2": positive, "guard_persistence": positive,
     },
     "mpc": {
         "rate": positive, "horizon": horizon, "sampling_time": positive,
@@ -194,8 +205,34 @@ SCHEMA = {
 #: While estimator.disturbance is "none" the other two have no effect, and none of the three is
 #: in to_dict() (so neither in the digest nor in the manifest): a configuration without them
 #: has the digest, and the generated code, it had before they existed.
-OPTIONAL = {"estimator": {"disturbance": "none", "disturbance_q": 1.0, "disturbance_p0": 1.0}}
+#: model.cable_mass [kg]: the mass of a uniform rigid cable (generator/model.py), default 0 (the
+#: paper's massless cable), at most model.payload_mass (CABLE_MASS_MAX_RATIO).  At 0 it is not in
+#: to_dict() either: a configuration without it, or with 0, has the digest, the manifest and the
+#: generated code it had before the field existed.
+OPTIONAL = {"estimator": {"disturbance": "none", "disturbance_q": 1.0, "disturbance_p0": 1.0},
+            "model": {"cable_mass": 0.0}}
 DISTURBANCE_KEYS = tuple(OPTIONAL["estimator"])
+
+#: The filter's mismatch guard (sp_kf.h; docs/reliability.md), optional keys of [estimator]:
+#:   guard_window [updates]: N, the exponential window of the normalized innovations (weight
+#:     1 - 1/N per update; its sums hold about N updates, its chi-squared equivalent 2 N - 1);
+#:   guard_nis_bound [-]: the bound on the window's NIS per degree of freedom (a chi-squared
+#:     quantile over its degrees of freedom; default.toml says which);
+#:   guard_mass_tolerance [-]: the mass error, as a fraction of model.payload_mass, that the
+#:     disturbance estimate d_z may imply (|d_z| / g) before it counts as evidence;
+#:   guard_mass_chi2 [-]: and by how much: (|d_z| - band)^2 > guard_mass_chi2 P_dz;
+#:   guard_persistence [s]: the evidence must hold this long to declare a mismatch (and be
+#:     absent this long to clear it).
+#: At their defaults they are not in to_dict() (so neither in the digest nor in the manifest): a
+#: configuration has the digest it had before they existed.
+GUARD_DEFAULTS = {"guard_window": 200, "guard_nis_bound": 1.2, "guard_mass_tolerance": 0.1,
+                  "guard_mass_chi2": 10.83, "guard_persistence": 1.0}
+OPTIONAL["estimator"].update(GUARD_DEFAULTS)
+
+#: model.cable_mass is at most this times model.payload_mass: the model holds the cable straight
+#: (a rigid rod), which a real cable is while the payload's weight tensions it along its whole
+#: length; a cable heavier than what it carries swings as a chain, in shapes of its own.
+CABLE_MASS_MAX_RATIO = 1.0
 
 
 @dataclass(frozen=True)
@@ -206,6 +243,7 @@ class ModelParams:
     cable_length: float
     uav_drag: float
     payload_drag: float
+    cable_mass: float = 0.0         # [kg] uniform rigid cable (OPTIONAL)
 
 
 @dataclass(frozen=True)
@@ -216,6 +254,7 @@ class FcuParams:
 
 @dataclass(frozen=True)
 class EstimatorParams:
+    # the mismatch guard's fields (GUARD) come last, with their defaults
     rate: float
     q_nominal_dt: float
     Q: tuple
@@ -229,6 +268,11 @@ class EstimatorParams:
     disturbance: str = "none"       # "none" | "split" (OPTIONAL)
     disturbance_q: float = 1.0      # [N^2/s] random-walk spectral density of each disturbance state
     disturbance_p0: float = 1.0     # [N^2] initial variance of each disturbance state
+    guard_window: int = GUARD_DEFAULTS["guard_window"]                  # [updates] (GUARD)
+    guard_nis_bound: float = GUARD_DEFAULTS["guard_nis_bound"]          # [-]
+    guard_mass_tolerance: float = GUARD_DEFAULTS["guard_mass_tolerance"]  # [-] of model.payload_mass
+    guard_mass_chi2: float = GUARD_DEFAULTS["guard_mass_chi2"]          # [-]
+    guard_persistence: float = GUARD_DEFAULTS["guard_persistence"]      # [s]
 
 
 @dataclass(frozen=True)
@@ -272,9 +316,12 @@ class Config:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("name")
+        _omit_guard_defaults(d["estimator"])
         if self.estimator.disturbance == "none":        # no effect then: not part of the values (OPTIONAL)
             for key in DISTURBANCE_KEYS:
                 d["estimator"].pop(key)
+        if self.model.cable_mass == 0.0:                # the massless cable: as before the field existed (OPTIONAL)
+            d["model"].pop("cable_mass")
         return _lists(d)
 
     def digest(self) -> str:
@@ -288,7 +335,14 @@ class Config:
     @property
     def hover_thrust(self) -> float:
         m = self.model
-        return (m.uav_mass + m.payload_mass) * m.gravity
+        return (m.uav_mass + m.payload_mass + m.cable_mass) * m.gravity
+
+
+def _omit_guard_defaults(est: dict):
+    """The mismatch guard's keys at their defaults are not part of the values (GUARD_DEFAULTS)."""
+    for key, v in GUARD_DEFAULTS.items():
+        if est[key] == v:
+            est.pop(key)
 
 
 def _lists(o):
@@ -329,7 +383,7 @@ def from_dict(raw: dict, name: str = "config") -> Config:
                 raise ConfigError(f"{section}.{key}: missing key")
         if section == "estimator" and values.get("disturbance") == "none":
             # validated, but without effect: held at their defaults, so that equal values compare equal
-            values.update({k: v for k, v in OPTIONAL["estimator"].items() if k != "disturbance"})
+            values.update({k: OPTIONAL["estimator"][k] for k in DISTURBANCE_KEYS if k != "disturbance"})
         sections[section] = _CLASSES[section](**values)
     cfg = Config(**sections, name=name)
     _cross_checks(cfg)
@@ -338,6 +392,10 @@ def from_dict(raw: dict, name: str = "config") -> Config:
 
 def _cross_checks(cfg: Config):
     e, m, p = cfg.estimator, cfg.mpc, cfg.planner
+    mod = cfg.model
+    if mod.cable_mass > CABLE_MASS_MAX_RATIO * mod.payload_mass:
+        raise ConfigError(f"model.cable_mass: must be <= model.payload_mass = {mod.payload_mass:g} kg (the model's cable "
+                          f"is a rigid rod, held straight by the payload's weight), got {mod.cable_mass:g}")
     if e.dt_max < 1.0 / e.rate:
         raise ConfigError(f"estimator.dt_max: must be >= the nominal interval 1/rate = {1.0 / e.rate:g} s, got {e.dt_max:g}")
     if e.max_gap < e.dt_max:

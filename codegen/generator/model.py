@@ -1,18 +1,34 @@
 """Coupled UAV-payload model, derived symbolically in CasADi from the Lagrangian.
 
 Generalized coordinates q = (x, y, z, theta_l, phi_l) (UAV position in the world frame, z up;
-payload swing angles, R_LW = Rx(phi_l) Ry(theta_l)).  Taut massless cable of length l:
+payload swing angles, R_LW = Rx(phi_l) Ry(theta_l)).  Taut cable of length l, a uniform rigid rod
+of mass m_c (model.cable_mass; 0, the paper's massless cable, by default):
 
     s_l = s_uav + l [-sin(theta_l), cos(theta_l) sin(phi_l), -cos(theta_l) cos(phi_l)]
 
-    T   = 1/2 (m_u |ds_uav|^2 + m_l |ds_l|^2),   V = g (m_u z + m_l z_l)
+    T   = 1/2 (m_u |ds_uav|^2 + m_l |ds_l|^2) + T_c,   V = g (m_u z + m_l z_l) + V_c
     Ray = 1/2 d_uav |ds_uav|^2 + 1/2 d_l |ds_l|^2                 (linear air drag, Rayleigh)
     d/dt dL/dq' - dL/dq + dRay/dq' = [R_BW [0,0,F]^T ; 0 ; 0],    R_BW = Ry(theta) Rx(phi)
 
-so M(q) q'' = Q_thrust - dRay/dq' + dL/dq - (d^2 L / dq' dq) q'.  The flight controller is a
+so M(q) q'' = Q_thrust - dRay/dq' + dL/dq - (d^2 L / dq' dq) q'.
+
+The cable.  Its point at the fraction sigma in [0, 1] of its length from the UAV is
+s(sigma) = (1 - sigma) s_uav + sigma s_l (the rod is straight), moving at
+v(sigma) = (1 - sigma) v_u + sigma v_l (v_u = ds_uav, v_l = ds_l), with mass m_c dsigma, so
+
+    T_c = m_c/2 int_0^1 |v(sigma)|^2 dsigma
+        = m_c/2 (|v_u|^2 int (1-sigma)^2 + 2 v_u.v_l int sigma (1-sigma) + |v_l|^2 int sigma^2)
+        = m_c/6 (|v_u|^2 + v_u.v_l + |v_l|^2)                    (the integrals are 1/3, 1/6, 1/3)
+    V_c = m_c g int_0^1 z(sigma) dsigma = m_c g (z + z_l)/2          (its centre of mass)
+
+(the rod's rotation about its own axis carries no energy: a line has no inertia about itself).
+The cable has no drag of its own and its ends are the UAV's centre of mass and the payload, so it
+adds no generalized force.  At hover it hangs straight down and the thrust carries the whole
+vehicle: F0 = (m_u + m_l + m_c) g.  The flight controller is a
 first-order lag per channel, a' = (K a_cmd - a) / tau.  Full state (13):
 x y z theta_l phi_l vx vy vz dtheta_l dphi_l theta phi F; input (3): theta_cmd phi_cmd F_cmd.
-Nothing here is typed in by hand beyond T, V, Ray and the thrust direction.
+Nothing here is typed in by hand beyond T, V, Ray and the thrust direction; M, the Coriolis
+terms and the forces are CasADi's derivatives of them.
 """
 from __future__ import annotations
 
@@ -67,6 +83,7 @@ class PayloadModel:
 def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
     m_u, m_l, l, g = params.uav_mass, params.payload_mass, params.cable_length, params.gravity
     d_u, d_l = params.uav_drag, params.payload_drag
+    m_c = params.cable_mass
 
     q = ca.SX.sym("q", 5)
     dq = ca.SX.sym("dq", 5)
@@ -79,6 +96,9 @@ def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
 
     T = 0.5 * (m_u * ca.dot(ds_uav, ds_uav) + m_l * ca.dot(ds_l, ds_l))
     V = g * (m_u * s_uav[2] + m_l * s_l[2])
+    if m_c != 0.0:      # the uniform rod (module docstring); without it the massless cable's expressions exactly
+        T = T + m_c / 6.0 * (ca.dot(ds_uav, ds_uav) + ca.dot(ds_uav, ds_l) + ca.dot(ds_l, ds_l))
+        V = V + m_c * g * 0.5 * (s_uav[2] + s_l[2])
     L = T - V
     ray = 0.5 * d_u * ca.dot(ds_uav, ds_uav) + 0.5 * d_l * ca.dot(ds_l, ds_l)
 
@@ -106,7 +126,7 @@ def derive(params: ModelParams, fcu: FcuParams) -> PayloadModel:
     Ef = ca.Function("E", [x], [T, V], ["x"], ["T", "V"])
     slf = ca.Function("s_l", [x], [s_l], ["x"], ["s_l"])
 
-    F0 = (m_u + m_l) * g
+    F0 = (m_u + m_l + m_c) * g
     x_h = np.zeros(NX)
     x_h[F_IDX] = F0
     u_h = np.array([0.0, 0.0, F0 / K[2]])
@@ -166,6 +186,20 @@ def mechanical_energy(model: PayloadModel, x: np.ndarray, thrust_potential: bool
 
 
 def swing_frequency(params: ModelParams) -> float:
-    """Undamped small-swing natural frequency sqrt(g (m_u + m_l) / (m_u l)) [rad/s]."""
-    return float(np.sqrt(params.gravity * (params.uav_mass + params.payload_mass)
-                         / (params.uav_mass * params.cable_length)))
+    """Undamped small-swing natural frequency [rad/s] of the coupled system at hover, attitude and
+    thrust held (no horizontal force):
+
+        w^2 = g m_t m_1 / (l (m_t m_2 - m_1^2)),   m_t = m_u + m_l + m_c,
+              m_1 = m_l + m_c/2,  m_2 = m_l + m_c/3,
+
+    sqrt(g (m_u + m_l) / (m_u l)) for the massless cable (m_c = 0).  Derivation, one axis (the two
+    decouple at hover): UAV position x, swing angle a, the cable's point at sigma at
+    x + sigma l sin(a), height -sigma l cos(a).  To second order
+      T = 1/2 m_u x'^2 + 1/2 m_l (x' + l a')^2 + m_c/2 int_0^1 (x' + sigma l a')^2 dsigma
+        = 1/2 m_t x'^2 + m_1 l x' a' + 1/2 m_2 l^2 a'^2,
+      V = m_l g l a^2/2 + m_c g (l/2) a^2/2 = 1/2 m_1 g l a^2   (+ const),
+    so M = [[m_t, m_1 l], [m_1 l, m_2 l^2]], K = diag(0, m_1 g l), and det(K - w^2 M) = 0 has the
+    root w = 0 (free translation) and w^2 = m_t m_1 g l / (m_t m_2 l^2 - m_1^2 l^2)."""
+    m_u, m_l, m_c = params.uav_mass, params.payload_mass, params.cable_mass
+    m_t, m_1, m_2 = m_u + m_l + m_c, m_l + m_c / 2.0, m_l + m_c / 3.0
+    return float(np.sqrt(params.gravity * m_t * m_1 / (params.cable_length * (m_t * m_2 - m_1 * m_1))))

@@ -28,10 +28,11 @@ def _config(source) -> Config:
 
 
 def hover(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
-    """Hover with the payload at rest: every state 0 but the thrust F = (m_u + m_l) g, held by
+    """Hover with the payload at rest: every state 0 but the thrust F = (m_u + m_l + m_c) g (the
+    cable's mass m_c too: the thrust carries the whole vehicle), held by
     the command F_cmd = F / K_F (the flight controller's lag has unit gain K_F on F)."""
     m = cfg.model
-    F0 = (m.uav_mass + m.payload_mass) * m.gravity
+    F0 = (m.uav_mass + m.payload_mass + m.cable_mass) * m.gravity
     x = np.zeros(len(STATE))
     x[STATE.index("F")] = F0
     return x, np.array([0.0, 0.0, F0 / cfg.fcu.gain[2]])

@@ -21,7 +21,7 @@ is part of the state, the input is its increment du):
     with       y_n = [s_uav + l (-theta_l, phi_l, -1); u]_n  (linearized payload position; command)
                W = diag(mpc.output_weights), R = diag(mpc.input_rate_weights), rho = mpc.slack_weight,
                lo/hi = (-tilt, -tilt, thrust_bounds[0] F0) / (tilt, tilt, thrust_bounds[1] F0),
-               F0 = (m_u + m_l) g.
+               F0 = (m_u + m_l + m_c) g (m_c: the cable's mass, model.cable_mass).
 
 The soft rows are two-sided with one slack each, as the C treats them (an active soft member sits
 at bound + lambda / rho: the 1/rho on the diagonal of its dual Hessian), i.e. a penalty
@@ -126,7 +126,7 @@ class MpcReference:
         self.N = int(m.horizon)
         self.ts = float(m.sampling_time)
         p = cfg.model
-        self.F0 = (p.uav_mass + p.payload_mass) * p.gravity
+        self.F0 = (p.uav_mass + p.payload_mass + p.cable_mass) * p.gravity
         # hover: everything at rest, F = F0, command (0, 0, F0 / K_F)
         self.x_hover = np.zeros(NX)
         self.x_hover[F_STATE] = self.F0

@@ -28,8 +28,9 @@ Problem (all variables in deviation from hover, xi = [x; u] - xi_h, xi_h = [x_ho
 
 Configuration values used (cfg.planner: horizon, sampling_time, input_rate_weights (R),
 tilt_bound, sigma; cfg.mpc: output_weights (W), velocity_bound (v_max), slack_weight (rho),
-thrust_bounds (u_lo[2], u_hi[2] = thrust_bounds x (m_u + m_l) g); cfg.model: masses, gravity,
-cable length; cfg.fcu: the thrust gain K_F for u_hover[2] = (m_u + m_l) g / K_F).
+thrust_bounds (u_lo[2], u_hi[2] = thrust_bounds x (m_u + m_l + m_c) g); cfg.model: masses (the
+cable's m_c too), gravity, cable length; cfg.fcu: the thrust gain K_F for
+u_hover[2] = (m_u + m_l + m_c) g / K_F).
 
 Units: positions m, angles rad, velocities m/s, thrust N, times s.  Augmented state index map
 (16): 0-12 = model state (x y z theta_l phi_l vx vy vz dtheta_l dphi_l theta phi F),
@@ -217,7 +218,7 @@ def stage_weights(times, waypoints, sigma):
 
 
 def hover_point(cfg):
-    """Hover with the payload at rest: every angle and rate 0, F = F0 = (m_u + m_l) g, and the
+    """Hover with the payload at rest: every angle and rate 0, F = F0 = (m_u + m_l + m_c) g, and the
     command holding it, u = (0, 0, F0 / K_F) (K_F: the flight controller's thrust gain).
     Returns (x_hover (13,), u_hover (3,))."""
     return _hover(cfg.model, cfg.fcu)
@@ -225,7 +226,7 @@ def hover_point(cfg):
 
 def _hover(model_params, fcu_params):
     m = model_params
-    F0 = (m.uav_mass + m.payload_mass) * m.gravity
+    F0 = (m.uav_mass + m.payload_mass + m.cable_mass) * m.gravity
     x_h = np.zeros(NXM)
     x_h[F_STATE] = F0
     return x_h, np.array([0.0, 0.0, F0 / fcu_params.gain[2]])
@@ -333,7 +334,7 @@ def build(cfg, xi0_abs, waypoints, N=None, d=None) -> PlannerQP:
     ts = float(p.sampling_time)
     Aa, Ba, xi_h = dynamics(cfg, ts)
     u_h = xi_h[NXM:]
-    F0 = (cfg.model.uav_mass + cfg.model.payload_mass) * cfg.model.gravity
+    F0 = (cfg.model.uav_mass + cfg.model.payload_mass + cfg.model.cable_mass) * cfg.model.gravity
     Cy, cy = output_map(cfg.model.cable_length)
     tilt = float(p.tilt_bound)
     xi0_abs = np.asarray(xi0_abs, dtype=float).reshape(NX)

@@ -24,7 +24,7 @@ with PX4's field lists (the commits are those of the .msg files read):
   esc[i].esc_rpm, the measured motor speeds; a propeller's thrust is proportional to its speed
   squared, so the rotors' total thrust is F = k_f sum_i rpm_i^2.
 The throttle maps to newtons linearly through hover, as firmware_module/adapter/sp_adapter.h does
-(F = throttle / hover_throttle x (m_u + m_l) g).
+(F = throttle / hover_throttle x (m_u + m_l + m_c) g, m_c the configuration's cable mass).
 """
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ class FlightLog:
     cmd: np.ndarray                  # (n, 3) theta_cmd, phi_cmd [rad], F_cmd [N], held from t[k] to t[k+1]
     meas: np.ndarray                 # (n, 3) theta, phi [rad], F [N] measured at t[k] (with noise)
     true: np.ndarray                 # (n, 3) the same without noise
-    hover_thrust: float              # [N] (m_u + m_l) g of the configuration
+    hover_thrust: float              # [N] (m_u + m_l + m_c) g of the configuration
     rpm: np.ndarray = field(default=None)  # (n, 4) measured motor speeds [rpm]
     k_f: float = 0.0                 # [N / rpm^2] per motor
 

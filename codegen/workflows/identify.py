@@ -37,7 +37,7 @@ Logs (read_log):
   F = sum rpm_i^2 / mean(sum rpm_i^2) x mean(F_cmd): k_f is not in the log, and the scale is fixed by
   the mean thrust equalling the mean command (true when the flight controller's static thrust gain
   is one). From a ULog K_F therefore measures the incremental gain about that mean, not PX4's
-  thrust scaling. F_hover = (m_u + m_l) g of --config.
+  thrust scaling. F_hover = (m_u + m_l + m_c) g of --config.
   All topics are put on one uniform grid at the attitude's median rate over the time all cover:
   set points held (the last sample at or before), measurements interpolated linearly.
 """

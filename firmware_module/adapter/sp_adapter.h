@@ -60,7 +60,7 @@ void sp_ad_thrust_attitude(float psi_f, float psi_h, float theta, float phi, flo
 /* ---- thrust: newtons <-> normalized throttle, linear through the hover point ---- */
 
 typedef struct sp_ad_thrust_map {
-    float hover_thrust_n;  /* [N] the model's hover thrust (m_u + m_l) g */
+    float hover_thrust_n;  /* [N] the model's hover thrust (m_u + m_l + m_c) g */
     float hover_throttle;  /* [-] PX4's hover throttle (MPC_THR_HOVER or the hover thrust estimate) */
     float throttle_min;    /* [-] */
     float throttle_max;    /* [-] */
