@@ -83,7 +83,8 @@ def _load(args) -> cfgmod.Config:
 
 
 #: what each command writes: option -> "file" or "dir" (checked before the command starts)
-OUTPUTS = {"generate": {"--out": "dir"}, "simulate": {"--json": "file", "--plot": "file", "--gen-dir": "dir"},
+OUTPUTS = {"generate": {"--out": "dir"}, "simulate": {"--json": "file", "--plot": "file", "--gen-dir": "dir",
+                                                      "--log": "file"},
            "evaluate": {"--out": "dir"}, "bench": {"--json": "file"},
            "identify": {"--out": "file", "--json": "file", "--plot": "file"},
            "campaign": {"--out": "dir"}, "px4-build": {"--out": "dir", "--json": "file"}, "mutate": {"--out": "dir"}}
@@ -298,6 +299,12 @@ def check_simulate(args, error) -> None:
                       "PX4's estimate, on the configuration's plant, at PX4's timing)")
     if args.realtime and args.through != "mavlink":
         error("--realtime: applies to --through mavlink only (the other paths run on the simulation's clock)")
+    if args.log is not None:
+        if args.log.suffix.lower() not in (".ulg", ".csv"):
+            error(f"--log {args.log}: the suffix sets the format: .ulg (PX4 ULog) or .csv, got "
+                  f"{args.log.suffix or 'none'!r}")
+        if args.through not in (None, "python"):
+            error(f"--log: applies to --through python (the loop whose sensors it logs), not --through {args.through}")
     check_conditions(args, error)
     args.through = args.through or "python"
     args.dt = 2.0 if args.dt is None and spacings else args.dt
@@ -425,6 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
             ("--attitude-tau", "S", "attitude-loop time constant [s] = 1 / --attitude-gain (give one of the two)"),
             ("--noise-scale", "S", "multiplies the sensor model's standard deviations (position and attitude)")):
         c.add_argument(opt, type=float, default=None, metavar=metavar, help=text)
+    s.add_argument("--log", type=Path, default=None, metavar="FILE",
+                   help="mission, --through python: write the flight as a PX4 ULog (FILE.ulg) or a CSV (FILE.csv) with "
+                        "what a vehicle logs (commands, attitude, position, ESC rpm; no payload state), for identify")
     s.add_argument("--realtime", action="store_true",
                    help="--through mavlink only: fly in real time (default: lock-step on the vehicle's clock)")
     s.set_defaults(func=cmd_simulate, parser=s)

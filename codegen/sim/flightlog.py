@@ -41,6 +41,14 @@ from .mujoco_plant import MujocoParams, MujocoPlant
 #: the three flight-controller states of the model's state vector: theta, phi, F
 _FCU_IDX = tuple(mdl.STATE_NAMES.index(n) for n in ("theta", "phi", "F"))
 CSV_COLUMNS = ("t", "theta_cmd", "phi_cmd", "F_cmd", "theta", "phi", "F")
+#: the CSV's position and velocity columns (a flight's log; model frame, z up) [m], [m/s]
+CSV_POSITION = ("x", "y", "z", "vx", "vy", "vz")
+#: std of each motor's thrust in a flight's log, fraction of its share [-] (as Noise.thrust)
+THRUST_NOISE = 0.01
+#: [m/s] std of the logged velocity (an RTK receiver's velocity noise is about 2 cm/s)
+VELOCITY_NOISE = 0.02
+#: motor speed at hover [rpm] (sets k_f: the rpm's scale, which the readers do not need)
+HOVER_RPM = 5000.0
 
 
 @dataclass(frozen=True)
@@ -71,6 +79,56 @@ class FlightLog:
     hover_thrust: float              # [N] (m_u + m_l + m_c) g of the configuration
     rpm: np.ndarray = field(default=None)  # (n, 4) measured motor speeds [rpm]
     k_f: float = 0.0                 # [N / rpm^2] per motor
+    pos: np.ndarray = field(default=None)  # (n, 3) measured UAV position [m] (model frame, z up), or None
+    vel: np.ndarray = field(default=None)  # (n, 3) logged UAV velocity [m/s], or None
+    pos_std: tuple = (0.0, 0.0)      # [m] the position sensor's std, horizontal and vertical (eph, epv)
+
+
+def _rpm(thrust: np.ndarray, hover: float, std: float, rng) -> tuple[np.ndarray, float, np.ndarray]:
+    """Four motors, each carrying a quarter of `thrust` [N] with its own relative noise `std`,
+    measured as whole rpm (hover at HOVER_RPM): (rpm (n, 4), k_f, the thrust they measure [N])."""
+    share = np.asarray(thrust)[:, None] / 4.0 * (1.0 + std * rng.standard_normal((len(thrust), 4)))
+    k_f = (hover / 4.0) / HOVER_RPM ** 2
+    rpm = np.rint(np.sqrt(np.maximum(share, 0.0) / k_f))
+    return rpm, k_f, k_f * np.sum(rpm ** 2, axis=1)
+
+
+def from_loop(rec, hover_thrust: float, sensors, seed: int = 0) -> FlightLog:
+    """The log of a closed-loop flight (closedloop.LoopRecord `rec`, flown with `sensors`): per loop
+    step k, the command sent at t[k] (held to t[k+1]), the attitude and position measured at t[k]
+    (`sensors` replayed: a fresh copy with its seed draws the loop's noise again), the thrust
+    as ESC rpm and the velocity with noise (THRUST_NOISE, VELOCITY_NOISE; seeded by `seed`).
+    hover_thrust: (m_u + m_l) g of the configuration flown [N] (the throttle's scale in a ULog)."""
+    import dataclasses
+    replay = dataclasses.replace(sensors)          # __post_init__ restarts its generator at its seed
+    y = np.empty((len(rec.t), 5))
+    held = None
+    from ..generator.names import GROUP_POSITION
+    for k, (tk, xk) in enumerate(zip(rec.t, rec.x_true)):
+        y[k], mask = replay.measure(xk, tk)
+        if mask & GROUP_POSITION:
+            held = y[k, 0:3].copy()
+        elif held is not None:                     # a dropped position sample: the last one held
+            y[k, 0:3] = held
+    rng = np.random.default_rng(seed + 1)
+    true = rec.x_true[:, list(_FCU_IDX)]
+    rpm, k_f, thrust = _rpm(true[:, 2], hover_thrust, THRUST_NOISE, rng)
+    meas = np.column_stack([y[:, 3], y[:, 4], thrust])
+    vi = [mdl.STATE_NAMES.index(n) for n in ("vx", "vy", "vz")]
+    vel = rec.x_true[:, vi] + VELOCITY_NOISE * rng.standard_normal((len(rec.t), 3))
+    return FlightLog(t=np.asarray(rec.t, dtype=float), cmd=np.asarray(rec.u, dtype=float), meas=meas, true=true,
+                     hover_thrust=hover_thrust, rpm=rpm, k_f=k_f, pos=y[:, 0:3].copy(), vel=vel,
+                     pos_std=(float(sensors.pos_std_xy), float(sensors.pos_std_z)))
+
+
+def save(log: FlightLog, path: Path, hover_throttle: float = 0.5) -> Path:
+    """Write the log as a PX4 ULog (suffix .ulg) or as CSV (.csv); another suffix is a ValueError."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".ulg":
+        return write_ulog(log, path, hover_throttle)
+    if suffix == ".csv":
+        return write_csv(log, path)
+    raise ValueError(f"{path}: the log's suffix must be .ulg (PX4 ULog) or .csv, got {suffix or 'none'!r}")
 
 
 def _steps(rng, n, dt, hold, amplitude, lead):
@@ -118,10 +176,7 @@ def fly(cfg: Config, params: MujocoParams | None = None, exc: Excitation | None 
     meas = true.copy()
     meas[:, 0:2] += noise.attitude * rng.standard_normal((len(t), 2))
     # four motors, each carrying a quarter of the thrust, each with its own noise; measured as rpm
-    share = true[:, 2:3] / 4.0 * (1.0 + noise.thrust * rng.standard_normal((len(t), 4)))
-    k_f = (hover_cmd / 4.0) / 5000.0 ** 2          # hover at 5000 rpm
-    rpm = np.rint(np.sqrt(np.maximum(share, 0.0) / k_f))
-    meas[:, 2] = k_f * np.sum(rpm ** 2, axis=1)
+    rpm, k_f, meas[:, 2] = _rpm(true[:, 2], hover_cmd, noise.thrust, rng)
     return FlightLog(t=t, cmd=u, meas=meas, true=true, hover_thrust=cfg.hover_thrust, rpm=rpm, k_f=k_f)
 
 
@@ -130,8 +185,10 @@ def fly(cfg: Config, params: MujocoParams | None = None, exc: Excitation | None 
 def write_csv(log: FlightLog, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = np.column_stack([log.t, log.cmd, log.meas])
-    np.savetxt(path, data, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.9g")
+    cols, data = CSV_COLUMNS, [log.t, log.cmd, log.meas]
+    if log.pos is not None:
+        cols, data = cols + CSV_POSITION, data + [log.pos, log.vel]
+    np.savetxt(path, np.column_stack(data), delimiter=",", header=",".join(cols), comments="", fmt="%.9g")
     return path
 
 
@@ -223,14 +280,29 @@ ESC_REPORT = ["uint64_t timestamp", "uint32_t esc_errorcount", "int32_t esc_rpm"
               "float esc_current", "float esc_temperature", "float motor_temperature", "uint8_t esc_address",
               "uint8_t esc_cmdcount", "uint8_t esc_state", "uint8_t actuator_function", "uint16_t failures",
               "int8_t esc_power"]
+LOCAL_POSITION = ["uint64_t timestamp", "uint64_t timestamp_sample", "bool xy_valid", "bool z_valid", "bool v_xy_valid",
+                  "bool v_z_valid", "float x", "float y", "float z", "float[2] delta_xy", "uint8_t xy_reset_counter",
+                  "float delta_z", "uint8_t z_reset_counter", "float vx", "float vy", "float vz", "float z_deriv",
+                  "float[2] delta_vxy", "uint8_t vxy_reset_counter", "float delta_vz", "uint8_t vz_reset_counter",
+                  "float ax", "float ay", "float az", "float heading", "float heading_var", "float unaided_heading",
+                  "float delta_heading", "uint8_t heading_reset_counter", "bool heading_good_for_control",
+                  "float tilt_var", "bool xy_global", "bool z_global", "uint64_t ref_timestamp", "double ref_lat",
+                  "double ref_lon", "float ref_alt", "bool dist_bottom_valid", "float dist_bottom",
+                  "float dist_bottom_var", "float delta_dist_bottom", "uint8_t dist_bottom_reset_counter",
+                  "uint8_t dist_bottom_sensor_bitfield", "float eph", "float epv", "float evh", "float evv",
+                  "bool dead_reckoning", "float vxy_max", "float vz_max", "float hagl_min", "float hagl_max_z",
+                  "float hagl_max_xy"]
 ESC_STATUS = ["uint64_t timestamp", "uint16_t counter", "uint16_t motor_temperature_counter", "uint8_t esc_count",
               "uint8_t esc_connectiontype", "uint8_t esc_online_flags", "uint8_t esc_armed_flags", "esc_report[8] esc"]
 
 
 def write_ulog(log: FlightLog, path: Path, hover_throttle: float = 0.5, t0_us: int = 10_000_000,
                topics: tuple = ("vehicle_attitude_setpoint", "vehicle_attitude", "hover_thrust_estimate",
-                                "esc_status")) -> Path:
-    """Write the log as a PX4 ULog (`topics`: which of the four to include, for tests of bad logs)."""
+                                "esc_status", "vehicle_local_position")) -> Path:
+    """Write the log as a PX4 ULog (`topics`: which to include, for tests of bad logs;
+    vehicle_local_position only if the log has the position)."""
+    if log.pos is None:
+        topics = tuple(tp for tp in topics if tp != "vehicle_local_position")
     w = UlogWriter(start_us=t0_us)
     w.info("sys_name", "suspended-payload-codegen flightlog (MuJoCo plant)")
     w.format("vehicle_attitude_setpoint", ATTITUDE_SETPOINT)
@@ -238,7 +310,9 @@ def write_ulog(log: FlightLog, path: Path, hover_throttle: float = 0.5, t0_us: i
     w.format("hover_thrust_estimate", HOVER_THRUST)
     w.format("esc_report", ESC_REPORT)
     w.format("esc_status", ESC_STATUS)
+    w.format("vehicle_local_position", LOCAL_POSITION)
     ids = {name: w.subscribe(name) for name in topics}
+    inf = float("inf")
     q_d = tilt_to_quat(log.cmd[:, 0], log.cmd[:, 1])
     q = tilt_to_quat(log.meas[:, 0], log.meas[:, 1])
     throttle = log.cmd[:, 2] / log.hover_thrust * hover_throttle
@@ -247,6 +321,14 @@ def write_ulog(log: FlightLog, path: Path, hover_throttle: float = 0.5, t0_us: i
         if "hover_thrust_estimate" in ids and k % 10 == 0:
             w.data(ids["hover_thrust_estimate"], {"timestamp": ts, "timestamp_sample": ts,
                                                    "hover_thrust": hover_throttle, "valid": True})
+        if "vehicle_local_position" in ids:
+            (x, y, z), (vx, vy, vz) = log.pos[k], log.vel[k]
+            w.data(ids["vehicle_local_position"], {
+                "timestamp": ts, "timestamp_sample": ts, "xy_valid": True, "z_valid": True, "v_xy_valid": True,
+                "v_z_valid": True, "x": float(x), "y": -float(y), "z": -float(z), "vx": float(vx), "vy": -float(vy),
+                "vz": -float(vz), "z_deriv": -float(vz), "heading": 0.0, "heading_good_for_control": True,
+                "eph": log.pos_std[0], "epv": log.pos_std[1], "evh": VELOCITY_NOISE, "evv": VELOCITY_NOISE,
+                "vxy_max": inf, "vz_max": inf, "hagl_min": inf, "hagl_max_z": inf, "hagl_max_xy": inf})
         if "vehicle_attitude" in ids:
             w.data(ids["vehicle_attitude"], {"timestamp": ts, "timestamp_sample": ts, "q": q[k].tolist()})
         if "esc_status" in ids:

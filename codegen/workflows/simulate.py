@@ -280,7 +280,7 @@ def main(cfg, args, plant_cfg=None) -> int:
         extra["lockstep"] = not args.realtime
     try:
         res = run_case(cfg, wp, feedback=args.feedback, seed=args.seed, gen_dir=args.gen_dir,
-                       keep=args.plot is not None, plant_cfg=plant_cfg, plant=args.plant, precision=args.precision,
+                       keep=args.plot is not None or getattr(args, "log", None) is not None, plant_cfg=plant_cfg, plant=args.plant, precision=args.precision,
                        duration=args.duration, through=args.through, **extra)
     except wpmod.WaypointError as exc:      # a mission the open-loop baseline cannot plan: name it
         raise wpmod.WaypointError(f"{mission_source(args)}: {exc}") from None
@@ -333,5 +333,11 @@ def main(cfg, args, plant_cfg=None) -> int:
     if args.plot:
         plot_case(res, wp, args.plot, f"{name}, {args.feedback} feedback, {args.precision}")
         print(f"wrote {args.plot}")
+    if getattr(args, "log", None) is not None:      # what a vehicle logs (sim/flightlog.py), for identify
+        from ..sim import flightlog
+        from ..sim.sensors import SensorModel
+        log = flightlog.from_loop(res["_rec"], cfg.hover_thrust, extra.get("sensors") or SensorModel(seed=args.seed),
+                                  seed=args.seed)
+        print(f"wrote {flightlog.save(log, args.log)} (the flight's log: {len(log.t)} samples)")
     ok = res["finite"] and set(s["mpc"]["status_counts"]) <= {"0", "1", "2", "3"}
     return 0 if ok else 1
