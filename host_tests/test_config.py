@@ -74,6 +74,11 @@ BAD = [
     ("model.payload_mass", float("nan"), "must be finite"),
     ("model.payload_mass", float("inf"), "must be finite"),
     ("model.payload_mass", KeyError, "model.payload_mass: missing key"),
+    ("model.cable_mass", -0.01, "must be >= 0"),
+    ("model.cable_mass", float("nan"), "must be finite"),
+    ("model.cable_mass", float("inf"), "must be finite"),
+    ("model.cable_mass", "0.1", "expected a number"),
+    ("model.cable_mass", 1.5000001, "must be <= model.payload_mass = 1.5 kg"),
 ]
 
 
@@ -89,7 +94,8 @@ def test_boundary_values_are_accepted():
     """The limits themselves pass (a strict check written as non-strict, or the reverse, fails
     here or in test_bad_field_is_named): drag 0, dt_max exactly 1/rate, a working set of exactly
     6 N rows, the largest horizon and work cap."""
-    for path, value in (("model.uav_drag", 0.0), ("estimator.dt_max", 0.01), ("mpc.working_set_capacity", 300),
+    for path, value in (("model.uav_drag", 0.0), ("model.cable_mass", 0.0), ("model.cable_mass", 1.5),   # = payload_mass
+                        ("estimator.dt_max", 0.01), ("mpc.working_set_capacity", 300),
                         ("mpc.max_work", 2**31 - 1), ("planner.t_plan", 0.0), ("mpc.horizon", 5000)):
         sec, key = path.split(".")
         assert getattr(getattr(config.from_dict(mutate(path, value)), sec), key) == value, path
@@ -230,6 +236,27 @@ def test_overrides_apply_and_are_validated():
         config.load_default(cable_length=-2.0)
     with pytest.raises(ConfigError, match=r"^model\.payload_mass: must be finite"):
         config.load_default(payload_mass=float("nan"))
+
+
+def test_cable_mass_is_optional_and_zero_is_the_massless_cable():
+    """model.cable_mass: absent or 0 is the configuration it was before the field existed (to_dict
+    without it, the same digest); any other value is in the values, the digest and the hover thrust
+    (m_u + m_l + m_c) g; an override of the payload's mass below it names model.cable_mass."""
+    raw = raw_default()
+    absent = raw_default()
+    del absent["model"]["cable_mass"]
+    base = config.from_dict(absent)
+    zero = config.from_dict(mutate("model.cable_mass", 0.0))
+    assert base == zero and base.model.cable_mass == 0.0
+    assert "cable_mass" not in zero.to_dict()["model"] and zero.digest() == base.digest()
+    heavy = config.from_dict(mutate("model.cable_mass", 0.3))
+    assert heavy.to_dict()["model"]["cable_mass"] == 0.3 and heavy.digest() != zero.digest()
+    assert config.from_dict(heavy.to_dict()) == heavy
+    m = raw["model"]
+    assert heavy.hover_thrust == pytest.approx((m["uav_mass"] + m["payload_mass"] + 0.3) * m["gravity"], rel=1e-15)
+    assert zero.hover_thrust == pytest.approx((m["uav_mass"] + m["payload_mass"]) * m["gravity"], rel=1e-15)
+    with pytest.raises(ConfigError, match=r"^model\.cable_mass: must be <= model\.payload_mass = 0\.2 kg"):
+        config.from_dict({**raw, "model": {**m, "cable_mass": 0.3, "payload_mass": 0.2}})
 
 
 def test_cli_invalid_config_writes_nothing(tmp_path):
