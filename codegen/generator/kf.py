@@ -32,6 +32,9 @@ G = Bw S, Bw = df_dist/dw the model's force Jacobian at hover (model.force_jacob
 split map (split_map).  Everything above then applies to the 16-state model unchanged: G joins each
 d component to its axis's block (5/5/3 -> 6/6/4 states), D's d rows are zero (d- = d), Qd's d
 block is disturbance_q h I3.
+
+The mismatch guard (estimator.guard_*, sp_kf.h): its constants are the configuration's numbers
+and plain arithmetic on them (guard_constants), no function of the generator's matrices.
 """
 from __future__ import annotations
 
@@ -58,6 +61,11 @@ VERBATIM = ("sp_kf.c", "sp_linalg.h")
 #: most sub-steps of one call (estimator.max_gap / estimator.dt_max, rounded up; the
 #: configuration keeps the ratio <= MAX_GAP_STEPS, rounding may add one)
 MAX_SPLIT = MAX_GAP_STEPS + 1
+
+#: the mismatch guard: an update's NIS enters its window at most this much per measured row (under
+#: the filter's model a row's share exceeds it with probability below 1e-20: no bias; it keeps one
+#: forced outlier from holding the window, and the sums finite in float)
+GUARD_NIS_CAP = 100.0
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,7 @@ class KfData:
     gravity: float        # [m/s^2]
     gate: tuple          # chi-square threshold of each measurement group (MEAS_GROUPS order)
     gate_timeout: float  # [s] a group gated this long in a row is used again
+    guard: dict          # the mismatch guard's constants (guard_constants)
     blocks: list         # state blocks of A (connected components)
     noise_blocks: list   # blocks of A joined by Q's off-diagonal entries (those of Qd)
     tables: dict         # precision -> Tabulated
@@ -311,6 +320,20 @@ def tabulate(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, dt_max: float) -> dic
 
 # ---- the component ---------------------------------------------------------------------------
 
+def guard_constants(cfg: Config) -> dict:
+    """The mismatch guard's constants (sp_kf.h): the window's weight a = 1 - 1/N, the least W_dof
+    judged (N times the smallest group's rows: the attitude group alone), the NIS bound per degree
+    of freedom and cap per row, the mass band [N] = tolerance m_payload g, its chi-squared factor,
+    the scale -1 / (g m_payload) [1/N] of the reported mass error, and the persistence [s]."""
+    e, m = cfg.estimator, cfg.model
+    n_min = min(len(rows) for _, rows in MEAS_GROUPS)
+    return {"window": e.guard_window, "decay": 1.0 - 1.0 / e.guard_window,
+            "dof_min": float(n_min * e.guard_window), "nis_bound": e.guard_nis_bound,
+            "nis_cap": GUARD_NIS_CAP, "mass_band": e.guard_mass_tolerance * m.payload_mass * m.gravity,
+            "mass_chi2": e.guard_mass_chi2, "mass_scale": -1.0 / (m.gravity * m.payload_mass),
+            "mass_tolerance": e.guard_mass_tolerance, "persistence": e.guard_persistence}
+
+
 def group_gates(cfg: Config) -> tuple:
     """The gate threshold of each measurement group, in MEAS_GROUPS order."""
     e = cfg.estimator
@@ -385,7 +408,7 @@ def build(cfg: Config, A: np.ndarray, B: np.ndarray, model: mdl.PayloadModel) ->
                   q_nominal_dt=e.q_nominal_dt, dt_max=e.dt_max, max_gap=e.max_gap, max_split=nsplit,
                   payload_mass=cfg.model.payload_mass, cable_length=cfg.model.cable_length,
                   hover_thrust=cfg.hover_thrust, gravity=cfg.model.gravity,
-                  gate=group_gates(cfg), gate_timeout=e.gate_timeout,
+                  gate=group_gates(cfg), gate_timeout=e.gate_timeout, guard=guard_constants(cfg),
                   blocks=state_blocks(Af), noise_blocks=noise_blocks(Af, Qc),
                   tables=tabulate(Af, Bf, Qc, e.dt_max))
 
@@ -465,6 +488,13 @@ def context(d: KfData, precision: str) -> dict:
         "state_index": [(n.upper(), i) for i, n in enumerate(d.state_names)],
         "gate": list(d.gate),
         "gate_timeout_literal": literal(d.gate_timeout, precision), "gate_timeout": repr(d.gate_timeout),
+        "guard_window": d.guard["window"], "guard_nis_bound": repr(d.guard["nis_bound"]),
+        "guard_dof_min": repr(d.guard["dof_min"]), "guard_nis_cap": repr(d.guard["nis_cap"]),
+        "guard_mass_band": f"{d.guard['mass_band']:.6g}", "guard_mass_chi2": repr(d.guard["mass_chi2"]),
+        "guard_persistence": repr(d.guard["persistence"]),
+        **{f"guard_{k}_literal": literal(d.guard[k], precision)
+           for k in ("decay", "dof_min", "nis_bound", "nis_cap", "mass_band", "mass_chi2", "mass_scale", "persistence")},
+        "guard_mass_tol_literal": literal(d.guard["mass_tolerance"], precision),
         "blocks": [" ".join(d.state_names[i] for i in b) for b in d.blocks],
         "noise_blocks": [" ".join(d.state_names[i] for i in b) for b in d.noise_blocks],
         "fit_tol": repr(FIT_TOL[precision]),
@@ -498,14 +528,16 @@ def memory(d: KfData, precision: str) -> dict:
                   + ny * ny + nx * nx        # R, P0
                   + len(ser["coef_desc"])    # the coefficients of the distinct series
                   + ng                       # GATE
-                  + 4)                       # CHEB_SCALE, MAX_GAP, DT_MAX, GATE_TIMEOUT
+                  + 4                        # CHEB_SCALE, MAX_GAP, DT_MAX, GATE_TIMEOUT
+                  + 9)                       # the guard's GUARD_* constants
              + 2 * ny                        # MEAS_STATE, MEAS_GROUP (unsigned char)
              + 4 * ng                        # GROUP_BIT (unsigned int)
              + nf * (1 + 1 + 2)              # ENTRY_ROW, ENTRY_COL (uchar), SER_OUT (ushort)
              + 2 * ser["n_ser"]              # SER_LEN, SER_NOUT (uchar)
              + 2 * (nx + 1) + t.nd           # D_START (ushort), D_LCOL (uchar)
              + (len(d.blocks) + 1) + nx)     # BLK_START, BLK_STATE (uchar)
-    state = r * (nx + nx * nx + ng) + 4 * (3 * ng + 1)   # x, P, gated_for; n_used/n_gated/n_forced, n_split
+    state = (r * (nx + nx * nx + ng) + 4 * (3 * ng + 1)   # x, P, gated_for; n_used/n_gated/n_forced, n_split
+             + r * 4 + 4 * 3)                            # the guard: nis, dof, on, off; evidence, mismatch, fired
     state = -(-state // r) * r                            # padded to the struct's alignment (its real)
     nb = max(len(b) for b in d.blocks)
     work = r * (nx + nx * nx + 2 * nb * nb  # x, P, M, T (a pair of state blocks)
@@ -525,5 +557,5 @@ def manifest_entry(d: KfData, precision: str) -> dict:
             "noise_blocks": [[d.state_names[i] for i in b] for b in d.noise_blocks],
             "entries": {"D": t.nd, "Bd": t.nbd, "Qd": t.nqd}, "coefficients": int(t.coef.size),
             "distinct_series": series(t, precision)["n_ser"],
-            "chebyshev_terms_max": t.n_cheb, "fit_tolerance": FIT_TOL[precision],
+            "chebyshev_terms_max": t.n_cheb, "fit_tolerance": FIT_TOL[precision], "guard": dict(d.guard),
             "fit_error": t.fit_error, **extra}

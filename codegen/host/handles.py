@@ -40,6 +40,7 @@ class KalmanFilter(_Component):
         self._u = self.ffi.new("sp_kf_real[3]")
         self._y = self.ffi.new("sp_kf_real[5]")
         self.status_names = status_names(self.ffi, "sp_kf")
+        self._guard = self.ffi.new("sp_kf_guard_report *")
         self.reset(x0)
 
     def reset(self, x0=None) -> int:
@@ -71,6 +72,16 @@ class KalmanFilter(_Component):
     def snapshot(self) -> bytes:
         """The raw bytes of the filter state (to check that a rejected call changed nothing)."""
         return bytes(self.ffi.buffer(self.state))
+
+    def guard(self) -> dict:
+        """The mismatch guard (sp_kf_guard): mismatch (bool), evidence (its SP_KF_GUARD_* bits),
+        fired (times declared), nis_ratio, nis_bound, mass_error, mass_tolerance, held_for [s]."""
+        r = self._guard
+        st = self.lib.sp_kf_guard(self.state, r)
+        if st != self.lib.SP_KF_OK:
+            raise RuntimeError(f"sp_kf_guard: status {self.status_names.get(st, st)}")
+        return {"mismatch": bool(r.mismatch), "evidence": int(r.evidence), "fired": int(r.fired),
+                **{k: float(getattr(r, k)) for k in ("nis_ratio", "nis_bound", "mass_error", "mass_tolerance", "held_for")}}
 
 
 class Mpc(_Component):

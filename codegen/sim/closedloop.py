@@ -104,6 +104,7 @@ class LoopRecord:
     qp_instances: list = field(default_factory=list)   # (x_fb, u_last, ref) per step, if recorded
     plans: list = field(default_factory=list)          # every plan handed to the MPC (Plan), in order
     precision: dict = field(default_factory=dict)      # real type of each component flown (from the libraries)
+    guard: dict = field(default_factory=dict)          # the filter's mismatch guard per step (guard_summary)
 
 
 def _select_waypoints(wp: np.ndarray, t0: float, horizon: float, cap: int) -> np.ndarray:
@@ -197,7 +198,7 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
         return Plan(t_start, cfg.planner.sampling_time, planner.payload.copy(),
                     planner.traj[:, planner.nx:planner.nx + 3].copy(), hold_t, hold)
 
-    rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks", "mt", "kt", "pt")}
+    rec = {k: [] for k in ("t", "x_true", "x_est", "u", "payload", "ref", "ms", "mi", "ks", "mt", "kt", "pt", "gd")}
     qps = []
     t = 0.0
     plans = []
@@ -257,14 +258,31 @@ def fly(cfg: Config, duration: float, *, reference: Callable[[np.ndarray], np.nd
         for k, v in (("t", t), ("x_true", plant.x.copy()), ("x_est", kf.x), ("u", u_sent),
                      ("payload", plant.payload_position()), ("ref", ref[0, 0:3]),
                      ("ms", st), ("mi", it), ("ks", ks), ("mt", (c3 - c2) * 1e6), ("kt", (c1 - c0) * 1e6),
-                     ("pt", float(np.trace(kf.P)))):
+                     ("pt", float(np.trace(kf.P))), ("gd", kf.guard())):
             rec[k].append(v)
     return LoopRecord(np.array(rec["t"]), np.array(rec["x_true"]), np.array(rec["x_est"]), np.array(rec["u"]),
                       np.array(rec["payload"]), np.array(rec["ref"]), np.array(rec["ms"]), np.array(rec["mi"]),
                       np.array(rec["ks"]), np.array(rec["mt"]), np.array(rec["kt"]),
                       kf_P_trace=np.array(rec["pt"]), planner={k: np.array(v) for k, v in pstat.items()},
                       kf_gate={k: [int(v) for v in getattr(kf.state, k)] for k in ("n_used", "n_gated", "n_forced")},
-                      qp_instances=qps, plans=[p for p in plans if p is not None], precision=built)
+                      qp_instances=qps, plans=[p for p in plans if p is not None], precision=built,
+                      guard={k: np.array([g[k] for g in rec["gd"]]) for k in GUARD_SERIES})
+
+
+#: the guard's per-step series in LoopRecord.guard (KalmanFilter.guard's keys)
+GUARD_SERIES = ("mismatch", "evidence", "nis_ratio", "mass_error")
+
+
+def guard_summary(t: np.ndarray, guard: dict) -> dict:
+    """simulate's JSON entry: the verdict at the end, the time [s] it was first declared (None if
+    never), the times it fired, and the statistics' largest values."""
+    m = np.asarray(guard.get("mismatch", []), dtype=bool)
+    first = np.flatnonzero(m)
+    return {"mismatch": bool(m[-1]) if m.size else False,
+            "first_fired_s": float(t[first[0]]) if first.size else None,
+            "fired": int(np.count_nonzero(m[1:] & ~m[:-1]) + (1 if m.size and m[0] else 0)),
+            "nis_ratio_max": float(np.max(guard["nis_ratio"])) if m.size else None,
+            "mass_error_max": float(np.max(np.abs(guard["mass_error"]))) if m.size else None}
 
 
 def run(cfg: Config, reference: Callable[[np.ndarray], np.ndarray], duration: float, **kw) -> LoopRecord:

@@ -473,6 +473,7 @@ def run_mission(job: dict) -> dict:
                "est_rmse": res["est_rmse"], "finite": res["finite"] and bool(np.all(np.isfinite(r.payload))),
                "final_offset_m": final_offset(r.t, r.payload, wp[-1, 1:4]),
                "duration_s": res["duration_s"], "steps": res["steps"], "plant_model": res["plant_model"],
+               "guard": res.get("guard"),      # the filter's mismatch guard (simulate.run_case)
                "solvers": {c: dict(solvers[c], status_counts=_status_names(solvers[c]["status_counts"], known[c]))
                            for c in ("kf", "mpc", "planner")}}
         rec.update(status="ok", result=out)
@@ -685,6 +686,23 @@ METRICS = {  # summary key -> (label, unit, getter on a result)
 }
 
 
+#: the mismatch guard's detection deadline [s from the mission's start] (issue 25: "within 10 s")
+GUARD_DEADLINE_S = 10.0
+
+
+def guard_stats(res: list[dict]) -> dict | None:
+    """The filter's mismatch guard over the missions (None when no record has it): the fraction
+    that declared a mismatch at any time, the fraction that did within GUARD_DEADLINE_S, and the
+    first declaration's percentiles [s] over those that did."""
+    g = [r.get("guard") for r in res]
+    if not g or any(v is None for v in g):
+        return None
+    first = [v["first_fired_s"] for v in g if v["first_fired_s"] is not None]
+    return {"missions": len(g), "fired": len(first), "fired_fraction": len(first) / len(g),
+            "fired_within_deadline_fraction": sum(1 for t in first if t <= GUARD_DEADLINE_S) / len(g),
+            "deadline_s": GUARD_DEADLINE_S, "first_fired_s": _pct(first) if first else None}
+
+
 def summarize(head: dict, recs: list[dict]) -> dict:
     seen, uniq = set(), []
     for r in recs:
@@ -717,6 +735,7 @@ def summarize(head: dict, recs: list[dict]) -> dict:
             "non_finite_missions": sorted(set(nan)), "diverged_missions": diverged,
             "divergence_offset_m": div,
             "mission_wall_s": _pct(walls), "mission_wall_s_sum": float(np.sum(walls)) if walls else 0.0,
+            "guard": guard_stats(res),
             "error_list": [{"mission": r["mission"], "seed": r["seed"], "error": r["error"],
                             "traceback": r.get("traceback", [])} for r in err]}
 

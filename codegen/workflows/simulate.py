@@ -75,6 +75,8 @@ def run_case(cfg: cfgmod.Config, wp: np.ndarray, *, feedback: str = "estimated",
         out["link"] = mavlink_info["link"]
         out["mavlink"] = {k: v for k, v in mavlink_info.items() if k != "link"}
     out["finite"] = bool(np.all(np.isfinite(rec.x_true)) and np.all(np.isfinite(rec.u)))
+    # the filter's mismatch guard: verdict at the end, first declared [s] (None: never); the Python loop's filter
+    out["guard"] = cl.guard_summary(rec.t, rec.guard) if getattr(rec, "guard", None) else None
     out["solvers"] = {
         "kf": {"status_counts": _counts(rec.kf_status), "time_us": _stats(rec.kf_time_us), **rec.kf_gate},
         "mpc": {"status_counts": _counts(rec.mpc_status), "iterations": _stats(rec.mpc_iterations),

@@ -214,6 +214,68 @@ static void predict(real *x, real *P, sp_kf_workspace *w, const real du[NU])
     }
 }
 
+/*
+ * The mismatch guard's step (sp_kf.h), on the committed state: the window takes the update's NIS
+ * over its m rows (none: predict only, the window as it was), then the evidence, then the
+ * persistence clocks (each held at GUARD_PERSIST: bounded, and equal to it once reached).
+ */
+static void guard_step(sp_kf_state *s, real dt, real nis, int m)
+{
+    unsigned int ev = 0U;
+    if (m > 0) {
+        const real cap = GUARD_NIS_CAP * (real)m;
+        s->guard_nis = GUARD_DECAY * s->guard_nis + (nis < cap ? nis : cap);
+        s->guard_dof = GUARD_DECAY * s->guard_dof + (real)m;
+    }
+    if (s->guard_dof >= GUARD_DOF_MIN && s->guard_nis > GUARD_NIS_BOUND * s->guard_dof) {
+        ev |= SP_KF_GUARD_NIS;
+    }
+#ifdef SP_KF_IX_D_Z
+    {
+        const real dz = s->x[SP_KF_IX_D_Z];
+        const real excess = (dz < (real)0 ? -dz : dz) - GUARD_MASS_BAND;
+        if (excess > (real)0 && excess * excess > GUARD_MASS_CHI2 * s->P[SP_KF_IX_D_Z * NX + SP_KF_IX_D_Z]) {
+            ev |= SP_KF_GUARD_MASS;
+        }
+    }
+#endif
+    s->guard_evidence = ev;
+    if (ev != 0U) {
+        s->guard_off = (real)0;
+        s->guard_on = s->guard_on + dt < GUARD_PERSIST ? s->guard_on + dt : GUARD_PERSIST;
+        if (s->guard_mismatch == 0U && s->guard_on >= GUARD_PERSIST) {
+            s->guard_mismatch = 1U;
+            s->guard_fired += 1U;
+        }
+    } else {
+        s->guard_on = (real)0;
+        s->guard_off = s->guard_off + dt < GUARD_PERSIST ? s->guard_off + dt : GUARD_PERSIST;
+        if (s->guard_mismatch != 0U && s->guard_off >= GUARD_PERSIST) {
+            s->guard_mismatch = 0U;
+        }
+    }
+}
+
+int sp_kf_guard(const sp_kf_state *s, sp_kf_guard_report *r)
+{
+    if (s == 0 || r == 0) {
+        return SP_KF_ERR_NULL;
+    }
+    r->mismatch = s->guard_mismatch;
+    r->evidence = s->guard_evidence;
+    r->fired = s->guard_fired;
+    r->nis_ratio = s->guard_dof > (real)0 ? s->guard_nis / s->guard_dof : (real)0;
+    r->nis_bound = GUARD_NIS_BOUND;
+#ifdef SP_KF_IX_D_Z
+    r->mass_error = GUARD_MASS_SCALE * s->x[SP_KF_IX_D_Z];
+#else
+    r->mass_error = (real)0;
+#endif
+    r->mass_tolerance = GUARD_MASS_TOL;
+    r->held_for = s->guard_on;
+    return SP_KF_OK;
+}
+
 int sp_kf_init(sp_kf_state *s, const real *x0)
 {
     int i, g;
@@ -236,6 +298,13 @@ int sp_kf_init(sp_kf_state *s, const real *x0)
         s->n_forced[g] = 0U;
     }
     s->n_split = 0U;
+    s->guard_nis = (real)0;
+    s->guard_dof = (real)0;
+    s->guard_on = (real)0;
+    s->guard_off = (real)0;
+    s->guard_evidence = 0U;
+    s->guard_mismatch = 0U;
+    s->guard_fired = 0U;
     return SP_KF_OK;
 }
 
@@ -259,7 +328,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
     int i, j, k, m, g, n_sub;
     int rows[NY];
     unsigned int gated, forced;
-    real *du, *P;
+    real *du, *P, nis = (real)0;
 
     if (s == 0 || w == 0 || u == 0 || (meas_mask != 0U && y == 0)) {
         return SP_KF_ERR_NULL;
@@ -352,6 +421,27 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
             }
         }
         m = k;
+    }
+
+    /* ---- the mismatch guard's NIS: e' S^-1 e over the used rows, S = H P- H^T + R_H joint ---- */
+    if (m > 0) {
+        for (i = 0; i < m; ++i) {
+            for (j = 0; j < m; ++j) {
+                w->S[i * NY + j] = P[MEAS_STATE[rows[i]] * NX + MEAS_STATE[rows[j]]] + R[rows[i] * NY + rows[j]];
+            }
+            w->e[i] = y[rows[i]] - w->x[MEAS_STATE[rows[i]]];
+            w->c[i] = w->e[i];
+        }
+        if (!sp_ldl_factor(w->S, m, NY)) {
+            return SP_KF_ERR_NUMERIC;
+        }
+        sp_ldl_solve(w->S, m, NY, w->c);
+        for (i = 0; i < m; ++i) {
+            nis += w->e[i] * w->c[i];
+        }
+        if (!isfinite(nis)) {
+            return SP_KF_ERR_NUMERIC;
+        }
     }
 
     if (m > 0) {
@@ -524,6 +614,7 @@ int sp_kf_step(sp_kf_state *s, sp_kf_workspace *w, real dt, const real u[NU], co
             s->gated_for[g] = s->gated_for[g] + dt < GATE_TIMEOUT ? s->gated_for[g] + dt : GATE_TIMEOUT;
         }
     }
+    guard_step(s, dt, nis, m);
     return SP_KF_OK;
 }
 
@@ -532,5 +623,8 @@ unsigned long sp_kf_const_bytes(void)
     return (unsigned long)(sizeof(sp_kf_x_hover) + sizeof(sp_kf_u_hover) + sizeof(CHEB_SCALE) + sizeof(MAX_GAP)
                            + sizeof(DT_MAX) + sizeof(ENTRY_ROW) + sizeof(ENTRY_COL)
                            + sizeof(SER_LEN) + sizeof(SER_NOUT) + sizeof(SER_OUT) + sizeof(D_START) + sizeof(D_LCOL) + sizeof(BLK_START) + sizeof(BLK_STATE) + sizeof(COEF) + sizeof(R) + sizeof(P0) + sizeof(MEAS_STATE)
-                           + sizeof(MEAS_GROUP) + sizeof(GROUP_BIT) + sizeof(GATE) + sizeof(GATE_TIMEOUT));
+                           + sizeof(MEAS_GROUP) + sizeof(GROUP_BIT) + sizeof(GATE) + sizeof(GATE_TIMEOUT)
+                           + sizeof(GUARD_DECAY) + sizeof(GUARD_DOF_MIN) + sizeof(GUARD_NIS_BOUND) + sizeof(GUARD_NIS_CAP)
+                           + sizeof(GUARD_MASS_BAND) + sizeof(GUARD_MASS_CHI2) + sizeof(GUARD_MASS_SCALE)
+                           + sizeof(GUARD_MASS_TOL) + sizeof(GUARD_PERSIST));
 }
