@@ -500,6 +500,19 @@ def _docs_figures() -> dict[str, Figure]:
                         ("`--wind 3,0,0`, seed 1", "holdout_wind_seed1"), ("`--wind 3,0,0`, seed 2", "holdout_wind_seed2"),
                         ("`--wind 3,0,0`, rigid plant", "holdout_wind_rigid")):
         F[f"conditions: {row}"] = Figure(f"| {row} | {{}} |", f"docs/flights/{flight}.json", ("final_offset_m",), cm2, CD)
+    # the heavy-cable flights: the massless model cable / model.cable_mass = the plant's
+    for traj in ("square", "complex"):
+        for mc in ("0.1", "0.2", "0.3"):
+            row = f"{traj}, {mc} kg"
+            pair = (f"docs/flights/heavy_cable_{traj}_{mc}.json", f"docs/flights/heavy_cable_{traj}_{mc}_model.json")
+            keys = [(("rmse_exec",), "{:.3f}"), (("delta_rmse_pct",), pct_signed), (("final_offset_m",), cm2),
+                    (("est_rmse", "theta_l"), "{:.4f}"), (("est_rmse", "phi_l"), "{:.4f}")]
+            slots = [(side, key, fmt) for key, fmt in keys for side in (0, 1)]
+            for j, (side, key, fmt) in enumerate(slots):
+                c = ["{#}"] * len(slots)
+                c[j] = "{}"
+                text = f"| {row} | {c[0]} / {c[1]} | {c[2]} / {c[3]} | {c[4]} / {c[5]} | {c[6]}, {c[8]} / {c[7]}, {c[9]} |"
+                F[f"evaluation: heavy cable {row} {key[-1]} {side}"] = Figure(text, pair[side], key, fmt, "docs/evaluation.md")
     # the evaluation's committed run and the campaign's
     EV = "docs/evaluation.md"
     F["evaluation: runs"] = Figure("(`--precision both`, the default: {} runs for both plants)", RES,
