@@ -1,4 +1,4 @@
-"""Command line: python -m codegen {generate, simulate, evaluate, bench, mutate, px4-build, identify, campaign} ...
+"""Command line: python -m codegen {generate, verify, simulate, evaluate, bench, mutate, px4-build, identify, campaign} ...
 
 Every error of the input (an argument, a file, a value, a mission that cannot be flown, an output
 that cannot be written) ends the command with one line `error: ...` on stderr naming the input
@@ -87,7 +87,8 @@ OUTPUTS = {"generate": {"--out": "dir"}, "simulate": {"--json": "file", "--plot"
                                                       "--log": "file"},
            "evaluate": {"--out": "dir"}, "bench": {"--json": "file"},
            "identify": {"--out": "file", "--json": "file", "--plot": "file"},
-           "campaign": {"--out": "dir"}, "px4-build": {"--out": "dir", "--json": "file"}, "mutate": {"--out": "dir"}}
+           "campaign": {"--out": "dir"}, "px4-build": {"--out": "dir", "--json": "file"}, "mutate": {"--out": "dir"},
+           "verify": {"--junit": "file"}}
 
 
 def output_problem(path: Path, kind: str) -> str | None:
@@ -503,8 +504,21 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--report", type=Path, default=None, metavar="DIR",
                    help="only regenerate DIR's report from DIR/missions.jsonl")
     c.set_defaults(func=cmd_campaign, parser=c)
+
+    v = sub.add_parser("verify", help="check generated code (a directory generate wrote, either precision, or the "
+                       "parent of its double/ and float/) against references built from the configuration in its "
+                       "manifest: filter, MPC, planner and the closed loop; one line per check, exit status 1 on a failure")
+    v.add_argument("--gen", type=Path, required=True, metavar="DIR", help="the generated directory")
+    v.add_argument("--junit", type=Path, default=None, metavar="FILE", help="also write the checks as JUnit XML")
+    v.set_defaults(func=cmd_verify, parser=v)
     _finite_floats(ap)
     return ap
+
+
+def cmd_verify(args) -> int:
+    _extras.check("bench", "daqp", what="verify")          # the MPC's reference solver
+    from .workflows import verify
+    return verify.main(args.gen, args.junit)
 
 
 def cmd_identify(args) -> int:

@@ -1,0 +1,550 @@
+"""`verify --gen DIR`: check code that `generate` wrote (any configuration, either precision)
+against references built from the configuration in its manifest and the model alone, never from
+the generated tables: the filter against the exact discretization, the MPC and the planner against
+independent QP solutions, and the closed loop on the committed square and identification
+missions, each component's output along the flight against the references fed the same inputs.
+
+DIR is a directory `generate` wrote (its manifest.json beside the C files) or the parent of the
+double/ and float/ that `generate --precision both` writes.  One line per check: PASS or FAIL, the
+measured error and its bound; exit status 0 when every check passes, 1 when any fails, 2 on an
+input error (no manifest, a manifest whose config_hash is not its configuration's, a file it
+lists missing), reported as one line.  --junit FILE writes the checks as JUnit XML (testsuite per
+precision, testcase per check, failure elements).
+
+Every bound below says why it is that size; the measured values they were set from are those of
+the shipped default and of a second configuration (host_tests/test_verify.py)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from .. import _extras
+from ..generator import config as cfgmod
+from ..generator.model import derive_from_config
+from ..host.handles import KalmanFilter, Mpc, Planner
+from ..references import planner as pref
+from ..references.kf import exact_hold
+from ..references.mpc import MpcReference
+from ..references.verify_refs import ReferenceFilter
+from ..sim import closedloop as cl
+from ..sim import waypoints as wpmod
+from ..sim.plant import Plant
+from ..sim.sensors import SensorModel
+
+EPS = {"double": float(np.finfo(np.float64).eps), "float": float(np.finfo(np.float32).eps)}
+
+#: filter prediction (predict-only steps from random states over (0, dt_max]) against the exact
+#: zero-order hold, relative to the step's change after one rounding of the stored result:
+#: test_kf measured 9e-15 / 4.9e-14 (x / P) in double and 4.5e-8 / 1.1e-5 in float on the default;
+#: the bounds leave ~30x for other configurations' conditioning; a coefficient changed in its
+#: 6th digit moves the change by 1e-6 relative, which both exceed
+PREDICTION_BOUND = {"double": (1e-12, 5e-12), "float": (2e-6, 2e-4)}
+#: filter predict/update sequence (random dt, commands, measurements, dropped groups) against the
+#: reference filter, x relative to max(1, |x|), P relative to its largest entry: test_kf measured
+#: 1.7e-13 in double and 1.6e-6 in float; the errors do not accumulate (the error dynamics are
+#: contractive), so the bounds are those of test_kf (1e-12 / 1e-5) times 10 for other tunings
+SEQUENCE_BOUND = {"double": 1e-11, "float": 1e-4}
+#: MPC commands along the flight against DAQP on the sparse problem, |C - ref| / (1 + |ref|) per
+#: channel, and the predicted trajectory per state relative to 1 + its range: test_mpc_reference's
+#: bounds (measured 1.4e-13 / 5.8e-13 double, 1.1e-5 / 2.0e-5 float), the C's primal tolerance
+#: 1e-9 (1 + |bound|) being the ceiling of a legitimate difference in double
+MPC_BOUND = {"double": {"u": 1e-9, "traj": 5e-9}, "float": {"u": 5e-5, "traj": 1.5e-4}}
+#: planner plans against HPIPM per block on the reference's problem (with the plan's own stage
+#: weights and references, checked separately: a stage midway between two waypoints may take either
+#: in float): the exact cost relative to the optimum and the payload path [m].  The interior point
+#: stops at complementarity 1e-13 (cost 1e-13 relative, payload 4.5e-13 m in test_planner) and HPIPM
+#: at residuals 1e-10 (3e-10 on the trajectory): double 1e-8 / 1e-6 m; float plans are float
+#: roll-outs (test_planner: cost 4.8e-7, payload 1.6e-5 m at N = 40; 300 stages accumulate more):
+#: 2e-5 / 5e-4 m
+PLAN_BOUND = {"double": {"cost": 1e-8, "payload": 1e-6}, "float": {"cost": 1e-4, "payload": 1e-3}}
+#: planner stage weights against exp(-(t_k - t_i)^2 / (2 sigma^2)): double round-off (test_planner
+#: 1.1e-16 -> 1e-13); float: the stage times in float are ~1e-7 relative off, and the weight's slope
+#: is up to (1 / sigma) e^-1/2 per second: 1e-7 x 15 s / 0.25 s ~ 6e-6 -> 5e-5
+WEIGHT_BOUND = {"double": 1e-13, "float": 5e-5}
+#: the flight itself: the payload's mean distance from the last waypoint over the last second of
+#: the mission (TAIL after it).  The rigid plant is the controller's own model in still air with
+#: the sensor model's 7-14 mm noise; 2 s after the square's last 5 m step the payload is still
+#: settling (measured 7.5 cm on the default, 1.1 cm after the identification manoeuvre's 1 m
+#: steps); a loop that does not track misses by the mission's metres
+FINAL_OFFSET_BOUND = 0.25
+
+#: [s] flown after a mission's last waypoint (simulate's TAIL)
+TAIL = 2.0
+#: MPC steps compared per mission (DAQP on the sparse problem takes ~35 ms a step): every k-th;
+#: plans compared per mission (HPIPM on the three blocks at N = 300: ~0.7 s a plan), evenly spaced
+MPC_SAMPLES, PLAN_SAMPLES = 30, 6
+#: random states of the prediction check and its shortest dt [s] (the filter's interval at 10 kHz;
+#: below it the covariance's change is a few ulps of P and the relative error measures rounding);
+#: steps of the sequence check
+PRED_STATES, PRED_DT_MIN, SEQ_STEPS = 3, 1e-4, 400
+#: a plan's stage reference differs from the reference's nearest waypoint beyond float rounding
+#: (relative 1e-6: float32 holds 6e-8) only where two waypoints are equally near, to 1e-6 s
+#: relative (float stage times)
+TIE_POS, TIE_TIME = 1e-6, 1e-6
+#: the missions flown: the committed square at dt = 2 s and the identification manoeuvre
+MISSIONS = (("square", 2.0), ("identify", None))
+
+
+class VerifyError(Exception):
+    """An input error: the message is one line naming the directory or file and the problem."""
+
+
+@dataclasses.dataclass
+class Check:
+    name: str
+    error: float
+    bound: float
+    what: str                 # what the error measures
+    passed: bool | None = None
+    detail: str = ""
+    seconds: float = 0.0
+
+    def __post_init__(self):
+        if self.passed is None:
+            self.passed = bool(np.isfinite(self.error) and self.error <= self.bound)
+
+    def line(self, precision: str) -> str:
+        verdict = "PASS" if self.passed else "FAIL"
+        extra = f"; {self.detail}" if self.detail else ""
+        return (f"{verdict} {precision:6s} {self.name:28s} error {self.error:9.3g}  bound {self.bound:8.3g}  "
+                f"({self.what}{extra})")
+
+
+# ---- the input -------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Build:
+    path: Path
+    manifest: dict
+    cfg: cfgmod.Config
+    precision: str
+
+
+def builds(gen: Path) -> list[Build]:
+    """The generated directories under --gen: DIR itself when it holds a manifest, else its
+    double/ and float/ that do; each checked (VerifyError naming the problem)."""
+    gen = Path(gen)
+    if not gen.is_dir():
+        raise VerifyError(f"--gen {gen}: {'not a directory' if gen.exists() else 'no such directory'}")
+    if (gen / "manifest.json").exists():
+        return [load_build(gen)]
+    subs = [gen / p for p in ("double", "float") if (gen / p / "manifest.json").exists()]
+    if not subs:
+        raise VerifyError(f"--gen {gen}: no manifest.json there (nor in {gen}/double or {gen}/float): not a "
+                          "directory `python -m codegen generate` wrote")
+    return [load_build(s) for s in subs]
+
+
+def load_build(d: Path) -> Build:
+    mpath = d / "manifest.json"
+    try:
+        man = json.loads(mpath.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise VerifyError(f"{mpath}: not a readable JSON manifest ({exc})") from None
+    if not isinstance(man, dict):
+        raise VerifyError(f"{mpath}: not a manifest (expected a JSON object)")
+    for key in ("config", "config_hash", "precision", "files"):
+        if key not in man:
+            raise VerifyError(f"{mpath}: no '{key}' entry (not a manifest `generate` wrote)")
+    try:
+        cfg = cfgmod.from_dict(man["config"], name=str(man.get("config_name", "config")))
+    except cfgmod.ConfigError as exc:
+        raise VerifyError(f"{mpath}: its configuration is invalid: {exc}") from None
+    if cfg.digest() != man["config_hash"]:
+        raise VerifyError(f"{mpath}: config_hash {str(man['config_hash'])[:12]}... is not its configuration's "
+                          f"({cfg.digest()[:12]}...): the manifest was edited")
+    if man["precision"] not in ("double", "float"):
+        raise VerifyError(f"{mpath}: precision {man['precision']!r} (expected double or float)")
+    missing = [f for f in man["files"] if not (d / f).is_file()]
+    if missing:
+        raise VerifyError(f"{d}: {', '.join(missing)} listed in manifest.json but missing")
+    return Build(d, man, cfg, man["precision"])
+
+
+# ---- the filter ------------------------------------------------------------------------------------
+
+def _set_state(kf: KalmanFilter, x, P):
+    n = kf.nx
+    kf.ffi.memmove(kf.state.x, np.ascontiguousarray(x, dtype=kf.dtype).tobytes(), n * kf.dtype().itemsize)
+    kf.ffi.memmove(kf.state.P, np.ascontiguousarray(P, dtype=kf.dtype).tobytes(), n * n * kf.dtype().itemsize)
+
+
+def check_prediction(kf: KalmanFilter, ref: ReferenceFilter, prec: str) -> list[Check]:
+    """Predict-only steps from random states and covariances over dt in (0, dt_max] against the
+    exact hold of the reference's A, B, Qc (test_kf's prediction_errors, for either design)."""
+    rng = np.random.default_rng(4)
+    n = ref.A.shape[0]
+    scale = np.array([1, 1, 1, .1, .1, 1, 1, 1, .3, .3, .1, .1, 5.0] + [1.0] * (n - 13))
+    dt_max = ref.cfg.estimator.dt_max
+    dts = np.concatenate([np.geomspace(PRED_DT_MIN, dt_max, 9), rng.uniform(PRED_DT_MIN, dt_max, 6)])
+    dts = dts[(dts > 0) & (dts <= dt_max)]
+    u_r = EPS[prec] / 2
+    wx = wp = 0.0
+    for _ in range(PRED_STATES):
+        L = rng.normal(size=(n, n)) * np.sqrt(np.diag(ref.P0))[:, None]
+        P = L @ L.T / n + ref.P0
+        x = ref.xh + rng.normal(size=n) * scale
+        u = ref.uh + rng.normal(size=3) * np.array([0.05, 0.05, 2.0])
+        for dt in dts:
+            _set_state(kf, x, P)
+            x0, P0 = kf.x, kf.P
+            u0 = np.array(u, dtype=kf.dtype).astype(float)
+            h = float(kf.dtype(dt))
+            if h > dt_max:
+                h = dt_max
+            st = kf.step(h, u0, None, 0)
+            if st != kf.lib.SP_KF_OK:
+                return [Check("filter.prediction", np.inf, PREDICTION_BOUND[prec][0], "x- against the exact hold",
+                              detail=f"status {kf.status_names.get(st, st)} at dt {h:g} s")]
+            D, Bd, Qd = exact_hold(ref.A, ref.B, ref.Qc, h)
+            change = D @ (x0 - ref.xh) + Bd @ (u0 - ref.uh)
+            dP = D @ P0 + P0 @ D.T + D @ P0 @ D.T + Qd
+            rx = np.maximum(0.0, np.abs((kf.x - x0) - change) - u_r * np.abs(kf.x))
+            rp = np.maximum(0.0, np.abs((kf.P - P0) - dP) - u_r * np.abs(kf.P))
+            wx = max(wx, rx.max() / (np.abs(D @ (x0 - ref.xh)).max() + np.abs(Bd @ (u0 - ref.uh)).max()))
+            wp = max(wp, rp.max() / np.abs(dP).max())
+    bx, bp = PREDICTION_BOUND[prec]
+    what = f"{PRED_STATES} random states x {len(dts)} dt in [{PRED_DT_MIN:g}, {dt_max:g}] s"
+    return [Check("filter.prediction.x", wx, bx, f"x- against the exact hold, relative to the step's change; {what}"),
+            Check("filter.prediction.P", wp, bp, f"P- against the exact hold (Van Loan), relative to its change; {what}")]
+
+
+def replay_filter(ref: ReferenceFilter, steps) -> tuple[float, float, str]:
+    """Feed the reference the C filter's inputs, steps [(dt, u, y, mask, x_C, P_C)], and compare
+    after each: the largest differences of x and P (as SEQUENCE_BOUND measures them) and why the
+    reference refused a step, if it did."""
+    ex = ep = 0.0
+    for k, (dt, u, y, mask, xc, Pc) in enumerate(steps):
+        if ref.step(dt, u, y, mask) != "OK":
+            return np.inf, np.inf, f"the reference refused step {k} (dt {dt:g} s)"
+        ex = max(ex, np.abs(xc - ref.x).max() / max(1.0, np.abs(ref.x).max()))
+        ep = max(ep, np.abs(Pc - ref.P).max() / np.abs(ref.P).max())
+    return ex, ep, ""
+
+
+def check_sequence(kf: KalmanFilter, ref: ReferenceFilter, prec: str) -> list[Check]:
+    from ..references.kf import random_sequence
+    kf.reset()
+    ref.reset()
+    dts, us, ys, masks = random_sequence(ref.cfg, SEQ_STEPS, seed=1, dt_range=(1e-3, ref.cfg.estimator.dt_max),
+                                         gap_fraction=0.02)
+    steps = []
+    for k in range(SEQ_STEPS):
+        st = kf.step(dts[k], us[k], ys[k], int(masks[k]))
+        if st != kf.lib.SP_KF_OK:
+            return [Check("filter.sequence", np.inf, SEQUENCE_BOUND[prec], "x, P against the reference filter",
+                          detail=f"step {k}: status {kf.status_names.get(st, st)}")]
+        steps.append((dts[k], us[k], ys[k], int(masks[k]), kf.x, kf.P))
+    ex, ep, why = replay_filter(ref, steps)
+    counters = [list(kf.state.n_used), list(kf.state.n_gated), list(kf.state.n_forced), int(kf.state.n_split)]
+    same = counters == [ref.n_used, ref.n_gated, ref.n_forced, ref.n_split]
+    detail = why or ("" if same else f"gate/split counters differ: C {counters}, reference "
+                                      f"{[ref.n_used, ref.n_gated, ref.n_forced, ref.n_split]}")
+    what = f"{SEQ_STEPS} steps: dt in [1 ms, dt_max] and 2 % gaps, commands, measurements, dropped groups"
+    return [Check("filter.sequence.x", ex, SEQUENCE_BOUND[prec], f"x relative to max(1, |x|); {what}",
+                  passed=ex <= SEQUENCE_BOUND[prec] and same, detail=detail),
+            Check("filter.sequence.P", ep, SEQUENCE_BOUND[prec], "P relative to its largest entry")]
+
+
+# ---- the closed loop -------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Flight:
+    steps: list            # (dt, u, y, mask, x_C, P_C) per loop step
+    mpc: list              # (x_fb, u_last, ref, u_cmd, traj, status) per loop step
+    plans: list            # (xi0, waypoints handed, status, traj, du, payload, weight, ref) per planner solve
+    payload: np.ndarray    # (steps, 3) the plant's payload position
+    t: np.ndarray
+    statuses: dict         # kf, mpc: the set of statuses seen
+
+
+def fly(build: Build, wp: np.ndarray, duration: float, seed: int = 0, progress=None) -> Flight:
+    """The mission on the reference plant (the configuration's nonlinear model, RK4 at 1 kHz) with
+    the code in build.path: filter, MPC and planner as closedloop.fly flies them (nominal loop
+    interval, no latency, estimated feedback, a plan every planning period from the MPC's
+    prediction at t + t_plan), recording every component's inputs and outputs."""
+    cfg = build.cfg
+    kf, mpc, pl = KalmanFilter(build.path), Mpc(build.path), Planner(build.path)
+    model = derive_from_config(cfg)
+    plant = Plant(model)
+    sensors = SensorModel(seed=seed)
+    dt = 1.0 / cfg.mpc.rate
+    N, ts = cfg.mpc.horizon, cfg.mpc.sampling_time
+    nd = kf.nx - 13
+    u_sent = np.array(model.u_hover, dtype=float).ravel()
+    wp_all = cl.with_hold(wp, duration + cfg.planner.horizon * cfg.planner.sampling_time + 2.0)
+    horizon = cfg.planner.horizon * cfg.planner.sampling_time
+    period, t_plan = 1.0 / cfg.planner.rate, cfg.planner.t_plan
+    rec = Flight([], [], [], None, None, {"kf": set(), "mpc": set()})
+    payload, times = [], []
+
+    def u_target(d):
+        return mpc.command_target(d)[0] if nd else np.array(model.u_hover, dtype=float).ravel()
+
+    def make_plan(xi0, t_start):
+        sel = cl._select_waypoints(wp_all, t_start, horizon, cfg.planner.max_waypoints)
+        st, _ = pl.solve(xi0, sel)
+        rec.plans.append((xi0.copy(), sel.copy(), int(st), pl.traj, pl.du, pl.payload, pl.weight, pl.ref))
+        if st not in (0, 1):
+            return None
+        inside = np.flatnonzero(sel[:, 0] <= horizon)
+        hold_t, hold = np.inf, None
+        if inside.size:
+            hold_t = t_start + float(sel[inside[-1], 0])
+            hold = np.r_[sel[inside[-1], 1:4], u_target(xi0[13:13 + nd])]
+        return cl.Plan(t_start, cfg.planner.sampling_time, pl.payload.copy(), pl.traj[:, pl.nx:pl.nx + 3].copy(),
+                       hold_t, hold)
+
+    plan = make_plan(np.concatenate([plant.x, kf.x[13:], u_sent]), 0.0)
+    pending, next_plan_t = None, period
+    t = 0.0
+    n_steps = int(round(duration / dt))
+    stage_offsets = ts * np.arange(1, N + 1)
+    for k in range(n_steps):
+        plant.step(u_sent, dt)
+        t = (k + 1) * dt
+        y, mask = sensors.measure(plant.x, t)
+        u_prev = u_sent.copy()
+        rec.statuses["kf"].add(int(kf.step(dt, u_prev, y, mask)))
+        rec.steps.append((dt, u_prev, y, int(mask), kf.x, kf.P))
+        x_fb = kf.x
+        if pending is not None and t >= pending.t_start - 1e-9:
+            plan, pending = pending, None
+        times_k = t + stage_offsets
+        ref = (plan.reference(times_k) if plan is not None
+               else np.tile(np.r_[plant.payload_position(), u_target(x_fb[13:])], (N, 1)))
+        u_cmd, traj, st, _ = mpc.step(x_fb, u_prev, ref)
+        rec.statuses["mpc"].add(int(st))
+        rec.mpc.append((x_fb, u_prev, ref, u_cmd.copy(), traj.copy(), int(st)))
+        if t >= next_plan_t - 1e-9:
+            s = t_plan / ts
+            i0 = min(int(np.floor(s)), N - 1)
+            xi = traj[i0] + (s - i0) * (traj[i0 + 1] - traj[i0])
+            new = make_plan(np.concatenate([xi[:13], x_fb[13:], xi[13:]]), t + t_plan)
+            if new is not None:
+                pending = new
+            next_plan_t += period
+        u_sent = u_cmd.copy()
+        payload.append(plant.payload_position())
+        times.append(t)
+        if progress is not None:
+            progress.update(1)
+    rec.payload, rec.t = np.array(payload), np.array(times)
+    return rec
+
+
+def check_flight(build: Build, name: str, wp: np.ndarray, refs: dict, progress=None) -> list[Check]:
+    prec, cfg = build.precision, build.cfg
+    duration = float(wp[-1, 0]) + TAIL
+    f = fly(build, wp, duration, progress=progress)
+    out = []
+    # the flight: every status OK, the payload at the last waypoint at the end
+    last = f.t >= duration - 1.0
+    offset = float(np.linalg.norm(f.payload[last] - wp[-1, 1:4], axis=1).mean())
+    bad = []
+    if f.statuses["kf"] != {0}:
+        bad.append(f"filter statuses {sorted(f.statuses['kf'])}")
+    if f.statuses["mpc"] != {0}:
+        bad.append(f"MPC statuses {sorted(f.statuses['mpc'])}")
+    pst = sorted({p[2] for p in f.plans})
+    if not set(pst) <= {0}:
+        bad.append(f"planner statuses {pst}")
+    out.append(Check(f"loop.{name}.flight", offset if np.isfinite(offset) else np.inf, FINAL_OFFSET_BOUND,
+                     f"payload's mean distance [m] from the last waypoint over the last 1 s of {duration:g} s on the "
+                     "rigid plant", passed=not bad and offset <= FINAL_OFFSET_BOUND, detail=", ".join(bad)))
+    # the filter along the flight
+    rf = refs["kf"]
+    rf.reset()
+    ex, ep, why = replay_filter(rf, f.steps)
+    out.append(Check(f"loop.{name}.filter", max(ex, ep), SEQUENCE_BOUND[prec],
+                     f"x and P of {len(f.steps)} steps against the reference filter fed the flight's dt, commands, "
+                     "measurements", detail=why))
+    # the MPC: every k-th step against DAQP
+    rm: MpcReference = refs["mpc"]
+    every = max(1, len(f.mpc) // MPC_SAMPLES)
+    eu = et = 0.0
+    for x_fb, u_last, ref, u_cmd, traj, st in f.mpc[::every]:
+        sol = rm.solve(x_fb, u_last, ref)
+        eu = max(eu, float(np.max(np.abs(u_cmd - sol.u_cmd) / (1.0 + np.abs(sol.u_cmd)))))
+        et = max(et, float(np.max(np.abs(traj - sol.traj).max(axis=0) / (1.0 + np.abs(sol.traj).max(axis=0)))))
+        if progress is not None:
+            progress.update(1)
+    b = MPC_BOUND[prec]
+    n = len(f.mpc[::every])
+    out.append(Check(f"loop.{name}.mpc.command", eu, b["u"], f"|u_C - u_ref| / (1 + |u_ref|) at {n} of the flight's "
+                     "steps, DAQP on the sparse problem"))
+    out.append(Check(f"loop.{name}.mpc.trajectory", et, b["traj"], "predicted [x; u], per state relative to 1 + its "
+                     "range over the horizon"))
+    # the planner: every plan against HPIPM per block on the reference problem
+    ec = epay = ew = 0.0
+    details = []
+    solved = [p for p in f.plans if p[2] == 0]
+    picked = solved[::max(1, -(-len(solved) // PLAN_SAMPLES))]
+    for xi0, sel, st, traj, du, pay, w, ref_c in picked:
+        nd = xi0.size - 16
+        xi16 = np.concatenate([xi0[:13], xi0[13 + nd:]])
+        d = xi0[13:13 + nd] if nd else None
+        qp = pref.build(cfg, xi16, sel, d=d)
+        ew = max(ew, float(np.abs(w - qp.w).max()))
+        own_r = qp.r.copy()
+        own_r[:, 0:3] = ref_c
+        # a stage tracking another waypoint than the reference's nearest must be a tie: midway
+        # between two waypoints (to the float times' resolution); else the C picked a wrong one
+        other = np.flatnonzero(np.any(np.abs(ref_c - qp.r[:, 0:3]) > TIE_POS * (1.0 + np.abs(qp.r[:, 0:3])), axis=1))
+        for i in other:
+            dist = np.sort(np.abs(sel[:, 0] - qp.times[i]))
+            if dist.size < 2 or dist[1] - dist[0] > TIE_TIME * (1.0 + qp.times[i]):
+                details.append(f"stage {i} tracks {np.round(ref_c[i], 6).tolist()}, its nearest waypoint is "
+                               f"{qp.r[i, 0:3].tolist()}")
+                break
+        own = dataclasses.replace(qp, w=np.asarray(w, dtype=float), r=own_r)
+        xr, _, info = pref.solve_hpipm_blocks(own)
+        if not info["success"]:
+            details.append(f"HPIPM: status {info['status']}")
+            continue
+        J = pref.objective(own, pref.rollout(own, du), du)      # the C's increments, exactly rolled out
+        ec = max(ec, abs(J - info["objective"]) / max(info["objective"], 1e-300))
+        pay_ref = xr @ own.Cy[0:3].T + own.cy[0:3]
+        epay = max(epay, float(np.abs(pay - pay_ref).max()))
+        if progress is not None:
+            progress.update(1)
+    b = PLAN_BOUND[prec]
+    out.append(Check(f"loop.{name}.planner.cost", ec, b["cost"], f"exact cost of the increments of {len(picked)} "
+                     f"of the flight's {len(f.plans)} plans relative to HPIPM's optimum per block",
+                     passed=ec <= b["cost"] and not details, detail="; ".join(details[:2])))
+    out.append(Check(f"loop.{name}.planner.payload", epay, b["payload"], "planned payload path [m] against HPIPM's"))
+    out.append(Check(f"loop.{name}.planner.weights", ew, WEIGHT_BOUND[prec],
+                     "stage weights against exp(-(t_k - t_i)^2 / (2 sigma^2))"))
+    return out
+
+
+# ---- all checks of one build -----------------------------------------------------------------------
+
+def missions() -> list[tuple[str, np.ndarray | None, str]]:
+    """(name, waypoints or None, why not) of MISSIONS: a mission not committed in this
+    installation is named with why (never skipped silently)."""
+    have = wpmod.committed()
+    out = []
+    for name, dt in MISSIONS:
+        if name not in have:
+            out.append((name, None, f"codegen/trajectories/{name}.csv is not in this installation"))
+            continue
+        label = name if dt is None else f"{name}_dt{dt:g}"
+        out.append((label, wpmod.builtin(name, dt if have[name] else None), ""))
+    return out
+
+
+def _component(build: Build, cls, name: str):
+    """The handle, or (None, a one-line reason) when the C does not build or load."""
+    try:
+        return cls(build.path), ""
+    except Exception as exc:            # a compile error, a header another configuration wrote
+        text = " ".join(str(exc).split())
+        err = next((ln for ln in str(exc).splitlines() if "error" in ln), text)
+        return None, f"{name} does not build: {' '.join(err.split())[:300]}"
+
+
+def verify_build(build: Build, progress_factory=None) -> list[Check]:
+    checks: list[Check] = []
+    prec = build.precision
+    t0 = time.perf_counter()
+    kf, why = _component(build, KalmanFilter, "sp_kf")
+    handles = {"kf": kf}
+    for key, cls, nm in (("mpc", Mpc, "sp_mpc"), ("planner", Planner, "sp_plan")):
+        handles[key], w = _component(build, cls, nm)
+        why = why or w
+    real = {k: h.real for k, h in handles.items() if h is not None}
+    if why or set(real.values()) != {prec}:
+        checks.append(Check("build", np.inf, 0.0, "the C files build with the strict flags in the manifest's "
+                            "precision", passed=False, detail=why or f"built {real}, manifest says {prec}"))
+        return checks
+    checks.append(Check("build", 0.0, 0.0, f"sp_kf, sp_mpc, sp_plan build with the strict flags as {prec}",
+                        seconds=time.perf_counter() - t0))
+    refs = {"kf": ReferenceFilter(build.cfg), "mpc": MpcReference(build.cfg)}
+    n_state = refs["kf"].A.shape[0]
+    if kf.nx != n_state:
+        checks.append(Check("filter.state", abs(kf.nx - n_state), 0.0, "the filter's state size against the "
+                            f"configuration's design ({n_state})", passed=False))
+        return checks
+    t0 = time.perf_counter()
+    checks += check_prediction(kf, refs["kf"], prec)
+    checks += check_sequence(kf, refs["kf"], prec)
+    for c in checks[-4:]:
+        c.seconds = (time.perf_counter() - t0) / 4
+    for name, wp, why in missions():
+        if wp is None:
+            checks.append(Check(f"loop.{name}", np.inf, 0.0, "the mission", passed=False, detail=why))
+            continue
+        t0 = time.perf_counter()
+        steps = int(round((wp[-1, 0] + TAIL) * build.cfg.mpc.rate))
+        bar = progress_factory(f"{prec} {name}", steps + MPC_SAMPLES + PLAN_SAMPLES + 2) \
+            if progress_factory else None
+        try:
+            new = check_flight(build, name, wp, refs, bar)
+        finally:
+            if bar is not None:
+                bar.close()
+        for c in new:
+            c.seconds = (time.perf_counter() - t0) / len(new)
+        checks += new
+    return checks
+
+
+def junit(results: list[tuple[Build, list[Check]]], path: Path) -> None:
+    """The checks as JUnit XML: <testsuites> with one <testsuite> per build, one <testcase> per
+    check (classname verify.<precision>), a <failure> with the line for each failed one."""
+    root = ET.Element("testsuites", name="codegen verify")
+    for b, checks in results:
+        fails = [c for c in checks if not c.passed]
+        s = ET.SubElement(root, "testsuite", name=f"verify {b.path}", tests=str(len(checks)), failures=str(len(fails)),
+                          errors="0", skipped="0", time=f"{sum(c.seconds for c in checks):.3f}")
+        props = ET.SubElement(s, "properties")
+        for k in ("config_name", "config_hash", "precision", "stamp"):
+            ET.SubElement(props, "property", name=k, value=str(b.manifest.get(k, "")))
+        for c in checks:
+            tc = ET.SubElement(s, "testcase", classname=f"verify.{b.precision}", name=c.name, time=f"{c.seconds:.3f}")
+            if not c.passed:
+                f = ET.SubElement(tc, "failure", message=f"error {c.error:.3g} > bound {c.bound:.3g}"
+                                  + (f": {c.detail}" if c.detail else ""), type="VerifyFailure")
+                f.text = c.line(b.precision)
+            else:
+                ET.SubElement(tc, "system-out").text = c.line(b.precision)
+    tree = ET.ElementTree(root)
+    ET.indent(tree)
+    tree.write(path, encoding="utf-8", xml_declaration=True)
+
+
+def main(gen: Path, junit_path: Path | None = None, progress: bool = True) -> int:
+    try:
+        found = builds(gen)
+    except VerifyError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    factory = None
+    if progress and not _extras.missing("tqdm"):
+        from tqdm import tqdm
+
+        def factory(desc, total):
+            return tqdm(total=total, desc=desc, file=sys.stderr, leave=False, disable=None)
+    results = []
+    t0 = time.perf_counter()
+    for b in found:
+        print(f"verify {b.path}: config {b.manifest.get('config_name', '?')} {b.manifest['config_hash'][:12]}, "
+              f"{b.precision}", flush=True)
+        checks = verify_build(b, factory)
+        for c in checks:
+            print(c.line(b.precision), flush=True)
+        results.append((b, checks))
+    n = sum(len(c) for _, c in results)
+    failed = [(b, c) for b, cs in results for c in cs if not c.passed]
+    print(f"{n - len(failed)} of {n} checks passed in {time.perf_counter() - t0:.0f} s"
+          + (": FAILED " + ", ".join(f"{b.precision} {c.name}" for b, c in failed) if failed else ""))
+    if junit_path is not None:
+        junit(results, Path(junit_path))
+    return 1 if failed else 0
