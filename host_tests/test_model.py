@@ -353,4 +353,31 @@ def test_heavy_cable_configurations_are_the_default_with_a_cable_mass(path):
     default = tomllib.loads(config.DEFAULT_CONFIG.read_text())
     assert raw["model"].pop("cable_mass") == float(path.stem.split("_")[-1])
     default["model"].pop("cable_mass", None)
-    assert raw == default
+    assert raw == default, (f"{path.name}: not the shipped default but for model.cable_mass: copy "
+                            "codegen/configs/default.toml, set cable_mass, and fly docs/evaluation.md's heavy-cable commands again")
+
+
+def test_cable_mass_swing_frequency_is_the_mujoco_chains(default_cfg):
+    """The MuJoCo plant's 10-link, 0.3 kg chain swung by 0.05 rad, attitude held level at hover
+    thrust: its swing frequency (upward zero crossings of theta_l, interpolated, over 12 s) is the
+    rod model's within 0.5 % (measured -0.18 %; the chain is not rigid: -1.3 % at 1.5 kg), while
+    the massless model's is more than 2 % off (measured +2.93 %)."""
+    mujoco = pytest.importorskip("mujoco")
+    from codegen.sim.mujoco_plant import MujocoParams, MujocoPlant
+    mc, ang = 0.3, 0.05
+    p = MujocoPlant(mdl.derive_from_config(default_cfg), MujocoParams(cable_mass=mc))
+    a = p.m.jnt_qposadr[mujoco.mj_name2id(p.m, mujoco.mjtObj.mjOBJ_JOINT, "ball0")]
+    p.d.qpos[a:a + 4] = [np.cos(ang / 2), 0.0, np.sin(ang / 2), 0.0]
+    mujoco.mj_forward(p.m, p.d)
+    p.x = p._state()
+    th = [p.x[3]]
+    for _ in range(1200):
+        p.step(np.array([0.0, 0.0, p.total_mass * default_cfg.model.gravity]), 0.01)
+        th.append(p.x[3])
+    th, t = np.array(th), 0.01 * np.arange(len(th))
+    k = np.flatnonzero((th[:-1] < 0) & (th[1:] >= 0))
+    up = t[k] - th[k] * 0.01 / (th[k + 1] - th[k])
+    w = 2 * np.pi / np.mean(np.diff(up))
+    rod = mdl.swing_frequency(_with_model(default_cfg, cable_mass=mc).model)
+    assert w == pytest.approx(rod, rel=5e-3)
+    assert abs(w / mdl.swing_frequency(default_cfg.model) - 1.0) > 0.02
