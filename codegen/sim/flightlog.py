@@ -98,7 +98,7 @@ def from_loop(rec, hover_thrust: float, sensors, seed: int = 0) -> FlightLog:
     step k, the command sent at t[k] (held to t[k+1]), the attitude and position measured at t[k]
     (`sensors` replayed: a fresh copy with its seed draws the loop's noise again), the thrust
     as ESC rpm and the velocity with noise (THRUST_NOISE, VELOCITY_NOISE; seeded by `seed`).
-    hover_thrust: (m_u + m_l) g of the configuration flown [N] (the throttle's scale in a ULog)."""
+    hover_thrust: (m_u + m_l + m_c) g of the configuration flown [N] (the throttle's scale in a ULog)."""
     import dataclasses
     replay = dataclasses.replace(sensors)          # __post_init__ restarts its generator at its seed
     y = np.empty((len(rec.t), 5))

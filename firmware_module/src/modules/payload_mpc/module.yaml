@@ -31,7 +31,7 @@ parameters:
       PMPC_THR_HOV:
         description:
           short: Hover throttle of the newton-to-throttle mapping
-          long: throttle = F / F_hover * hover throttle, F_hover = (m_uav + m_payload) g, clamped to [MPC_THR_MIN, MPC_THR_MAX]. Positive values set the hover throttle; negative values take hover_thrust_estimate while it is valid and the vehicle flies, else MPC_THR_HOVER; zero takes MPC_THR_HOVER.
+          long: throttle = F / F_hover * hover throttle, F_hover = (m_uav + m_payload + m_cable) g (the generated SP_KF_HOVER_THRUST), clamped to [MPC_THR_MIN, MPC_THR_MAX]. Positive values set the hover throttle; negative values take hover_thrust_estimate while it is valid and the vehicle flies, else MPC_THR_HOVER; zero takes MPC_THR_HOVER.
         type: float
         default: -1.0
         min: -1.0
