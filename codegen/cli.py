@@ -478,7 +478,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("identify", help="fit the flight controller's response (gain, time constant, delay per "
                        "channel) to a PX4 ULog or a CSV log; print its [fcu] section, or write a configuration with it (--out)")
-    i.add_argument("--log", type=Path, required=True, help="a PX4 ULog (.ulg) or a CSV (docs/identify.md)")
+    i.add_argument("--log", type=Path, default=None, help="a PX4 ULog (.ulg) or a CSV (docs/identify.md); required "
+                   "but with --study")
+    i.add_argument("--payload", action="store_true",
+                   help="identify the payload (cable length, payload mass, drag and cable mass where the log supports "
+                        "them) and [fcu] from a flight of the identification manoeuvre: a grey-box prediction-error fit "
+                        "of the generator's model; --out writes the complete configuration")
+    i.add_argument("--study", type=int, default=None, metavar="N",
+                   help="the payload identification's recovery study: N seeded MuJoCo flights of the manoeuvre, each "
+                        "identified; --out names its JSON (resumed if it exists)")
+    i.add_argument("--seed", type=int, default=0, help="--study: the draws' seed (default 0)")
     i.add_argument("--out", type=Path, default=None,
                    help="write the configuration of --config (default: the shipped one) with the fitted [fcu] "
                         "section merged in, which generate --config OUT takes (default: print the [fcu] section)")
@@ -521,7 +530,36 @@ def cmd_verify(args) -> int:
     return verify.main(args.gen, args.junit)
 
 
+#: most draws of identify --study (each a MuJoCo flight and a fit, about 30 s)
+MAX_STUDY = 100000
+
+
 def cmd_identify(args) -> int:
+    if args.study is not None:
+        for opt, given in (("--log", args.log is not None), ("--payload", args.payload), ("--plot", args.plot is not None),
+                           ("--json", args.json is not None), ("--fcu-only", args.fcu_only)):
+            if given:
+                args.parser.error(f"{opt}: --study flies its own logs and writes one JSON (--out)")
+        if not 1 <= args.study <= MAX_STUDY:
+            args.parser.error(f"--study: need 1 to {MAX_STUDY} draws, got {args.study}")
+        if args.out is None:
+            args.parser.error("--study: give --out FILE.json for the study's results")
+        if not 0 <= args.seed <= MAX_SEED:
+            args.parser.error(f"--seed: must be in [0, {MAX_SEED}], got {args.seed}")
+        from .workflows import identify_payload
+        identify_payload.study(args.study, args.out, seed=args.seed, base=cfgmod.load(args.config))
+        return 0
+    if args.log is None:
+        args.parser.error("--log: required (a PX4 ULog or a CSV), unless --study")
+    if args.payload:
+        if args.fcu_only:
+            args.parser.error("--fcu-only: not with --payload (which writes the complete configuration)")
+        if args.channels != "theta,phi,F":
+            args.parser.error("--channels: not with --payload (which fits every channel it can)")
+        if args.out is not None and os.path.abspath(args.out) == os.path.abspath(args.log):
+            args.parser.error(f"--out {args.out}: the same file as --log")
+        from .workflows import identify_payload
+        return identify_payload.main(args, cfgmod.load(args.config))
     if args.fcu_only and args.out is None:
         args.parser.error("--fcu-only: applies to --out (without it the [fcu] section is printed)")
     if args.out is not None and os.path.abspath(args.out) == os.path.abspath(args.log):

@@ -59,6 +59,8 @@ from ..generator import config as cfgmod
 CHANNELS = ("theta", "phi", "F")
 UNITS = {"theta": "rad", "phi": "rad", "F": "N"}
 CSV_COLUMNS = ("t", "theta_cmd", "phi_cmd", "F_cmd", "theta", "phi", "F")
+#: a CSV's columns of the UAV's measured position [m] (model frame, z up): identify --payload's
+POSITION_COLUMNS = ("x", "y", "z")
 #: shortest log [s] and fewest samples identify accepts: 2 s is ten time constants of the slowest
 #: attitude loop the default configuration expects (tau 0.2 s), 100 samples five per parameter and more
 MIN_DURATION = 2.0
@@ -90,6 +92,7 @@ class Signals:
     meas: np.ndarray         # (n, 3)
     source: str
     notes: list = field(default_factory=list)
+    pos: np.ndarray | None = None    # (n, 3) the UAV's measured position [m], model frame (z up), if logged
 
 
 # ------------------------------------------------------------------ reading
@@ -155,7 +158,11 @@ def read_csv(path: Path, channels=CHANNELS) -> Signals:
     absent = np.full_like(t, np.nan)
     cmd = np.column_stack([col.get(f"{ch}_cmd", absent) for ch in CHANNELS])
     meas = np.column_stack([col.get(ch, absent) for ch in CHANNELS])
-    return _uniform(Signals(t=t, cmd=cmd, meas=meas, source=f"CSV {path.name}"))
+    pos = None
+    if all(c in col for c in POSITION_COLUMNS):
+        pos = np.column_stack([col[c] for c in POSITION_COLUMNS])
+        _check_finite(f"{path.name}: columns {','.join(POSITION_COLUMNS)}", t, pos.sum(axis=1))
+    return _uniform(Signals(t=t, cmd=cmd, meas=meas, source=f"CSV {path.name}", pos=pos))
 
 
 #: [N] largest thrust a CSV log may hold (a meganewton: no multirotor; larger values overflow the fit)
@@ -187,7 +194,7 @@ def _euler_tilt(q: np.ndarray):
     return -pitch, roll
 
 
-def read_ulog(path: Path, hover_thrust_n: float, channels=CHANNELS) -> Signals:
+def read_ulog(path: Path, hover_thrust_n: float, channels=CHANNELS, position: bool = False) -> Signals:
     from .._extras import check
     check("sim", "pyulog", what="identify --log FILE.ulg")
     from pyulog import ULog
@@ -240,6 +247,21 @@ def read_ulog(path: Path, hover_thrust_n: float, channels=CHANNELS) -> Signals:
                            "(ESC without rpm telemetry?)")
         starts.append(t_esc[0])
         ends.append(t_esc[-1])
+    lp = None
+    if position:
+        if "vehicle_local_position" not in topics:
+            raise LogError(f"{path.name}: topic vehicle_local_position not in the log (the UAV's position: identify "
+                           f"--payload fits its motion); logged: {', '.join(sorted(topics)) or 'none'}")
+        lp = topics["vehicle_local_position"].data
+        absent = [f for f in ("x", "y", "z") if f not in lp]
+        if absent:
+            raise LogError(f"{path.name}: vehicle_local_position has no field(s) {', '.join(absent)}")
+        t_lp = lp["timestamp_sample"] * 1e-6 if "timestamp_sample" in lp else lp["timestamp"] * 1e-6
+        _check_time(f"{path.name}: vehicle_local_position", t_lp)
+        ned = np.column_stack([lp[c] for c in ("x", "y", "z")]).astype(float)
+        _check_finite(f"{path.name}: vehicle_local_position.x/y/z", t_lp, ned.sum(axis=1))
+        starts.append(t_lp[0])
+        ends.append(t_lp[-1])
     t0, t1 = max(starts), min(ends)
     dt = float(np.median(np.diff(t_att)))
     if not t1 - t0 > dt:
@@ -270,8 +292,11 @@ def read_ulog(path: Path, hover_thrust_n: float, channels=CHANNELS) -> Signals:
         notes.append(f"measured thrust from {count} ESC rpm (F ~ sum rpm^2, scaled to the mean command)")
     else:
         F = np.full_like(t, np.nan)
+    pos = None
+    if lp is not None:      # NED (north, east, down) -> the model frame at heading 0 (x, y, z up)
+        pos = np.column_stack([np.interp(t, t_lp, s * ned[:, i]) for i, s in enumerate((1.0, -1.0, -1.0))])
     sig = Signals(t=t - t0, cmd=np.column_stack([th_c, ph_c, F_cmd]), meas=np.column_stack([th, ph, F]),
-                  source=f"ULog {path.name}", notes=notes)
+                  source=f"ULog {path.name}", notes=notes, pos=pos)
     return sig
 
 
@@ -281,15 +306,18 @@ def _uniform(sig: Signals) -> Signals:
     t = sig.t - sig.t[0]
     dt = float(np.median(np.diff(t)))
     if np.max(np.abs(np.diff(t) - dt)) <= 1e-6 * dt + 1e-9:
-        return Signals(t=t, cmd=sig.cmd, meas=sig.meas, source=sig.source, notes=sig.notes)
+        return Signals(t=t, cmd=sig.cmd, meas=sig.meas, source=sig.source, notes=sig.notes, pos=sig.pos)
     grid = dt * np.arange(int(math.floor(t[-1] / dt + 1e-9)) + 1)
     idx = np.clip(np.searchsorted(t, grid + 1e-9, side="right") - 1, 0, len(t) - 1)
     meas = np.column_stack([np.interp(grid, t, sig.meas[:, i]) for i in range(3)])
+    pos = None if sig.pos is None else np.column_stack([np.interp(grid, t, sig.pos[:, i]) for i in range(3)])
     return Signals(t=grid, cmd=sig.cmd[idx], meas=meas, source=sig.source,
-                   notes=sig.notes + [f"resampled to a uniform {dt:.4f} s grid"])
+                   notes=sig.notes + [f"resampled to a uniform {dt:.4f} s grid"], pos=pos)
 
 
-def read_log(path: Path, hover_thrust_n: float, channels=CHANNELS) -> Signals:
+def read_log(path: Path, hover_thrust_n: float, channels=CHANNELS, position: bool = False) -> Signals:
+    """The log's signals on a uniform grid; with position, the UAV's position too (a ULog's
+    vehicle_local_position is then required; a CSV without x, y, z leaves Signals.pos None)."""
     path = Path(path)
     if not path.is_file():
         raise LogError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
@@ -298,7 +326,8 @@ def read_log(path: Path, hover_thrust_n: float, channels=CHANNELS) -> Signals:
             magic = fh.read(7)
     except OSError as exc:
         raise LogError(f"{path}: cannot read ({exc.strerror})") from None
-    sig = (read_ulog(path, hover_thrust_n, channels) if magic == b"ULog\x01\x12\x35" else read_csv(path, channels))
+    sig = (read_ulog(path, hover_thrust_n, channels, position) if magic == b"ULog\x01\x12\x35"
+           else read_csv(path, channels))
     duration = float(sig.t[-1] - sig.t[0])
     if duration < MIN_DURATION or len(sig.t) < MIN_SAMPLES:
         raise LogError(f"{path.name}: too short: {duration:.2f} s and {len(sig.t)} samples; identify needs at "
