@@ -57,12 +57,14 @@ SEQUENCE_BOUND = {"double": 1e-11, "float": 1e-4}
 MPC_BOUND = {"double": {"u": 1e-9, "traj": 5e-9}, "float": {"u": 5e-5, "traj": 1.5e-4}}
 #: planner plans against HPIPM per block on the reference's problem (with the plan's own stage
 #: weights and references, checked separately: a stage midway between two waypoints may take either
-#: in float): the exact cost relative to the optimum and the payload path [m].  The interior point
-#: stops at complementarity 1e-13 (cost 1e-13 relative, payload 4.5e-13 m in test_planner) and HPIPM
-#: at residuals 1e-10 (3e-10 on the trajectory): double 1e-8 / 1e-6 m; float plans are float
-#: roll-outs (test_planner: cost 4.8e-7, payload 1.6e-5 m at N = 40; 300 stages accumulate more):
-#: 2e-5 / 5e-4 m
-PLAN_BOUND = {"double": {"cost": 1e-8, "payload": 1e-6}, "float": {"cost": 1e-4, "payload": 1e-3}}
+#: in float), over the stages the MPC tracks before the next plan: the payload path [m] and the
+#: commands relative to 1 + |u|; in double also the relative suboptimality of the plan's increments
+#: (the exact cost of their exact roll-out against the optimum).  The interior point stops at
+#: complementarity 1e-13 (cost 1e-13 relative, payload 4.5e-13 m, trajectory 8.6e-8 where a bound is
+#: weakly active in test_planner) and HPIPM at residuals 1e-10: double 1e-8 / 1e-6 m / 1e-6.  Float
+#: plans are float roll-outs of float increments: measured up to 6.6e-5 m and 3e-5 on the default and a second
+#: configuration -> 5e-4 m and 3e-4 (float increments summed over up to 70 stages)
+PLAN_BOUND = {"double": {"cost": 1e-8, "payload": 1e-6, "command": 1e-6}, "float": {"payload": 5e-4, "command": 3e-4}}
 #: planner stage weights against exp(-(t_k - t_i)^2 / (2 sigma^2)): double round-off (test_planner
 #: 1.1e-16 -> 1e-13); float: the stage times in float are ~1e-7 relative off, and the weight's slope
 #: is up to (1 / sigma) e^-1/2 per second: 1e-7 x 15 s / 0.25 s ~ 6e-6 -> 5e-5
@@ -79,6 +81,8 @@ TAIL = 2.0
 #: MPC steps compared per mission (DAQP on the sparse problem takes ~35 ms a step): every k-th;
 #: plans compared per mission (HPIPM on the three blocks at N = 300: ~0.7 s a plan), evenly spaced
 MPC_SAMPLES, PLAN_SAMPLES = 30, 6
+#: cold MPC solves near hover
+MPC_COLD = 10
 #: random states of the prediction check and its shortest dt [s] (the filter's interval at 10 kHz;
 #: below it the covariance's change is a few ulps of P and the relative error measures rounding);
 #: steps of the sequence check
@@ -87,6 +91,9 @@ PRED_STATES, PRED_DT_MIN, SEQ_STEPS = 3, 1e-4, 400
 #: (relative 1e-6: float32 holds 6e-8) only where two waypoints are equally near, to 1e-6 s
 #: relative (float stage times)
 TIE_POS, TIE_TIME = 1e-6, 1e-6
+#: a stage weight below this contributes nothing a solver resolves (its waypoint's choice is free:
+#: far from every waypoint the weights underflow, in float from 3.3 s = 13 sigma on)
+TIE_WEIGHT = 1e-20
 #: the missions flown: the committed square at dt = 2 s and the identification manoeuvre
 MISSIONS = (("square", 2.0), ("identify", None))
 
@@ -112,7 +119,7 @@ class Check:
     def line(self, precision: str) -> str:
         verdict = "PASS" if self.passed else "FAIL"
         extra = f"; {self.detail}" if self.detail else ""
-        return (f"{verdict} {precision:6s} {self.name:28s} error {self.error:9.3g}  bound {self.bound:8.3g}  "
+        return (f"{verdict} {precision:6s} {self.name:32s} error {self.error:9.3g}  bound {self.bound:8.3g}  "
                 f"({self.what}{extra})")
 
 
@@ -252,6 +259,111 @@ def check_sequence(kf: KalmanFilter, ref: ReferenceFilter, prec: str) -> list[Ch
             Check("filter.sequence.P", ep, SEQUENCE_BOUND[prec], "P relative to its largest entry")]
 
 
+# ---- the MPC and the planner on their own -----------------------------------------------------------
+
+def check_mpc(mpc: Mpc, ref: MpcReference, prec: str) -> list[Check]:
+    """Cold solves from random states near hover (positions 0.2 m, angles 0.02 rad, velocities
+    0.2 m/s, thrust 0.5 N, disturbance 0.2 N off) with the payload's reference 0.5 m away: small
+    enough for the work cap of a cold start, every status OPTIMAL, against DAQP on the sparse problem."""
+    rng = np.random.default_rng(7)
+    scale = np.array([.2, .2, .2, .02, .02, .2, .2, .2, .02, .02, .02, .02, .5] + [.2] * ref.nd)
+    eu = et = 0.0
+    bad = []
+    for k in range(MPC_COLD):
+        x = np.concatenate([ref.x_hover, np.zeros(ref.nd)]) + rng.normal(size=13 + ref.nd) * scale
+        target = np.r_[0.0, 0.0, -ref.cfg.model.cable_length] + rng.normal(size=3) * 0.5 / np.sqrt(3)
+        r = np.tile(np.r_[target, ref.u_hover], (ref.N, 1))
+        mpc.reset()
+        u_cmd, traj, st, _ = mpc.step(x, ref.u_hover, r)
+        if st != mpc.lib.SP_MPC_OPTIMAL:
+            bad.append(f"instance {k}: status {mpc.status_names.get(st, st)}")
+            continue
+        sol = ref.solve(x, ref.u_hover, r)
+        eu = max(eu, float(np.max(np.abs(u_cmd - sol.u_cmd) / (1.0 + np.abs(sol.u_cmd)))))
+        et = max(et, float(np.max(np.abs(traj - sol.traj).max(axis=0) / (1.0 + np.abs(sol.traj).max(axis=0)))))
+    b = MPC_BOUND[prec]
+    return [Check("mpc.cold.command", eu if not bad else np.inf, b["u"], f"|u_C - u_ref| / (1 + |u_ref|), {MPC_COLD} "
+                  "cold solves near hover against DAQP on the sparse problem", detail="; ".join(bad[:2])),
+            Check("mpc.cold.trajectory", et if not bad else np.inf, b["traj"], "predicted [x; u], per state relative "
+                  "to 1 + its range over the horizon")]
+
+
+def compare_plan(cfg, xi0, sel, traj, du, pay, w, ref_c) -> dict:
+    """One plan of the C (its start xi0, the waypoints it was handed, its outputs) against HPIPM
+    per block on the reference's problem with the plan's own stage weights and references: the
+    weights' error, the relative suboptimality of its increments (exactly rolled out), and over
+    the stages the MPC tracks before the next plan replaces it (TRACKED) the payload path's error
+    [m] and the commands' relative error; and why the plan's references are wrong, if they are."""
+    nd = xi0.size - 16
+    xi16 = np.concatenate([xi0[:13], xi0[13 + nd:]])
+    qp = pref.build(cfg, xi16, sel, d=xi0[13:13 + nd] if nd else None)
+    out = {"weights": float(np.abs(w - qp.w).max()), "why": ""}
+    own_r = qp.r.copy()
+    own_r[:, 0:3] = ref_c
+    # a weighted stage tracking another waypoint than the reference's nearest must be a tie:
+    # midway between two waypoints (to the float times' resolution); else the C picked a wrong one
+    other = np.flatnonzero(np.any(np.abs(ref_c - qp.r[:, 0:3]) > TIE_POS * (1.0 + np.abs(qp.r[:, 0:3])), axis=1)
+                           & (qp.w > TIE_WEIGHT))
+    for i in other:
+        dist = np.sort(np.abs(sel[:, 0] - qp.times[i]))
+        if dist.size < 2 or dist[1] - dist[0] > TIE_TIME * (1.0 + qp.times[i]):
+            out["why"] = (f"stage {i} tracks {np.round(ref_c[i], 6).tolist()}, its nearest waypoint is "
+                          f"{qp.r[i, 0:3].tolist()}")
+            break
+    own = dataclasses.replace(qp, w=np.asarray(w, dtype=float), r=own_r)
+    xr, _, info = pref.solve_hpipm_blocks(own)
+    if not info["success"]:
+        out["why"] = out["why"] or f"HPIPM failed (status {info['status']})"
+        return {**out, "cost": np.inf, "payload": np.inf, "command": np.inf}
+    if pref.max_velocity_violation(own, xr) >= -1e-9:
+        out["why"] = out["why"] or ("a velocity bound is active at HPIPM's optimum, which holds it hard (the C's is "
+                                    "soft): no reference for this plan")
+    J = pref.objective(own, pref.rollout(own, du), du)      # the C's increments, exactly rolled out
+    out["cost"] = abs(J - info["objective"]) / max(info["objective"], np.finfo(float).tiny)
+    n = min(qp.N, int(np.ceil((1.0 / cfg.planner.rate + cfg.planner.t_plan + cfg.mpc.horizon * cfg.mpc.sampling_time)
+                              / cfg.planner.sampling_time))) + 1
+    pay_ref = xr @ own.Cy[0:3].T + own.cy[0:3]
+    out["payload"] = float(np.abs(pay[:n] - pay_ref[:n]).max())
+    u_c, u_r = traj[:n, -3:], xr[:n, 13:16]
+    out["command"] = float(np.max(np.abs(u_c - u_r) / (1.0 + np.abs(u_r))))
+    return out
+
+
+def plan_checks(prefix: str, prec: str, results, what: str) -> list[Check]:
+    """The planner checks over compare_plan's results: the payload path and the commands the MPC
+    tracks, the stage weights, and in double the suboptimality of the increments (in float the
+    increments are float numbers, whose suboptimality is second order in their rounding and relative
+    to a cost near zero when a plan holds a waypoint: the path and the commands measure the plan)."""
+    worst = {k: max((r[k] for r in results), default=np.inf) for k in ("cost", "payload", "command", "weights")}
+    why = "; ".join(r["why"] for r in results if r["why"])[:300]
+    b = PLAN_BOUND[prec]
+    out = [Check(f"{prefix}.payload", worst["payload"], b["payload"], f"planned payload path [m] against HPIPM's per "
+                 f"block over the stages the MPC tracks; {what}", passed=worst["payload"] <= b["payload"] and not why,
+                 detail=why),
+           Check(f"{prefix}.command", worst["command"], b["command"], "planned commands, |u_C - u_ref| / (1 + |u_ref|)"),
+           Check(f"{prefix}.weights", worst["weights"], WEIGHT_BOUND[prec],
+                 "stage weights against exp(-(t_k - t_i)^2 / (2 sigma^2))")]
+    if "cost" in b:
+        out.append(Check(f"{prefix}.cost", worst["cost"], b["cost"], "exact cost of the plan's increments relative "
+                         "to the optimum"))
+    return out
+
+
+def check_planner(pl: Planner, cfg, prec: str) -> list[Check]:
+    """One cold plan from hover through the square's first five waypoints (2 s apart)."""
+    xi0 = np.concatenate(pref.hover_point(cfg))
+    nd = pl.nd
+    xi0 = np.concatenate([xi0[:13], np.zeros(nd), xi0[13:]])
+    z = -cfg.model.cable_length
+    sel = np.array([[1.0, 0.0, 0.0, z], [3.0, 5.0, 0.0, z], [5.0, 5.0, 5.0, z], [7.0, 0.0, 5.0, z], [9.0, 0.0, 0.0, z]])
+    st, _ = pl.solve(xi0, sel)
+    if st != pl.lib.SP_PLAN_OPTIMAL:
+        return [Check("planner.cold.payload", np.inf, PLAN_BOUND[prec]["payload"], "a cold plan from hover",
+                      detail=f"status {pl.status_names.get(st, st)}")]
+    r = compare_plan(cfg, xi0, sel, pl.traj, pl.du, pl.payload, pl.weight, pl.ref)
+    return plan_checks("planner.cold", prec, [r], "a cold plan from hover through five waypoints 5 m, 2 s apart")
+
+
 # ---- the closed loop -------------------------------------------------------------------------------
 
 @dataclasses.dataclass
@@ -381,46 +493,15 @@ def check_flight(build: Build, name: str, wp: np.ndarray, refs: dict, progress=N
                      "steps, DAQP on the sparse problem"))
     out.append(Check(f"loop.{name}.mpc.trajectory", et, b["traj"], "predicted [x; u], per state relative to 1 + its "
                      "range over the horizon"))
-    # the planner: every plan against HPIPM per block on the reference problem
-    ec = epay = ew = 0.0
-    details = []
+    # the planner: plans along the flight against HPIPM per block on the reference problem
     solved = [p for p in f.plans if p[2] == 0]
     picked = solved[::max(1, -(-len(solved) // PLAN_SAMPLES))]
+    results = []
     for xi0, sel, st, traj, du, pay, w, ref_c in picked:
-        nd = xi0.size - 16
-        xi16 = np.concatenate([xi0[:13], xi0[13 + nd:]])
-        d = xi0[13:13 + nd] if nd else None
-        qp = pref.build(cfg, xi16, sel, d=d)
-        ew = max(ew, float(np.abs(w - qp.w).max()))
-        own_r = qp.r.copy()
-        own_r[:, 0:3] = ref_c
-        # a stage tracking another waypoint than the reference's nearest must be a tie: midway
-        # between two waypoints (to the float times' resolution); else the C picked a wrong one
-        other = np.flatnonzero(np.any(np.abs(ref_c - qp.r[:, 0:3]) > TIE_POS * (1.0 + np.abs(qp.r[:, 0:3])), axis=1))
-        for i in other:
-            dist = np.sort(np.abs(sel[:, 0] - qp.times[i]))
-            if dist.size < 2 or dist[1] - dist[0] > TIE_TIME * (1.0 + qp.times[i]):
-                details.append(f"stage {i} tracks {np.round(ref_c[i], 6).tolist()}, its nearest waypoint is "
-                               f"{qp.r[i, 0:3].tolist()}")
-                break
-        own = dataclasses.replace(qp, w=np.asarray(w, dtype=float), r=own_r)
-        xr, _, info = pref.solve_hpipm_blocks(own)
-        if not info["success"]:
-            details.append(f"HPIPM: status {info['status']}")
-            continue
-        J = pref.objective(own, pref.rollout(own, du), du)      # the C's increments, exactly rolled out
-        ec = max(ec, abs(J - info["objective"]) / max(info["objective"], 1e-300))
-        pay_ref = xr @ own.Cy[0:3].T + own.cy[0:3]
-        epay = max(epay, float(np.abs(pay - pay_ref).max()))
+        results.append(compare_plan(cfg, xi0, sel, traj, du, pay, w, ref_c))
         if progress is not None:
             progress.update(1)
-    b = PLAN_BOUND[prec]
-    out.append(Check(f"loop.{name}.planner.cost", ec, b["cost"], f"exact cost of the increments of {len(picked)} "
-                     f"of the flight's {len(f.plans)} plans relative to HPIPM's optimum per block",
-                     passed=ec <= b["cost"] and not details, detail="; ".join(details[:2])))
-    out.append(Check(f"loop.{name}.planner.payload", epay, b["payload"], "planned payload path [m] against HPIPM's"))
-    out.append(Check(f"loop.{name}.planner.weights", ew, WEIGHT_BOUND[prec],
-                     "stage weights against exp(-(t_k - t_i)^2 / (2 sigma^2))"))
+    out += plan_checks(f"loop.{name}.planner", prec, results, f"{len(picked)} of the flight's {len(f.plans)} plans")
     return out
 
 
@@ -477,6 +558,11 @@ def verify_build(build: Build, progress_factory=None) -> list[Check]:
     checks += check_sequence(kf, refs["kf"], prec)
     for c in checks[-4:]:
         c.seconds = (time.perf_counter() - t0) / 4
+    t0 = time.perf_counter()
+    new = check_mpc(handles["mpc"], refs["mpc"], prec) + check_planner(handles["planner"], build.cfg, prec)
+    for c in new:
+        c.seconds = (time.perf_counter() - t0) / len(new)
+    checks += new
     for name, wp, why in missions():
         if wp is None:
             checks.append(Check(f"loop.{name}", np.inf, 0.0, "the mission", passed=False, detail=why))
