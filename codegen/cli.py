@@ -152,8 +152,8 @@ NOT_THROUGH_MODULE = {"--feedback": "feedback", "--latency": "latency", "--fault
 #: the plant and sensor conditions of a mission (issue 16; docs/conditions.md) and their attributes
 CONDITIONS = {"--wind": "wind", "--turbulence": "turbulence", "--cable-mass": "cable_mass",
               "--attitude-gain": "attitude_gain", "--attitude-tau": "attitude_tau", "--noise-scale": "noise_scale"}
-#: the conditions only the MuJoCo plant has (the rigid plant is the controller's model: massless
-#: cable, first-order attitude response of the configuration's fcu section)
+#: the conditions only the MuJoCo plant has (the rigid plant is the controller's model: the
+#: configuration's rigid cable (model.cable_mass), first-order attitude response of its fcu section)
 MUJOCO_ONLY = {"--cable-mass": "cable_mass", "--attitude-gain": "attitude_gain", "--attitude-tau": "attitude_tau"}
 
 
@@ -224,8 +224,8 @@ def check_conditions(args, error) -> None:
     if plant == "rigid":
         for opt, attr in MUJOCO_ONLY.items():
             if getattr(args, attr) is not None:
-                error(f"{opt}: applies to --plant mujoco only (the rigid plant is the controller's model: massless "
-                      "cable, the configuration's first-order attitude response)")
+                error(f"{opt}: applies to --plant mujoco only (the rigid plant is the controller's model: the "
+                      "configuration's cable (model.cable_mass) and first-order attitude response)")
         if through != "python":
             for opt in ("--wind", "--turbulence"):
                 if getattr(args, opt[2:]) is not None:
