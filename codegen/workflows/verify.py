@@ -601,6 +601,7 @@ def junit(results: list[tuple[Build, list[Check]]], path: Path) -> None:
                 f.text = c.line(b.precision)
             else:
                 ET.SubElement(tc, "system-out").text = c.line(b.precision)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     tree = ET.ElementTree(root)
     ET.indent(tree)
     tree.write(path, encoding="utf-8", xml_declaration=True)
