@@ -488,6 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the payload identification's recovery study: N seeded MuJoCo flights of the manoeuvre, each "
                         "identified; --out names its JSON (resumed if it exists)")
     i.add_argument("--seed", type=int, default=0, help="--study: the draws' seed (default 0)")
+    i.add_argument("--jobs", type=int, default=None, help="--study: worker processes (default 1)")
     i.add_argument("--out", type=Path, default=None,
                    help="write the configuration of --config (default: the shipped one) with the fitted [fcu] "
                         "section merged in, which generate --config OUT takes (default: print the [fcu] section)")
@@ -547,8 +548,13 @@ def cmd_identify(args) -> int:
         if not 0 <= args.seed <= MAX_SEED:
             args.parser.error(f"--seed: must be in [0, {MAX_SEED}], got {args.seed}")
         from .workflows import identify_payload
-        identify_payload.study(args.study, args.out, seed=args.seed, base=cfgmod.load(args.config))
+        _check_jobs(args.jobs, args.parser.error)
+        identify_payload.study(args.study, args.out, seed=args.seed, base=cfgmod.load(args.config),
+                               jobs=args.jobs or 1)
         return 0
+    for opt, given in (("--jobs", args.jobs is not None), ("--seed", args.seed != 0)):
+        if given:
+            args.parser.error(f"{opt}: applies to --study only")
     if args.log is None:
         args.parser.error("--log: required (a PX4 ULog or a CSV), unless --study")
     if args.payload:

@@ -177,3 +177,112 @@ def test_attitude_only_without_esc_telemetry(flights, tmp_path, capsys):
     assert cli.main(["identify", "--log", str(path), "--channels", "theta,phi", "--out", str(out)]) == 0
     fcu = tomllib.loads(out.read_text())["fcu"]
     assert fcu["tau"][2] == config.load_default().fcu.tau[2]
+
+
+# ---------------------------------------------------------------- identify --payload (issue 25)
+
+from codegen.sim import waypoints as wpmod                 # noqa: E402
+from codegen.sim.sensors import SensorModel                # noqa: E402
+from codegen.workflows import identify_payload as ipl      # noqa: E402
+from codegen.workflows import simulate as simw             # noqa: E402
+
+#: the payload the rigid-plant log is flown with (the plant is the model itself), and the
+#: configuration flown: the default (1.5 kg on 2 m), the user's guess before identification
+TRUE_MASS, TRUE_LENGTH = 1.1, 2.4
+#: truth within this many standard errors of the fit: 3 (99.7 % two-sided) for one seeded log
+#: (the 95 % interval's 1.96 would fail one log in twenty on a sound fit)
+SE_TOL = 3.0
+
+
+def _payload_flight(tmp_path_factory, wp=None, seed=3):
+    base = config.load_default()
+    raw = base.to_dict()
+    raw["model"].update(payload_mass=TRUE_MASS, cable_length=TRUE_LENGTH)
+    truth = config.from_dict(raw, name="truth")
+    if wp is None:
+        wp = wpmod.builtin("identify")
+    d = tmp_path_factory.mktemp("payload_flight")
+    sensors = SensorModel(seed=seed)
+    res = simw.run_case(base, wp, seed=seed, gen_dir=d / "gen", ol_dir=d / "ol", plant_cfg=truth, keep=True,
+                        sensors=sensors)
+    return fl.from_loop(res["_rec"], base.hover_thrust, sensors, seed=seed), d
+
+
+@pytest.fixture(scope="module")
+def payload_logs(tmp_path_factory):
+    log, d = _payload_flight(tmp_path_factory)
+    return {"log": log, "csv": fl.save(log, d / "flight.csv"), "ulg": fl.save(log, d / "flight.ulg"), "dir": d}
+
+
+@pytest.fixture(scope="module")
+def payload_cli(payload_logs):
+    """identify --payload on the ULog, through the command line: the configuration and the JSON."""
+    d = payload_logs["dir"]
+    out, js, png = d / "my_payload.toml", d / "fit.json", d / "fit.png"
+    rc = cli.main(["identify", "--payload", "--log", str(payload_logs["ulg"]), "--out", str(out), "--json", str(js),
+                   "--plot", str(png)])
+    import json
+    return rc, out, json.loads(js.read_text()), png
+
+
+def test_payload_fit_recovers_the_plant_within_its_intervals(payload_cli):
+    rc, out, js, png = payload_cli
+    assert rc == 0
+    for key, truth in (("cable_length", TRUE_LENGTH), ("payload_mass", TRUE_MASS)):
+        p = js["parameters"][key]
+        assert abs(p["value"] - truth) <= SE_TOL * p["stderr"], (key, p, truth)
+        lo, hi = p["ci95"]
+        assert lo < p["value"] < hi and hi - lo < 0.2 * truth      # an interval that says something
+    # the issue's targets on the model's own plant: the length within 1 %, the mass within 5 %
+    assert abs(js["parameters"]["cable_length"]["value"] / TRUE_LENGTH - 1) < 0.01
+    assert abs(js["parameters"]["payload_mass"]["value"] / TRUE_MASS - 1) < 0.05
+    assert set(js["supported"]) == {"payload_drag", "cable_mass"}
+    assert js["fcu"]["theta"]["first_order"]["tau"] == pytest.approx(config.load_default().fcu.tau[0], rel=0.05)
+    assert png.stat().st_size > 10_000
+
+
+def test_payload_configuration_generates_as_written(payload_cli, tmp_path):
+    rc, out, js, _ = payload_cli
+    cfg = config.load(out)
+    assert cfg.model.cable_length == pytest.approx(js["parameters"]["cable_length"]["value"], rel=1e-5)
+    assert cfg.model.payload_mass == pytest.approx(js["parameters"]["payload_mass"]["value"], rel=1e-5)
+    assert cfg.model.uav_mass == config.load_default().model.uav_mass
+    assert cli.main(["generate", "--config", str(out), "--out", str(tmp_path / "gen")]) == 0
+    assert (tmp_path / "gen" / "sp_kf.c").is_file()
+
+
+def test_payload_csv_and_ulog_give_the_same_estimate(payload_logs):
+    base = config.load_default()
+    fits = {k: ipl.identify_payload(payload_logs[k], base, fit_optional=(), fcu=False)[1].fit for k in ("csv", "ulg")}
+    for key in ("cable_length", "payload_mass"):
+        a, b = fits["csv"].values[key], fits["ulg"].values[key]
+        # the ULog stores float32: a difference far below the estimate's own standard error
+        assert abs(a - b) < 0.05 * fits["csv"].stderr[key], (key, a, b)
+
+
+def test_payload_fit_with_a_wrong_uav_mass_is_detected(payload_logs):
+    """The UAV mass is known (the configuration's); fitted with it 30 % too heavy, the payload mass
+    comes out wrong and the truth falls outside the interval: the fit depends on the known mass."""
+    base = config.load_default()
+    wrong = base.replace(model=dataclasses.replace(base.model, uav_mass=base.model.uav_mass * 1.3))
+    f = ipl.identify_payload(payload_logs["ulg"], wrong, fit_optional=(), fcu=False)[1].fit
+    lo, hi = f.ci("payload_mass")
+    assert not lo <= TRUE_MASS <= hi, (lo, hi)
+
+
+def test_a_log_without_swing_is_refused_in_one_line(tmp_path_factory, capsys):
+    hover = np.array([[1.0, 0.0, 0.0, -2.0], [8.0, 0.0, 0.0, -2.0]])
+    log, d = _payload_flight(tmp_path_factory, wp=hover)
+    path = fl.save(log, d / "hover.ulg")
+    rc = cli.main(["identify", "--payload", "--log", str(path), "--out", str(d / "x.toml")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "the swing is not excited" in err and "rad more" in err, err
+    assert not (d / "x.toml").exists()
+
+
+def test_payload_log_without_position_is_refused(payload_logs, tmp_path, capsys):
+    path = fl.write_ulog(payload_logs["log"], tmp_path / "a.ulg",
+                         topics=("vehicle_attitude_setpoint", "vehicle_attitude", "esc_status"))
+    rc = cli.main(["identify", "--payload", "--log", str(path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "vehicle_local_position not in the log" in err, err

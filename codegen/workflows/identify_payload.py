@@ -270,7 +270,7 @@ def fit(base: cfgmod.Config, d: Data, names: tuple, start: dict, fixed: dict) ->
     x0 = [min(max(start[k], lo[i] + 1e-6), hi[i] - 1e-6) for i, k in enumerate(names)]
     scale = [max(abs(v), 0.05) for v in x0]
     r = least_squares(resid, x0, bounds=(lo, hi), x_scale=scale, method="trf", diff_step=1e-4,
-                      xtol=1e-8, ftol=1e-10, gtol=1e-10, max_nfev=60)
+                      xtol=1e-6, ftol=1e-8, gtol=1e-8, max_nfev=40)
     res = r.fun.reshape(-1, 3)
     n, p = r.fun.size, len(names)
     rho = _rho(res)
@@ -325,7 +325,7 @@ def identify_payload(log: Path, base_cfg: cfgmod.Config, fit_optional: tuple = O
              "payload_drag": m.payload_drag, "cable_mass": max(m.cable_mass, 0.02 * m.payload_mass)}
     core = ("cable_length", "payload_mass", "thrust_scale")
     opt = tuple(k for k in OPTIONAL if k in fit_optional)
-    held = {"payload_drag": m.payload_drag, "cable_mass": 0.0}      # the value of one not supported
+    held = {"payload_drag": m.payload_drag, "cable_mass": m.cable_mass}   # the value of one not supported: the base's
     fits = {}
 
     def fit_of(free: tuple, frm: dict) -> Fit:
@@ -342,8 +342,10 @@ def identify_payload(log: Path, base_cfg: cfgmod.Config, fit_optional: tuple = O
     keep = []
     for k in opt:
         lo, hi = full.ci(k)
-        reduced = fit_of(tuple(x for x in opt if x != k), dict(start, **full.values))
-        stat = float(full.n_eff * math.log(max(reduced.rss, 1e-300) / max(full.rss, 1e-300)))
+        stat = None
+        if lo > 0.0:            # the interval excludes 0: the likelihood-ratio test decides (else it is not needed)
+            reduced = fit_of(tuple(x for x in opt if x != k), dict(start, **full.values))
+            stat = float(full.n_eff * math.log(max(reduced.rss, 1e-300) / max(full.rss, 1e-300)))
         ok = bool(lo > 0.0 and stat > crit)
         lr[k] = {"statistic": stat, "critical": crit, "level": LR_LEVEL}
         supported[k] = ok
@@ -352,7 +354,8 @@ def identify_payload(log: Path, base_cfg: cfgmod.Config, fit_optional: tuple = O
         else:
             why = (f"its 95 % interval [{lo:.3g}, {hi:.3g}] {UNITS[k]} reaches 0" if lo <= 0.0
                    else f"the likelihood-ratio statistic {stat:.2f} is below {crit:.2f}")
-            notes.append(f"{k}: not supported by the data ({why}); held at {held[k]:g} {UNITS[k]}")
+            notes.append(f"{k}: not supported by the data ({why}); held at the base configuration's {held[k]:g} "
+                         f"{UNITS[k]}")
     final = fit_of(tuple(keep), dict(start, **full.values))
     fcu_res = {}
     new_fcu = base_cfg.fcu
@@ -604,7 +607,8 @@ def study_one(base: cfgmod.Config, p: dict, workdir: Path, log_format: str = "ul
     truth = cfgmod.from_dict(true_raw, name="truth")
     guess_raw = base.to_dict()
     guess_raw["model"].update(payload_mass=p["payload_mass"] * (1.0 + p["guess_mass_error"]),
-                              cable_length=p["cable_length"] * (1.0 + p["guess_length_error"]))
+                              cable_length=p["cable_length"] * (1.0 + p["guess_length_error"]),
+                              cable_mass=p["cable_mass"])       # weighed: the study's assumption (docs/identify.md)
     guess = cfgmod.from_dict(guess_raw, name="guess")
     wp = wpmod.builtin("identify")
     wp[:, 3] += 2.0 - guess.model.cable_length          # the payload starts at rest below the UAV
@@ -620,7 +624,7 @@ def study_one(base: cfgmod.Config, p: dict, workdir: Path, log_format: str = "ul
     out = {"draw": p, "flight_s": t1 - t0, "swing_true_peak_rad": float(np.max(np.hypot(res["_rec"].x_true[:, 3],
                                                                                            res["_rec"].x_true[:, 4])))}
     try:
-        cfg, rep = identify_payload(path, guess)
+        cfg, rep = identify_payload(path, guess, fcu=False)
     except LogError as exc:
         out.update(status="refused", error=str(exc), fit_s=time.time() - t1)
         return out
@@ -637,7 +641,6 @@ def study_one(base: cfgmod.Config, p: dict, workdir: Path, log_format: str = "ul
                       "covered": None, "held": True}
     out.update(status="ok", estimates=est, supported=rep.supported, swing_peak_rad=rep.swing_peak,
                thrust_scale=f.values["thrust_scale"], s2=f.rss / max(f.n - len(f.names), 1), n_eff=f.n_eff,
-               fcu={k: {"K": v["first_order"]["K"], "tau": v["first_order"]["tau"]} for k, v in rep.fcu.items()},
                fit_s=time.time() - t1)
     return out
 
@@ -659,12 +662,10 @@ def study_summary(records: list) -> dict:
     return out
 
 
-def study(n: int, out: Path, seed: int = 0, base: cfgmod.Config | None = None) -> dict:
+def study(n: int, out: Path, seed: int = 0, base: cfgmod.Config | None = None, jobs: int = 1) -> dict:
     """The recovery study (docs/identify.md): n seeded draws (study_draw), each flown, logged as a
     ULog and identified; out: the JSON (rewritten after every draw, so a stopped study keeps its draws)."""
     import json
-    import tempfile
-    import traceback
     base = base or cfgmod.load(None)
     out = Path(out)
     records = []
@@ -672,16 +673,17 @@ def study(n: int, out: Path, seed: int = 0, base: cfgmod.Config | None = None) -
         old = json.loads(out.read_text())
         if old.get("seed") == seed:
             records = old.get("records", [])[:n]
-    for i in range(len(records), n):
-        p = study_draw(seed, i)
-        with tempfile.TemporaryDirectory(prefix="sp_identify_study_") as tmp:
-            try:
-                r = study_one(base, p, Path(tmp))
-            except Exception as exc:            # a draw that fails is recorded, not fatal to the study
-                r = {"draw": p, "status": "error", "error": f"{type(exc).__name__}: {exc}",
-                     "trace": traceback.format_exc(limit=3)}
-        r["index"] = i
+    todo = [(base, seed, i) for i in range(n) if i not in {r["index"] for r in records}]
+    if jobs > 1:
+        import multiprocessing
+        pool = multiprocessing.get_context("spawn").Pool(jobs)
+        results = pool.imap_unordered(_study_job, todo)
+    else:
+        pool, results = None, map(_study_job, todo)
+    for r in results:
+        i = r["index"]
         records.append(r)
+        records.sort(key=lambda x: x["index"])
         doc = {"seed": seed, "n": n, "command": f"python -m codegen identify --study {n} --out {out}",
                "ranges": STUDY_RANGES, "targets": TARGETS, "plant": "MuJoCo, 10-link cable (sim/mujoco_plant.py)",
                "summary": study_summary(records), "records": records}
@@ -689,7 +691,26 @@ def study(n: int, out: Path, seed: int = 0, base: cfgmod.Config | None = None) -
         e = r.get("estimates", {})
         print(f"draw {i}: {r['status']}" + ("" if not e else
               f"  l {e['cable_length']['rel_error']:+.4f} m_l {e['payload_mass']['rel_error']:+.4f}"), flush=True)
+    if pool is not None:
+        pool.close()
+        pool.join()
     return study_summary(records)
+
+
+def _study_job(job) -> dict:
+    """One draw of the study (in a worker process): never raises, a failure is a record."""
+    import tempfile
+    import traceback
+    base, seed, i = job
+    p = study_draw(seed, i)
+    with tempfile.TemporaryDirectory(prefix="sp_identify_study_") as tmp:
+        try:
+            r = study_one(base, p, Path(tmp))
+        except Exception as exc:            # a draw that fails is recorded, not fatal to the study
+            r = {"draw": p, "status": "error", "error": f"{type(exc).__name__}: {exc}",
+                 "trace": traceback.format_exc(limit=3)}
+    r["index"] = i
+    return r
 
 
 def _write_json(path: Path, doc: dict):
