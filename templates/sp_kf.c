@@ -228,14 +228,14 @@ static void guard_step(sp_kf_state *s, real dt, real nis, int m)
         s->guard_dof = GUARD_DECAY * s->guard_dof + (real)m;
     }
     if (s->guard_dof >= GUARD_DOF_MIN && s->guard_nis > GUARD_NIS_BOUND * s->guard_dof) {
-        ev |= SP_KF_GUARD_NIS;
+        ev |= (unsigned int)SP_KF_GUARD_NIS;
     }
 #ifdef SP_KF_IX_D_Z
     {
         const real dz = s->x[SP_KF_IX_D_Z];
         const real excess = (dz < (real)0 ? -dz : dz) - GUARD_MASS_BAND;
         if (excess > (real)0 && excess * excess > GUARD_MASS_CHI2 * s->P[SP_KF_IX_D_Z * NX + SP_KF_IX_D_Z]) {
-            ev |= SP_KF_GUARD_MASS;
+            ev |= (unsigned int)SP_KF_GUARD_MASS;
         }
     }
 #endif

@@ -3,7 +3,10 @@ never from the generator's tables: its own CasADi Jacobians of the model's f at 
 computed here from the masses, the exact zero-order hold per step by scipy's expm (Van Loan
 for the process noise), the innovation gate per group with its timeout, block update, Joseph
 form.  A loop interval longer than estimator.dt_max is one exact hold over the whole interval
-(what the C's sub-steps compose to); one longer than estimator.max_gap is rejected."""
+(what the C's sub-steps compose to); one longer than estimator.max_gap is rejected.
+
+The mismatch guard (Guard): the statistic as sp_kf.h states it, from the configuration's
+estimator.guard_* and this filter's own innovations (NIS = e' S^-1 e of the rows it used)."""
 from __future__ import annotations
 
 import casadi as ca
@@ -69,6 +72,60 @@ def exact_hold(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, h: float):
     return A @ phi1, Bd, 0.5 * (Qd + Qd.T)
 
 
+#: an update's NIS enters the guard's window at most this much per row (sp_kf.h states it)
+GUARD_NIS_CAP = 100.0
+
+
+class Guard:
+    """The mismatch guard of sp_kf.h, from the configuration: W_nis <- a W_nis + min(NIS, cap m),
+    W_dof <- a W_dof + m on an update of m rows (a = 1 - 1/guard_window); NIS evidence when
+    W_dof >= guard_window x (the smallest group's rows) and W_nis > guard_nis_bound W_dof; mass
+    evidence (with a d_z state) when (|d_z| - tol m_l g)^2 > chi2 P_dz with |d_z| beyond the band;
+    declared after guard_persistence [s] of evidence in a row, cleared after as long without.
+    `decay` and `with_r` make the wrong variants the tests show it catches."""
+
+    def __init__(self, cfg: Config, decay: float | None = None):
+        e, m = cfg.estimator, cfg.model
+        self.a = 1.0 - 1.0 / e.guard_window if decay is None else decay
+        sizes = {}
+        for g in GROUP_OF.values():
+            sizes[g] = sizes.get(g, 0) + 1
+        self.dof_min = e.guard_window * min(sizes.values())
+        self.bound, self.persist = e.guard_nis_bound, e.guard_persistence
+        self.band = e.guard_mass_tolerance * m.payload_mass * m.gravity
+        self.chi2 = e.guard_mass_chi2
+        self.scale = -1.0 / (m.gravity * m.payload_mass)
+        self.nis = self.dof = self.on = self.off = 0.0
+        self.evidence, self.mismatch, self.fired = 0, False, 0
+
+    def step(self, dt: float, nis: float, m: int, x: np.ndarray, P: np.ndarray):
+        if m > 0:
+            self.nis = self.a * self.nis + min(nis, GUARD_NIS_CAP * m)
+            self.dof = self.a * self.dof + m
+        ev = 1 if (self.dof >= self.dof_min and self.nis > self.bound * self.dof) else 0
+        if len(x) > len(STATE):                      # d_x d_y d_z follow the model's states
+            iz = len(STATE) + 2
+            excess = abs(x[iz]) - self.band
+            if excess > 0.0 and excess * excess > self.chi2 * P[iz, iz]:
+                ev |= 2
+        self.evidence = ev
+        if ev:
+            self.off, self.on = 0.0, min(self.on + dt, self.persist)
+            if not self.mismatch and self.on >= self.persist:
+                self.mismatch, self.fired = True, self.fired + 1
+        else:
+            self.on, self.off = 0.0, min(self.off + dt, self.persist)
+            if self.mismatch and self.off >= self.persist:
+                self.mismatch = False
+
+    @property
+    def ratio(self) -> float:
+        return self.nis / self.dof if self.dof > 0.0 else 0.0
+
+    def mass_error(self, x: np.ndarray) -> float:
+        return self.scale * float(x[len(STATE) + 2]) if len(x) > len(STATE) else 0.0
+
+
 class NumpyKF:
     """The filter in numpy (double).  step() returns "OK" or "ERR_DT" (then nothing changed)."""
 
@@ -92,6 +149,9 @@ class NumpyKF:
         self.n_split = 0                        # steps longer than dt_max
         self.x = self.xh.copy()
         self.P = self.P0.copy()
+        self.guard = Guard(cfg)
+        self.guard_with_r = True                # False: the wrong variant with S = H P- H^T (no R)
+        self.nis = 0.0                          # the last update's NIS (0 without rows)
 
     def predict(self, dt: float, u) -> tuple[np.ndarray, np.ndarray]:
         """x- and P- over dt (one exact hold), without changing the filter."""
@@ -127,11 +187,14 @@ class NumpyKF:
                 self.n_gated[g - 1] += 1
                 self.gated_for[g] = min(self.gated_for[g] + dt, self.gate_timeout)
         rows = np.array(sorted(keep), dtype=int)
+        self.nis = 0.0
         if rows.size:
             H = np.zeros((rows.size, n))
             H[np.arange(rows.size), self.meas_idx[rows]] = 1.0
             Rh = self.R[np.ix_(rows, rows)]
             S = H @ P @ H.T + Rh
+            e = y[rows] - H @ x
+            self.nis = float(e @ np.linalg.solve(S if self.guard_with_r else H @ P @ H.T, e))
             K = np.linalg.solve(S, H @ P).T
             x = x + K @ (y[rows] - H @ x)
             IKH = np.eye(n) - K @ H
@@ -139,6 +202,8 @@ class NumpyKF:
         self.x, self.P = x, 0.5 * (P + P.T)
         if dt > self.dt_max:
             self.n_split += 1
+        self.n_rows = int(rows.size)             # the rows the update used (the guard's degrees of freedom)
+        self.guard.step(dt, self.nis, self.n_rows, self.x, self.P)
         return "OK"
 
 
