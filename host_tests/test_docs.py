@@ -513,6 +513,17 @@ def _docs_figures() -> dict[str, Figure]:
                 c[j] = "{}"
                 text = f"| {row} | {c[0]} / {c[1]} | {c[2]} / {c[3]} | {c[4]} / {c[5]} | {c[6]}, {c[8]} / {c[7]}, {c[9]} |"
                 F[f"evaluation: heavy cable {row} {key[-1]} {side}"] = Figure(text, pair[side], key, fmt, "docs/evaluation.md")
+    for row, end, hover in (("massless model cable", "holdout_cable", "holdout_hover_cable"),
+                            ("`model.cable_mass = 0.3`", "heavy_cable_holdout_0.3_model", "heavy_cable_holdout_hover_0.3_model")):
+        fe, fh = f"docs/flights/{end}.json", f"docs/flights/{hover}.json"
+        keys = [(fe, ("final_offset_m",), cm2), (fh, ("final_offset_m",), cm2), (fe, ("rmse_exec",), "{:.3f}"),
+                (fe, ("delta_rmse_pct",), pct_signed), (fe, ("est_rmse", "theta_l"), "{:.4f}"),
+                (fe, ("est_rmse", "phi_l"), "{:.4f}")]
+        for j, (src, key, fmt) in enumerate(keys):
+            cells = ["{#}"] * 6
+            cells[j] = "{}"
+            F[f"evaluation: heavy cable held-out {row} {key[-1]} {j}"] = Figure(
+                f"| {row} | " + " | ".join(cells[:4]) + f" | {cells[4]}, {cells[5]} |", src, key, fmt, "docs/evaluation.md")
     # the evaluation's committed run and the campaign's
     EV = "docs/evaluation.md"
     F["evaluation: runs"] = Figure("(`--precision both`, the default: {} runs for both plants)", RES,

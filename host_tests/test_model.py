@@ -345,16 +345,21 @@ def test_cable_mass_zero_reproduces_the_committed_generated_code():
     assert theirs["sp_kf_tables.h"] != ours["sp_kf_tables.h"] and theirs["sp_mpc_tables.h"] != ours["sp_mpc_tables.h"]
 
 
-@pytest.mark.parametrize("path", sorted((config.CONFIG_DIR / "cable_mass").glob("heavy_cable_*.toml")), ids=lambda p: p.name)
-def test_heavy_cable_configurations_are_the_default_with_a_cable_mass(path):
-    """codegen/configs/cable_mass/heavy_cable_M.toml (docs/evaluation.md's flights) is the shipped default with
-    model.cable_mass = M and nothing else changed."""
-    raw = tomllib.loads(path.read_text())
-    default = tomllib.loads(config.DEFAULT_CONFIG.read_text())
-    assert raw["model"].pop("cable_mass") == float(path.stem.split("_")[-1])
-    default["model"].pop("cable_mass", None)
-    assert raw == default, (f"{path.name}: not the shipped default but for model.cable_mass: copy "
-                            "codegen/configs/default.toml, set cable_mass, and fly docs/evaluation.md's heavy-cable commands again")
+#: codegen/configs/cable_mass/: the configuration each copies, by the file name's prefix
+CABLE_MASS_BASES = {"heavy_cable": "default.toml", "holdout_cable": "holdout.toml"}
+
+
+@pytest.mark.parametrize("path", sorted((config.CONFIG_DIR / "cable_mass").glob("*.toml")), ids=lambda p: p.name)
+def test_cable_mass_configurations_are_their_base_with_a_cable_mass(path):
+    """codegen/configs/cable_mass/PREFIX_M.toml (docs/evaluation.md's heavy-cable flights) is its
+    shipped base (CABLE_MASS_BASES) with model.cable_mass = M and nothing else changed."""
+    prefix, mass = path.stem.rsplit("_", 1)
+    base = config.CONFIG_DIR / CABLE_MASS_BASES[prefix]
+    raw, want = tomllib.loads(path.read_text()), tomllib.loads(base.read_text())
+    assert raw["model"].pop("cable_mass") == float(mass)
+    want["model"].pop("cable_mass", None)
+    assert raw == want, (f"{path.name}: not {base.name} but for model.cable_mass: copy {base.name}, set cable_mass, "
+                         "and fly docs/evaluation.md's heavy-cable commands again")
 
 
 def test_cable_mass_swing_frequency_is_the_mujoco_chains(default_cfg):
