@@ -1,0 +1,238 @@
+"""`python -m codegen verify --gen DIR` (issue 25 item 7): generated code of the shipped default and
+of a second configuration (another payload and cable, the 13-state filter) passes against the
+references built from each manifest's configuration; a number changed by hand in a table of the
+filter, the MPC or the planner, and a table copied from the other configuration's directory, fail
+with the failing check named (in the lines, the summary and the JUnit XML); input errors are one
+line with exit status 2.  The tampering tests run the checks without the two flights
+(verify.MISSIONS emptied: the component checks name the failure; the flights take 20 s each)."""
+import json
+import re
+import shutil
+import tomllib
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from codegen import cli
+from codegen.generator import config
+from codegen.sim import waypoints as wpmod
+from codegen.workflows import verify
+
+LINE = re.compile(r"^(PASS|FAIL) (double|float) +(\S+) +error +(\S+) +bound +(\S+) +\(")
+
+
+def run(argv, capsys):
+    """(exit status, stdout lines, stderr) of `python -m codegen ARGV` in this process."""
+    try:
+        rc = cli.main(argv)
+    except SystemExit as exc:
+        rc = exc.code
+    out, err = capsys.readouterr()
+    return rc, out.splitlines(), err
+
+
+def checks_of(lines) -> dict:
+    """{(precision, check name): (verdict, error, bound)} of verify's check lines."""
+    out = {}
+    for ln in lines:
+        m = LINE.match(ln)
+        if m:
+            out[m[2], m[3]] = (m[1], float(m[4]), float(m[5]))
+    return out
+
+
+def second_toml(path):
+    """The default with another payload (0.8 kg on 1.2 m) and the paper's 13-state filter."""
+    raw = tomllib.loads(config.DEFAULT_CONFIG.read_text())
+    raw["model"].update(payload_mass=0.8, cable_length=1.2)
+    raw["estimator"]["disturbance"] = "none"
+    lines = []
+    for sec, vals in raw.items():
+        lines.append(f"[{sec}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in vals.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def gens(tmp_path_factory):
+    """{"default": DIR, "second": DIR}, each written by `generate --precision both`."""
+    d = tmp_path_factory.mktemp("verify")
+    out = {}
+    for name, extra in (("default", []), ("second", ["--config", str(second_toml(d / "second.toml"))])):
+        assert cli.main(["generate", *extra, "--out", str(d / name), "--precision", "both"]) == 0
+        out[name] = d / name
+    return out
+
+
+def copy_build(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def tamper(path, array, pick):
+    """Multiply an entry of the table `array` in the header `path` by 1.01: the first or the
+    largest (pick) other than 0 and +-1, which the kernels may take as structure; return (old, new)
+    text.  (Not every entry shows in every check: a gain of a row that no instance activates
+    changes nothing there; the entries below do.)"""
+    text = path.read_text()
+    i = re.search(rf"static const \w+ {array}\[", text).end()
+    j, k = text.index("{", i), text.index("}", i)
+    nums = [m for m in re.finditer(r"-?\d+\.\d*(?:e-?\d+)?", text[j:k]) if float(m[0]) not in (0.0, 1.0, -1.0)]
+    m = nums[0] if pick == "first" else max(nums, key=lambda m: abs(float(m[0])))
+    new = repr(float(m[0]) * 1.01)
+    path.write_text(text[:j + m.start()] + new + text[j + m.end():])
+    return m[0], new
+
+
+def failed(lines) -> set:
+    return {name for (_, name), (verdict, _, _) in checks_of(lines).items() if verdict == "FAIL"}
+
+
+# ---- it passes ------------------------------------------------------------------------------------
+
+def test_default_passes_in_double_with_a_junit_file(gens, tmp_path, capsys):
+    xml = tmp_path / "verify.xml"
+    rc, lines, err = run(["verify", "--gen", str(gens["default"] / "double"), "--junit", str(xml)], capsys)
+    checks = checks_of(lines)
+    assert rc == 0, "\n".join(lines)
+    # every component and both missions checked: the identification manoeuvre is committed, and flown
+    names = {n for _, n in checks}
+    assert "identify" in wpmod.committed()
+    for prefix in ("filter.prediction", "filter.sequence", "mpc.cold", "planner.cold", "loop.square_dt2.flight",
+                   "loop.square_dt2.mpc", "loop.square_dt2.planner", "loop.identify.flight", "loop.identify.filter",
+                   "loop.identify.mpc", "loop.identify.planner"):
+        assert any(n.startswith(prefix) for n in names), prefix
+    assert all(v == "PASS" and e <= b for v, e, b in checks.values())
+    assert lines[-1].startswith(f"{len(checks)} of {len(checks)} checks passed")
+    root = ET.parse(xml).getroot()
+    assert root.tag == "testsuites"
+    (suite,) = root.findall("testsuite")
+    assert int(suite.get("tests")) == len(checks) == len(suite.findall("testcase"))
+    assert suite.get("failures") == "0" and not suite.findall(".//failure")
+
+
+def test_second_configuration_passes_in_float(gens, capsys):
+    rc, lines, _ = run(["verify", "--gen", str(gens["second"] / "float")], capsys)
+    assert rc == 0, "\n".join(lines)
+    checks = checks_of(lines)
+    assert {p for p, _ in checks} == {"float"}
+    assert len(checks) >= 20 and all(v == "PASS" for v, _, _ in checks.values())
+    # the bounds are float's, the errors not zero (a comparison that measured nothing would be 0)
+    assert checks["float", "loop.square_dt2.filter"][1] > 0
+
+
+def test_the_parent_of_double_and_float_is_both_builds(gens):
+    found = verify.builds(gens["second"])
+    assert [b.precision for b in found] == ["double", "float"]
+    assert {b.cfg.model.payload_mass for b in found} == {0.8}
+
+
+# ---- it fails ------------------------------------------------------------------------------------
+
+@pytest.fixture
+def no_flights(monkeypatch):
+    monkeypatch.setattr(verify, "MISSIONS", ())
+
+
+@pytest.mark.parametrize("header, array, pick, expect", [
+    ("sp_kf_tables.h", "COEF", "largest", "filter.prediction.x"),
+    ("sp_mpc_tables.h", "KF_0", "first", "mpc.cold.command"),
+    ("sp_plan_tables.h", "A_0", "first", "planner.cold.payload"),
+])
+def test_a_table_changed_by_hand_fails(gens, tmp_path, capsys, no_flights, header, array, pick, expect):
+    d = copy_build(gens["default"] / "double", tmp_path / "double")
+    old, new = tamper(d / header, array, pick)
+    xml = tmp_path / "verify.xml"
+    rc, lines, _ = run(["verify", "--gen", str(d), "--junit", str(xml)], capsys)
+    assert rc == 1, (old, new, lines)
+    assert expect in failed(lines), (old, new, lines)
+    assert "FAILED" in lines[-1] and expect in lines[-1]
+    names = {tc.get("name") for tc in ET.parse(xml).getroot().iter("testcase") if tc.find("failure") is not None}
+    assert expect in names
+
+
+def test_a_table_from_another_configuration_fails(gens, tmp_path, capsys, no_flights):
+    d = copy_build(gens["default"] / "float", tmp_path / "float")
+    shutil.copy(gens["second"] / "float" / "sp_mpc_tables.h", d / "sp_mpc_tables.h")
+    rc, lines, _ = run(["verify", "--gen", str(d)], capsys)
+    assert rc == 1
+    assert {"mpc.cold.command", "mpc.cold.trajectory"} <= failed(lines)
+    # the filter and planner, untouched, still pass
+    assert not any(n.startswith(("filter", "planner")) for n in failed(lines))
+
+
+def test_a_mission_not_installed_is_a_failure_not_a_skip(monkeypatch):
+    monkeypatch.setattr(verify, "MISSIONS", (("square", 2.0), ("no_such_mission", None)))
+    got = verify.missions()
+    assert [(n, wp is None) for n, wp, _ in got] == [("square_dt2", False), ("no_such_mission", True)]
+    assert "no_such_mission.csv" in got[1][2]
+
+
+# ---- input errors -------------------------------------------------------------------------------
+
+def _edit_manifest(d, edit):
+    m = json.loads((d / "manifest.json").read_text())
+    edit(m)
+    (d / "manifest.json").write_text(json.dumps(m))
+
+
+@pytest.mark.parametrize("case, expect", [
+    ("no manifest", "no manifest.json"),
+    ("hash", "config_hash"),
+    ("missing file", "sp_plan.c listed in manifest.json but missing"),
+    ("not json", "not a readable JSON manifest"),
+    ("no directory", "no such directory"),
+])
+def test_input_errors_are_one_line_and_status_2(gens, tmp_path, capsys, case, expect):
+    d = copy_build(gens["default"] / "double", tmp_path / "g")
+    if case == "no manifest":
+        (d / "manifest.json").unlink()
+    elif case == "hash":
+        _edit_manifest(d, lambda m: m["config"]["model"].update(payload_mass=1.6))
+    elif case == "missing file":
+        (d / "sp_plan.c").unlink()
+    elif case == "not json":
+        (d / "manifest.json").write_text("{")
+    else:
+        d = tmp_path / "absent"
+    rc, lines, err = run(["verify", "--gen", str(d)], capsys)
+    assert rc == 2 and not lines
+    assert len(err.strip().splitlines()) == 1 and err.startswith("error: ") and expect in err, err
+
+
+# ---- the documented bounds ------------------------------------------------------------------------
+
+def _sci(v: float) -> str:
+    """1e-12, 1.5e-4: as docs/verification.md writes a bound."""
+    m, e = f"{v:e}".split("e")
+    return f"{m.rstrip('0').rstrip('.')}e{int(e)}"
+
+
+def test_the_documented_bounds_are_the_codes():
+    """docs/verification.md's table of bounds states verify.py's constants."""
+    text = (config.CONFIG_DIR.parent.parent / "docs" / "verification.md").read_text()
+    table = text[text.index("The bounds (in `codegen/workflows/verify.py`"):]
+    rows = {}
+    for ln in table.splitlines()[2:]:
+        if not ln.startswith("|"):
+            if rows:
+                break
+            continue
+        cells = [c.strip() for c in ln.strip("|").split("|")]
+        rows[cells[0]] = cells[1:3]
+    assert rows.pop("check") == ["double", "float"]
+    P, S, M, PL, W = (verify.PREDICTION_BOUND, verify.SEQUENCE_BOUND, verify.MPC_BOUND, verify.PLAN_BOUND,
+                      verify.WEIGHT_BOUND)
+    want = {
+        "`filter.prediction.x` / `.P`": [f"{_sci(P[p][0])} / {_sci(P[p][1])}" for p in ("double", "float")],
+        "`filter.sequence.*`, `loop.*.filter`": [_sci(S[p]) for p in ("double", "float")],
+        "`*.mpc.command` / `.trajectory`": [f"{_sci(M[p]['u'])} / {_sci(M[p]['traj'])}" for p in ("double", "float")],
+        "`*.planner.payload` [m] / `.command`": [f"{_sci(PL[p]['payload'])} / {_sci(PL[p]['command'])}"
+                                                 for p in ("double", "float")],
+        "`*.planner.weights`": [_sci(W[p]) for p in ("double", "float")],
+        "`*.planner.cost` (double only)": [_sci(PL["double"]["cost"]), ""],
+        "`loop.*.flight` [m]": [f"{verify.FINAL_OFFSET_BOUND:g}"] * 2,
+    }
+    assert "cost" not in PL["float"]
+    assert {k: v for k, v in rows.items() if not set(k) <= {"-"}} == want
