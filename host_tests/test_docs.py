@@ -1026,6 +1026,9 @@ def reduce_codegen(argv: list[str]) -> tuple[str, list[str] | str]:
             if opt not in argv:
                 argv = argv + [opt, v]
         return "codegen", argv
+    if cmd == "verify":     # of a parent of double/ and float/, the double build (float runs the same checks)
+        gen = argv[argv.index("--gen") + 1]
+        return "codegen", argv if gen.rstrip("/").endswith(("double", "float")) else _set(argv, "--gen", f"{gen}/double")
     if cmd == "evaluate":
         return "evaluate", argv
     if cmd == "mutate":
