@@ -99,7 +99,8 @@ QUANTITIES = {
     "sensors.dropout_prob": (Domain(0.0, 1.0, hi_open=True), 0.0, "-", False),
 }
 
-CAMPAIGN_KEYS = {"missions", "seed", "config", "plant", "precision", "feedback", "hold", "divergence_offset"}
+CAMPAIGN_KEYS = {"missions", "seed", "config", "plant", "precision", "feedback", "hold", "divergence_offset",
+                 "identify"}
 WAYPOINT_KEYS = {"count", "spacing", "time_step", "step_xy", "step_z", "z_range", "tilt_margin"}
 WAYPOINT_DEFAULTS = {"count": [2, 4], "spacing": [2.0, 3.0], "time_step": 0.5, "step_xy": [0.5, 3.0],
                      "step_z": [-1.0, 1.0], "z_range": [-4.0, 0.0], "tilt_margin": 0.6}
@@ -231,6 +232,14 @@ def validate(raw: dict, base: Path | None = None) -> dict:
     oc["divergence_offset"] = _number("campaign.divergence_offset", c["divergence_offset"])
     if oc["divergence_offset"] <= 0:
         raise SpecError(f"campaign.divergence_offset: must be > 0 m, got {oc['divergence_offset']:g}")
+    ident = c.get("identify", False)
+    if not isinstance(ident, bool):
+        raise SpecError(f"campaign.identify: expected true or false, got {ident!r}")
+    if ident:           # absent when false: a specification without it keeps the digest it had
+        if oc["plant"] != "mujoco":
+            raise SpecError("campaign.identify: identifies the payload on the mujoco plant only (campaign.plant = "
+                            f"'mujoco'), got plant {oc['plant']!r}")
+        oc["identify"] = True
     try:
         cfg = cfgmod.load(cfg_path)
     except cfgmod.ConfigError as exc:
@@ -441,6 +450,52 @@ def _inputs(job: dict):
     return cfg, plant_cfg, extra
 
 
+#: offset of the identification flight's simulation seed from the mission's (its own sensor noise)
+IDENTIFY_SEED_OFFSET = 7919
+
+
+def _identified(job: dict, cfg: cfgmod.Config, plant_cfg, extra: dict, work: Path):
+    """campaign.identify: fly the identification manoeuvre (codegen/trajectories/identify.csv) with
+    the configured code on the mission's plant (its drawn payload, cable, wind, attitude gain, noise,
+    latency and dropouts), log it as a PX4 ULog, identify the payload from the log (workflows/
+    identify_payload.identify_payload, on cfg with the cable's drawn mass, weighed, as the base) and
+    return the identified configuration, the one the mission then flies, and the identification's
+    record (estimates against the truth)."""
+    import dataclasses
+    from ..sim import flightlog
+    from ..sim import waypoints as wpmod
+    from . import identify_payload as idp
+    from . import simulate
+    truth = plant_cfg or cfg
+    wp = wpmod.builtin("identify")
+    wp[:, 3] += 2.0 - cfg.model.cable_length       # the manoeuvre is written for the payload 2 m below the UAV
+    seed = job["sim_seed"] + IDENTIFY_SEED_OFFSET
+    sensors = dataclasses.replace(extra["sensors"], seed=seed)
+    kw = {k: v for k, v in extra.items() if k != "sensors"}
+    res = simulate.run_case(cfg, wp, seed=seed, gen_dir=work / "id_loop", ol_dir=work / "id_ol", plant_cfg=plant_cfg,
+                            latency=job["params"]["latency"], keep=True, plant=job["plant"],
+                            precision=job["precision"], problem=_problem(cfg), sensors=sensors, **kw)
+    log = flightlog.from_loop(res["_rec"], cfg.hover_thrust, sensors, seed=seed)
+    path = flightlog.save(log, work / "identify.ulg")
+    # the cable is weighed before it is flown (as the identification study assumes, docs/identify.md):
+    # the base of the fit carries the drawn cable mass; the fit keeps it unless the log supports another
+    weighed = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, cable_mass=job["params"]["cable_mass"]))
+    ident, rep = idp.identify_payload(path, weighed)
+    m_true, m_id = truth.model, ident.model
+    out = {"swing_peak_rad": rep.swing_peak, "supported": rep.supported,
+           "cable_length": {"value": m_id.cable_length, "true": m_true.cable_length,
+                            "rel_error": m_id.cable_length / m_true.cable_length - 1.0},
+           "payload_mass": {"value": m_id.payload_mass, "true": m_true.payload_mass,
+                            "rel_error": m_id.payload_mass / m_true.payload_mass - 1.0},
+           "cable_mass": {"value": m_id.cable_mass, "true": job["params"]["cable_mass"]},
+           "fcu": {"gain": list(ident.fcu.gain), "tau": list(ident.fcu.tau)}}
+    for k in ("cable_length", "payload_mass"):
+        if k in rep.fit.names:
+            lo, hi = rep.fit.ci(k)
+            out[k].update(ci95=[lo, hi], covered=bool(lo <= out[k]["true"] <= hi))
+    return ident, out
+
+
 def _status_names(counts: dict, known: dict) -> dict:
     return {known.get(str(k), f"UNKNOWN_{k}"): v for k, v in counts.items()}
 
@@ -459,6 +514,8 @@ def run_mission(job: dict) -> dict:
         cfg, plant_cfg, extra = _inputs(job)
         wp = np.array(job["waypoints"])
         with tempfile.TemporaryDirectory(prefix="sp_campaign_") as d:
+            if job.get("identify"):
+                cfg, rec["identification"] = _identified(job, cfg, plant_cfg, extra, Path(d))
             res = simulate.run_case(cfg, wp, feedback=job["feedback"], seed=job["sim_seed"], gen_dir=Path(d) / "loop",
                                       ol_dir=Path(d) / "ol", plant_cfg=plant_cfg, latency=job["params"]["latency"],
                                       keep=True, plant=job["plant"], precision=job["precision"],
@@ -627,7 +684,8 @@ def run_campaign(spec: dict, cfg: cfgmod.Config, out: Path, *, scheduler=None, j
             continue
         m = draw(spec, cfg, i)
         m.update(cfg=cfg.to_dict(), cfg_name=cfg.name, plant=c["plant"], precision=c["precision"],
-                 feedback=c["feedback"], duration=m["waypoints"][-1][0] + c["hold"], known_status=head["known_status"])
+                 feedback=c["feedback"], duration=m["waypoints"][-1][0] + c["hold"], known_status=head["known_status"],
+                 identify=c.get("identify", False))
         todo.append(m)
     if max_new is not None:
         todo = todo[:max_new]
@@ -703,6 +761,20 @@ def guard_stats(res: list[dict]) -> dict | None:
             "deadline_s": GUARD_DEADLINE_S, "first_fired_s": _pct(first) if first else None}
 
 
+def identification_stats(ok: list[dict]) -> dict | None:
+    """campaign.identify: the identified length's and mass's relative errors (|value / true - 1|
+    percentiles) and how often their 95 % intervals cover the truth; None for a campaign without it."""
+    ids = [r["identification"] for r in ok if r.get("identification")]
+    if not ids:
+        return None
+    out = {"missions": len(ids)}
+    for k in ("cable_length", "payload_mass"):
+        cov = [i[k]["covered"] for i in ids if "covered" in i[k]]
+        out[k] = {"abs_rel_error": _pct([abs(i[k]["rel_error"]) for i in ids]),
+                  "ci95_coverage": float(np.mean(cov)) if cov else None}
+    return out
+
+
 def summarize(head: dict, recs: list[dict]) -> dict:
     seen, uniq = set(), []
     for r in recs:
@@ -736,6 +808,7 @@ def summarize(head: dict, recs: list[dict]) -> dict:
             "divergence_offset_m": div,
             "mission_wall_s": _pct(walls), "mission_wall_s_sum": float(np.sum(walls)) if walls else 0.0,
             "guard": guard_stats(res),
+            "identification": identification_stats(ok),
             "error_list": [{"mission": r["mission"], "seed": r["seed"], "error": r["error"],
                             "traceback": r.get("traceback", [])} for r in err]}
 
