@@ -78,6 +78,9 @@ def _lines(out: Path) -> dict:
     ({"sensors.latency": 1.0}, "sensors.latency"),
     ({"sensors.dropout_prob": 1.0}, "sensors.dropout_prob"),
     ({"sensors.noise_scale": -1.0}, "sensors.noise_scale"),
+    ({"campaign.identify": "yes"}, "campaign.identify"),
+    ({"campaign.identify": 1}, "campaign.identify"),
+    ({"campaign.identify": True}, "campaign.identify"),             # the rigid plant: identification is MuJoCo's
 ])
 def test_spec_error_names_the_field(changes, field):
     with pytest.raises(cp.SpecError) as e:
@@ -105,6 +108,40 @@ def test_shipped_spec_is_valid_and_every_field_documented():
         for key in spec[sec]:
             (line,) = [ln for ln in text.splitlines() if ln.startswith(f"{key} =")]
             assert "#" in line, f"{sec}.{key} has no comment in {path.name}"
+
+
+def test_identify_spec_has_the_default_draws_and_its_own_digest():
+    """codegen/campaigns/identify.toml is default.toml with campaign.identify = true: every mission
+    draws the same payload, conditions and waypoints (the comparison is mission by mission), the
+    digest differs (its results are another campaign's), and identify = false is the default's
+    digest (a specification without the key keeps the digest it had)."""
+    root = Path(cp.__file__).resolve().parent.parent / "campaigns"
+    base, cfg = cp.load_spec(root / "default.toml")
+    ident, cfg_i = cp.load_spec(root / "identify.toml")
+    assert ident["campaign"].get("identify") is True and "identify" not in base["campaign"]
+    assert cfg_i.digest() == cfg.digest()
+    for i in (0, 1, 517):
+        assert cp.draw(ident, cfg_i, i) == cp.draw(base, cfg, i)
+    assert cp.digest(ident, cfg_i) != cp.digest(base, cfg)
+    raw = cfgmod.read_toml(root / "default.toml")
+    raw["campaign"]["identify"] = False
+    assert cp.digest(cp.validate(raw, root), cfg) == cp.digest(base, cfg)
+
+
+def test_identification_summary_on_constructed_records():
+    """The summary's identification block: |value / true - 1| percentiles and the share of 95 %
+    intervals that hold the truth, from the records alone; None for a campaign without it."""
+    def rec(i, l_err, covered):
+        return {"mission": i, "identification": {
+            "cable_length": {"rel_error": l_err, "covered": covered},
+            "payload_mass": {"rel_error": -2 * l_err, "covered": True}}}
+    recs = [rec(0, 0.004, True), rec(1, -0.012, False), rec(2, 0.002, True), rec(3, -0.001, True)]
+    s = cp.identification_stats(recs)
+    assert s["missions"] == 4
+    assert s["cable_length"]["ci95_coverage"] == 0.75 and s["payload_mass"]["ci95_coverage"] == 1.0
+    assert s["cable_length"]["abs_rel_error"]["max"] == 0.012
+    assert s["payload_mass"]["abs_rel_error"]["p50"] == pytest.approx(np.percentile([0.008, 0.024, 0.004, 0.002], 50))
+    assert cp.identification_stats([{"mission": 0}]) is None
 
 
 def test_cli_refuses_a_bad_spec_in_one_line(tmp_path, capsys):
