@@ -6,6 +6,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -98,3 +99,46 @@ def test_firmware_module_holds_only_what_a_build_uses():
              for word in ("px4_standin", "module_harness", "cortex_m", "host_tests")
              if word in p.read_text(errors="replace")]
     assert not named, named
+
+
+# ---- the filter's mismatch guard: payload_mpc_status and a PX4 event (issue 25 item 5) --------------
+
+def _px4_event_id(name: str) -> int:
+    """PX4's events::ID(name) (px4_platform_common/events.h @ 1357b10e): FNV-1a-32 of the name, its
+    low 24 bits, with the autopilot component 1 << 24; computed here independently of the C++."""
+    h = 0x811C9DC5
+    for b in name.encode():
+        h = ((h ^ b) * 0x01000193) & 0xFFFFFFFF
+    return (h & 0xFFFFFF) | (1 << 24)
+
+
+def test_status_message_carries_the_guard():
+    """payload_mpc_status has the guard's verdict and statistics, and the module fills each of them."""
+    msg = (FW / "msg" / "PayloadMpcStatus.msg").read_text()
+    fields = {"guard_mismatch": "uint8", "guard_evidence": "uint8", "guard_fired": "uint16",
+              "guard_nis_ratio": "float32", "guard_mass_error": "float32"}
+    for name, typ in fields.items():
+        assert re.search(rf"^{typ} {name}\b", msg, re.M), name
+        assert re.search(rf"\bst\.{name} = ", (MODULE / "PayloadMpc.cpp").read_text()), name
+
+
+@pytest.mark.parametrize("cable_mass, sent", [(0.5, 1), (0.02, 0)])
+def test_guard_event_is_sent_once_when_the_mismatch_is_declared(shipped_cfg, shipped_problem, cable_mass, sent,
+                                                                tmp_path):
+    """The module flown on the MuJoCo plant (the harness, host_tests/module_harness) holding a point
+    for 14 s: with a 0.5 kg cable (a third of the configured payload's mass more weight than the
+    code was generated for) the guard declares a mismatch and the module sends the PX4 event
+    "payload_mpc_config_mismatch" (events::Log::Warning) once (the stand-in's log shows each event sent,
+    as PX4's CONSOLE_PRINT_EVENT would); with a 0.02 kg cable it sends none."""
+    from codegen.sim import module_loop
+    from codegen.sim.mujoco_plant import MujocoParams
+    z = -shipped_cfg.model.cable_length
+    wp = np.array([[1.0, 0.0, 0.0, z], [3.0, 1.0, 0.0, z]])
+    rec, info = module_loop.fly(shipped_cfg, 14.0, waypoints=wp, plant="mujoco", problem=shipped_problem,
+                                gen_dir=tmp_path / "gen", mujoco_params=MujocoParams(cable_mass=cable_mass))
+    log = info["log"]
+    eid = _px4_event_id("payload_mpc_config_mismatch")
+    lines = [ln for ln in log.splitlines() if ln.startswith("Event 0x") or "Event 0x" in ln]
+    ours = [ln for ln in lines if f"Event 0x{eid:08x}: Payload configuration does not match" in ln]
+    assert len(ours) == sent, lines
+    assert len(re.findall(r"WARN +\[payload_mpc\] payload configuration does not match", log)) == sent, log[-2000:]

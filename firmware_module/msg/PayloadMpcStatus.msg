@@ -16,3 +16,8 @@ float32[3] payload_ref    # [m] NED: the payload reference of the MPC's first st
 float32[3] payload_est    # [m] NED: the estimated (linearized) payload position
 float32 heading_hold      # [rad] NED heading held while engaged
 float32[4] swing_est      # the filter's payload swing: theta_l, phi_l [rad], their rates [rad/s] (model frame)
+uint8 guard_mismatch      # 1 while the filter's mismatch guard declares "payload configuration does not match" (sp_kf_guard)
+uint8 guard_evidence      # its evidence at the last step: bit 0 the NIS window above its bound, bit 1 the implied mass error beyond its band
+uint16 guard_fired        # times the guard declared a mismatch since the filter started
+float32 guard_nis_ratio   # the NIS window per degree of freedom [-] (bound: the configuration's estimator.guard_nis_bound)
+float32 guard_mass_error  # the payload-mass error the vertical disturbance estimate implies, a fraction of the configured mass [-]

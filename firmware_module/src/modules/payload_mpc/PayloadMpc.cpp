@@ -428,6 +428,7 @@ void PayloadMpc::Run()
 	}
 
 	perf_end(_kf_perf);
+	checkGuard();
 
 	updateEngagement(status, now);
 
@@ -533,6 +534,27 @@ void PayloadMpc::Run()
 	publishStatus(now);
 }
 
+void PayloadMpc::checkGuard()
+{
+	sp_kf_guard(&_kf, &_guard);
+	const bool mismatch = _guard.mismatch != 0U;
+
+	if (mismatch && !_guard_reported) {
+		/* EVENT
+		 * @description
+		 * The filter's innovations or its disturbance estimate do not fit the payload configuration the code
+		 * was generated for (mass, cable length): identify the payload and regenerate.
+		 */
+		events::send(events::ID("payload_mpc_config_mismatch"), events::Log::Warning,
+			     "Payload configuration does not match");
+		PX4_WARN("payload configuration does not match (NIS window %.2f, bound %.2f; mass error %.2f)",
+			 static_cast<double>(_guard.nis_ratio), static_cast<double>(_guard.nis_bound),
+			 static_cast<double>(_guard.mass_error));
+	}
+
+	_guard_reported = mismatch;
+}
+
 void PayloadMpc::publishStatus(hrt_abstime now)
 {
 	payload_mpc_status_s st{};
@@ -566,6 +588,11 @@ void PayloadMpc::publishStatus(hrt_abstime now)
 	st.swing_est[1] = static_cast<float>(_kf.x[SP_KF_IX_PHI_L]);
 	st.swing_est[2] = static_cast<float>(_kf.x[SP_KF_IX_DTHETA_L]);
 	st.swing_est[3] = static_cast<float>(_kf.x[SP_KF_IX_DPHI_L]);
+	st.guard_mismatch = static_cast<uint8_t>(_guard.mismatch != 0U);
+	st.guard_evidence = static_cast<uint8_t>(_guard.evidence);
+	st.guard_fired = static_cast<uint16_t>(_guard.fired);
+	st.guard_nis_ratio = static_cast<float>(_guard.nis_ratio);
+	st.guard_mass_error = static_cast<float>(_guard.mass_error);
 	st.timestamp = now;
 	_status_pub.publish(st);
 }

@@ -30,6 +30,7 @@
 #include <drivers/drv_hrt.h>
 #include <lib/perf/perf_counter.h>
 #include <px4_platform_common/atomic.h>
+#include <px4_platform_common/events.h>
 #include <px4_platform_common/log.h>
 #include <px4_platform_common/module.h>
 #include <px4_platform_common/module_params.h>
@@ -103,6 +104,8 @@ private:
 
 	void updateThrustMap(bool flying);
 	void publishStatus(hrt_abstime now);
+	/** the filter's mismatch guard: its report for the status, and a PX4 event (warning) each time it declares a mismatch */
+	void checkGuard();
 
 	uORB::SubscriptionCallbackWorkItem _local_pos_sub{this, ORB_ID(vehicle_local_position)};
 	uORB::Subscription _attitude_sub{ORB_ID(vehicle_attitude)};
@@ -199,6 +202,8 @@ private:
 	uint32_t _resets_handled{0};
 	int _mpc_status{-1};
 	int _kf_status{0};
+	sp_kf_guard_report _guard{};    ///< the filter's mismatch guard at the last step
+	bool _guard_reported{false};    ///< the guard's mismatch was reported (an event); again once it cleared and returns
 	bool _kf_running{false};
 	bool _configured{false};
 	bool _att_ok{false};

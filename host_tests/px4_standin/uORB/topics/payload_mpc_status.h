@@ -20,8 +20,11 @@ struct payload_mpc_status_s {
 	float payload_est[3];
 	float heading_hold;
 	float swing_est[4];
+	float guard_nis_ratio;
+	float guard_mass_error;
 	uint16_t mpc_iterations;
 	uint16_t plan_iterations;
+	uint16_t guard_fired;
 	uint8_t engaged;
 	int8_t mode_id;
 	uint8_t fallback;
@@ -29,7 +32,9 @@ struct payload_mpc_status_s {
 	int8_t kf_status;
 	int8_t mpc_status;
 	int8_t plan_status;
-	uint8_t _padding0[5]; // required for logger
+	uint8_t guard_mismatch;
+	uint8_t guard_evidence;
+	uint8_t _padding0[1]; // required for logger
 
 #ifdef __cplusplus
 #endif

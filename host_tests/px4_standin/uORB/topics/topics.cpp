@@ -44,7 +44,7 @@ ORB_DEFINE(mc_virtual_attitude_setpoint, struct vehicle_attitude_setpoint_s, 40,
 ORB_DEFINE(mode_completed, struct mode_completed_s, 10, 3073390519u, static_cast<orb_id_size_t>(ORB_ID::mode_completed), 1);
 ORB_DEFINE(offboard_control_mode, struct offboard_control_mode_s, 15, 804464992u, static_cast<orb_id_size_t>(ORB_ID::offboard_control_mode), 1);
 ORB_DEFINE(parameter_update, struct parameter_update_s, 34, 697829280u, static_cast<orb_id_size_t>(ORB_ID::parameter_update), 1);
-ORB_DEFINE(payload_mpc_status, struct payload_mpc_status_s, 75, 1053604112u, static_cast<orb_id_size_t>(ORB_ID::payload_mpc_status), 1);
+ORB_DEFINE(payload_mpc_status, struct payload_mpc_status_s, 87, 379836765u, static_cast<orb_id_size_t>(ORB_ID::payload_mpc_status), 1);
 ORB_DEFINE(payload_waypoints, struct payload_waypoints_s, 1041, 3778736979u, static_cast<orb_id_size_t>(ORB_ID::payload_waypoints), 1);
 ORB_DEFINE(register_ext_component_reply, struct register_ext_component_reply_s, 48, 1247045045u, static_cast<orb_id_size_t>(ORB_ID::register_ext_component_reply), 2);
 ORB_DEFINE(register_ext_component_request, struct register_ext_component_request_s, 51, 672566742u, static_cast<orb_id_size_t>(ORB_ID::register_ext_component_request), 2);
