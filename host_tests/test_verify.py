@@ -119,7 +119,7 @@ def test_second_configuration_passes_in_float(gens, capsys):
     assert {p for p, _ in checks} == {"float"}
     assert len(checks) >= 20 and all(v == "PASS" for v, _, _ in checks.values())
     # the bounds are float's, the errors not zero (a comparison that measured nothing would be 0)
-    assert checks["float", "loop.square_dt2.filter"][1] > 0
+    assert checks["float", "loop.square_dt2.filter.P"][1] > 0
 
 
 def test_the_parent_of_double_and_float_is_both_builds(gens):
@@ -226,7 +226,7 @@ def test_the_documented_bounds_are_the_codes():
                       verify.WEIGHT_BOUND)
     want = {
         "`filter.prediction.x` / `.P`": [f"{_sci(P[p][0])} / {_sci(P[p][1])}" for p in ("double", "float")],
-        "`filter.sequence.*`, `loop.*.filter`": [_sci(S[p]) for p in ("double", "float")],
+        "`filter.sequence.*`, `loop.*.filter.*`": [_sci(S[p]) for p in ("double", "float")],
         "`*.mpc.command` / `.trajectory`": [f"{_sci(M[p]['u'])} / {_sci(M[p]['traj'])}" for p in ("double", "float")],
         "`*.planner.payload` [m] / `.command`": [f"{_sci(PL[p]['payload'])} / {_sci(PL[p]['command'])}"
                                                  for p in ("double", "float")],
@@ -236,3 +236,16 @@ def test_the_documented_bounds_are_the_codes():
     }
     assert "cost" not in PL["float"]
     assert {k: v for k, v in rows.items() if not set(k) <= {"-"}} == want
+
+
+def test_a_check_that_raises_is_a_failure_naming_it():
+    """A flight that diverges (the plant raises at the model's singularity) or a reference that
+    cannot be built is a failed check with the exception named, and the other checks still run."""
+    def diverged(bar):
+        raise RuntimeError("theta_l = 1.57 rad at t = 3.2 s: the model's singularity")
+    (c,) = verify._run_group("loop.square_dt2", diverged, "double loop.square_dt2", 0, None)
+    assert not c.passed and c.name == "loop.square_dt2"
+    assert c.detail.startswith("RuntimeError: theta_l = 1.57 rad")
+    (c,) = verify._run_group("loop.identify", "codegen/trajectories/identify.csv is not in this installation", "", 0,
+                             None)
+    assert not c.passed and "identify.csv" in c.detail

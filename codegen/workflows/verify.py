@@ -39,21 +39,24 @@ from ..sim.sensors import SensorModel
 
 EPS = {"double": float(np.finfo(np.float64).eps), "float": float(np.finfo(np.float32).eps)}
 
-#: filter prediction (predict-only steps from random states over (0, dt_max]) against the exact
-#: zero-order hold, relative to the step's change after one rounding of the stored result:
-#: test_kf measured 9e-15 / 4.9e-14 (x / P) in double and 4.5e-8 / 1.1e-5 in float on the default;
-#: the bounds leave ~30x for other configurations' conditioning; a coefficient changed in its
-#: 6th digit moves the change by 1e-6 relative, which both exceed
+#: filter prediction (predict-only steps from random states over [PRED_DT_MIN, dt_max]) against the
+#: exact zero-order hold, relative to the step's change after one rounding of the stored result:
+#: measured 9.8e-15 / 6.6e-14 (x / P) in double and 2.1e-8 / 3.6e-6 in float on the default (test_kf:
+#: 9e-15 / 4.9e-14, 4.5e-8 / 1.1e-5 with dt down to 1e-6 s); the bounds leave 50-100x for other
+#: configurations' conditioning; the largest prediction coefficient changed by 1 % gives 1.6e-2
 PREDICTION_BOUND = {"double": (1e-12, 5e-12), "float": (2e-6, 2e-4)}
 #: filter predict/update sequence (random dt, commands, measurements, dropped groups) against the
 #: reference filter, x relative to max(1, |x|), P relative to its largest entry: test_kf measured
 #: 1.7e-13 in double and 1.6e-6 in float; the errors do not accumulate (the error dynamics are
-#: contractive), so the bounds are those of test_kf (1e-12 / 1e-5) times 10 for other tunings
+#: contractive), so the bounds are those of test_kf (1e-12 / 1e-5) times 10 for other tunings.  Along
+#: the flights on the default: 1.5e-14 in double, x 3.7e-7 and P 2.5e-5 in float (P relative to its
+#: largest entry, with the disturbance states' variances in it)
 SEQUENCE_BOUND = {"double": 1e-11, "float": 1e-4}
-#: MPC commands along the flight against DAQP on the sparse problem, |C - ref| / (1 + |ref|) per
-#: channel, and the predicted trajectory per state relative to 1 + its range: test_mpc_reference's
-#: bounds (measured 1.4e-13 / 5.8e-13 double, 1.1e-5 / 2.0e-5 float), the C's primal tolerance
-#: 1e-9 (1 + |bound|) being the ceiling of a legitimate difference in double
+#: MPC solves (cold near hover, and along the flights) against DAQP on the sparse problem,
+#: |C - ref| / (1 + |ref|) per channel, and the predicted trajectory per state relative to 1 + its
+#: range: measured 3.3e-15 / 4.9e-13 in double and 1.2e-6 / 6.9e-6 in float on the default; the
+#: float bounds are test_mpc_reference's (3-7x its worst over 1,000 instances), the double ones the
+#: C's primal tolerance 1e-9 (1 + |bound|), the ceiling of a legitimate difference
 MPC_BOUND = {"double": {"u": 1e-9, "traj": 5e-9}, "float": {"u": 5e-5, "traj": 1.5e-4}}
 #: planner plans against HPIPM per block on the reference's problem (with the plan's own stage
 #: weights and references, checked separately: a stage midway between two waypoints may take either
@@ -61,9 +64,9 @@ MPC_BOUND = {"double": {"u": 1e-9, "traj": 5e-9}, "float": {"u": 5e-5, "traj": 1
 #: commands relative to 1 + |u|; in double also the relative suboptimality of the plan's increments
 #: (the exact cost of their exact roll-out against the optimum).  The interior point stops at
 #: complementarity 1e-13 (cost 1e-13 relative, payload 4.5e-13 m, trajectory 8.6e-8 where a bound is
-#: weakly active in test_planner) and HPIPM at residuals 1e-10: double 1e-8 / 1e-6 m / 1e-6.  Float
-#: plans are float roll-outs of float increments: measured up to 6.6e-5 m and 3e-5 on the default and a second
-#: configuration -> 5e-4 m and 3e-4 (float increments summed over up to 70 stages)
+#: weakly active in test_planner) and HPIPM at residuals 1e-10: double 1e-8 / 1e-6 m / 1e-6 (measured
+#: at most 9.9e-14 / 1.4e-12 m / 9.6e-13).  Float plans are float roll-outs of float increments:
+#: measured up to 6.6e-5 m and 3e-5 on the default and a second configuration -> 5e-4 m and 3e-4
 PLAN_BOUND = {"double": {"cost": 1e-8, "payload": 1e-6, "command": 1e-6}, "float": {"payload": 5e-4, "command": 3e-4}}
 #: planner stage weights against exp(-(t_k - t_i)^2 / (2 sigma^2)): double round-off (test_planner
 #: 1.1e-16 -> 1e-13); float: the stage times in float are ~1e-7 relative off, and the weight's slope
@@ -219,7 +222,8 @@ def check_prediction(kf: KalmanFilter, ref: ReferenceFilter, prec: str) -> list[
     bx, bp = PREDICTION_BOUND[prec]
     what = f"{PRED_STATES} random states x {len(dts)} dt in [{PRED_DT_MIN:g}, {dt_max:g}] s"
     return [Check("filter.prediction.x", wx, bx, f"x- against the exact hold, relative to the step's change; {what}"),
-            Check("filter.prediction.P", wp, bp, f"P- against the exact hold (Van Loan), relative to its change; {what}")]
+            Check("filter.prediction.P", wp, bp,
+                  f"P- against the exact hold (Van Loan), relative to its change; {what}")]
 
 
 def replay_filter(ref: ReferenceFilter, steps) -> tuple[float, float, str]:
@@ -340,7 +344,8 @@ def plan_checks(prefix: str, prec: str, results, what: str) -> list[Check]:
     out = [Check(f"{prefix}.payload", worst["payload"], b["payload"], f"planned payload path [m] against HPIPM's per "
                  f"block over the stages the MPC tracks; {what}", passed=worst["payload"] <= b["payload"] and not why,
                  detail=why),
-           Check(f"{prefix}.command", worst["command"], b["command"], "planned commands, |u_C - u_ref| / (1 + |u_ref|)"),
+           Check(f"{prefix}.command", worst["command"], b["command"],
+                 "planned commands, |u_C - u_ref| / (1 + |u_ref|)"),
            Check(f"{prefix}.weights", worst["weights"], WEIGHT_BOUND[prec],
                  "stage weights against exp(-(t_k - t_i)^2 / (2 sigma^2))")]
     if "cost" in b:
@@ -474,9 +479,10 @@ def check_flight(build: Build, name: str, wp: np.ndarray, refs: dict, progress=N
     rf = refs["kf"]
     rf.reset()
     ex, ep, why = replay_filter(rf, f.steps)
-    out.append(Check(f"loop.{name}.filter", max(ex, ep), SEQUENCE_BOUND[prec],
-                     f"x and P of {len(f.steps)} steps against the reference filter fed the flight's dt, commands, "
-                     "measurements", detail=why))
+    out.append(Check(f"loop.{name}.filter.x", ex, SEQUENCE_BOUND[prec], f"x of {len(f.steps)} steps, relative to "
+                     "max(1, |x|), against the reference filter fed the flight's dt, commands, measurements",
+                     detail=why))
+    out.append(Check(f"loop.{name}.filter.P", ep, SEQUENCE_BOUND[prec], "P relative to its largest entry"))
     # the MPC: every k-th step against DAQP
     rm: MpcReference = refs["mpc"]
     every = max(1, len(f.mpc) // MPC_SAMPLES)
@@ -528,7 +534,29 @@ def _component(build: Build, cls, name: str):
     except Exception as exc:            # a compile error, a header another configuration wrote
         text = " ".join(str(exc).split())
         err = next((ln for ln in str(exc).splitlines() if "error" in ln), text)
-        return None, f"{name} does not build: {' '.join(err.split())[:300]}"
+        return None, f"{name} does not build or load: {' '.join(err.split())[:300]}"
+
+
+def _run_group(name: str, run, desc: str, size: int, progress_factory) -> list[Check]:
+    """The checks run(bar) returns, each given its share of the time taken; `run` a string: the
+    group cannot run (a failed check with that reason); an exception (a flight that diverged into
+    the model's singularity, a reference that cannot be built for these values) is a failed check
+    naming it."""
+    if isinstance(run, str):
+        return [Check(name, np.inf, 0.0, "not run", passed=False, detail=run)]
+    t0 = time.perf_counter()
+    bar = progress_factory(desc, size) if progress_factory and size else None
+    try:
+        new = run(bar)
+    except Exception as exc:             # reported as the group's failure, the other groups still run
+        text = " ".join(str(exc).split())[:300]
+        new = [Check(name, np.inf, 0.0, "raised", passed=False, detail=f"{type(exc).__name__}: {text}")]
+    finally:
+        if bar is not None:
+            bar.close()
+    for c in new:
+        c.seconds = (time.perf_counter() - t0) / len(new)
+    return new
 
 
 def verify_build(build: Build, progress_factory=None) -> list[Check]:
@@ -547,38 +575,27 @@ def verify_build(build: Build, progress_factory=None) -> list[Check]:
         return checks
     checks.append(Check("build", 0.0, 0.0, f"sp_kf, sp_mpc, sp_plan build with the strict flags as {prec}",
                         seconds=time.perf_counter() - t0))
-    refs = {"kf": ReferenceFilter(build.cfg), "mpc": MpcReference(build.cfg)}
+    try:
+        refs = {"kf": ReferenceFilter(build.cfg), "mpc": MpcReference(build.cfg)}
+    except Exception as exc:             # the configuration's values out of the references' range
+        return checks + [Check("references", np.inf, 0.0, "the references of the manifest's configuration",
+                               passed=False, detail=f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}")]
     n_state = refs["kf"].A.shape[0]
     if kf.nx != n_state:
         checks.append(Check("filter.state", abs(kf.nx - n_state), 0.0, "the filter's state size against the "
                             f"configuration's design ({n_state})", passed=False))
         return checks
-    t0 = time.perf_counter()
-    checks += check_prediction(kf, refs["kf"], prec)
-    checks += check_sequence(kf, refs["kf"], prec)
-    for c in checks[-4:]:
-        c.seconds = (time.perf_counter() - t0) / 4
-    t0 = time.perf_counter()
-    new = check_mpc(handles["mpc"], refs["mpc"], prec) + check_planner(handles["planner"], build.cfg, prec)
-    for c in new:
-        c.seconds = (time.perf_counter() - t0) / len(new)
-    checks += new
+    groups = [("filter", lambda bar: check_prediction(kf, refs["kf"], prec) + check_sequence(kf, refs["kf"], prec)),
+              ("mpc.cold", lambda bar: check_mpc(handles["mpc"], refs["mpc"], prec)),
+              ("planner.cold", lambda bar: check_planner(handles["planner"], build.cfg, prec))]
     for name, wp, why in missions():
         if wp is None:
-            checks.append(Check(f"loop.{name}", np.inf, 0.0, "the mission", passed=False, detail=why))
-            continue
-        t0 = time.perf_counter()
-        steps = int(round((wp[-1, 0] + TAIL) * build.cfg.mpc.rate))
-        bar = progress_factory(f"{prec} {name}", steps + MPC_SAMPLES + PLAN_SAMPLES + 2) \
-            if progress_factory else None
-        try:
-            new = check_flight(build, name, wp, refs, bar)
-        finally:
-            if bar is not None:
-                bar.close()
-        for c in new:
-            c.seconds = (time.perf_counter() - t0) / len(new)
-        checks += new
+            groups.append((f"loop.{name}", why))
+        else:
+            groups.append((f"loop.{name}", lambda bar, name=name, wp=wp: check_flight(build, name, wp, refs, bar),
+                           int(round((wp[-1, 0] + TAIL) * build.cfg.mpc.rate)) + MPC_SAMPLES + PLAN_SAMPLES + 2))
+    for name, run, *size in groups:
+        checks += _run_group(name, run, f"{prec} {name}", size[0] if size else 0, progress_factory)
     return checks
 
 
@@ -616,14 +633,14 @@ def main(gen: Path, junit_path: Path | None = None, progress: bool = True) -> in
     factory = None
     if progress and not _extras.missing("tqdm"):
         from tqdm import tqdm
-
-        def factory(desc, total):
-            return tqdm(total=total, desc=desc, file=sys.stderr, leave=False, disable=None)
+        # on stderr, and only on a terminal (disable=None)
+        factory = lambda desc, total: tqdm(total=total, desc=desc, file=sys.stderr, leave=False,  # noqa: E731
+                                           disable=None)
     results = []
     t0 = time.perf_counter()
     for b in found:
         print(f"verify {b.path}: config {b.manifest.get('config_name', '?')} {b.manifest['config_hash'][:12]}, "
-              f"{b.precision}", flush=True)
+              f"{b.precision}, generator stamp {str(b.manifest.get('stamp', '?'))[:12]}", flush=True)
         checks = verify_build(b, factory)
         for c in checks:
             print(c.line(b.precision), flush=True)
