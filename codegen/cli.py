@@ -142,7 +142,8 @@ def cmd_generate(args) -> int:
 
 
 #: mission-only options of `simulate` (refused for the estimation run) and the attribute each sets
-MISSION_ONLY = {"--dt": "dt", "--feedback": "feedback", "--latency": "latency", "--fault": "fault", "--through": "through"}
+MISSION_ONLY = {"--dt": "dt", "--feedback": "feedback", "--latency": "latency", "--fault": "fault", "--through": "through",
+                "--log": "log"}
 #: what --through module cannot take: the module runs its own filter on PX4's topics, the plant is the
 #: configuration's, and the loop's timing is PX4's (lock-step at the local position's 100 Hz)
 NOT_THROUGH_MODULE = {"--feedback": "feedback", "--latency": "latency", "--fault": "fault", "--jitter": "jitter",

@@ -286,3 +286,24 @@ def test_payload_log_without_position_is_refused(payload_logs, tmp_path, capsys)
     rc = cli.main(["identify", "--payload", "--log", str(path)])
     err = capsys.readouterr().err
     assert rc == 2 and "vehicle_local_position not in the log" in err, err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["simulate", "--log", "x.ulg"], "--log: applies to a mission only"),
+    (["simulate", "--trajectory", "identify", "--log", "x.txt"], "--log x.txt: the suffix sets the format"),
+    (["simulate", "--trajectory", "identify", "--through", "module", "--log", "x.ulg"],
+     "--log: applies to --through python"),
+    (["identify", "--payload", "--log", "x.ulg", "--channels", "theta"], "--channels: not with --payload"),
+    (["identify", "--payload", "--log", "x.ulg", "--fcu-only", "--out", "y.toml"], "--fcu-only: not with --payload"),
+    (["identify", "--log", "x.ulg", "--jobs", "2"], "--jobs: applies to --study only"),
+    (["identify", "--study", "3"], "--study: give --out FILE.json"),
+    (["identify", "--study", "0", "--out", "s.json"], "--study: need 1 to"),
+    (["identify", "--study", "3", "--out", "s.json", "--log", "x.ulg"], "--log: --study flies its own logs"),
+    (["identify", "--payload"], "--log: required"),
+])
+def test_log_and_payload_options_refused_naming_the_option(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and message in err and not list(tmp_path.iterdir()), err

@@ -372,7 +372,8 @@ def identify_payload(log: Path, base_cfg: cfgmod.Config, fit_optional: tuple = O
             notes.append(f"[fcu] not identified from this log ({exc}); the base configuration's kept")
     vals = dict(final.fixed, **final.values)
     model = _params(base_cfg, vals)
-    cfg = dataclasses.replace(base_cfg, model=model, fcu=new_fcu)
+    # validated as generate reads a configuration (ConfigError: e.g. a cable heavier than the payload)
+    cfg = cfgmod.from_dict(dataclasses.replace(base_cfg, model=model, fcu=new_fcu).to_dict(), name=base_cfg.name)
     report = PayloadReport(fit=final, full=full, supported=supported, lr=lr, fcu=fcu_res, swing_peak=peak,
                            source=sig.source, notes=notes, duration=float(sig.t[-1]))
     return cfg, report
@@ -621,8 +622,14 @@ def study_one(base: cfgmod.Config, p: dict, workdir: Path, log_format: str = "ul
     log = flightlog.from_loop(res["_rec"], guess.hover_thrust, sensors, seed=p["sim_seed"])
     path = flightlog.save(log, workdir / f"flight.{log_format}")
     t1 = time.time()
-    out = {"draw": p, "flight_s": t1 - t0, "swing_true_peak_rad": float(np.max(np.hypot(res["_rec"].x_true[:, 3],
-                                                                                           res["_rec"].x_true[:, 4])))}
+    rec = res["_rec"]
+    out = {"draw": p, "flight_s": t1 - t0,
+           "swing_true_peak_rad": float(np.max(np.hypot(rec.x_true[:, 3], rec.x_true[:, 4]))),
+           # the manoeuvre's commands against the configuration's bounds (mpc.tilt_bound, mpc.thrust_bounds)
+           "tilt_cmd_max_rad": float(np.max(np.abs(rec.u[:, 0:2]))),
+           "thrust_cmd_hover": [float(np.min(rec.u[:, 2]) / guess.hover_thrust),
+                                float(np.max(rec.u[:, 2]) / guess.hover_thrust)],
+           "mpc_status_counts": res["solvers"]["mpc"]["status_counts"]}
     try:
         cfg, rep = identify_payload(path, guess, fcu=False)
     except LogError as exc:
@@ -657,6 +664,13 @@ def study_summary(records: list) -> dict:
                   "abs_rel_error_p90": float(np.percentile(e, 90)) if e.size else None,
                   "abs_rel_error_max": float(np.max(e)) if e.size else None,
                   "ci95_coverage": float(np.mean(cov)) if cov else None}
+    flown = [r for r in records if "swing_true_peak_rad" in r]
+    if flown:
+        sw = np.array([r["swing_true_peak_rad"] for r in flown])
+        out["manoeuvre"] = {"swing_peak_rad": {"min": float(sw.min()), "p50": float(np.median(sw)), "max": float(sw.max())},
+                            "tilt_cmd_max_rad": float(max(r["tilt_cmd_max_rad"] for r in flown)),
+                            "thrust_cmd_hover_min": float(min(r["thrust_cmd_hover"][0] for r in flown)),
+                            "thrust_cmd_hover_max": float(max(r["thrust_cmd_hover"][1] for r in flown))}
     out["cable_mass_supported"] = int(sum(bool(r["supported"].get("cable_mass")) for r in ok))
     out["payload_drag_supported"] = int(sum(bool(r["supported"].get("payload_drag")) for r in ok))
     return out
