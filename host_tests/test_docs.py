@@ -1010,8 +1010,12 @@ def _set(argv: list[str], opt: str, value: str) -> list[str]:
 def reduce_codegen(argv: list[str]) -> tuple[str, list[str] | str]:
     """(kind, the reduced argv or the reason it is not run here) of a `python -m codegen` argv."""
     cmd = argv[0] if argv else ""
+    if cmd == "simulate" and "--log" in argv:
+        return "codegen", argv          # a log for identify --payload: the whole manoeuvre (19 s flown)
     if cmd == "simulate":
         return "codegen", _set(argv, "--duration", FLIGHT_S)
+    if cmd == "identify" and "--study" in argv:
+        return "codegen", _set(argv, "--study", "1")
     if cmd == "campaign":
         if "--scheduler" in argv:
             return "covered", COVERED[("campaign", "--scheduler")]
