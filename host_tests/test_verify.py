@@ -147,6 +147,7 @@ def test_a_table_changed_by_hand_fails(gens, tmp_path, capsys, no_flights, heade
     rc, lines, _ = run(["verify", "--gen", str(d), "--junit", str(xml)], capsys)
     assert rc == 1, (old, new, lines)
     assert expect in failed(lines), (old, new, lines)
+    assert "files" not in failed(lines)             # its first line still names the manifest's configuration
     assert "FAILED" in lines[-1] and expect in lines[-1]
     names = {tc.get("name") for tc in ET.parse(xml).getroot().iter("testcase") if tc.find("failure") is not None}
     assert expect in names
@@ -157,7 +158,10 @@ def test_a_table_from_another_configuration_fails(gens, tmp_path, capsys, no_fli
     shutil.copy(gens["second"] / "float" / "sp_mpc_tables.h", d / "sp_mpc_tables.h")
     rc, lines, _ = run(["verify", "--gen", str(d)], capsys)
     assert rc == 1
-    assert {"mpc.cold.command", "mpc.cold.trajectory"} <= failed(lines)
+    assert {"files", "mpc.cold.command", "mpc.cold.trajectory"} <= failed(lines)
+    (files,) = [ln for ln in lines if " files " in ln]
+    other = json.loads((gens["second"] / "float" / "manifest.json").read_text())["config_hash"][:16]
+    assert "sp_mpc_tables.h says " in files and f"configuration {other}" in files
     # the filter and planner, untouched, still pass
     assert not any(n.startswith(("filter", "planner")) for n in failed(lines))
 
@@ -225,6 +229,7 @@ def test_the_documented_bounds_are_the_codes():
     P, S, M, PL, W = (verify.PREDICTION_BOUND, verify.SEQUENCE_BOUND, verify.MPC_BOUND, verify.PLAN_BOUND,
                       verify.WEIGHT_BOUND)
     want = {
+        "`files`": ["0", "0"],
         "`filter.prediction.x` / `.P`": [f"{_sci(P[p][0])} / {_sci(P[p][1])}" for p in ("double", "float")],
         "`filter.sequence.*`, `loop.*.filter.*`": [_sci(S[p]) for p in ("double", "float")],
         "`*.mpc.command` / `.trajectory`": [f"{_sci(M[p]['u'])} / {_sci(M[p]['traj'])}" for p in ("double", "float")],
