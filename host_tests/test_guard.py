@@ -153,13 +153,29 @@ def test_nis_window_mean_is_its_chi_squared_expectation(shipped_dirs, shipped_cf
     assert abs(mean - 1.0) <= 0.05
 
 
-def test_wrong_noise_model_is_seen_by_the_window(shipped_dirs, shipped_cfg):
-    """The same hover with noise 1.5x R's standard deviation (NIS per degree of freedom ~2): the
-    window passes its chi-squared bound and the guard declares a mismatch within 4 s (float)."""
-    kf = KalmanFilter(shipped_dirs["float"])
-    fired = next((0.01 * (k + 1) for k, g in enumerate(_consistent_hover(shipped_cfg, kf, 400, 1.5, seed=3))
+@pytest.fixture(scope="module")
+def quantile_dirs(shipped_cfg, tmp_path_factory):
+    """The shipped default with guard_nis_bound at the bare chi-squared quantile (1.162), double."""
+    raw = shipped_cfg.to_dict()
+    raw["estimator"]["guard_nis_bound"] = 1.162
+    return render_to_dir(generator.derive(config.from_dict(raw, name="quantile")), "double",
+                         tmp_path_factory.mktemp("quantile"))
+
+
+def test_wrong_noise_model_is_seen_by_the_window(shipped_dirs, quantile_dirs, shipped_cfg):
+    """The same hover with noise 1.5x R's standard deviation (the window's NIS per degree of freedom
+    ~2): at the bare chi-squared bound (1.162) the guard declares a mismatch within 4 s by the NIS
+    evidence; at the shipped bound (4.0, which admits the campaign's noise draws up to 3x) it does
+    not."""
+    def first(gen):
+        kf = KalmanFilter(gen)
+        t = next((0.01 * (k + 1) for k, g in enumerate(_consistent_hover(shipped_cfg, kf, 400, 1.5, seed=3))
                   if g["mismatch"]), None)
-    assert fired is not None and kf.guard()["evidence"] & kf.lib.SP_KF_GUARD_NIS, kf.guard()
+        return t, kf.guard()
+    t, g = first(quantile_dirs)
+    assert t is not None and g["evidence"] & 1, g          # SP_KF_GUARD_NIS
+    t, g = first(shipped_dirs["double"])
+    assert t is None and 1.162 < g["nis_ratio"] < g["nis_bound"] == 4.0, g
 
 
 @pytest.mark.parametrize("error, declared", [(0.2, True), (-0.2, True), (0.02, False)])
@@ -210,12 +226,22 @@ def test_bad_input_leaves_the_guard_and_it_stays_finite(guard_dirs, guard_cfg, p
 
 
 def test_default_bounds_are_the_stated_chi_squared_quantiles(shipped_cfg):
-    """default.toml's guard_nis_bound is chi2.ppf(0.999, nu) / nu at the window's least judged fill,
-    nu = 2 N (the attitude rows) x (1 + a) = 4 N - 2 (Satterthwaite; a = 1 - 1/N), to the 4 digits
-    given; guard_mass_chi2 is the 1-degree-of-freedom 68.27 % (one sigma) quantile, to 3."""
+    """default.toml states the chi-squared 99.9 % quantile per degree of freedom at the window's
+    least judged fill, nu = 2 N (the attitude rows) x (1 + a) = 4 N - 2 (Satterthwaite; a = 1 - 1/N):
+    its figure is scipy's to the 4 digits given, and the shipped guard_nis_bound is the stated
+    multiple of it (never below it); guard_mass_chi2 is the 1-degree-of-freedom 68.27 % (one
+    sigma) quantile, to 3."""
+    import re
     e = shipped_cfg.estimator
     nu = 4 * e.guard_window - 2
-    assert e.guard_nis_bound == pytest.approx(chi2.ppf(0.999, nu) / nu, abs=5e-4)
+    text = config.DEFAULT_CONFIG.read_text()
+    m = re.search(r"chi2\.ppf\(0\.999, (\d+)\) / (\d+) = ([0-9]+\.[0-9]+)", text)
+    assert m and int(m.group(1)) == int(m.group(2)) == nu
+    q = float(m.group(3))
+    assert q == pytest.approx(chi2.ppf(0.999, nu) / nu, abs=5e-4)
+    f = re.search(r"the bound is ([0-9]+\.[0-9]+) x\s*#?\s*the quantile, ([0-9]+\.[0-9]+)", text)
+    assert f and float(f.group(2)) == e.guard_nis_bound and float(f.group(1)) == pytest.approx(e.guard_nis_bound / q, abs=5e-3)
+    assert e.guard_nis_bound >= q
     assert e.guard_mass_chi2 == pytest.approx(chi2.ppf(0.6827, 1), abs=5e-4)
     # Satterthwaite's match: the exponentially weighted sum of chi2(m) terms has mean m / (1 - a)
     # and variance 2 m / (1 - a^2); (1 + a) W_dof degrees of freedom have the same mean-to-variance ratio

@@ -225,7 +225,7 @@ DISTURBANCE_KEYS = tuple(OPTIONAL["estimator"])
 #:     absent this long to clear it).
 #: At their defaults they are not in to_dict() (so neither in the digest nor in the manifest): a
 #: configuration has the digest it had before they existed.
-GUARD_DEFAULTS = {"guard_window": 200, "guard_nis_bound": 1.162, "guard_mass_tolerance": 0.06,
+GUARD_DEFAULTS = {"guard_window": 200, "guard_nis_bound": 4.0, "guard_mass_tolerance": 0.06,
                   "guard_mass_chi2": 1.0, "guard_persistence": 1.0}
 OPTIONAL["estimator"].update(GUARD_DEFAULTS)
 
