@@ -11,6 +11,7 @@ import shutil
 import tomllib
 import xml.etree.ElementTree as ET
 
+import numpy as np
 import pytest
 
 from codegen import cli
@@ -126,6 +127,20 @@ def test_the_parent_of_double_and_float_is_both_builds(gens):
     found = verify.builds(gens["second"])
     assert [b.precision for b in found] == ["double", "float"]
     assert {b.cfg.model.payload_mass for b in found} == {0.8}
+
+
+def test_the_flight_is_the_reference_simulations(gens, tmp_path):
+    """verify's flight is closedloop.fly's (the loop `simulate` flies): with the same code, the same
+    payload path and estimates to the bit, over 4 s of the square with its first replans."""
+    from codegen.sim import closedloop
+    cfg = verify.load_build(gens["default"] / "double").cfg
+    wp = wpmod.builtin("square", 2.0)[:3]
+    rec = closedloop.fly(cfg, 4.0, waypoints=wp, precision="double", gen_dir=tmp_path / "gen")
+    f = verify.fly(verify.load_build(tmp_path / "gen"), wp, 4.0)
+    assert len(f.t) == len(rec.t) == 400 and len(rec.plans) >= 4
+    assert (f.payload == rec.payload).all() and (f.t == rec.t).all()
+    assert (np.array([s[4] for s in f.steps]) == rec.x_est).all()
+    assert (np.array([m[3] for m in f.mpc]) == rec.u).all()
 
 
 # ---- it fails ------------------------------------------------------------------------------------

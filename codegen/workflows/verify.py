@@ -451,11 +451,10 @@ def fly(build: Build, wp: np.ndarray, duration: float, seed: int = 0, progress=N
     plan = make_plan(np.concatenate([plant.x, kf.x[13:], u_sent]), 0.0)
     pending, next_plan_t = None, period
     t = 0.0
-    n_steps = int(round(duration / dt))
     stage_offsets = ts * np.arange(1, N + 1)
-    for k in range(n_steps):
-        plant.step(u_sent, dt)
-        t = (k + 1) * dt
+    while t < duration - 1e-9:          # the time summed step by step, as closedloop.fly sums it: a
+        plant.step(u_sent, t + dt - t)  # stage midway between two waypoints takes the same one
+        t += dt
         y, mask = sensors.measure(plant.x, t)
         u_prev = u_sent.copy()
         rec.statuses["kf"].add(int(kf.step(dt, u_prev, y, mask)))
