@@ -24,8 +24,9 @@ v(sigma) = (1 - sigma) v_u + sigma v_l (v_u = ds_uav, v_l = ds_l), with mass m_c
 (the rod's rotation about its own axis carries no energy: a line has no inertia about itself).
 The cable has no drag of its own and its ends are the UAV's centre of mass and the payload, so it
 adds no generalized force.  At hover it hangs straight down and the thrust carries the whole
-vehicle: F0 = (m_u + m_l + m_c) g.  The flight controller is a
-first-order lag per channel, a' = (K a_cmd - a) / tau.  Full state (13):
+vehicle: F0 = (m_u + m_l + m_c) g.  The small-swing frequency with it: swing_frequency.
+
+The flight controller is a first-order lag per channel, a' = (K a_cmd - a) / tau.  Full state (13):
 x y z theta_l phi_l vx vy vz dtheta_l dphi_l theta phi F; input (3): theta_cmd phi_cmd F_cmd.
 Nothing here is typed in by hand beyond T, V, Ray and the thrust direction; M, the Coriolis
 terms and the forces are CasADi's derivatives of them.
