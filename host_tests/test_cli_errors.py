@@ -282,6 +282,12 @@ CASES = [
     # mutate
     ("mutate: no --out", ["mutate"], 2, "--out"),
     ("mutate: --out a file", ["mutate", "--out", "{file}"], 2, "--out"),
+    # verify
+    ("verify: no --gen", ["verify"], 2, "--gen"),
+    ("verify: --gen missing", ["verify", "--gen", "{nope}"], 2, "nope"),
+    ("verify: --gen not generated code", ["verify", "--gen", "{dir}"], 2, "manifest.json"),
+    ("verify: --gen a file", ["verify", "--gen", "{bin.dat}"], 2, "not a directory"),
+    ("verify: --junit a directory", ["verify", "--gen", "{dir}", "--junit", "{dir}"], 2, "--junit"),
 ]
 
 
