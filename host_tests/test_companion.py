@@ -3,6 +3,7 @@ and the replay example reproduces the Python handles on a recorded measurement l
 import shutil
 import sys
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -82,3 +83,64 @@ def test_replay_example_reproduces_the_handles(installed, gen_dirs, problem, tmp
     masks = [int(r[6]) for r in rows]
     assert 0.1 * len(rows) < masks.count(GROUP_ATTITUDE) < 0.3 * len(rows)
     assert np.abs(got[:, 0:2]).max() == problem.cfg.mpc.tilt_bound
+
+
+# ---- the filter's mismatch guard over MAVLink: one STATUSTEXT per declared mismatch (issue 25 item 5) ----
+
+class _GroundStation:
+    """A ground station on the companion's port (pymavlink, MAVLink 2, the companion's GCS ids):
+    heartbeats every 0.2 s so that the companion knows it, every STATUSTEXT it receives kept as
+    (severity, text)."""
+
+    def __init__(self, port):
+        import threading
+        from codegen.sim import mavlink_loop as ml
+        self.conn, self.got, self.stop = ml._gcs(port), [], threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        last = 0.0
+        while not self.stop.is_set():
+            now = time.monotonic()
+            if now - last >= 0.2:
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)     # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE
+                last = now
+            m = self.conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.05)
+            if m is not None:
+                self.got.append((int(m.severity), m.text))
+
+
+@pytest.mark.parametrize("cable_mass, sent", [(0.5, 1), (0.02, 0)])
+def test_companion_sends_one_statustext_when_the_guard_declares_a_mismatch(cable_mass, sent, tmp_path):
+    """sp_companion flies the MuJoCo vehicle over MAVLink (lock-step) holding a point for 14 s: with a
+    0.5 kg cable (a third of the configured payload's mass more weight) the filter's guard declares
+    a mismatch and the companion sends one STATUSTEXT, severity MAV_SEVERITY_WARNING (4, common.xml),
+    text "payload configuration does not match", which the ground station receives (and the vehicle,
+    which forwards it); with a 0.02 kg cable none."""
+    pytest.importorskip("pymavlink")
+    from codegen.generator import config as cfgmod
+    from codegen.generator.problem import derive
+    from codegen.sim import mavlink_loop as ml
+    from codegen.sim.mujoco_plant import MujocoParams
+    cfg = cfgmod.load()
+    z = -cfg.model.cable_length
+    wp = np.array([[1.0, 0.0, 0.0, z], [3.0, 1.0, 0.0, z]])
+    gcs = []
+
+    def before_vehicle(ports):
+        gcs.append(_GroundStation(ports["companion"]))
+    try:
+        rec, info = ml.fly(cfg, 14.0, waypoints=wp, plant="mujoco", problem=derive(cfg), gen_dir=tmp_path / "gen",
+                           build_dir=tmp_path / "build", mujoco_params=MujocoParams(cable_mass=cable_mass),
+                           before_vehicle=before_vehicle)
+    finally:
+        for g in gcs:
+            g.stop.set()
+            g.thread.join(5.0)
+    guard = info["companion"]["guard"]
+    assert guard["statustexts"] == sent and guard["fired"] == sent, guard
+    assert info["companion"]["link"]["sent"]["STATUSTEXT"] >= sent
+    assert gcs[0].got == [(4, "payload configuration does not match")] * sent, gcs[0].got
+    if sent:
+        assert guard["mass_error"] > 0.2, guard      # the heavy cable read as payload mass: +0.5 / 1.5

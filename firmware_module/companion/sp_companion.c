@@ -59,14 +59,15 @@
 #define PX4_SUB_AUTO_LAND 6
 #define RTT_WINDOW 16U                  /* TIMESYNC: round trips over which the fastest is taken (8 s at 2 Hz) */
 #define LAT_BINS 2001                   /* cycle-time histogram: 10 us bins up to 20 ms */
+#define GUARD_TEXT "payload configuration does not match" /* the STATUSTEXT of the filter's mismatch guard */
 
 /* ---------------------------------------------------------------- counters */
 
 enum { M_HEARTBEAT, M_ODOMETRY, M_TIMESYNC, M_COMMAND_LONG, M_COMMAND_ACK, M_SET_ATTITUDE_TARGET, M_MISSION_COUNT,
-       M_MISSION_ITEM_INT, M_MISSION_REQUEST_INT, M_MISSION_REQUEST, M_MISSION_ACK, M_MISSION_CLEAR_ALL, M_OTHER, M_COUNT };
+       M_MISSION_ITEM_INT, M_MISSION_REQUEST_INT, M_MISSION_REQUEST, M_MISSION_ACK, M_MISSION_CLEAR_ALL, M_STATUSTEXT, M_OTHER, M_COUNT };
 static const char *const k_msg_names[M_COUNT] = {
     "HEARTBEAT", "ODOMETRY", "TIMESYNC", "COMMAND_LONG", "COMMAND_ACK", "SET_ATTITUDE_TARGET", "MISSION_COUNT",
-    "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "other"};
+    "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "STATUSTEXT", "other"};
 
 static int msg_slot(uint32_t id)
 {
@@ -81,6 +82,7 @@ static int msg_slot(uint32_t id)
     case MAVLINK_MSG_ID_MISSION_ITEM_INT: return M_MISSION_ITEM_INT;
     case MAVLINK_MSG_ID_MISSION_REQUEST_INT: return M_MISSION_REQUEST_INT;
     case MAVLINK_MSG_ID_MISSION_REQUEST: return M_MISSION_REQUEST;
+    case MAVLINK_MSG_ID_STATUSTEXT: return M_STATUSTEXT;
     case MAVLINK_MSG_ID_MISSION_ACK: return M_MISSION_ACK;
     case MAVLINK_MSG_ID_MISSION_CLEAR_ALL: return M_MISSION_CLEAR_ALL;
     default: return M_OTHER;
@@ -329,6 +331,8 @@ typedef struct app {
     uint16_t cmd_id;
     int last_ack_result[3];                    /* set mode, arm, message interval */
     unsigned long cycles, cycles_timer, setpoints, engagements, disengagements;
+    int guard_reported;                        /* the filter's mismatch guard was reported (STATUSTEXT) and has not cleared */
+    unsigned long statustexts;                 /* STATUSTEXTs sent: one per declared mismatch */
     unsigned long gaps_over_cycle;             /* local clock: setpoint intervals > 10 ms + slack */
     unsigned long long max_gap_us;
     unsigned long lat_hist[LAT_BINS];          /* estimate received -> setpoint sent, local clock */
@@ -418,6 +422,39 @@ static void send_setpoint(app *a, uint32_t time_boot_ms, const float q[4], float
                                               q, 0.f, 0.f, 0.f, thrust);
     send_msg(a, &a->vehicle, &m);
     ++a->setpoints;
+}
+
+/*
+ * STATUSTEXT (common.xml, message 253: severity MAV_SEVERITY, text char[50] without a terminating
+ * null when full, extensions id 0 and chunk_seq 0: a message of one chunk), to the vehicle (PX4
+ * forwards it to the ground station) and to the ground station when it is known.
+ */
+static void send_statustext(app *a, uint8_t severity, const char *text)
+{
+    char buf[MAVLINK_MSG_STATUSTEXT_FIELD_TEXT_LEN];
+    size_t n = strlen(text);
+    if (n > sizeof buf) { n = sizeof buf; }
+    memset(buf, 0, sizeof buf);
+    memcpy(buf, text, n);
+    mavlink_message_t m;
+    mavlink_msg_statustext_pack_chan((uint8_t)a->opt.sysid, (uint8_t)a->opt.compid, CHAN, &m, severity, buf, 0, 0);
+    send_msg(a, &a->vehicle, &m);
+    if (a->gcs.known) { send_msg(a, &a->gcs, &m); }
+    ++a->statustexts;
+}
+
+/* the filter's mismatch guard: one STATUSTEXT (warning) each time it declares a mismatch */
+static void check_guard(app *a)
+{
+    sp_kf_guard_report g;
+    if (sp_kf_guard(&a->core.kf, &g) != SP_KF_OK) { return; }
+    const int mismatch = g.mismatch != 0U;
+    if (mismatch && !a->guard_reported) {
+        send_statustext(a, MAV_SEVERITY_WARNING, GUARD_TEXT);
+        say(a, "%s (NIS window %.2f, bound %.2f; mass error %.3f)", GUARD_TEXT, (double)g.nis_ratio, (double)g.nis_bound,
+            (double)g.mass_error);
+    }
+    a->guard_reported = mismatch;
 }
 
 static void send_heartbeat(app *a)
@@ -933,6 +970,7 @@ static void cycle(app *a, int with_estimate)
     const int flying = a->armed && a->landed_state != MAV_LANDED_STATE_ON_GROUND;
     float q[4], thrust = 0.f;
     const int engaged = spc_core_step(&a->core, vnow, with_estimate ? &a->est : NULL, flying, a->offboard && fly, q, &thrust);
+    check_guard(a);
     if (engaged && !a->engaged_prev) {
         spc_status s;
         spc_core_status(&a->core, &s);
@@ -1084,6 +1122,8 @@ static void write_stats(app *a, double wall_s)
     for (int i = 0; i < M_COUNT; ++i) { fprintf(f, "%s\"%s\": %lu", i ? ", " : "", k_msg_names[i], a->n.tx[i]); }
     fprintf(f, "}},\n");
     fprintf(f, " \"missions\": {\"accepted\": %lu, \"rejected\": %lu},\n", a->missions_accepted, a->missions_rejected);
+    fprintf(f, " \"guard\": {\"mismatch\": %d, \"fired\": %u, \"statustexts\": %lu, \"nis_ratio\": %.4f, \"mass_error\": %.4f},\n",
+            s.guard_mismatch, s.guard_fired, a->statustexts, (double)s.guard_nis_ratio, (double)s.guard_mass_error);
     fprintf(f, " \"controller\": {\"plans_requested\": %u, \"plans_committed\": %u, \"plans_discarded\": %u, \"plan_status\": %d, "
                "\"resets_handled\": %u, \"fallback\": %d, \"engaged_at_s\": %.6f},\n",
             s.plans_requested, s.plans_committed, s.plans_discarded, s.plan_status, s.resets_handled, s.fallback, a->engaged_t0);

@@ -489,4 +489,11 @@ void spc_core_status(spc_core *c, spc_status *s)
     s->swing_est[2] = (float)c->kf.x[SP_KF_IX_DTHETA_L];
     s->swing_est[3] = (float)c->kf.x[SP_KF_IX_DPHI_L];
     s->heading_hold = c->psi_h;
+    sp_kf_guard_report g;
+    if (sp_kf_guard(&c->kf, &g) == SP_KF_OK) {
+        s->guard_mismatch = g.mismatch != 0U;
+        s->guard_fired = g.fired;
+        s->guard_nis_ratio = (float)g.nis_ratio;
+        s->guard_mass_error = (float)g.mass_error;
+    }
 }

@@ -58,6 +58,10 @@ typedef struct spc_status {
     float swing_est[4];       /* theta_l phi_l [rad], dtheta_l dphi_l [rad/s] */
     float heading_hold;       /* [rad] */
     double engaged_at_s;      /* [s] vehicle time of the engagement */
+    int guard_mismatch;       /* 1: the filter's mismatch guard declares "payload configuration does not match" */
+    unsigned int guard_fired; /* times it declared a mismatch since the filter started */
+    float guard_nis_ratio;    /* its NIS window per degree of freedom [-] */
+    float guard_mass_error;   /* the payload-mass error its disturbance estimate implies, a fraction [-] */
 } spc_status;
 
 typedef struct spc_core {
