@@ -513,6 +513,13 @@ def _docs_figures() -> dict[str, Figure]:
                 c[j] = "{}"
                 text = f"| {row} | {c[0]} / {c[1]} | {c[2]} / {c[3]} | {c[4]} / {c[5]} | {c[6]}, {c[8]} / {c[7]}, {c[9]} |"
                 F[f"evaluation: heavy cable {row} {key[-1]} {side}"] = Figure(text, pair[side], key, fmt, "docs/evaluation.md")
+
+            def verdicts(_, pair=pair):       # the guard's verdict of both flights: its first firing time, or no
+                return " / ".join(f"{g['first_fired_s']:.2f} s" if g["mismatch"] else "no"
+                                  for g in (source_data(f)["guard"] for f in pair))
+            F[f"evaluation: heavy cable {row} guard"] = Figure(
+                f"| {row} | {{#}} / {{#}} | {{#}} / {{#}} | {{#}} / {{#}} | {{#}}, {{#}} / {{#}}, {{#}} | {{}} |", pair[0], verdicts,
+                "{}", "docs/evaluation.md")
     for row, end, hover in (("massless model cable", "holdout_cable", "holdout_hover_cable"),
                             ("`model.cable_mass = 0.3`", "heavy_cable_holdout_0.3_model", "heavy_cable_holdout_hover_0.3_model")):
         fe, fh = f"docs/flights/{end}.json", f"docs/flights/{hover}.json"
