@@ -758,7 +758,10 @@ def guard_stats(res: list[dict]) -> dict | None:
     first = [v["first_fired_s"] for v in g if v["first_fired_s"] is not None]
     return {"missions": len(g), "fired": len(first), "fired_fraction": len(first) / len(g),
             "fired_within_deadline_fraction": sum(1 for t in first if t <= GUARD_DEADLINE_S) / len(g),
-            "deadline_s": GUARD_DEADLINE_S, "first_fired_s": _pct(first) if first else None}
+            "deadline_s": GUARD_DEADLINE_S, "first_fired_s": _pct(first) if first else None,
+            # each mission's largest NIS window per degree of freedom and largest |implied mass error|
+            "nis_ratio_max": _pct([v["nis_ratio_max"] for v in g]),
+            "mass_error_max": _pct([v["mass_error_max"] for v in g])}
 
 
 def identification_stats(ok: list[dict]) -> dict | None:
