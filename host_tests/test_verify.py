@@ -18,6 +18,7 @@ from codegen import cli
 from codegen.generator import config
 from codegen.sim import waypoints as wpmod
 from codegen.workflows import verify
+from conftest import casadi_plugins  # host_tests is on sys.path
 
 LINE = re.compile(r"^(PASS|FAIL) (double|float) +(\S+) +error +(\S+) +bound +(\S+) +\(")
 
@@ -92,6 +93,8 @@ def failed(lines) -> set:
 
 # ---- it passes ------------------------------------------------------------------------------------
 
+@casadi_plugins     # the planner's reference: HPIPM through CasADi's plugin (not under ASan)
+@pytest.mark.slow   # both missions flown, about 25 s each: not in the quick tier
 def test_default_passes_in_double_with_a_junit_file(gens, tmp_path, capsys):
     xml = tmp_path / "verify.xml"
     rc, lines, err = run(["verify", "--gen", str(gens["default"] / "double"), "--junit", str(xml)], capsys)
@@ -113,6 +116,8 @@ def test_default_passes_in_double_with_a_junit_file(gens, tmp_path, capsys):
     assert suite.get("failures") == "0" and not suite.findall(".//failure")
 
 
+@casadi_plugins     # the planner's reference: HPIPM through CasADi's plugin (not under ASan)
+@pytest.mark.slow   # both missions flown, about 25 s each: not in the quick tier
 def test_second_configuration_passes_in_float(gens, capsys):
     rc, lines, _ = run(["verify", "--gen", str(gens["second"] / "float")], capsys)
     assert rc == 0, "\n".join(lines)
@@ -150,6 +155,7 @@ def no_flights(monkeypatch):
     monkeypatch.setattr(verify, "MISSIONS", ())
 
 
+@casadi_plugins
 @pytest.mark.parametrize("header, array, pick, expect", [
     ("sp_kf_tables.h", "COEF", "largest", "filter.prediction.x"),
     ("sp_mpc_tables.h", "KF_0", "first", "mpc.cold.command"),
@@ -168,6 +174,7 @@ def test_a_table_changed_by_hand_fails(gens, tmp_path, capsys, no_flights, heade
     assert expect in names
 
 
+@casadi_plugins
 def test_a_table_from_another_configuration_fails(gens, tmp_path, capsys, no_flights):
     d = copy_build(gens["default"] / "float", tmp_path / "float")
     shutil.copy(gens["second"] / "float" / "sp_mpc_tables.h", d / "sp_mpc_tables.h")
