@@ -271,3 +271,22 @@ def test_defaults_leave_the_digest_and_a_changed_key_enters_it(shipped_cfg):
     raw["estimator"]["guard_window"] = 300
     changed = config.from_dict(raw)
     assert changed.digest() != shipped_cfg.digest() and changed.to_dict()["estimator"]["guard_window"] == 300
+
+
+def test_simulate_json_has_the_verdict_and_the_first_time(tmp_path):
+    """`simulate --json` writes the guard's verdict and the time it first declared a mismatch: a
+    payload 20 % heavier than configured (1.8 kg on the plant, 1.5 kg in the code) is declared
+    within 10 s of the square; with the configured payload nothing is (null)."""
+    import json
+    import subprocess
+    import sys
+    out = {}
+    for name, extra in (("heavy", ["--plant-payload-mass", "1.8"]), ("right", [])):
+        path = tmp_path / f"{name}.json"
+        res = subprocess.run([sys.executable, "-m", "codegen", "simulate", "--trajectory", "square", "--dt", "2",
+                              "--duration", "12", "--json", str(path), *extra], capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr[-2000:]
+        out[name] = json.loads(path.read_text())["guard"]
+    print(out)
+    assert out["heavy"]["mismatch"] is True and 0.0 < out["heavy"]["first_fired_s"] <= 10.0, out
+    assert out["right"]["mismatch"] is False and out["right"]["first_fired_s"] is None, out
