@@ -175,6 +175,20 @@ def test_a_table_changed_by_hand_fails(gens, tmp_path, capsys, no_flights, heade
 
 
 @casadi_plugins
+@pytest.mark.slow   # the square flown, about 12 s
+def test_an_entry_the_cold_solves_do_not_use_fails_in_flight(gens, tmp_path, capsys, monkeypatch):
+    """The MPC gain entry of the largest magnitude, changed by 1 %, belongs to a constraint row no
+    cold solve near hover activates: the cold checks pass, the square's steps find it."""
+    monkeypatch.setattr(verify, "MISSIONS", (("square", 2.0),))
+    d = copy_build(gens["default"] / "double", tmp_path / "double")
+    tamper(d / "sp_mpc_tables.h", "KF_0", "largest")
+    rc, lines, _ = run(["verify", "--gen", str(d)], capsys)
+    assert rc == 1
+    assert {"loop.square_dt2.mpc.command", "loop.square_dt2.mpc.trajectory"} <= failed(lines)
+    assert not failed(lines) & {"files", "mpc.cold.command", "mpc.cold.trajectory"}
+
+
+@casadi_plugins
 def test_a_table_from_another_configuration_fails(gens, tmp_path, capsys, no_flights):
     d = copy_build(gens["default"] / "float", tmp_path / "float")
     shutil.copy(gens["second"] / "float" / "sp_mpc_tables.h", d / "sp_mpc_tables.h")
