@@ -50,7 +50,7 @@ PREDICTION_BOUND = {"double": (1e-12, 5e-12), "float": (2e-6, 2e-4)}
 #: reference filter, x relative to max(1, |x|), P relative to its largest entry: test_kf measured
 #: 1.7e-13 in double and 1.6e-6 in float; the errors do not accumulate (the error dynamics are
 #: contractive), so the bounds are those of test_kf (1e-12 / 1e-5) times 10 for other tunings.  Along
-#: the flights on the default: 1.5e-14 in double, x 3.7e-7 and P 2.5e-5 in float (P relative to its
+#: the flights on the default: 1.5e-14 in double, x 3.7e-7 and P 3.5e-5 in float (P relative to its
 #: largest entry, with the disturbance states' variances in it)
 SEQUENCE_BOUND = {"double": 1e-11, "float": 1e-4}
 #: MPC solves (cold near hover, and along the flights) against DAQP on the sparse problem,
