@@ -69,6 +69,9 @@ BOUNDS = {"cable_length": (0.1, 20.0), "payload_mass": (0.01, 50.0), "thrust_sca
 UNITS = {"cable_length": "m", "payload_mass": "kg", "thrust_scale": "-", "payload_drag": "N s/m", "cable_mass": "kg"}
 #: the parameters fitted only where the data supports them (module docstring)
 OPTIONAL = ("payload_drag", "cable_mass")
+#: [s] window of the Newey-West long-run covariance of the intervals: the longest swing period of
+#: the cables studied (4 m: 3.4 s) and more, so the prediction errors' correlation over a swing counts
+HAC_WINDOW = 4.0
 #: the likelihood-ratio test's level
 LR_LEVEL = 0.95
 #: starting cable lengths of the coarse search [m] (the base's is added)
@@ -85,6 +88,7 @@ class Fit:
     n_eff: float
     rho: float
     fixed: dict
+    stderr_white: dict = field(default_factory=dict)   # s^2 (J'J)^-1 n / n_eff: white prediction errors assumed
 
     def ci(self, name: str) -> tuple[float, float]:
         v, s = self.values[name], self.stderr.get(name, 0.0)
@@ -106,15 +110,16 @@ class PayloadReport:
 
     def to_json(self) -> dict:
         f = self.fit
-        params = {k: {"value": f.values[k], "ci95": list(f.ci(k)), "stderr": f.stderr[k], "unit": UNITS[k]}
-                  for k in f.names}
+        params = {k: {"value": f.values[k], "ci95": list(f.ci(k)), "stderr": f.stderr[k],
+                      "stderr_white": f.stderr_white.get(k), "unit": UNITS[k]} for k in f.names}
         for k, v in f.fixed.items():
             params[k] = {"value": v, "ci95": None, "stderr": None, "unit": UNITS[k], "fixed": True}
         return {"source": self.source, "duration_s": self.duration, "notes": self.notes,
                 "swing_peak_rad": self.swing_peak, "parameters": params,
                 "supported": self.supported, "likelihood_ratio": self.lr,
-                "interval_method": "Gauss-Newton covariance s^2 (J'J)^-1 n / n_eff of the normalized prediction errors "
-                                   "(n_eff from their lag-one autocorrelation), +-1.96 standard errors",
+                "interval_method": "Gauss-Newton sandwich (J'J)^-1 Omega (J'J)^-1 of the normalized prediction errors, "
+                                   f"Omega the Newey-West long-run covariance of the score ({HAC_WINDOW:g} s Bartlett "
+                                   "window), +-1.96 standard errors; stderr_white: s^2 (J'J)^-1 n / n_eff (white errors)",
                 "residual": {"rss": f.rss, "n": f.n, "n_eff": f.n_eff, "lag1_autocorrelation": f.rho,
                              "s2": f.rss / max(f.n - len(f.names), 1)},
                 "full_fit": {k: {"value": self.full.values[k], "ci95": list(self.full.ci(k))} for k in self.full.names},
@@ -278,12 +283,29 @@ def fit(base: cfgmod.Config, d: Data, names: tuple, start: dict, fixed: dict) ->
     rss = float(r.fun @ r.fun)
     J = r.jac
     try:
-        cov = rss / (n - p) * (n / n_eff) * np.linalg.inv(J.T @ J)
+        H = np.linalg.inv(J.T @ J)
+        cov_white = rss / (n - p) * (n / n_eff) * H
+        cov = H @ long_run(J, r.fun, round(HAC_WINDOW / d.dt)) @ H
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        se_white = np.sqrt(np.maximum(np.diag(cov_white), 0.0))
     except np.linalg.LinAlgError:
-        se = np.full(p, np.inf)
+        se = se_white = np.full(p, np.inf)
     return Fit(names=tuple(names), values=dict(zip(names, map(float, r.x))), stderr=dict(zip(names, map(float, se))),
-               rss=rss, n=n, n_eff=n_eff, rho=rho, fixed=dict(fixed))
+               rss=rss, n=n, n_eff=n_eff, rho=rho, fixed=dict(fixed),
+               stderr_white=dict(zip(names, map(float, se_white))))
+
+
+def long_run(J: np.ndarray, r: np.ndarray, lags: int) -> np.ndarray:
+    """Newey-West (Bartlett-weighted) long-run covariance of the score J' r summed per time step
+    (J: 3n x p, r: 3n, three residuals a step): sum over lags |h| <= lags of (1 - |h| / (lags + 1))
+    sum_k g_k g_(k+h)', g_k = J_k' r_k."""
+    p = J.shape[1]
+    g = (J * r[:, None]).reshape(-1, 3, p).sum(axis=1)          # (n, p)
+    omega = g.T @ g
+    for h in range(1, min(lags, len(g) - 1) + 1):
+        c = g[h:].T @ g[:-h]
+        omega += (1.0 - h / (lags + 1.0)) * (c + c.T)
+    return omega
 
 
 def swing_peak(base: cfgmod.Config, d: Data) -> float:
@@ -342,21 +364,32 @@ def identify_payload(log: Path, base_cfg: cfgmod.Config, fit_optional: tuple = O
     keep = []
     for k in opt:
         lo, hi = full.ci(k)
+        sw = full.stderr_white.get(k, math.inf)
+        lo_w, hi_w = full.values[k] - Z95 * sw, full.values[k] + Z95 * sw
+        why = None
+        if lo <= 0.0:
+            why = f"its 95 % interval [{lo:.3g}, {hi:.3g}] {UNITS[k]} reaches 0"
+        elif lo_w <= 0.0:       # a parameter is added only on evidence: the white-error interval (the wider) too
+            why = f"its white-error 95 % interval [{lo_w:.3g}, {hi_w:.3g}] {UNITS[k]} reaches 0"
+        elif k == "cable_mass" and full.values[k] > full.values["payload_mass"]:
+            why = (f"the fit puts {full.values[k]:.3g} kg in the cable, more than the payload's "
+                   f"{full.values['payload_mass']:.3g} kg (the model's cable is a rod the payload holds straight)")
         stat = None
-        if lo > 0.0:            # the interval excludes 0: the likelihood-ratio test decides (else it is not needed)
-            reduced = fit_of(tuple(x for x in opt if x != k), dict(start, **full.values))
+        if why is None:         # the intervals exclude 0: the likelihood-ratio test decides (else it is not needed)
+            others = tuple(x for x in opt if x != k)
+            reduced = fit_of(others, dict(start, **{x: full.values[x] for x in others}))
             stat = float(full.n_eff * math.log(max(reduced.rss, 1e-300) / max(full.rss, 1e-300)))
-        ok = bool(lo > 0.0 and stat > crit)
+            if not stat > crit:
+                why = f"the likelihood-ratio statistic {stat:.2f} is below {crit:.2f}"
+        ok = why is None
         lr[k] = {"statistic": stat, "critical": crit, "level": LR_LEVEL}
         supported[k] = ok
         if ok:
             keep.append(k)
         else:
-            why = (f"its 95 % interval [{lo:.3g}, {hi:.3g}] {UNITS[k]} reaches 0" if lo <= 0.0
-                   else f"the likelihood-ratio statistic {stat:.2f} is below {crit:.2f}")
             notes.append(f"{k}: not supported by the data ({why}); held at the base configuration's {held[k]:g} "
                          f"{UNITS[k]}")
-    final = fit_of(tuple(keep), dict(start, **full.values))
+    final = fit_of(tuple(keep), dict(start, **{x: full.values[x] for x in keep}))   # from the core fit
     fcu_res = {}
     new_fcu = base_cfg.fcu
     if fcu:
@@ -641,8 +674,10 @@ def study_one(base: cfgmod.Config, p: dict, workdir: Path, log_format: str = "ul
                   ("cable_mass", p["cable_mass"])):
         if k in f.names:
             lo, hi = f.ci(k)
+            sw = f.stderr_white[k]
             est[k] = {"value": f.values[k], "ci95": [lo, hi], "true": tv, "rel_error": f.values[k] / tv - 1.0,
-                      "covered": bool(lo <= tv <= hi)}
+                      "covered": bool(lo <= tv <= hi), "ci95_white": [f.values[k] - Z95 * sw, f.values[k] + Z95 * sw],
+                      "covered_white": bool(abs(f.values[k] - tv) <= Z95 * sw)}
         else:
             est[k] = {"value": f.fixed[k], "ci95": None, "true": tv, "rel_error": f.fixed[k] / tv - 1.0,
                       "covered": None, "held": True}
@@ -659,7 +694,8 @@ def study_summary(records: list) -> dict:
     for k, tol in TARGETS.items():
         e = np.array([abs(r["estimates"][k]["rel_error"]) for r in ok])
         cov = [r["estimates"][k]["covered"] for r in ok if r["estimates"][k]["covered"] is not None]
-        out[k] = {"target_rel": tol, "within_target": int(np.sum(e <= tol)), "within_target_frac": float(np.mean(e <= tol)) if e.size else None,
+        cw = [r["estimates"][k]["covered_white"] for r in ok if "covered_white" in r["estimates"][k]]
+        out[k] = {"ci95_white_coverage": float(np.mean(cw)) if cw else None, "target_rel": tol, "within_target": int(np.sum(e <= tol)), "within_target_frac": float(np.mean(e <= tol)) if e.size else None,
                   "abs_rel_error_p50": float(np.percentile(e, 50)) if e.size else None,
                   "abs_rel_error_p90": float(np.percentile(e, 90)) if e.size else None,
                   "abs_rel_error_max": float(np.max(e)) if e.size else None,
