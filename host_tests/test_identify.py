@@ -179,7 +179,7 @@ def test_attitude_only_without_esc_telemetry(flights, tmp_path, capsys):
     assert fcu["tau"][2] == config.load_default().fcu.tau[2]
 
 
-# ---------------------------------------------------------------- identify --payload (issue 25)
+# ---------------------------------------------------------------- identify --payload
 
 from codegen.sim import waypoints as wpmod                 # noqa: E402
 from codegen.sim.sensors import SensorModel                # noqa: E402

@@ -1,4 +1,4 @@
-"""Flight logs for identifying the flight controller's response (`python -m codegen identify`).
+"""Flight logs for identification (`python -m codegen identify`, `identify --payload`).
 
 `fly` flies the MuJoCo plant (mujoco_plant.py: a P attitude loop of gain k_att on a rate loop and
 a first-order motor lag, not the model's first-order lag) in open loop from hover on an excitation
@@ -23,8 +23,22 @@ with PX4's field lists (the commits are those of the .msg files read):
 - esc_status (msg/EscStatus.msg with msg/EscReport.msg at PX4 01e5e962): esc_count and
   esc[i].esc_rpm, the measured motor speeds; a propeller's thrust is proportional to its speed
   squared, so the rotors' total thrust is F = k_f sum_i rpm_i^2.
+- vehicle_local_position (msg/versioned/VehicleLocalPosition.msg at 03bf4a5e, as
+  host_tests/px4_standin/msg/fields.toml; the same field list at PX4 15b82b4a): x, y, z (NED:
+  north = the model's x, east = -y, down = -z) and vx, vy, vz, with the valid flags, heading 0 and
+  eph / epv the position sensor's standard deviations; written only by a log that has the UAV's
+  position (`from_loop`, `simulate --log`).
 The throttle maps to newtons linearly through hover, as firmware_module/adapter/sp_adapter.h does
 (F = throttle / hover_throttle x (m_u + m_l + m_c) g, m_c the configuration's cable mass).
+
+Logs of every flight (`simulate ... --log FILE`): `from_loop` turns a closed-loop record
+(closedloop.LoopRecord) into a FlightLog with what a vehicle logs and nothing else: the commands
+sent, the attitude and the UAV's position as the filter saw them (the loop's own sensor model
+replayed with its seed: the same noise, sample for sample), the thrust as ESC rpm (each motor's
+share with THRUST_NOISE, rounded to whole rpm) and the velocity with VELOCITY_NOISE (PX4 logs its
+estimator's velocity; no sensor of the loop measures it). No payload state: PX4 has none. `save`
+writes CSV (the columns above, then x, y, z, vx, vy, vz) or ULog by the file's suffix; the readers
+are workflows/identify.read_log's (the position with position=True, for identify --payload).
 """
 from __future__ import annotations
 

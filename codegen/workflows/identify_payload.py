@@ -609,7 +609,7 @@ def main(args, base: cfgmod.Config) -> int:
 
 # ------------------------------------------------------------------ the recovery study
 
-#: the study's draws (issue 25): payload mass, cable length, cable mass, wind speed (horizontal,
+#: the study's draws: payload mass, cable length, cable mass, wind speed (horizontal,
 #: direction uniform), sensor noise scale; and the error of the configuration flown (the user's
 #: guess before identification: the campaign's mass and length errors)
 STUDY_RANGES = {"payload_mass": (0.3, 2.5), "cable_length": (0.8, 4.0), "cable_mass": (0.01, 0.3),
