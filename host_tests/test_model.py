@@ -265,6 +265,7 @@ def test_cable_mass_hover_equilibrium(default_cfg):
     model = mdl.derive_from_config(cfg)
     F0 = (m.uav_mass + m.payload_mass + m.cable_mass) * m.gravity
     assert model.hover_thrust == pytest.approx(F0, rel=1e-15) and cfg.hover_thrust == pytest.approx(F0, rel=1e-15)
+    # round-off of M^-1 rhs with terms ~ g: measured 1.3e-15 m/s^2 (the massless thrust's is 0.55)
     assert np.abs(f_np(model, model.x_hover, model.u_hover)).max() < 1e-12
     for x_h, u_h in (ref_kf.hover(cfg), ref_planner.hover_point(cfg)):
         np.testing.assert_allclose(x_h, model.x_hover, rtol=1e-15)
@@ -286,11 +287,12 @@ def test_cable_mass_swing_frequency_is_the_linearizations(default_cfg, cable):
     swing = lam[np.abs(lam.imag) > 1e-6]
     assert swing.size == 4
     w = mdl.swing_frequency(cfg.model)
-    # eigenvalues of a 13 x 13 real matrix with entries ~ 30: ~1e-14 relative; 1e-9 leaves margin
-    np.testing.assert_allclose(np.abs(swing.imag), w, rtol=1e-9)
-    np.testing.assert_allclose(swing.real, 0.0, atol=1e-9)
+    # eigenvalues of a 13 x 13 real matrix with entries ~ 30 (backward stable: ~1e-14 relative to the
+    # ~3 rad/s swing): measured <= 4.4e-16 relative and real parts exactly 0; 1e-12 is 100x the estimate
+    np.testing.assert_allclose(np.abs(swing.imag), w, rtol=1e-12)
+    np.testing.assert_allclose(swing.real, 0.0, atol=1e-12)
     lumped = mdl.swing_frequency(_with_model(cfg, payload_mass=cfg.model.payload_mass + cable, cable_mass=0.0).model)
-    assert abs(lumped / w - 1.0) > 1e3 * 1e-9        # 0.07 % at 0.1 kg: far outside the check's 1e-9
+    assert abs(lumped / w - 1.0) > 1e-4        # measured 0.069 % at 0.1 kg, 0.40 % at 1.5 kg
 
 
 def test_cable_mass_energy_is_conserved(default_cfg):
