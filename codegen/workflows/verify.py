@@ -48,10 +48,12 @@ EPS = {"double": float(np.finfo(np.float64).eps), "float": float(np.finfo(np.flo
 PREDICTION_BOUND = {"double": (1e-12, 5e-12), "float": (2e-6, 2e-4)}
 #: filter predict/update sequence (random dt, commands, measurements, dropped groups) against the
 #: reference filter, x relative to max(1, |x|), P relative to its largest entry: test_kf measured
-#: 1.7e-13 in double and 1.6e-6 in float; the errors do not accumulate (the error dynamics are
-#: contractive), so the bounds are those of test_kf (1e-12 / 1e-5) times 10 for other tunings.  Along
-#: the flights on the default: 1.5e-14 in double, x 3.7e-7 and P 3.5e-5 in float (P relative to its
-#: largest entry, with the disturbance states' variances in it)
+#: 1.7e-13 in double and 1.6e-6 in float; the bounds are those of test_kf (1e-12 / 1e-5) times 10 for
+#: other tunings.  Along the flights on the default: 1.5e-14 in double, x 3.7e-7 and P 3.5e-5 in float
+#: (P relative to its largest entry).  The error dynamics are contractive but for the disturbance
+#: states' variances (a random walk seen only through the dynamics), whose float round-off builds up
+#: along a flight and levels off slowly: on the square, the largest error (at P_dd) 1.8e-5 at 5 s,
+#: 2.9e-5 at 10 s, 3.5e-5 at 20 s; the float bound stands 2.9x above it
 SEQUENCE_BOUND = {"double": 1e-11, "float": 1e-4}
 #: MPC solves (cold near hover, and along the flights) against DAQP on the sparse problem,
 #: |C - ref| / (1 + |ref|) per channel, and the predicted trajectory per state relative to 1 + its
