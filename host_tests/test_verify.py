@@ -202,6 +202,18 @@ def test_a_table_from_another_configuration_fails(gens, tmp_path, capsys, no_fli
     assert not any(n.startswith(("filter", "planner")) for n in failed(lines))
 
 
+def test_files_without_their_provenance_line_fail(gens, tmp_path):
+    """The files check passes only having read a provenance line: headers stripped of theirs fail it."""
+    d = copy_build(gens["default"] / "double", tmp_path / "double")
+    build = verify.load_build(d)
+    assert verify.check_files(build).passed
+    for name in build.manifest["files"]:
+        f = d / name
+        f.write_text(verify.PROVENANCE.sub("", f.read_text()))
+    c = verify.check_files(build)
+    assert not c.passed and c.error == 1 and "no file names its provenance" in c.detail
+
+
 def test_a_mission_not_installed_is_a_failure_not_a_skip(monkeypatch):
     monkeypatch.setattr(verify, "MISSIONS", (("square", 2.0), ("no_such_mission", None)))
     got = verify.missions()

@@ -204,6 +204,8 @@ def check_files(build: Build) -> Check:
         if got.groups() != want:
             what = [f"{k} {g}" for k, g, w in zip(("precision", "stamp", "configuration"), got.groups(), want) if g != w]
             bad.append(f"{name} says {', '.join(what)}")
+    if n == 0:          # generate writes it into every header of a configuration's: none is no check at all
+        bad.append("no file names its provenance (generate writes it into sp_kf.h, sp_mpc_tables.h, ...)")
     return Check("files", float(len(bad)), 0.0, f"files of {n} naming their provenance whose precision, generator "
                  f"stamp or configuration is not the manifest's ({want[0]}, {want[1]}, {want[2]})",
                  detail="; ".join(bad))
