@@ -695,7 +695,10 @@ def study_summary(records: list) -> dict:
         e = np.array([abs(r["estimates"][k]["rel_error"]) for r in ok])
         cov = [r["estimates"][k]["covered"] for r in ok if r["estimates"][k]["covered"] is not None]
         cw = [r["estimates"][k]["covered_white"] for r in ok if "covered_white" in r["estimates"][k]]
-        out[k] = {"ci95_white_coverage": float(np.mean(cw)) if cw else None, "target_rel": tol, "within_target": int(np.sum(e <= tol)), "within_target_frac": float(np.mean(e <= tol)) if e.size else None,
+        signed = np.array([r["estimates"][k]["rel_error"] for r in ok])
+        out[k] = {"ci95_white_coverage": float(np.mean(cw)) if cw else None,
+                  "rel_error_mean": float(np.mean(signed)) if signed.size else None,
+                  "rel_error_std": float(np.std(signed)) if signed.size else None, "target_rel": tol, "within_target": int(np.sum(e <= tol)), "within_target_frac": float(np.mean(e <= tol)) if e.size else None,
                   "abs_rel_error_p50": float(np.percentile(e, 50)) if e.size else None,
                   "abs_rel_error_p90": float(np.percentile(e, 90)) if e.size else None,
                   "abs_rel_error_max": float(np.max(e)) if e.size else None,
@@ -714,7 +717,8 @@ def study_summary(records: list) -> dict:
 
 def study(n: int, out: Path, seed: int = 0, base: cfgmod.Config | None = None, jobs: int = 1) -> dict:
     """The recovery study (docs/identify.md): n seeded draws (study_draw), each flown, logged as a
-    ULog and identified; out: the JSON (rewritten after every draw, so a stopped study keeps its draws)."""
+    ULog and identified; out: the JSON (rewritten after every draw, so a stopped study keeps its
+    draws, and a study run again on it resumes: its summary recomputed from the records)."""
     import json
     base = base or cfgmod.load(None)
     out = Path(out)
@@ -730,20 +734,23 @@ def study(n: int, out: Path, seed: int = 0, base: cfgmod.Config | None = None, j
         results = pool.imap_unordered(_study_job, todo)
     else:
         pool, results = None, map(_study_job, todo)
+    def save():
+        _write_json(out, {"seed": seed, "n": n, "command": f"python -m codegen identify --study {n} --out {out}",
+                          "ranges": STUDY_RANGES, "targets": TARGETS,
+                          "plant": "MuJoCo, 10-link cable (sim/mujoco_plant.py)",
+                          "summary": study_summary(records), "records": records})
     for r in results:
         i = r["index"]
         records.append(r)
         records.sort(key=lambda x: x["index"])
-        doc = {"seed": seed, "n": n, "command": f"python -m codegen identify --study {n} --out {out}",
-               "ranges": STUDY_RANGES, "targets": TARGETS, "plant": "MuJoCo, 10-link cable (sim/mujoco_plant.py)",
-               "summary": study_summary(records), "records": records}
-        _write_json(out, doc)
+        save()
         e = r.get("estimates", {})
         print(f"draw {i}: {r['status']}" + ("" if not e else
               f"  l {e['cable_length']['rel_error']:+.4f} m_l {e['payload_mass']['rel_error']:+.4f}"), flush=True)
     if pool is not None:
         pool.close()
         pool.join()
+    save()                  # a resumed study with nothing left to fly: its summary recomputed
     return study_summary(records)
 
 
