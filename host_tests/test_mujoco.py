@@ -39,6 +39,29 @@ def test_hover_equilibrium_holds(pmodel):
     np.testing.assert_allclose(p.payload_position(), [0.0, 0.0, -pmodel.params.cable_length], atol=1e-9)
 
 
+def test_physics_clock_follows_the_time_asked_for(pmodel):
+    """A loop interval split by a command latency (10 ms as 9.9 + 0.1 ms: a latency 0.1 ms short of
+    the loop interval) advances the plant by 10 ms, as one call does: the same state, bit for bit
+    (the short segment takes no physics step; rounded per call, it took one, and the plant ran 11 ms
+    per 10 ms), and a jittered loop's plant stays within half a physics step (0.5 ms) of the loop."""
+    u = hover(MujocoPlant(pmodel)) * np.array([1.0, 1.0, 1.02]) + np.array([0.05, -0.03, 0.0])
+    one, split = MujocoPlant(pmodel), MujocoPlant(pmodel)
+    for _ in range(100):
+        one.step(u, 0.01)
+        split.step(u, 0.0099)
+        split.step(u, 0.0001)
+    assert split.t == one.t == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_array_equal(split.x, one.x)
+    jit = MujocoPlant(pmodel)
+    rng = np.random.default_rng(3)
+    asked = 0.0
+    for _ in range(300):
+        d = float(rng.uniform(0.0081, 0.0119))
+        jit.step(u, d)
+        asked += d
+        assert abs(jit.t - asked) <= 0.5 * jit.q.timestep + 1e-12
+
+
 def test_pendulum_frequency_matches_the_rigid_model(pmodel, default_cfg):
     """Small swing (0.05 rad), attitude held level, thrust at hover: the chain's swing frequency
     is within 1 % of sqrt(g (m_u + m_l) / (m_u l)) (measured +0.36 %: the 0.05 kg cable)."""

@@ -108,6 +108,7 @@ class MujocoPlant:
         self.thrust = self.total_mass * g       # motors start at hover of the whole vehicle
         self.t = 0.0
         self._k = 0                              # physics steps taken (the gust's clock: k timestep)
+        self._t_asked = 0.0                      # [s] the durations step() was asked for, summed
         mujoco.mj_forward(self.m, self.d)
         self.x = self._state()
 
@@ -143,13 +144,19 @@ class MujocoPlant:
 
     def step(self, u, duration: float, force=None) -> np.ndarray:
         """Advance by duration [s] with the command u (and external forces [on UAV; on payload] [N])."""
-        n = max(1, int(round(duration / self.q.timestep)))
+        # The physics clock follows the time asked for in total, not each call rounded to whole steps:
+        # a segment shorter than half a step (a command latency within 0.5 ms of a multiple of the
+        # loop interval splits the loop's 10 ms into 9.9 + 0.1 ms) takes no step, and the plant's time
+        # stays within half a step of its caller's (rounded per call, with at least one step each,
+        # such a split took 11 steps per 10 ms: the plant ran 10 % fast).
+        self._t_asked += duration
+        n = int(round(self._t_asked / self.q.timestep)) - self._k
         extra = None if force is None else np.asarray(force, dtype=float)
-        for _ in range(n):
+        for _ in range(max(n, 0)):
             self._forces(u, extra, self._k * self.q.timestep)
             self._mj.mj_step(self.m, self.d)
             self._k += 1
-        self.t += n * self.q.timestep
+        self.t = self._k * self.q.timestep
         x = self._state()
         if not np.all(np.isfinite(x)):
             raise ValueError(f"MuJoCo plant state not finite at t = {self.t:.3f} s")
