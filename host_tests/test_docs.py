@@ -125,6 +125,7 @@ SOURCES = {
     "docs/performance/bench_planner.json": "python -m codegen bench planner --json docs/performance/bench_planner.json",
     "docs/performance/bench_target.json": "python -m codegen bench target --json docs/performance/bench_target.json",
     "docs/reliability/soak.json": "python -m codegen bench soak --json docs/reliability/soak.json",
+    "docs/identify/study.json": "python -m codegen identify --study 60 --jobs 2 --out docs/identify/study.json",
     "generated/double/manifest.json": "python -m codegen generate --out generated --precision both",
     "generated/float/manifest.json": "python -m codegen generate --out generated --precision both",
 }
@@ -646,6 +647,55 @@ def _docs_figures() -> dict[str, Figure]:
     F["soak: trace max"] = Figure("(at most {}, in the first steps", SOAK, ("P_trace_max",), "{:.3f}", RL)
     F["evaluation: campaign missions"] = Figure("per mission `missions.jsonl`, figures): {} missions on the MuJoCo plant",
                                                 CAMP, ("missions_recorded",), thousands, EV)
+    # docs/identify.md: the payload identification's recovery study (docs/identify/study.json)
+    ID, ST = "docs/identify.md", "docs/identify/study.json"
+    for j, q in enumerate(("cable_length", "payload_mass")):
+        def cells(k, n):
+            c = ["{#}"] * n
+            c[k] = "{}"
+            return c
+        c = cells(2 * j, 4)
+        F[f"identify: {q} within"] = Figure(f"| draws within the target | {c[0]} of {c[1]} | {c[2]} of {c[3]} |", ST,
+                                            ("summary", q, "within_target"), "{}", ID)
+        c = cells(2 * j + 1, 4)
+        F[f"identify: {q} of"] = Figure(f"| draws within the target | {c[0]} of {c[1]} | {c[2]} of {c[3]} |", ST,
+                                        ("summary", "identified"), "{}", ID)
+        for i, stat in enumerate(("p50", "p90", "max")):
+            c = cells(3 * j + i, 6)
+            F[f"identify: {q} error {stat}"] = Figure(
+                f"| absolute error p50 / p90 / max | {c[0]} / {c[1]} / {c[2]} % | {c[3]} / {c[4]} / {c[5]} % |", ST,
+                ("summary", q, f"abs_rel_error_{stat}"), lambda v: f"{100 * v:.2f}", ID)
+        for i, stat in enumerate(("mean", "std")):
+            c = cells(2 * j + i, 4)
+            F[f"identify: {q} signed {stat}"] = Figure(
+                f"| signed error mean +- std | {c[0]} +- {c[1]} % | {c[2]} +- {c[3]} % |", ST, ("summary", q, f"rel_error_{stat}"),
+                (lambda v: f"{100 * v:+.2f}") if stat == "mean" else (lambda v: f"{100 * v:.2f}"), ID)
+        c = cells(j, 2)
+        F[f"identify: {q} coverage"] = Figure(f"| 95 % interval covers the truth | {c[0]} % | {c[1]} % |", ST,
+                                              ("summary", q, "ci95_coverage"), lambda v: f"{100 * v:.0f}", ID)
+        F[f"identify: {q} white coverage"] = Figure(f"| white-error 95 % interval covers the truth | {c[0]} % | {c[1]} % |",
+                                                    ST, ("summary", q, "ci95_white_coverage"), lambda v: f"{100 * v:.0f}",
+                                                    ID)
+    F["identify: draws"] = Figure("{} draws flown,", ST, ("summary", "draws"), "{}", ID)
+    F["identify: identified"] = Figure("draws flown, {} identified", ST, ("summary", "identified"), "{}", ID)
+    F["identify: drag supported"] = Figure("the payload's drag supported in {} of them", ST,
+                                           ("summary", "payload_drag_supported"), "{}", ID)
+    F["identify: cable supported"] = Figure("the cable's mass in {}", ST, ("summary", "cable_mass_supported"), "{}", ID)
+    M = ("summary", "manoeuvre")
+    for name, key, fmt in (("swing min", M + ("swing_peak_rad", "min"), "{:.2f}"),
+                           ("swing max", M + ("swing_peak_rad", "max"), "{:.2f}"),
+                           ("swing p50", M + ("swing_peak_rad", "p50"), "{:.2f}"),
+                           ("tilt", M + ("tilt_cmd_max_rad",), "{:.2f}"),
+                           ("thrust min", M + ("thrust_cmd_hover_min",), "{:.2f}"),
+                           ("thrust max", M + ("thrust_cmd_hover_max",), "{:.2f}")):
+        text = {"swing min": "the payload's swing peaks at {} to {#} rad",
+                "swing max": "the payload's swing peaks at {#} to {} rad",
+                "swing p50": "rad (median {})", "tilt": "the tilt command stays within {} rad",
+                "thrust min": "the thrust command within {}-{#} x hover",
+                "thrust max": "the thrust command within {#}-{} x hover"}[name]
+        F[f"identify: manoeuvre {name}"] = Figure(text, ST, key, fmt, ID)
+    F["identify: min swing"] = Figure("the payload fit needs at least {} rad", "",
+                                      Const("codegen.workflows.identify_payload", "m.MIN_SWING"), "{:g}", ID)
     return F
 
 
@@ -716,9 +766,10 @@ def test_a_stale_or_new_figure_fails():
     """The checks above on a README changed as it would go stale: a figure that is no longer its
     source's is named with both values, a new figure without a source is found."""
     raw = read(README)
-    stale = raw.replace("53,265 instructions", "47,660 instructions", 1)
+    now = re.search(r"\| ([0-9,]+) instructions in a mission's median step", raw).group(1)   # the README's figure
+    stale = raw.replace(f"{now} instructions", "47,660 instructions", 1)
     _, missing = _figure_spans(README, stale)
-    assert any(m.startswith("filter + MPC median:") and "'53,265'" in m and "'47,660'" in m for m in missing), missing
+    assert any(m.startswith("filter + MPC median:") and f"'{now}'" in m and "'47,660'" in m for m in missing), missing
     added = raw.replace("## Documentation", "The planner's plan takes 42 ms on a Raspberry Pi.\n\n## Documentation", 1)
     assert [n for n in loose_numbers(added) if "'42'" in n] and not loose_numbers(raw)
 

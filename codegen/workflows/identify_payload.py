@@ -491,7 +491,9 @@ def _why(f: Fit, k: str) -> str:
     """The comment identify --payload puts above a model key it wrote."""
     if k in f.names:
         lo, hi = f.ci(k)
-        return f"{k}: identified (identify --payload), 95 % interval [{_fmt(lo)}, {_fmt(hi)}] {UNITS[k]}"
+        sw = f.stderr_white.get(k, math.nan)
+        return (f"{k}: identified (identify --payload), 95 % interval [{_fmt(lo)}, {_fmt(hi)}] {UNITS[k]} "
+                f"(white-error [{_fmt(f.values[k] - Z95 * sw)}, {_fmt(f.values[k] + Z95 * sw)}])")
     return f"{k}: held at {_fmt(f.fixed[k])} {UNITS[k]} (identify --payload: the log does not support fitting it)"
 
 
@@ -522,7 +524,9 @@ def written_config(base_path: Path, cfg: cfgmod.Config, report: PayloadReport) -
 
 def _line(f: Fit, k: str) -> str:
     lo, hi = f.ci(k)
-    return f"{k} = {f.values[k]:.4g} {UNITS[k]} [{lo:.4g}, {hi:.4g}]"
+    sw = f.stderr_white.get(k, math.nan)
+    return (f"{k} = {f.values[k]:.4g} {UNITS[k]} [{lo:.4g}, {hi:.4g}] (white-error "
+            f"[{f.values[k] - Z95 * sw:.4g}, {f.values[k] + Z95 * sw:.4g}])")
 
 
 def plot(report: PayloadReport, base: cfgmod.Config, cfg: cfgmod.Config, log: Path, path: Path):
