@@ -859,6 +859,27 @@ def report_text(head: dict, s: dict) -> str:
     for k, (label, unit, _) in METRICS.items():
         m = s["metrics"][k]
         L.append(f"| {label} | {unit} | " + " | ".join(_fmt(m[p], unit) for p in ("p50", "p90", "p99", "max")) + " |")
+    g = s.get("guard")
+    if g:
+        ff = g["first_fired_s"]
+        L += ["", "## Mismatch guard", "",
+              f"- declared \"payload configuration does not match\": {g['fired']} of {g['missions']} missions "
+              f"({100 * g['fired_fraction']:.0f} %), within {g['deadline_s']:g} s of the start in "
+              f"{100 * g['fired_within_deadline_fraction']:.0f} %"
+              + (f"; first declaration p50 {ff['p50']:.2f} s, p90 {ff['p90']:.2f} s, max {ff['max']:.2f} s" if ff else ""),
+              f"- largest NIS window per degree of freedom in a mission: p50 {g['nis_ratio_max']['p50']:.2f}, "
+              f"p99 {g['nis_ratio_max']['p99']:.2f}, max {g['nis_ratio_max']['max']:.2f}",
+              f"- largest |payload-mass error| the disturbance estimate implies in a mission [fraction of the "
+              f"configured mass]: p50 {g['mass_error_max']['p50']:.3f}, p99 {g['mass_error_max']['p99']:.3f}, "
+              f"max {g['mass_error_max']['max']:.3f}"]
+    idf = s.get("identification")
+    if idf:
+        L += ["", "## Identification (each mission's own identification flight)", "",
+              "| parameter | abs. rel. error p50 | p90 | max | 95 % interval covers the truth |", "|---|---|---|---|---|"]
+        for k, name in (("cable_length", "cable length"), ("payload_mass", "payload mass")):
+            e, cov = idf[k]["abs_rel_error"], idf[k]["ci95_coverage"]
+            L.append(f"| {name} | {100 * e['p50']:.2f} % | {100 * e['p90']:.2f} % | {100 * e['max']:.2f} % | "
+                     + ("-" if cov is None else f"{100 * cov:.0f} %") + " |")
     L += ["", "## Solver statuses (summed over the missions: filter and MPC per loop step, planner per solve)", ""]
     for comp in s["status_counts"]:
         known = ", ".join(f"{n} = {v}" for v, n in sorted(s["known_status"][comp].items(), key=lambda kv: int(kv[0])))
