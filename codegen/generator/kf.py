@@ -106,7 +106,7 @@ class KfData:
     max_split: int       # sub-steps of the longest accepted interval
     payload_mass: float
     cable_length: float
-    hover_thrust: float   # [N] (m_uav + m_payload) g
+    hover_thrust: float   # [N] (m_uav + m_payload + m_cable) g
     gravity: float        # [m/s^2]
     gate: tuple          # chi-square threshold of each measurement group (MEAS_GROUPS order)
     gate_timeout: float  # [s] a group gated this long in a row is used again
