@@ -144,6 +144,37 @@ def test_identification_summary_on_constructed_records():
     assert cp.identification_stats([{"mission": 0}]) is None
 
 
+def test_report_states_the_guard_and_the_identification_of_the_records():
+    """report.md's guard and identification sections say what the records say: the committed guard
+    campaign with a 20 % heavier payload (docs/guard/mass_plus20) and the campaign with identification
+    (docs/campaign_identify), recounted here from their missions.jsonl; a record set without them has
+    neither section."""
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    head, recs = cp.read_lines(docs / "guard" / "mass_plus20" / "missions.jsonl")
+    text = cp.report_text(head, cp.summarize(head, recs))
+    first = [r["result"]["guard"]["first_fired_s"] for r in recs]
+    fired = [t for t in first if t is not None]
+    assert fired, "the committed +20 % campaign declared no mismatch"
+    assert (f'declared "payload configuration does not match": {len(fired)} of {len(recs)} missions '
+            f"({100 * len(fired) / len(recs):.0f} %), within 10 s of the start in "
+            f"{100 * sum(t <= 10.0 for t in fired) / len(recs):.0f} %; first declaration p50 "
+            f"{np.percentile(fired, 50):.2f} s") in text
+    nis = max(r["result"]["guard"]["nis_ratio_max"] for r in recs)
+    assert f"max {nis:.2f}" in text and "## Identification" not in text
+    head, recs = cp.read_lines(docs / "campaign_identify" / "missions.jsonl")
+    text = cp.report_text(head, cp.summarize(head, recs))
+    ok = [r for r in recs if r["status"] == "ok"]
+    err = [abs(r["identification"]["cable_length"]["rel_error"]) for r in ok]
+    cov = np.mean([r["identification"]["cable_length"]["covered"] for r in ok])
+    assert (f"| cable length | {100 * np.percentile(err, 50):.2f} % | {100 * np.percentile(err, 90):.2f} % | "
+            f"{100 * max(err):.2f} % | {100 * cov:.0f} % |") in text
+    for r in recs:
+        r["result"].pop("guard", None)
+        r.pop("identification", None)
+    text = cp.report_text(head, cp.summarize(head, recs))
+    assert "## Mismatch guard" not in text and "## Identification" not in text
+
+
 def test_cli_refuses_a_bad_spec_in_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('[campaign]\nmissions = 3\nplant = "rigid"\n[plant]\nwind_speed = 2.0\n')
