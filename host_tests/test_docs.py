@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -126,6 +127,12 @@ SOURCES = {
     "docs/performance/bench_target.json": "python -m codegen bench target --json docs/performance/bench_target.json",
     "docs/reliability/soak.json": "python -m codegen bench soak --json docs/reliability/soak.json",
     "docs/identify/study.json": "python -m codegen identify --study 60 --jobs 2 --out docs/identify/study.json",
+    "docs/guard/match/summary.json": "python -m codegen campaign --spec codegen/campaigns/guard_match.toml --out docs/guard/match",
+    "docs/guard/mass_plus20/summary.json": "python -m codegen campaign --spec codegen/campaigns/guard_mass_plus20.toml --out docs/guard/mass_plus20",
+    "docs/guard/mass_minus20/summary.json": "python -m codegen campaign --spec codegen/campaigns/guard_mass_minus20.toml --out docs/guard/mass_minus20",
+    "docs/guard/length_plus10/summary.json": "python -m codegen campaign --spec codegen/campaigns/guard_length_plus10.toml --out docs/guard/length_plus10",
+    "docs/guard/length_minus10/summary.json": "python -m codegen campaign --spec codegen/campaigns/guard_length_minus10.toml --out docs/guard/length_minus10",
+    "docs/campaign_identify/summary.json": "python -m codegen campaign --spec codegen/campaigns/identify.toml --out docs/campaign_identify",
     "generated/double/manifest.json": "python -m codegen generate --out generated --precision both",
     "generated/float/manifest.json": "python -m codegen generate --out generated --precision both",
 }
@@ -449,6 +456,51 @@ MEMORY_TABLE = {"kf": r"^Memory \(default configuration.*\n\n\| precision \| con
                 "planner": r"^Memory \(default configuration.*\n\n\| precision \| const tables \| workspace \| output \|"}
 
 
+CAMPI = "docs/campaign_identify/summary.json"
+
+
+def _campaign_records(path: str) -> dict:
+    """mission index -> record of a committed campaign's missions.jsonl (the missions that flew)."""
+    if path not in _cache:
+        lines = (ROOT / path).read_text().splitlines()[1:]
+        _cache[path] = {r["mission"]: r for r in map(json.loads, lines) if r["status"] == "ok"}
+    return _cache[path]
+
+
+def _paired(metric: str, q: str, identify: bool):
+    """A percentile of a metric over the identification campaign's missions, with identification
+    (docs/campaign_identify) or the same mission indices without it (docs/campaign)."""
+    a, b = _campaign_records("docs/campaign/missions.jsonl"), _campaign_records("docs/campaign_identify/missions.jsonl")
+    recs = b if identify else a
+    v = [recs[k]["result"][metric] for k in sorted(set(a) & set(b))]
+    return float(np.max(v)) if q == "max" else float(np.percentile(v, float(q[1:])))
+
+
+def _identify_correlation(what: str) -> float:
+    """docs/campaign_identify: the correlation over the missions of the final offset with the wind
+    speed or with the identified cable length's |relative error|."""
+    recs = list(_campaign_records("docs/campaign_identify/missions.jsonl").values())
+    x = [r["params"]["wind_speed"] if what == "wind" else abs(r["identification"]["cable_length"]["rel_error"])
+         for r in recs]
+    return float(np.corrcoef(x, [r["result"]["final_offset_m"] for r in recs])[0, 1])
+
+
+#: docs/reliability.md's guard table: each campaign's row label
+GUARD_ROWS = {"match": "mass within 5 %, length within 2 %", "mass_plus20": "mass +20 %", "mass_minus20": "mass -20 %",
+              "length_plus10": "cable +10 %", "length_minus10": "cable -10 %"}
+
+
+def _guard_row(s: dict) -> str:
+    """A guard campaign's cells as docs/reliability.md's table writes them (summary.json's guard):
+    missions, how many declared a mismatch, the fraction within the deadline, the first declaration's
+    p50 / max [s] ("-" when none did), the largest NIS window and implied mass error of any mission."""
+    g = s["guard"]
+    ff = g["first_fired_s"]
+    return " | ".join([str(s["missions_recorded"]), str(g["fired"]), f"{100 * g['fired_within_deadline_fraction']:.0f} %",
+                       f"{ff['p50']:.2f} / {ff['max']:.2f}" if ff else "-", f"{g['nis_ratio_max']['max']:.2f}",
+                       f"{g['mass_error_max']['max']:.3f}"])
+
+
 def _docs_figures() -> dict[str, Figure]:
     """Figures of docs/*.md that mirror a committed file (the tables a command writes)."""
     F = {}
@@ -696,6 +748,44 @@ def _docs_figures() -> dict[str, Figure]:
         F[f"identify: manoeuvre {name}"] = Figure(text, ST, key, fmt, ID)
     F["identify: min swing"] = Figure("the payload fit needs at least {} rad", "",
                                       Const("codegen.workflows.identify_payload", "m.MIN_SWING"), "{:g}", ID)
+    # docs/campaign.md: the campaign with identification against the same missions without it
+    CA = "docs/campaign.md"
+    F["identify campaign: recorded"] = Figure("`missions.jsonl`, figures) holds {} of the specification's", CAMPI,
+                                              ("missions_recorded",), thousands, CA)
+    F["identify campaign: specified"] = Figure("of the specification's {} missions", CAMPI, ("missions_specified",),
+                                               thousands, CA)
+    F["identify campaign: wall"] = Figure("took a median {} s of worker time", CAMPI, ("mission_wall_s", "p50"), "{:.0f}", CA)
+    rows = {"final_offset_m": ("final offset p50 / p99 [m]", "{:.3f}"), "delta_rmse_pct": ("Delta_RMSE p50 / p99 [%]", "{:+.2f}")}
+    for metric, (label, fmt) in rows.items():
+        for j, (q, ident) in enumerate((("p50", False), ("p99", False), ("p50", True), ("p99", True))):
+            c = ["{#}"] * 4
+            c[j] = "{}"
+            F[f"identify campaign: {metric} {q} {ident}"] = Figure(
+                f"| {label} | {c[0]} / {c[1]} | {c[2]} / {c[3]} |", "",
+                (lambda m, qq, i: lambda _: _paired(m, qq, i))(metric, q, ident), fmt, CA)
+    F["identify campaign: diverged"] = Figure("| diverged | {#} | {} |", CAMPI, lambda s: len(s["diverged_missions"]), "{}", CA)
+    F["identify campaign: diverged without"] = Figure("| diverged | {} | {#} |", CAMP, lambda s: len(s["diverged_missions"]),
+                                                      "{}", CA)
+    for k, name in (("cable_length", "The identified cable length is within"), ("payload_mass", "the payload mass")):
+        for j, q in enumerate(("p50", "max")):
+            c = ["{#}"] * 2
+            c[j] = "{}"
+            text = (f"{name} {c[0]} % (p50) and {c[1]} % (max)" if k == "cable_length" else f"{name} within {c[0]} % / {c[1]} %")
+            F[f"identify campaign: {k} {q}"] = Figure(text, CAMPI, ("identification", k, "abs_rel_error", q), cm2, CA)
+        F[f"identify campaign: {k} coverage"] = Figure(
+            "their 95 % intervals cover the truth in " + ("{} % and {#} %" if k == "cable_length" else "{#} % and {} %"),
+            CAMPI, ("identification", k, "ci95_coverage"), lambda v: f"{100 * v:.0f}", CA)
+    F["identify campaign: guard"] = Figure("mismatch guard declared a mismatch in {} of the missions", CAMPI,
+                                           ("guard", "fired"), "{}", CA)
+    F["identify campaign: wind correlation"] = Figure("with the wind speed over the missions is {}", "",
+                                                      lambda _: _identify_correlation("wind"), "{:.1f}", CA)
+    F["identify campaign: length correlation"] = Figure("with the identified length's error {}", "",
+                                                        lambda _: _identify_correlation("length"), "{:.2f}", CA)
+    # docs/reliability.md: the mismatch guard's campaigns (docs/guard/NAME/summary.json), a row each
+    RL = "docs/reliability.md"
+    for name, label in GUARD_ROWS.items():
+        F[f"guard: {name}"] = Figure(f"| `{name}`: {label} | {{}} |", f"docs/guard/{name}/summary.json", _guard_row, "{}", RL,
+                                     after=r"^\| campaign: the plant's payload \|")
     return F
 
 
@@ -798,9 +888,10 @@ def test_every_source_is_written_by_a_quoted_command():
         if source_data(path)[key] != digest:
             problems.append(f"{path}: measured on configuration {source_data(path)[key][:12]}, the shipped default is "
                             f"{digest[:12]}: run {sources[path]!r}")
-    camp = json.loads((ROOT / "docs" / "campaign" / "missions.jsonl").read_text().splitlines()[0])
-    if camp["config_digest"] != digest:
-        problems.append(f"docs/campaign: flown on configuration {camp['config_digest'][:12]}, the shipped default is {digest[:12]}")
+    for path in [p for p in sources if p.endswith("/summary.json") and (ROOT / p).with_name("missions.jsonl").exists()]:
+        camp = json.loads((ROOT / path).with_name("missions.jsonl").read_text().splitlines()[0])
+        if camp["config_digest"] != digest:
+            problems.append(f"{path}: flown on configuration {camp['config_digest'][:12]}, the shipped default is {digest[:12]}")
     assert not problems, "\n".join(problems)
 
 
