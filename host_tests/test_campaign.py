@@ -128,6 +128,30 @@ def test_identify_spec_has_the_default_draws_and_its_own_digest():
     assert cp.digest(cp.validate(raw, root), cfg) == cp.digest(base, cfg)
 
 
+@pytest.mark.parametrize("name, mass, length", [("match", (-0.05, 0.05), (-0.02, 0.02)), ("mass_plus20", 0.2, 0.0),
+                                                 ("mass_minus20", -0.2, 0.0), ("length_plus10", 0.0, 0.1),
+                                                 ("length_minus10", 0.0, -0.1)])
+def test_guard_specs_are_the_default_draws_with_the_named_payload(name, mass, length):
+    """codegen/campaigns/guard_NAME.toml (docs/reliability.md's campaigns, whose commands the docs test
+    does not fly: this covers them): valid, the payload error its name says (a constant, or the match
+    campaign's uniform band), the cable 0.02 kg, and every other quantity drawn as in default.toml;
+    mission i's waypoints are the default campaign's."""
+    root = Path(cp.__file__).resolve().parent.parent / "campaigns"
+    base, cfg = cp.load_spec(root / "default.toml")
+    spec, cfg_g = cp.load_spec(root / f"guard_{name}.toml")
+    assert cfg_g.digest() == cfg.digest()
+    for key, want in (("payload_mass_error", mass), ("cable_length_error", length), ("cable_mass", 0.02)):
+        d = spec["plant"][key]
+        assert d == ({"uniform": list(want)} if isinstance(want, tuple) else {"constant": want}), (key, d)
+    for sec in ("plant", "sensors"):
+        for key, d in spec[sec].items():
+            if key not in ("payload_mass_error", "cable_length_error", "cable_mass"):
+                assert d == base[sec][key], (sec, key)
+    assert spec["waypoints"] == base["waypoints"] and spec["campaign"]["seed"] == base["campaign"]["seed"]
+    for i in (0, 7):
+        assert cp.draw(spec, cfg_g, i)["waypoints"] == cp.draw(base, cfg, i)["waypoints"]
+
+
 def test_identification_summary_on_constructed_records():
     """The summary's identification block: |value / true - 1| percentiles and the share of 95 %
     intervals that hold the truth, from the records alone; None for a campaign without it."""

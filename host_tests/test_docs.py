@@ -1141,6 +1141,7 @@ COVERED = {
     ("bench", "planner"): "host_tests/test_bench_planner.py::test_bench_planner_peers_agree_with_the_generated_plan",
     ("bench", "target"): "host_tests/test_target.py::test_bench_target_runs_on_the_shipped_default",
     ("campaign", "--scheduler"): "host_tests/test_campaign.py::test_dask_local_cluster_gives_the_pools_lines",
+    ("campaign", "guard"): "host_tests/test_campaign.py::test_guard_specs_are_the_default_draws_with_the_named_payload",
 }
 FLIGHT_S = "2"          # [s] flown by a reduced simulate
 SOAK_S = "5"            # [s] of simulated flight of a reduced bench soak
@@ -1168,6 +1169,10 @@ def reduce_codegen(argv: list[str]) -> tuple[str, list[str] | str]:
     if cmd == "campaign":
         if "--scheduler" in argv:
             return "covered", COVERED[("campaign", "--scheduler")]
+        if "--spec" in argv and Path(argv[argv.index("--spec") + 1]).name.startswith("guard_"):
+            # the guard's campaigns: the default campaign's command (run here) with another spec, which
+            # the covering test reads and draws
+            return "covered", COVERED[("campaign", "guard")]
         return "codegen", argv if "--report" in argv else _set(argv, "--missions", "1")
     if cmd == "bench":
         comp = argv[1]

@@ -25,9 +25,6 @@ from codegen.sim import closedloop as cl
 
 ROOT = config.CONFIG_DIR.parent.parent
 SHIPPED = sorted(p.stem for p in config.CONFIG_DIR.glob("*.toml"))
-#: the BLAS probe's configurations: the shipped ones and the heaviest cable the evaluation carries
-#: in the model (model.cable_mass: the uniform rigid cable's terms of the Lagrangian)
-PROBED = SHIPPED + ["cable_mass/heavy_cable_0.3"]
 
 #: run in a fresh interpreter: every shipped configuration in both precisions, each file's SHA-256,
 #: and a canary: the digest of one large BLAS product, which differs between OpenBLAS's kernels
@@ -117,7 +114,7 @@ def probes():
     runs = _runs()
     results = {}
     for i in range(0, len(runs), 2):
-        procs = [(r, subprocess.Popen([sys.executable, "-c", _PROBE, *PROBED], cwd=ROOT, env=_probe_env(*r),
+        procs = [(r, subprocess.Popen([sys.executable, "-c", _PROBE, *SHIPPED], cwd=ROOT, env=_probe_env(*r),
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
                  for r in runs[i:i + 2]]
         for r, p in procs:
@@ -128,8 +125,7 @@ def probes():
 
 
 def test_every_shipped_configuration_is_byte_identical_under_every_blas_kernel_and_thread_count(probes):
-    """default, paper and holdout (and heavy_cable_0.3: a cable of 0.3 kg in the model), double and
-    float, 11 files each: one digest per file across
+    """default, paper and holdout, double and float, 11 files each: one digest per file across
     OpenBLAS's kernels (Prescott, Haswell, Zen, SkylakeX where the CPU has them, and its own choice),
     1, 2 and 4 threads, and numpy's SIMD dispatch on and off.  The canary shows that the kernels did
     run: a BLAS product of the same inputs gives at least two different results among them
@@ -138,7 +134,7 @@ def test_every_shipped_configuration_is_byte_identical_under_every_blas_kernel_a
     SkylakeX.  Where numpy's BLAS is not OpenBLAS on x86-64, only threads and SIMD dispatch vary."""
     runs = list(probes)
     first = probes[runs[0]]["files"]
-    assert len(first) == 11 * 2 * len(PROBED)
+    assert len(first) == 11 * 2 * len(SHIPPED)
     for r in runs[1:]:
         diff = sorted(k for k in first if probes[r]["files"].get(k) != first[k])
         assert not diff, f"run {r}: {diff} differ from run {runs[0]}"

@@ -93,10 +93,13 @@ def test_sizes_and_memory_map(elfs):
         info = target.build_info(elf)
         mem = json.loads((info.gen_dir / "manifest.json").read_text())["memory"]
         rep = target.size_report(elf)
-        # the constant tables are in .rodata (flash; the manifest's figure also counts a few scalar
-        # constants that the compiler folds into the code), nothing in .data/.bss of the components
-        for comp, m in (("kf", "kf"), ("mpc", "mpc"), ("plan", "planner")):
-            assert mem[m]["const_bytes"] - 64 <= rep[comp]["rodata"] <= mem[m]["const_bytes"] + 512, (key, comp)
+        # the constant tables are in .rodata (flash; the manifest's figure also counts the scalar
+        # constants, which the compiler may fold into the code: the filter's 15 reals (CHEB_SCALE,
+        # MAX_GAP, DT_MAX, GATE_TIMEOUT, the two GATE thresholds and the mismatch guard's 9), 120 B in
+        # double; 64 B for the others), nothing in .data/.bss of the components
+        real = 8 if info.precision == "double" else 4
+        for comp, m, fold in (("kf", "kf", 15 * real), ("mpc", "mpc", 64), ("plan", "planner", 64)):
+            assert mem[m]["const_bytes"] - fold <= rep[comp]["rodata"] <= mem[m]["const_bytes"] + 512, (key, comp)
             assert rep[comp]["data"] == 0 and rep[comp]["bss"] == 0, (key, comp)
         img = rep["image"]
         assert img["flash"] <= target.FLASH_SIZE
