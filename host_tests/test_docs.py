@@ -462,8 +462,9 @@ CAMPI = "docs/campaign_identify/summary.json"
 def _campaign_records(path: str) -> dict:
     """mission index -> record of a committed campaign's missions.jsonl (the missions that flew)."""
     if path not in _cache:
-        lines = (ROOT / path).read_text().splitlines()[1:]
-        _cache[path] = {r["mission"]: r for r in map(json.loads, lines) if r["status"] == "ok"}
+        from codegen.workflows import campaign
+        _, recs = campaign.read_lines(ROOT / path)
+        _cache[path] = {r["mission"]: r for r in recs if r["status"] == "ok"}
     return _cache[path]
 
 
